@@ -1,0 +1,67 @@
+"""The ``etmav`` command. Each sub-command lives in its own module exposing
+
+``configure(parser: argparse.ArgumentParser) -> None`` and ``run(args: argparse.Namespace) -> int``,
+
+so this file only dispatches. Exit codes: 0 success, 1 failure of the job, 2 bad usage or config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from etmav import __version__
+from etmav.errors import ConfigError
+
+# name -> (module, one-line help, description)
+_COMMANDS: dict[str, tuple[str, str]] = {
+    "paper": ("etmav.paper", "reproduce the paper's figure 1 (triple integrator, three disturbance levels)"),
+    "sim": ("sim.cli", "run the PX4-like MAVLink multirotor simulator"),
+    "fly": ("etmav.fly", "run the companion daemon against a PX4 autopilot (or the simulator)"),
+    "sitl": ("etmav.sitl", "start the simulator and one daemon per vehicle; fly a scenario (docking)"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="etmav",
+        description=(
+            "Event-triggered multi-mode MPC (Casau et al.) for multirotors: the controller, "
+            "a PX4 offboard companion daemon, and a PX4-like simulator."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"etmav {__version__}")
+    subs = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in _COMMANDS.items():
+        module = importlib.import_module(module_name)
+        doc = (module.__doc__ or help_text).strip()
+        sub = subs.add_parser(
+            name,
+            help=help_text,
+            description=doc,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        module.configure(sub)
+        sub.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args._module.run(args) or 0)
+    except ConfigError as exc:
+        print(f"etmav {args.command}: config error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

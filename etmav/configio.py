@@ -1,0 +1,222 @@
+"""Strict YAML reading: every value is checked, every unknown key is an error naming its path.
+
+Usage::
+
+    r = Reader.from_file("configs/paper.yaml")
+    delta = r.float("controller.delta", gt=0)   # dotted paths reach into mappings
+    ctl = r.sub("controller")                    # a Reader for a sub-mapping
+    x0 = ctl.vector("x0", 3)
+    r.done()                                     # raises ConfigError for keys nobody read
+
+Errors are :class:`etmav.errors.ConfigError` with the full YAML path (``controller.x0[2]``) and the rule.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from etmav.errors import ConfigError
+
+_MISSING = object()
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Read one YAML document; a missing file or a syntax error becomes a ConfigError."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("", f"cannot read config file: {exc.strerror}", source=str(p)) from exc
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError("", f"not valid YAML: {exc}", source=str(p)) from exc
+
+
+class Reader:
+    """A view on a YAML mapping that remembers which keys were read."""
+
+    def __init__(self, data: Any, path: str = "", source: str | None = None) -> None:
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            raise ConfigError(path, f"must be a mapping, got {type(data).__name__}", source=source)
+        for key in data:
+            if not isinstance(key, str):
+                raise ConfigError(path, f"keys must be strings, got {key!r}", source=source)
+        self._data: Mapping[str, Any] = data
+        self.path = path
+        self.source = source
+        self._seen: set[str] = set()
+        self._children: list[Reader] = []
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Reader:
+        return cls(load_yaml(path), "", str(path))
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _join(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def error(self, key: str, message: str) -> ConfigError:
+        return ConfigError(self._join(key) if key else self.path, message, source=self.source)
+
+    def has(self, key: str) -> bool:
+        return key in self._data
+
+    def keys(self) -> list[str]:
+        return list(self._data)
+
+    def raw(self, key: str, default: Any = _MISSING) -> Any:
+        if key in self._data:
+            self._seen.add(key)
+            return self._data[key]
+        if default is _MISSING:
+            raise self.error(key, "is required")
+        return default
+
+    # -- typed accessors -----------------------------------------------------------------------
+    def sub(self, key: str, *, optional: bool = False) -> Reader:
+        value = self.raw(key, {} if optional else _MISSING)
+        child = Reader(value, self._join(key), self.source)
+        self._children.append(child)
+        return child
+
+    def subs(self, key: str) -> list[Reader]:
+        """A list of mappings, each as its own Reader (``vehicles[0]``...)."""
+        value = self.raw(key)
+        if not isinstance(value, Sequence) or isinstance(value, str | bytes):
+            raise self.error(key, f"must be a list, got {type(value).__name__}")
+        out = []
+        for i, item in enumerate(value):
+            child = Reader(item, f"{self._join(key)}[{i}]", self.source)
+            self._children.append(child)
+            out.append(child)
+        return out
+
+    def float(
+        self,
+        key: str,
+        default: Any = _MISSING,
+        *,
+        gt: float | None = None,
+        ge: float | None = None,
+        lt: float | None = None,
+        le: float | None = None,
+    ) -> float:
+        value = self.raw(key, default)
+        return _check_number(value, self._join(key), self.source, gt=gt, ge=ge, lt=lt, le=le)
+
+    def optional_float(self, key: str, **bounds: float) -> float | None:
+        if self.raw(key, None) is None:
+            return None
+        return self.float(key, **bounds)
+
+    def int(
+        self, key: str, default: Any = _MISSING, *, ge: int | None = None, le: int | None = None
+    ) -> int:
+        value = self.raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(key, f"must be an integer, got {value!r}")
+        if ge is not None and value < ge:
+            raise self.error(key, f"must be >= {ge}, got {value}")
+        if le is not None and value > le:
+            raise self.error(key, f"must be <= {le}, got {value}")
+        return int(value)
+
+    def bool(self, key: str, default: Any = _MISSING) -> bool:
+        value = self.raw(key, default)
+        if not isinstance(value, bool):
+            raise self.error(key, f"must be true or false, got {value!r}")
+        return value
+
+    def str(self, key: str, default: Any = _MISSING, *, choices: Sequence[str] | None = None) -> str:
+        value = self.raw(key, default)
+        if not isinstance(value, str):
+            raise self.error(key, f"must be a string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise self.error(key, f"must be one of {', '.join(choices)}; got {value!r}")
+        return value
+
+    def vector(
+        self, key: str, n: int | None = None, default: Any = _MISSING, **bounds: float
+    ) -> tuple[float, ...]:
+        value = self.raw(key, default)
+        where = self._join(key)
+        if isinstance(value, int | float) and not isinstance(value, bool) and n is not None:
+            raise ConfigError(where, f"must be a list of {n} numbers, got {value!r}", source=self.source)
+        if not isinstance(value, Sequence) or isinstance(value, str | bytes):
+            raise ConfigError(where, f"must be a list of numbers, got {value!r}", source=self.source)
+        if n is not None and len(value) != n:
+            raise ConfigError(
+                where, f"must have {n} entries, got {len(value)}", source=self.source
+            )
+        return tuple(
+            _check_number(v, f"{where}[{i}]", self.source, **bounds) for i, v in enumerate(value)
+        )
+
+    def floats(self, key: str, default: Any = _MISSING, **bounds: float) -> tuple[float, ...]:
+        """A list of numbers of any length (a single number is taken as a list of one)."""
+        value = self.raw(key, default)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            value = [value]
+        self._data = {**self._data, key: value}
+        return self.vector(key, None, **bounds)
+
+    def matrix(self, key: str, shape: tuple[int, int], default: Any = _MISSING) -> np.ndarray:
+        value = self.raw(key, default)
+        where = self._join(key)
+        rows, cols = shape
+        if not isinstance(value, Sequence) or isinstance(value, str | bytes) or len(value) != rows:
+            raise ConfigError(
+                where, f"must be a {rows}x{cols} matrix (a list of {rows} rows)", source=self.source
+            )
+        out = np.empty(shape)
+        for i, row in enumerate(value):
+            if not isinstance(row, Sequence) or isinstance(row, str | bytes) or len(row) != cols:
+                raise ConfigError(
+                    f"{where}[{i}]", f"must be a row of {cols} numbers, got {row!r}", source=self.source
+                )
+            for j, v in enumerate(row):
+                out[i, j] = _check_number(v, f"{where}[{i}][{j}]", self.source)
+        return out
+
+    def done(self) -> None:
+        """Raise for the first key (here or in any sub-reader) that nobody read."""
+        for key in self._data:
+            if key not in self._seen:
+                raise self.error(key, "unknown key")
+        for child in self._children:
+            child.done()
+
+
+def _check_number(
+    value: Any,
+    where: str,
+    source: str | None,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(where, f"must be a number, got {value!r}", source=source)
+    x = float(value)
+    if not math.isfinite(x):
+        raise ConfigError(where, f"must be finite, got {value!r}", source=source)
+    if gt is not None and not x > gt:
+        raise ConfigError(where, f"must be > {gt}, got {value!r}", source=source)
+    if ge is not None and not x >= ge:
+        raise ConfigError(where, f"must be >= {ge}, got {value!r}", source=source)
+    if lt is not None and not x < lt:
+        raise ConfigError(where, f"must be < {lt}, got {value!r}", source=source)
+    if le is not None and not x <= le:
+        raise ConfigError(where, f"must be <= {le}, got {value!r}", source=source)
+    return x
