@@ -1,0 +1,225 @@
+"""Input transformation of the paper (section IV, eq. 13-15): planned acceleration and jerk per
+axis (NED) into body-rate and normalised-thrust setpoints (FRD) for the autopilot.
+
+With a := R r mu + g (13), the multirotor (12) becomes three triple integrators with jerk
+u = R M(mu) [mu_dot; omega_B], M(mu) = [r, -S(r mu)] (15). The minimum-norm inverse is
+[mu_dot; omega_B] = M(mu)^+ R^T u with M(mu)^+ = [r, -S(r / mu)^T]^T for mu != 0.
+
+Pure mathematics: no I/O, no clock. Frames: inertial NED, body FRD; SI units and radians.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Standard gravity (m/s^2); PX4's CONSTANTS_ONE_G has the same value.
+STANDARD_GRAVITY_M_S2 = 9.80665
+#: Gravity in the inertial NED frame: down is +z.
+GRAVITY_NED_M_S2 = np.array([0.0, 0.0, STANDARD_GRAVITY_M_S2])
+#: Direction of the thrust in the body FRD frame (r of the paper): a multicopter pushes along -z.
+THRUST_AXIS_FRD = np.array([0.0, 0.0, -1.0])
+#: Below this specific thrust (m/s^2) the transformation (15) is singular: refuse to invert.
+MIN_SPECIFIC_THRUST_M_S2 = 1e-3
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """S(v) of the paper: the 3x3 skew-symmetric matrix with S(v) w = v x w."""
+    x, y, z = (float(c) for c in v)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def input_matrix(mu: float, r: np.ndarray = THRUST_AXIS_FRD) -> np.ndarray:
+    """M(mu) = [r, -S(r mu)], shape (3, 4): maps [mu_dot; omega_B] to R^T u (15)."""
+    r = np.asarray(r, dtype=float)
+    return np.column_stack([r, -skew(r * mu)])
+
+
+def input_matrix_pinv(mu: float, r: np.ndarray = THRUST_AXIS_FRD) -> np.ndarray:
+    """M(mu)^+ = [r, -S(r / mu)^T]^T, shape (4, 3): the right inverse of M(mu) for mu != 0, |r| = 1."""
+    if not abs(mu) >= MIN_SPECIFIC_THRUST_M_S2:
+        raise ValueError(f"specific thrust mu must satisfy |mu| >= {MIN_SPECIFIC_THRUST_M_S2}, got {mu!r}")
+    r = np.asarray(r, dtype=float)
+    return np.vstack([r[None, :], -skew(r / mu).T])
+
+
+def jerk_to_rates(
+    jerk_ned_m_s3: np.ndarray, rot_ned_frd: np.ndarray, mu_m_s2: float
+) -> tuple[float, np.ndarray]:
+    """The feed-forward of (15): (mu_dot in m/s^3, omega_B in rad/s FRD) with the least norm.
+
+    ``rot_ned_frd`` is R (body FRD to NED). The returned omega_B has no component along r: the
+    yaw rate is free and is chosen elsewhere.
+    """
+    sol = input_matrix_pinv(mu_m_s2) @ (np.asarray(rot_ned_frd).T @ np.asarray(jerk_ned_m_s3, dtype=float))
+    return float(sol[0]), sol[1:]
+
+
+def thrust_from_acceleration(acc_ned_m_s2: np.ndarray) -> tuple[float, np.ndarray]:
+    """(13) solved for the thrust: mu = |a - g| and the inertial thrust direction (a - g) / mu."""
+    f = np.asarray(acc_ned_m_s2, dtype=float) - GRAVITY_NED_M_S2
+    mu = float(np.linalg.norm(f))
+    if not mu >= MIN_SPECIFIC_THRUST_M_S2:
+        raise ValueError(f"planned acceleration {acc_ned_m_s2!r} needs (near) zero thrust: free fall")
+    return mu, f / mu
+
+
+def tilt_rad(rot_ned_frd: np.ndarray) -> float:
+    """Angle between the body's thrust axis and straight up."""
+    cos_tilt = -float((np.asarray(rot_ned_frd) @ THRUST_AXIS_FRD)[2])
+    return math.acos(max(-1.0, min(1.0, cos_tilt)))
+
+
+def yaw_rad(rot_ned_frd: np.ndarray) -> float:
+    """Heading (ZYX Euler yaw) of R."""
+    r = np.asarray(rot_ned_frd)
+    return math.atan2(float(r[1, 0]), float(r[0, 0]))
+
+
+def quat_to_rot(q_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix (body FRD to NED) of a unit quaternion (w, x, y, z), MAVLink's order."""
+    w, x, y, z = (float(c) for c in q_wxyz)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0 or not math.isfinite(n):
+        raise ValueError(f"quaternion must be finite and non-zero, got {q_wxyz!r}")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class SetpointLimits:
+    """What the transformation may ask of the vehicle; everything beyond is clipped and counted."""
+
+    max_tilt_rad: float = math.radians(35.0)
+    max_roll_pitch_rate_rad_s: float = math.radians(180.0)
+    max_yaw_rate_rad_s: float = math.radians(60.0)
+    thrust_norm_min: float = 0.05
+    thrust_norm_max: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not 0 < self.max_tilt_rad < math.pi / 2:
+            raise ValueError(f"max_tilt_rad must be in (0, pi/2), got {self.max_tilt_rad!r}")
+        for name in ("max_roll_pitch_rate_rad_s", "max_yaw_rate_rad_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 <= self.thrust_norm_min < self.thrust_norm_max <= 1:
+            raise ValueError(
+                "need 0 <= thrust_norm_min < thrust_norm_max <= 1, got "
+                f"{self.thrust_norm_min!r}, {self.thrust_norm_max!r}"
+            )
+
+
+@dataclass(frozen=True)
+class TransformConfig:
+    """Gains of the input transformation.
+
+    ``attitude_gain_1_s`` turns the measured thrust direction toward the planned one
+    (0: pure feed-forward (15)); ``yaw_gain_1_s`` holds the heading.
+    """
+
+    hover_thrust: float = 0.5
+    attitude_gain_1_s: float = 8.0
+    yaw_gain_1_s: float = 2.0
+    limits: SetpointLimits = field(default_factory=SetpointLimits)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.hover_thrust < 1:
+            raise ValueError(f"hover_thrust must be in (0, 1), got {self.hover_thrust!r}")
+        if not self.attitude_gain_1_s >= 0:
+            raise ValueError(f"attitude_gain_1_s must be >= 0, got {self.attitude_gain_1_s!r}")
+        if not self.yaw_gain_1_s >= 0:
+            raise ValueError(f"yaw_gain_1_s must be >= 0, got {self.yaw_gain_1_s!r}")
+
+
+@dataclass(frozen=True)
+class RateSetpoint:
+    """One SET_ATTITUDE_TARGET worth: body rates (FRD, rad/s) and normalised thrust (0..1)."""
+
+    rates_frd_rad_s: tuple[float, float, float]
+    thrust_norm: float
+    mu_m_s2: float
+    mu_dot_m_s3: float
+    clipped: tuple[str, ...] = ()
+
+    def is_finite(self) -> bool:
+        return all(math.isfinite(v) for v in (*self.rates_frd_rad_s, self.thrust_norm))
+
+
+CLIP_NAMES = ("tilt", "roll_rate", "pitch_rate", "yaw_rate", "thrust")
+
+
+class InputTransform:
+    """Planned (a*, u*) and measured attitude R into a :class:`RateSetpoint`; counts every clip."""
+
+    def __init__(self, config: TransformConfig | None = None) -> None:
+        self.config = config or TransformConfig()
+        self.clip_counts: dict[str, int] = {name: 0 for name in CLIP_NAMES}
+
+    def __call__(
+        self,
+        acc_ned_m_s2: np.ndarray,
+        jerk_ned_m_s3: np.ndarray,
+        rot_ned_frd: np.ndarray,
+        yaw_ref_rad: float | None = None,
+    ) -> RateSetpoint:
+        cfg, lim = self.config, self.config.limits
+        clipped: list[str] = []
+        rot = np.asarray(rot_ned_frd, dtype=float)
+        mu, b_des = thrust_from_acceleration(acc_ned_m_s2)
+        # Tilt limit on the planned thrust direction: rotate it toward up, keep its heading.
+        cos_tilt = -b_des[2]
+        if cos_tilt < math.cos(lim.max_tilt_rad):
+            horiz = np.array([b_des[0], b_des[1], 0.0])
+            h = float(np.linalg.norm(horiz))
+            horiz = horiz / h if h > 0 else np.array([1.0, 0.0, 0.0])
+            b_des = math.sin(lim.max_tilt_rad) * horiz + np.array([0.0, 0.0, -math.cos(lim.max_tilt_rad)])
+            clipped.append("tilt")
+        mu_dot, omega = jerk_to_rates(jerk_ned_m_s3, rot, mu)
+        if cfg.attitude_gain_1_s > 0:
+            # d/dt (R r) = R (omega x r): omega = k r x (R^T b_des) turns r toward b_des.
+            omega = omega + cfg.attitude_gain_1_s * np.cross(THRUST_AXIS_FRD, rot.T @ b_des)
+        # Yaw: omega along r does not move the thrust; pick it so the heading holds.
+        if yaw_ref_rad is not None:
+            yaw = yaw_rad(rot)
+            err = math.remainder(yaw_ref_rad - yaw, 2 * math.pi)
+            yaw_rate = cfg.yaw_gain_1_s * err
+            roll = math.atan2(float(rot[2, 1]), float(rot[2, 2]))
+            pitch = -math.asin(max(-1.0, min(1.0, float(rot[2, 0]))))
+            # ZYX kinematics: yaw_dot = (sin(roll) q + cos(roll) r_z) / cos(pitch).
+            omega[2] = (yaw_rate * math.cos(pitch) - math.sin(roll) * omega[1]) / math.cos(roll)
+        rates = [float(v) for v in omega]
+        for i, (name, bound) in enumerate(
+            (
+                ("roll_rate", lim.max_roll_pitch_rate_rad_s),
+                ("pitch_rate", lim.max_roll_pitch_rate_rad_s),
+                ("yaw_rate", lim.max_yaw_rate_rad_s),
+            )
+        ):
+            if abs(rates[i]) > bound:
+                rates[i] = math.copysign(bound, rates[i])
+                clipped.append(name)
+        thrust = cfg.hover_thrust * mu / STANDARD_GRAVITY_M_S2
+        if thrust > lim.thrust_norm_max or thrust < lim.thrust_norm_min:
+            thrust = min(lim.thrust_norm_max, max(lim.thrust_norm_min, thrust))
+            clipped.append("thrust")
+        for name in clipped:
+            self.clip_counts[name] += 1
+        return RateSetpoint(
+            rates_frd_rad_s=(rates[0], rates[1], rates[2]),
+            thrust_norm=thrust,
+            mu_m_s2=mu,
+            mu_dot_m_s3=mu_dot,
+            clipped=tuple(clipped),
+        )
+
+    def clip_summary(self) -> Mapping[str, int]:
+        return dict(self.clip_counts)
