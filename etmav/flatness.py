@@ -41,7 +41,9 @@ def input_matrix(mu: float, r: np.ndarray = THRUST_AXIS_FRD) -> np.ndarray:
 def input_matrix_pinv(mu: float, r: np.ndarray = THRUST_AXIS_FRD) -> np.ndarray:
     """M(mu)^+ = [r, -S(r / mu)^T]^T, shape (4, 3): the right inverse of M(mu) for mu != 0, |r| = 1."""
     if not abs(mu) >= MIN_SPECIFIC_THRUST_M_S2:
-        raise ValueError(f"specific thrust mu must satisfy |mu| >= {MIN_SPECIFIC_THRUST_M_S2}, got {mu!r}")
+        raise ValueError(
+            f"specific thrust mu must satisfy |mu| >= {MIN_SPECIFIC_THRUST_M_S2}, got {mu!r}"
+        )
     r = np.asarray(r, dtype=float)
     return np.vstack([r[None, :], -skew(r / mu).T])
 
@@ -54,7 +56,9 @@ def jerk_to_rates(
     ``rot_ned_frd`` is R (body FRD to NED). The returned omega_B has no component along r: the
     yaw rate is free and is chosen elsewhere.
     """
-    sol = input_matrix_pinv(mu_m_s2) @ (np.asarray(rot_ned_frd).T @ np.asarray(jerk_ned_m_s3, dtype=float))
+    sol = input_matrix_pinv(mu_m_s2) @ (
+        np.asarray(rot_ned_frd).T @ np.asarray(jerk_ned_m_s3, dtype=float)
+    )
     return float(sol[0]), sol[1:]
 
 
@@ -63,7 +67,9 @@ def thrust_from_acceleration(acc_ned_m_s2: np.ndarray) -> tuple[float, np.ndarra
     f = np.asarray(acc_ned_m_s2, dtype=float) - GRAVITY_NED_M_S2
     mu = float(np.linalg.norm(f))
     if not mu >= MIN_SPECIFIC_THRUST_M_S2:
-        raise ValueError(f"planned acceleration {acc_ned_m_s2!r} needs (near) zero thrust: free fall")
+        raise ValueError(
+            f"planned acceleration {acc_ned_m_s2!r} needs (near) zero thrust: free fall"
+        )
     return mu, f / mu
 
 
@@ -181,7 +187,9 @@ class InputTransform:
             horiz = np.array([b_des[0], b_des[1], 0.0])
             h = float(np.linalg.norm(horiz))
             horiz = horiz / h if h > 0 else np.array([1.0, 0.0, 0.0])
-            b_des = math.sin(lim.max_tilt_rad) * horiz + np.array([0.0, 0.0, -math.cos(lim.max_tilt_rad)])
+            b_des = math.sin(lim.max_tilt_rad) * horiz + np.array(
+                [0.0, 0.0, -math.cos(lim.max_tilt_rad)]
+            )
             clipped.append("tilt")
         mu_dot, omega = jerk_to_rates(jerk_ned_m_s3, rot, mu)
         if cfg.attitude_gain_1_s > 0:

@@ -114,16 +114,26 @@ def test_quaternion_and_euler_helpers() -> None:
 
 def test_feedforward_flies_the_triple_integrator() -> None:
     """An ideal rigid body commanded by the pure feed-forward follows the planned a*(t) exactly."""
-    tf = InputTransform(TransformConfig(attitude_gain_1_s=0.0, yaw_gain_1_s=0.0,
-                                        limits=SetpointLimits(thrust_norm_max=1.0)))
+    tf = InputTransform(
+        TransformConfig(
+            attitude_gain_1_s=0.0, yaw_gain_1_s=0.0, limits=SetpointLimits(thrust_norm_max=1.0)
+        )
+    )
     dt = 1e-4
     rot = np.eye(3)
     w = np.array([1.1, 0.7, 1.3])
 
     def plan(t: float) -> tuple[np.ndarray, np.ndarray]:
-        acc = np.array([0.8 * math.sin(w[0] * t), 0.5 * (1 - math.cos(w[1] * t)), -0.6 * math.sin(w[2] * t)])
-        jerk = np.array([0.8 * w[0] * math.cos(w[0] * t), 0.5 * w[1] * math.sin(w[1] * t),
-                         -0.6 * w[2] * math.cos(w[2] * t)])
+        acc = np.array(
+            [0.8 * math.sin(w[0] * t), 0.5 * (1 - math.cos(w[1] * t)), -0.6 * math.sin(w[2] * t)]
+        )
+        jerk = np.array(
+            [
+                0.8 * w[0] * math.cos(w[0] * t),
+                0.5 * w[1] * math.sin(w[1] * t),
+                -0.6 * w[2] * math.cos(w[2] * t),
+            ]
+        )
         return acc, jerk
 
     t = 0.0
@@ -146,8 +156,13 @@ def test_feedback_turns_thrust_toward_plan() -> None:
 
 
 def test_limits_clip_and_count() -> None:
-    lim = SetpointLimits(max_tilt_rad=math.radians(10), max_roll_pitch_rate_rad_s=0.5,
-                         max_yaw_rate_rad_s=0.2, thrust_norm_min=0.1, thrust_norm_max=0.6)
+    lim = SetpointLimits(
+        max_tilt_rad=math.radians(10),
+        max_roll_pitch_rate_rad_s=0.5,
+        max_yaw_rate_rad_s=0.2,
+        thrust_norm_min=0.1,
+        thrust_norm_max=0.6,
+    )
     tf = InputTransform(TransformConfig(attitude_gain_1_s=10.0, limits=lim))
     sp = tf(np.array([5.0, 0.0, -8.0]), np.array([0.0, 30.0, 0.0]), np.eye(3), yaw_ref_rad=1.0)
     assert set(sp.clipped) >= {"tilt", "roll_rate", "pitch_rate", "yaw_rate", "thrust"}

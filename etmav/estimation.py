@@ -1,0 +1,282 @@
+"""State from telemetry: per axis x = (p, v, a) relative to the vehicle's target, NED.
+
+Pure: samples come in with the vehicle's time stamps and the local receive time (both in
+seconds); nothing here reads a clock. Position and velocity come from LOCAL_POSITION_NED, the
+attitude from ATTITUDE_QUATERNION, the acceleration from a thrust model corrected by HIGHRES_IMU
+(a complementary filter: the model has no lag and no noise, the IMU removes its bias slowly), so
+that sensor noise alone does not fire the send-on-delta trigger.
+
+Vehicle time (time_boot_ms / time_usec) is mapped onto the local clock by :class:`TimeAligner`
+(TIMESYNC round trips when there are any, else the least-latency offset). Samples that are older
+than the newest of their kind are rejected and counted; the state is *stale* when the newest
+position sample is older than ``stale_after_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from etmav.flatness import GRAVITY_NED_M_S2, STANDARD_GRAVITY_M_S2, THRUST_AXIS_FRD, quat_to_rot
+
+AXES = ("n", "e", "d")
+ACC_SOURCES = ("imu", "thrust_model", "complementary")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """How telemetry becomes the controller's state.
+
+    ``acc_source``: ``imu`` (low-passed R f + g), ``thrust_model`` (R r mu_cmd + g - drag v) or
+    ``complementary`` (the model plus the low-passed IMU residual). ``acc_filter_tau_s`` is the
+    low-pass time constant. ``linear_drag_1_s`` is the airframe's drag per unit mass (PX4's SIH:
+    1 N/(m/s) on 1 kg). ``stale_after_s`` bounds the age of the newest position sample.
+    """
+
+    acc_source: str = "complementary"
+    acc_filter_tau_s: float = 0.3
+    hover_thrust: float = 0.5
+    linear_drag_1_s: float = 0.0
+    stale_after_s: float = 0.5
+    extrapolate: bool = True
+
+    def __post_init__(self) -> None:
+        if self.acc_source not in ACC_SOURCES:
+            raise ValueError(f"acc_source must be one of {ACC_SOURCES}, got {self.acc_source!r}")
+        if not self.acc_filter_tau_s > 0:
+            raise ValueError(f"acc_filter_tau_s must be > 0, got {self.acc_filter_tau_s!r}")
+        if not 0 < self.hover_thrust < 1:
+            raise ValueError(f"hover_thrust must be in (0, 1), got {self.hover_thrust!r}")
+        if not self.linear_drag_1_s >= 0:
+            raise ValueError(f"linear_drag_1_s must be >= 0, got {self.linear_drag_1_s!r}")
+        if not self.stale_after_s > 0:
+            raise ValueError(f"stale_after_s must be > 0, got {self.stale_after_s!r}")
+
+
+class TimeAligner:
+    """Vehicle time (s since boot) to local time (s): ``local = vehicle + offset``.
+
+    Without TIMESYNC the offset is the least ``local_rx - vehicle`` seen (the least-latency
+    sample), allowed to creep up by ``drift_per_s`` so that clock drift and a vehicle reboot are
+    followed. A TIMESYNC round trip gives ``offset = (sent + received) / 2 - remote``; the one with
+    the shortest round trip among the last few wins over the latency estimate.
+    """
+
+    def __init__(self, drift_per_s: float = 1e-3, window: int = 8) -> None:
+        self.drift_per_s = drift_per_s
+        self._latency_offset: float | None = None
+        self._last_local: float | None = None
+        self._syncs: deque[tuple[float, float]] = deque(maxlen=window)  # (rtt, offset)
+
+    def observe_sample(self, vehicle_s: float, local_rx_s: float) -> None:
+        candidate = local_rx_s - vehicle_s
+        if self._latency_offset is None or self._last_local is None:
+            self._latency_offset = candidate
+        else:
+            crept = self._latency_offset + self.drift_per_s * max(
+                0.0, local_rx_s - self._last_local
+            )
+            self._latency_offset = min(crept, candidate)
+        self._last_local = local_rx_s
+
+    def observe_timesync(self, local_sent_s: float, remote_s: float, local_rx_s: float) -> None:
+        rtt = local_rx_s - local_sent_s
+        if rtt < 0:
+            return
+        self._syncs.append((rtt, 0.5 * (local_sent_s + local_rx_s) - remote_s))
+
+    @property
+    def offset_s(self) -> float | None:
+        if self._syncs:
+            return min(self._syncs)[1]
+        return self._latency_offset
+
+    def to_local(self, vehicle_s: float) -> float:
+        off = self.offset_s
+        if off is None:
+            raise ValueError("no sample seen yet: cannot map vehicle time")
+        return vehicle_s + off
+
+
+@dataclass(frozen=True)
+class StateSample:
+    """The controller's view at local time ``t_s``: ``x[i] = (p, v, a)`` of axis i (n, e, d)."""
+
+    t_s: float
+    x: np.ndarray  # shape (3 axes, 3): position error (m), velocity (m/s), acceleration (m/s^2)
+    rot_ned_frd: np.ndarray
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    acc_ned_m_s2: np.ndarray
+
+
+@dataclass
+class EstimatorCounters:
+    out_of_order: int = 0
+    non_finite: int = 0
+    samples: dict[str, int] = field(
+        default_factory=lambda: {"position": 0, "attitude": 0, "imu": 0}
+    )
+
+
+class StateEstimator:
+    """Telemetry samples in, :class:`StateSample` out. Times: vehicle seconds in, local out."""
+
+    def __init__(
+        self, config: EstimatorConfig, target_ned_m: np.ndarray, aligner: TimeAligner | None = None
+    ) -> None:
+        self.config = config
+        self.target_ned_m = np.asarray(target_ned_m, dtype=float).copy()
+        self.aligner = aligner or TimeAligner()
+        self.counters = EstimatorCounters()
+        self._last_vehicle: dict[str, float] = {}
+        self._pos_t: float | None = None  # local time of the newest position sample
+        self._pos = np.zeros(3)
+        self._vel = np.zeros(3)
+        self._att_t: float | None = None
+        self._rot = np.eye(3)
+        self._imu_acc: np.ndarray | None = None  # low-passed R f + g
+        self._residual = np.zeros(3)  # low-passed (IMU - model)
+        self._imu_t: float | None = None
+        self._thrust_norm: float | None = None
+        self._newest_t: float | None = None
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def _accept(
+        self, kind: str, vehicle_s: float, local_rx_s: float, *values: float
+    ) -> float | None:
+        if not all(math.isfinite(v) for v in (vehicle_s, *values)):
+            self.counters.non_finite += 1
+            return None
+        last = self._last_vehicle.get(kind)
+        if last is not None and vehicle_s <= last:
+            self.counters.out_of_order += 1
+            return None
+        self._last_vehicle[kind] = vehicle_s
+        self.counters.samples[kind] += 1
+        self.aligner.observe_sample(vehicle_s, local_rx_s)
+        t = self.aligner.to_local(vehicle_s)
+        if self._newest_t is None or t > self._newest_t:
+            self._newest_t = t
+        return t
+
+    def on_position(
+        self, vehicle_s: float, local_rx_s: float, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray
+    ) -> bool:
+        t = self._accept("position", vehicle_s, local_rx_s, *pos_ned_m, *vel_ned_m_s)
+        if t is None:
+            return False
+        self._pos_t = t
+        self._pos = np.asarray(pos_ned_m, dtype=float).copy()
+        self._vel = np.asarray(vel_ned_m_s, dtype=float).copy()
+        return True
+
+    def on_attitude(self, vehicle_s: float, local_rx_s: float, q_wxyz: np.ndarray) -> bool:
+        t = self._accept("attitude", vehicle_s, local_rx_s, *q_wxyz)
+        if t is None:
+            return False
+        try:
+            self._rot = quat_to_rot(np.asarray(q_wxyz, dtype=float))
+        except ValueError:
+            self.counters.non_finite += 1
+            return False
+        self._att_t = t
+        return True
+
+    def on_imu(
+        self, vehicle_s: float, local_rx_s: float, specific_force_frd_m_s2: np.ndarray
+    ) -> bool:
+        t = self._accept("imu", vehicle_s, local_rx_s, *specific_force_frd_m_s2)
+        if t is None:
+            return False
+        acc = self._rot @ np.asarray(specific_force_frd_m_s2, dtype=float) + GRAVITY_NED_M_S2
+        dt = 0.0 if self._imu_t is None else max(0.0, t - self._imu_t)
+        alpha = (
+            1.0 - math.exp(-dt / self.config.acc_filter_tau_s) if self._imu_t is not None else 1.0
+        )
+        self._imu_t = t
+        self._imu_acc = (
+            acc if self._imu_acc is None else self._imu_acc + alpha * (acc - self._imu_acc)
+        )
+        if self._thrust_norm is not None:
+            self._residual = self._residual + alpha * (acc - self._model_acc() - self._residual)
+        return True
+
+    def on_thrust_command(self, thrust_norm: float) -> None:
+        """The normalised thrust just sent: the thrust model's input."""
+        if math.isfinite(thrust_norm):
+            self._thrust_norm = float(thrust_norm)
+
+    def on_timesync(self, local_sent_s: float, remote_s: float, local_rx_s: float) -> None:
+        self.aligner.observe_timesync(local_sent_s, remote_s, local_rx_s)
+
+    # -- outputs --------------------------------------------------------------------------------
+    def _model_acc(self) -> np.ndarray:
+        thrust = self.config.hover_thrust if self._thrust_norm is None else self._thrust_norm
+        mu = thrust / self.config.hover_thrust * STANDARD_GRAVITY_M_S2
+        return (
+            self._rot @ THRUST_AXIS_FRD * mu
+            + GRAVITY_NED_M_S2
+            - self.config.linear_drag_1_s * self._vel
+        )
+
+    def acceleration_ned_m_s2(self) -> np.ndarray:
+        src = self.config.acc_source
+        if src == "imu" or (src == "complementary" and self._thrust_norm is None):
+            return self._imu_acc.copy() if self._imu_acc is not None else np.zeros(3)
+        if src == "thrust_model":
+            return self._model_acc()
+        return self._model_acc() + self._residual
+
+    @property
+    def ready(self) -> bool:
+        return self._pos_t is not None and self._att_t is not None
+
+    @property
+    def newest_sample_t_s(self) -> float | None:
+        return self._newest_t
+
+    def position_age_s(self, now_local_s: float) -> float:
+        return math.inf if self._pos_t is None else now_local_s - self._pos_t
+
+    def is_stale(self, now_local_s: float) -> bool:
+        """True when the newest position or attitude sample is older than ``stale_after_s``."""
+        limit = self.config.stale_after_s
+        if self._pos_t is None or self._att_t is None:
+            return True
+        return now_local_s - self._pos_t > limit or now_local_s - self._att_t > limit
+
+    @property
+    def rot_ned_frd(self) -> np.ndarray:
+        return self._rot
+
+    @property
+    def yaw_rad(self) -> float:
+        return math.atan2(float(self._rot[1, 0]), float(self._rot[0, 0]))
+
+    def state(self, t_s: float | None = None) -> StateSample:
+        """The state at local time ``t_s`` (default: the newest sample's time).
+
+        Position and velocity are carried from their sample time with the current acceleration
+        (constant-acceleration extrapolation), so every telemetry sample gives a consistent x.
+        """
+        if self._pos_t is None:
+            raise ValueError("no position sample yet")
+        t = self._newest_t if t_s is None else t_s
+        assert t is not None
+        acc = self.acceleration_ned_m_s2()
+        dt = t - self._pos_t if self.config.extrapolate else 0.0
+        pos = self._pos + self._vel * dt + 0.5 * acc * dt * dt
+        vel = self._vel + acc * dt
+        x = np.column_stack([pos - self.target_ned_m, vel, acc])
+        return StateSample(
+            t_s=t,
+            x=x,
+            rot_ned_frd=self._rot.copy(),
+            pos_ned_m=pos,
+            vel_ned_m_s=vel,
+            acc_ned_m_s2=acc,
+        )

@@ -1,0 +1,112 @@
+"""Telemetry to per-axis state: time alignment, ordering, staleness, the acceleration filters."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from etmav.estimation import EstimatorConfig, StateEstimator, TimeAligner
+
+HOVER_FORCE_FRD = np.array([0.0, 0.0, -9.80665])
+LEVEL_Q = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def test_aligner_takes_least_latency_offset() -> None:
+    rng = np.random.default_rng(0)
+    al = TimeAligner(drift_per_s=0.0)
+    true_offset = 100.0
+    for k in range(200):
+        vehicle = 0.01 * k
+        al.observe_sample(vehicle, vehicle + true_offset + 0.002 + rng.exponential(0.003))
+    assert al.offset_s == pytest.approx(true_offset + 0.002, abs=2e-4)
+    assert al.to_local(1.0) == pytest.approx(101.002, abs=2e-4)
+
+
+def test_aligner_prefers_timesync() -> None:
+    al = TimeAligner()
+    al.observe_sample(0.0, 50.3)
+    al.observe_timesync(local_sent_s=50.0, remote_s=-0.2, local_rx_s=50.02)  # rtt 20 ms
+    al.observe_timesync(local_sent_s=51.0, remote_s=0.8005, local_rx_s=51.001)  # rtt 1 ms wins
+    assert al.offset_s == pytest.approx(51.0005 - 0.8005)
+    with pytest.raises(ValueError):
+        TimeAligner().to_local(0.0)
+
+
+def test_state_relative_to_target_and_ordering() -> None:
+    est = StateEstimator(
+        EstimatorConfig(acc_source="imu", extrapolate=False), np.array([1.0, 2.0, -5.0])
+    )
+    assert not est.ready and est.is_stale(0.0)
+    assert est.on_attitude(0.0, 10.0, LEVEL_Q)
+    assert est.on_imu(0.0, 10.0, HOVER_FORCE_FRD)
+    assert est.on_position(0.01, 10.01, np.array([1.5, 2.0, -4.0]), np.array([0.1, 0.0, -0.2]))
+    s = est.state()
+    np.testing.assert_allclose(s.x[:, 0], [0.5, 0.0, 1.0])
+    np.testing.assert_allclose(s.x[:, 1], [0.1, 0.0, -0.2])
+    np.testing.assert_allclose(s.x[:, 2], 0.0, atol=1e-12)
+    # an old or repeated sample is refused and counted; a non-finite one too
+    assert not est.on_position(0.005, 10.02, np.zeros(3), np.zeros(3))
+    assert not est.on_position(0.01, 10.02, np.zeros(3), np.zeros(3))
+    assert not est.on_position(0.02, 10.02, np.array([math.nan, 0, 0]), np.zeros(3))
+    assert est.counters.out_of_order == 2 and est.counters.non_finite == 1
+    np.testing.assert_allclose(est.state().x[:, 0], [0.5, 0.0, 1.0])
+
+
+def test_staleness() -> None:
+    est = StateEstimator(EstimatorConfig(stale_after_s=0.3), np.zeros(3))
+    est.on_attitude(0.0, 0.0, LEVEL_Q)
+    est.on_position(0.0, 0.0, np.zeros(3), np.zeros(3))
+    assert est.ready and not est.is_stale(0.29)
+    assert est.is_stale(0.31)
+
+
+def test_extrapolation_is_constant_acceleration() -> None:
+    est = StateEstimator(EstimatorConfig(acc_source="imu"), np.zeros(3))
+    est.on_attitude(0.0, 0.0, LEVEL_Q)
+    est.on_imu(0.0, 0.0, HOVER_FORCE_FRD + np.array([1.0, 0.0, 0.0]))  # 1 m/s^2 north
+    est.on_position(0.0, 0.0, np.zeros(3), np.array([2.0, 0.0, 0.0]))
+    s = est.state(0.1)
+    assert s.x[0, 0] == pytest.approx(2.0 * 0.1 + 0.5 * 0.01)
+    assert s.x[0, 1] == pytest.approx(2.1)
+
+
+def test_thrust_model_tilted() -> None:
+    cfg = EstimatorConfig(acc_source="thrust_model", hover_thrust=0.5, linear_drag_1_s=1.0)
+    est = StateEstimator(cfg, np.zeros(3))
+    roll = 0.1
+    rot = Rotation.from_euler("ZYX", [0.0, 0.0, roll])
+    x, y, z, w = rot.as_quat()
+    est.on_attitude(0.0, 0.0, np.array([w, x, y, z]))
+    est.on_position(0.0, 0.0, np.zeros(3), np.array([0.0, 0.5, 0.0]))
+    est.on_thrust_command(0.5 / math.cos(roll))  # holds altitude while rolled
+    a = est.acceleration_ned_m_s2()
+    assert a[1] == pytest.approx(9.80665 * math.tan(roll) - 0.5)
+    assert a[2] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_complementary_filter_rejects_imu_noise_and_removes_bias() -> None:
+    rng = np.random.default_rng(1)
+    cfg = EstimatorConfig(acc_source="complementary", acc_filter_tau_s=0.3, hover_thrust=0.5)
+    est = StateEstimator(cfg, np.zeros(3))
+    est.on_attitude(0.0, 0.0, LEVEL_Q)
+    est.on_position(0.0, 0.0, np.zeros(3), np.zeros(3))
+    est.on_thrust_command(0.5)
+    bias = np.array([0.05, -0.03, 0.0])  # e.g. a wrong hover thrust or wind
+    accs = []
+    for k in range(1, 500):
+        t = 0.02 * k
+        est.on_imu(t, t, HOVER_FORCE_FRD + bias + rng.normal(scale=0.1, size=3))
+        accs.append(est.acceleration_ned_m_s2())
+    tail = np.array(accs[-100:])
+    np.testing.assert_allclose(tail.mean(axis=0), bias, atol=0.02)
+    assert tail.std(axis=0).max() < 0.05  # the raw noise is 0.1
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="acc_source"):
+        EstimatorConfig(acc_source="gps")
+    with pytest.raises(ValueError, match="stale_after_s"):
+        EstimatorConfig(stale_after_s=0)
