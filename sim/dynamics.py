@@ -1,0 +1,305 @@
+"""Rigid-body quad-X dynamics with motor lag, drag, wind and ground contact.
+
+Frames: inertial NED, body FRD; the attitude quaternion ``(w, x, y, z)`` rotates body vectors into
+NED (Hamilton product, ``q_dot = 1/2 q * (0, omega)``). Rotor numbering and the yaw-torque sign are
+documented in :mod:`sim.airframe`.
+
+Model, per rotor ``i`` with command ``c_i`` (thrust target in newtons, already ``cmd_i * T_max``):
+
+* motor lag ``T_i' = (c_i - T_i) / tau`` integrated exactly over one step,
+* thrust ``T_i`` along body -z, roll torque ``-y_i T_i``, pitch torque ``x_i T_i``, yaw torque
+  ``+-k T_i`` (counter-clockwise rotors 0 and 1 positive),
+* ``m v' = R (0, 0, -sum T) + m g - c_d (v - wind)``,
+* ``I w' = tau_rotors - c_w w - w x I w``,
+* fixed step, semi-implicit Euler for velocity/position and angular rate, the exponential map for
+  the quaternion (then renormalised), so the attitude stays a unit quaternion for ever.
+
+Ground: a flat plane at NED down = ``ground_down_m``. When the vehicle touches it and the net
+force pushes into it, the ground carries the load: velocity and rates are zero (static friction,
+no sliding), roll and pitch are levelled (yaw kept) and the kinematic acceleration is zero, so an
+ideal accelerometer reads ``(0, 0, -g)``. A descent that would cross the plane stops on it.
+
+The hot path is plain Python floats (no numpy): small-array numpy costs about a microsecond per
+operation, far more than the whole step here.
+"""
+
+from __future__ import annotations
+
+import math
+
+from sim.airframe import Airframe
+
+_LEVEL_EPS = 1e-12
+
+
+class QuadDynamics:
+    """The plant: state in plain float attributes, advanced by :meth:`step` or :meth:`step_ideal`."""
+
+    __slots__ = (
+        "airframe", "dt", "ground_down_m",
+        "pn", "pe", "pd", "vn", "ve", "vd", "an", "ae", "ad",
+        "qw", "qx", "qy", "qz", "wx", "wy", "wz",
+        "t0", "t1", "t2", "t3",
+        "wind_n", "wind_e", "wind_d",
+        "contact", "contact_steps",
+        "_alpha", "_d", "_k", "_kw", "_kd", "_m_inv", "_g",
+        "_ix", "_iy", "_iz", "_ix_inv", "_iy_inv", "_iz_inv", "_half_dt",
+    )
+
+    def __init__(self, airframe: Airframe, dt_s: float, ground_down_m: float = 0.0) -> None:
+        self.airframe = airframe
+        self.dt = dt_s
+        self.ground_down_m = ground_down_m
+        self._alpha = 1.0 - math.exp(-dt_s / airframe.motor_time_constant_s)
+        self._d = airframe.rotor_offset_m
+        self._k = airframe.yaw_torque_per_thrust_m
+        self._kw = airframe.angular_drag_n_m_s_rad
+        self._kd = airframe.linear_drag_n_s_m
+        self._m_inv = 1.0 / airframe.mass_kg
+        self._g = airframe.gravity_m_s2
+        self._ix, self._iy, self._iz = airframe.inertia_kg_m2
+        self._ix_inv = 1.0 / self._ix
+        self._iy_inv = 1.0 / self._iy
+        self._iz_inv = 1.0 / self._iz
+        self._half_dt = 0.5 * dt_s
+        self.wind_n = self.wind_e = self.wind_d = 0.0
+        self.reset((0.0, 0.0, ground_down_m), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+
+    def reset(
+        self,
+        pos_ned_m: tuple[float, float, float],
+        vel_ned_m_s: tuple[float, float, float],
+        quat_wxyz: tuple[float, float, float, float],
+        *,
+        accel_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        rates_frd_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        motor_thrust_n: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+    ) -> None:
+        """Put the body in a given state (the quaternion is normalised)."""
+        self.pn, self.pe, self.pd = (float(v) for v in pos_ned_m)
+        self.vn, self.ve, self.vd = (float(v) for v in vel_ned_m_s)
+        self.an, self.ae, self.ad = (float(v) for v in accel_ned_m_s2)
+        qw, qx, qy, qz = (float(v) for v in quat_wxyz)
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        self.qw, self.qx, self.qy, self.qz = qw / n, qx / n, qy / n, qz / n
+        self.wx, self.wy, self.wz = (float(v) for v in rates_frd_rad_s)
+        self.t0, self.t1, self.t2, self.t3 = (float(v) for v in motor_thrust_n)
+        self.contact = self.pd >= self.ground_down_m - 1e-9
+        self.contact_steps = 0
+
+    # ------------------------------------------------------------------ hot path
+    def step(self, c0: float, c1: float, c2: float, c3: float) -> None:
+        """Advance one step with rotor thrust targets ``c_i`` (N), through the motor lag."""
+        a = self._alpha
+        t0 = self.t0 + (c0 - self.t0) * a
+        t1 = self.t1 + (c1 - self.t1) * a
+        t2 = self.t2 + (c2 - self.t2) * a
+        t3 = self.t3 + (c3 - self.t3) * a
+        self.t0 = t0
+        self.t1 = t1
+        self.t2 = t2
+        self.t3 = t3
+        d = self._d
+        kw = self._kw
+        wx = self.wx
+        wy = self.wy
+        wz = self.wz
+        # torques (body FRD): rotors, angular drag, gyroscopic w x I w
+        ixwx = self._ix * wx
+        iywy = self._iy * wy
+        izwz = self._iz * wz
+        dwx = (d * (t1 + t2 - t0 - t3) - kw * wx - (wy * izwz - wz * iywy)) * self._ix_inv
+        dwy = (d * (t0 + t2 - t1 - t3) - kw * wy - (wz * ixwx - wx * izwz)) * self._iy_inv
+        dwz = (self._k * (t0 + t1 - t2 - t3) - kw * wz - (wx * iywy - wy * ixwx)) * self._iz_inv
+        self._translate(t0 + t1 + t2 + t3, dwx, dwy, dwz, False)
+
+    def step_ideal(self, thrust_total_n: float, wx: float, wy: float, wz: float) -> None:
+        """Advance one step with the rates imposed and the total thrust acting at once (no lag)."""
+        q = 0.25 * thrust_total_n
+        self.t0 = self.t1 = self.t2 = self.t3 = q
+        self.wx = wx
+        self.wy = wy
+        self.wz = wz
+        self._translate(thrust_total_n, 0.0, 0.0, 0.0, True)
+
+    def _translate(self, f: float, dwx: float, dwy: float, dwz: float, ideal: bool) -> None:
+        qw = self.qw
+        qx = self.qx
+        qy = self.qy
+        qz = self.qz
+        kd = self._kd
+        mi = self._m_inv
+        vn = self.vn
+        ve = self.ve
+        vd = self.vd
+        # thrust along body -z: R (0, 0, -f) = -f * third column of R
+        fm = f * mi
+        an = -fm * 2.0 * (qx * qz + qw * qy) - kd * mi * (vn - self.wind_n)
+        ae = -fm * 2.0 * (qy * qz - qw * qx) - kd * mi * (ve - self.wind_e)
+        ad = -fm * (1.0 - 2.0 * (qx * qx + qy * qy)) - kd * mi * (vd - self.wind_d) + self._g
+        pd = self.pd
+        gd = self.ground_down_m
+        if pd >= gd - 1e-9 and ad >= 0.0:
+            # resting on the ground: it carries the load, friction holds the vehicle
+            self.pd = gd
+            self.vn = self.ve = self.vd = 0.0
+            self.an = self.ae = self.ad = 0.0
+            self.wx = self.wy = self.wz = 0.0
+            if qx * qx + qy * qy > _LEVEL_EPS:
+                n = math.sqrt(qw * qw + qz * qz)
+                if n < 1e-9:  # upside down: pick yaw 0
+                    self.qw, self.qx, self.qy, self.qz = 1.0, 0.0, 0.0, 0.0
+                else:
+                    self.qw, self.qx, self.qy, self.qz = qw / n, 0.0, 0.0, qz / n
+            self.contact = True
+            self.contact_steps += 1
+            return
+        dt = self.dt
+        self.an = an
+        self.ae = ae
+        self.ad = ad
+        vn += an * dt
+        ve += ae * dt
+        vd += ad * dt
+        pd += vd * dt
+        if pd >= gd:
+            # touchdown: the plane stops the descent (and, by friction, the sliding)
+            pd = gd
+            vn = ve = vd = 0.0
+            self.contact = True
+        else:
+            self.contact = False
+            self.contact_steps = 0
+        self.pn += vn * dt
+        self.pe += ve * dt
+        self.pd = pd
+        self.vn = vn
+        self.ve = ve
+        self.vd = vd
+        if ideal:
+            wx = self.wx
+            wy = self.wy
+            wz = self.wz
+        else:
+            wx = self.wx + dwx * dt
+            wy = self.wy + dwy * dt
+            wz = self.wz + dwz * dt
+            self.wx = wx
+            self.wy = wy
+            self.wz = wz
+        # exponential map: q <- q * (cos h, sin h * w / |w|), h = |w| dt / 2
+        wn = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if wn > 1e-12:
+            h = wn * self._half_dt
+            ca = math.cos(h)
+            s = math.sin(h) / wn
+            b = wx * s
+            c = wy * s
+            e = wz * s
+            nw = qw * ca - qx * b - qy * c - qz * e
+            nx = qw * b + qx * ca + qy * e - qz * c
+            ny = qw * c - qx * e + qy * ca + qz * b
+            nz = qw * e + qx * c - qy * b + qz * ca
+            n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+            self.qw = nw * n
+            self.qx = nx * n
+            self.qy = ny * n
+            self.qz = nz * n
+
+    # ------------------------------------------------------------------ derived quantities
+    def specific_force_frd(self) -> tuple[float, float, float]:
+        """R^T (a - g): what an ideal accelerometer reads."""
+        return rotate_ned_to_frd(
+            (self.qw, self.qx, self.qy, self.qz), (self.an, self.ae, self.ad - self._g)
+        )
+
+
+def rotate_frd_to_ned(
+    q: tuple[float, float, float, float], v: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """R(q) v."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    return (
+        (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
+        2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
+        2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz,
+    )
+
+
+def rotate_ned_to_frd(
+    q: tuple[float, float, float, float], v: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """R(q)^T v."""
+    w, x, y, z = q
+    return rotate_frd_to_ned((w, -x, -y, -z), v)
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Body FRD -> NED quaternion from ZYX Euler angles (radians)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def euler_from_quat(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """ZYX Euler angles (roll, pitch, yaw) of a body FRD -> NED quaternion."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def quat_from_body_z(
+    z_ned: tuple[float, float, float], yaw: float
+) -> tuple[float, float, float, float]:
+    """The attitude whose body z axis (down) is the unit vector ``z_ned`` and whose heading is ``yaw``.
+
+    The body x axis is the heading direction projected onto the plane normal to z, so the yaw of
+    the result equals ``yaw`` whenever the body is less than 90 degrees from level.
+    """
+    zx, zy, zz = z_ned
+    cx, cy = math.cos(yaw), math.sin(yaw)
+    # y_b = z_b x (cos yaw, sin yaw, 0)
+    yx = -zz * cy
+    yy = zz * cx
+    yz = zx * cy - zy * cx
+    n = math.sqrt(yx * yx + yy * yy + yz * yz)
+    if n < 1e-9:  # body z horizontal along the heading: any roll about it will do
+        yx, yy, yz = -cy, cx, 0.0
+    else:
+        yx, yy, yz = yx / n, yy / n, yz / n
+    # x_b = y_b x z_b
+    xx = yy * zz - yz * zy
+    xy = yz * zx - yx * zz
+    xz = yx * zy - yy * zx
+    return quat_from_matrix(((xx, yx, zx), (xy, yy, zy), (xz, yz, zz)))
+
+
+def quat_from_matrix(r: tuple[tuple[float, ...], ...]) -> tuple[float, float, float, float]:
+    """Unit quaternion (w >= 0) of a rotation matrix (rows), by Shepperd's method."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return w / n, x / n, y / n, z / n
