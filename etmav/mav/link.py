@@ -1,0 +1,222 @@
+"""A MAVLink link: a transport (UDP or serial) plus pymavlink's MAVLink 2 codec, every frame in and
+out copied to a .tlog.
+
+URLs, as pymavlink and PX4's docs write them:
+
+- ``udpin:HOST:PORT``: bind HOST:PORT, answer whoever sent last (PX4 SITL's offboard link is
+  ``udpin:127.0.0.1:14540``);
+- ``udpout:HOST:PORT`` (or ``udp:``): send to HOST:PORT from an ephemeral port;
+- ``serial:/dev/ttyACM0:921600`` or a bare device path ``/dev/ttyUSB0[:BAUD]``: a serial port
+  (through pymavlink's serial support, which needs pyserial).
+
+Non-blocking: :meth:`Link.wait` selects on the transport with a timeout, :meth:`Link.recv` drains
+what is there. The link never reads a clock.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from etmav.errors import ConfigError, ProtocolError
+from etmav.mav.tlog import TlogWriter
+
+#: MAV_COMP_ID_ONBOARD_COMPUTER: the component id MAVLink reserves for a companion computer.
+COMPANION_COMPONENT_ID = 191
+#: Our default system id: MAVSDK's ground-station id is 245; a companion may share the
+#: vehicle's id, but a distinct one keeps the tlog readable.
+COMPANION_SYSTEM_ID = 245
+_MAX_DATAGRAM = 65535
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    kind: str  # "udpin" | "udpout" | "serial"
+    host: str
+    port: int
+    device: str = ""
+    baud: int = 57600
+
+
+def parse_url(url: str) -> Endpoint:
+    """Split a connection URL; a bad one is a ConfigError naming the rule."""
+    if url.startswith(("/dev/", "serial:")) or url.upper().startswith("COM"):
+        rest = url.removeprefix("serial:")
+        dev, _, baud = rest.partition(":")
+        try:
+            return Endpoint("serial", "", 0, device=dev, baud=int(baud) if baud else 57600)
+        except ValueError as exc:
+            raise ConfigError("--connect", f"serial baud must be an integer, got {baud!r}") from exc
+    kind, sep, rest = url.partition(":")
+    kind = kind.lower()
+    if kind == "udp":
+        kind = "udpout"
+    rest = rest.lstrip("/")  # also take MAVSDK's udpin://host:port
+    host, _, port_s = rest.rpartition(":")
+    if not sep or kind not in ("udpin", "udpout") or not host:
+        raise ConfigError(
+            "--connect",
+            f"must be udpin:HOST:PORT, udpout:HOST:PORT or a serial device, got {url!r}",
+        )
+    try:
+        port = int(port_s)
+    except ValueError as exc:
+        raise ConfigError(
+            "--connect", f"port must be an integer, got {port_s!r} in {url!r}"
+        ) from exc
+    if not 0 <= port < 65536 or (port == 0 and kind == "udpout"):
+        raise ConfigError("--connect", f"port must be in 1..65535, got {port}")
+    return Endpoint(kind, host, port)
+
+
+@dataclass
+class LinkCounters:
+    packets_in: int = 0
+    packets_out: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    bad_in: int = 0
+    dropped_out: int = 0  # nobody to send to yet (udpin before the first packet)
+
+
+class _Sink:
+    """The codec's 'file': frames go out through the link."""
+
+    def __init__(self, link: Link) -> None:
+        self._link = link
+
+    def write(self, buf: bytes) -> None:
+        self._link._write(buf)
+
+
+class Link:
+    """One MAVLink connection. ``mav`` is the pymavlink codec (``link.mav.heartbeat_encode(...)``)."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        system_id: int = COMPANION_SYSTEM_ID,
+        component_id: int = COMPANION_COMPONENT_ID,
+        tlog: TlogWriter | None = None,
+    ) -> None:
+        self.url = url
+        self.endpoint = parse_url(url)
+        self.tlog = tlog
+        self.counters = LinkCounters()
+        self.mav = mavlink.MAVLink(_Sink(self), srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self._sock: socket.socket | None = None
+        self._serial: Any = None
+        self._peer: tuple[str, int] | None = None
+        ep = self.endpoint
+        try:
+            if ep.kind == "udpin":
+                self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                self._sock.bind((ep.host, ep.port))
+            elif ep.kind == "udpout":
+                self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._peer = (ep.host, ep.port)
+            else:
+                from pymavlink import mavutil
+
+                self._serial = mavutil.mavserial(ep.device, baud=ep.baud, autoreconnect=True)
+        except OSError as exc:
+            raise ProtocolError(f"cannot open {url!r}: {exc.strerror or exc}") from exc
+        except ImportError as exc:
+            raise ConfigError("--connect", f"serial links need pyserial ({exc})") from exc
+        if self._sock is not None:
+            self._sock.setblocking(False)
+
+    # -- transport ------------------------------------------------------------------------------
+    def fileno(self) -> int:
+        if self._sock is not None:
+            return self._sock.fileno()
+        return int(self._serial.port.fileno())
+
+    @property
+    def local_port(self) -> int:
+        assert self._sock is not None
+        return int(self._sock.getsockname()[1])
+
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        return self._peer
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until something can be read or ``timeout_s`` passed. True if readable."""
+        r, _, _ = select.select([self], [], [], max(0.0, timeout_s))
+        return bool(r)
+
+    def _write(self, buf: bytes) -> None:
+        if self._sock is not None:
+            if self._peer is None:
+                self.counters.dropped_out += 1
+                return
+            try:
+                self._sock.sendto(buf, self._peer)
+            except OSError:
+                self.counters.dropped_out += 1
+                return
+        else:
+            self._serial.write(buf)
+        self.counters.packets_out += 1
+        self.counters.bytes_out += len(buf)
+        if self.tlog is not None:
+            self.tlog.write(buf)
+
+    def send(self, msg: Any) -> None:
+        """Encode and send one message (a pymavlink MAVLink_message)."""
+        self.mav.send(msg)
+
+    def _read_chunks(self) -> list[bytes]:
+        chunks: list[bytes] = []
+        if self._sock is not None:
+            while True:
+                try:
+                    data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # ICMP port unreachable on Linux surfaces here
+                    break
+                if self.endpoint.kind == "udpin":
+                    self._peer = addr
+                chunks.append(data)
+        else:
+            data = self._serial.recv(4096)
+            if data:
+                chunks.append(bytes(data))
+        return chunks
+
+    def recv(self) -> list[Any]:
+        """Every complete message that has arrived (non-blocking); bad frames are counted."""
+        out: list[Any] = []
+        for chunk in self._read_chunks():
+            self.counters.bytes_in += len(chunk)
+            msgs = self.mav.parse_buffer(chunk)
+            if not msgs:
+                continue
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.counters.bad_in += 1
+                    continue
+                self.counters.packets_in += 1
+                if self.tlog is not None:
+                    self.tlog.write(m.get_msgbuf())
+                out.append(m)
+        return out
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        if self._serial is not None:
+            self._serial.close()
+            self._serial = None
+        if self.tlog is not None:
+            self.tlog.close()
