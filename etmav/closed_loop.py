@@ -1,0 +1,227 @@
+"""The closed loop (10) of the paper as a :class:`etmav.hybrid.HybridSystem`.
+
+State ξ = (x, x̂, q, p, τ) packed as one vector [x (n), x̂ (n), q, p, τ]. Plant: the triple
+integrator ẋ = Ax + B(u*(τ; x̂, q, p) + d(t)) with an input-matched disturbance d. The flow is
+closed form whenever d has one (:class:`Sinusoid`, and d = 0): x(t) = x*(τ) + e(t) where the
+tracking error obeys ė = Ae + Bd(t) independently of the plan, and e has an exact expression.
+
+Jump-set functions: g_0 = |x − x*(τ)|_W − δ (send-on-delta) and g_1 = τ − η (timer).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from etmav.controller import (
+    TRIPLE_INTEGRATOR_A,
+    TRIPLE_INTEGRATOR_B,
+    Event,
+    Planner,
+    Plan,
+)
+from etmav.hybrid import HybridSolution, HybridSystem, simulate
+from etmav.trigger import DELTA, TIMER, Trigger
+
+N = 3  # triple integrator
+I_X = slice(0, N)
+I_XHAT = slice(N, 2 * N)
+I_Q, I_P, I_TAU = 2 * N, 2 * N + 1, 2 * N + 2
+REASONS = (DELTA, TIMER)
+
+
+@dataclass(frozen=True)
+class Sinusoid:
+    """d(t) = rho · sin(omega · t)."""
+
+    rho: float = 0.0
+    omega: float = 0.2 * math.pi
+
+    def __call__(self, t: float | np.ndarray) -> float | np.ndarray:
+        return self.rho * np.sin(self.omega * t)
+
+    def error_response(self, t0: float, ts: np.ndarray) -> np.ndarray:
+        """∫_{t0}^{t} e^{A(t−s)} B d(s) ds for the triple integrator, exactly; shape (len(ts), 3)."""
+        out = np.zeros((ts.size, N))
+        if self.rho == 0.0:
+            return out
+        w, r = self.omega, self.rho
+        dt = ts - t0
+        if w == 0.0:
+            return out  # sin(0) = 0
+        c0, s0 = math.cos(w * t0), math.sin(w * t0)
+        c, s = np.cos(w * ts), np.sin(w * ts)
+        out[:, 2] = (r / w) * (c0 - c)
+        out[:, 1] = (r / w) * (c0 * dt - (s - s0) / w)
+        out[:, 0] = (r / w) * (c0 * dt**2 / 2 + (c - c0) / w**2 + s0 * dt / w)
+        return out
+
+
+def free_error(e0: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """e^{AΔ} e0 for the triple integrator; shape (len(dt), 3)."""
+    return np.stack(
+        [e0[0] + e0[1] * dt + e0[2] * dt**2 / 2, e0[1] + e0[2] * dt, np.full_like(dt, e0[2])],
+        axis=1,
+    )
+
+
+class ClosedLoop:
+    """Builds H = (C, F, D, G) of (10) from a planner and a trigger; keeps the plans it made."""
+
+    def __init__(
+        self,
+        planner: Planner,
+        trigger: Trigger,
+        disturbance: Sinusoid | Callable[[float], float] = Sinusoid(0.0),
+        *,
+        exact: bool = True,
+    ) -> None:
+        if planner.graph.dim != N:
+            raise ValueError(f"the closed loop is the triple integrator's: dim must be 3, got {planner.graph.dim}")
+        if exact and not isinstance(disturbance, Sinusoid):
+            raise ValueError("an exact flow needs a Sinusoid disturbance; pass exact=False otherwise")
+        self.planner = planner
+        self.trigger = trigger
+        self.disturbance = disturbance
+        self._plans: dict[tuple[bytes, int, int], Plan] = {}
+        self.system = HybridSystem(
+            jump_functions=self._jump_functions,
+            jump_map=self._jump_map,
+            exact_flow=self._exact_flow if exact else None,
+            flow_map=None if exact else self._flow_map,
+        )
+
+    # -- the plan of a state ------------------------------------------------------------------
+    @staticmethod
+    def _key(xi: np.ndarray) -> tuple[bytes, int, int]:
+        return (xi[I_XHAT].tobytes(), int(xi[I_Q]), int(xi[I_P]))
+
+    def plan_of(self, xi: np.ndarray) -> Plan:
+        return self._plans[self._key(xi)]
+
+    def initial_state(self, x0: object, t0: float = 0.0, mode: int | None = None) -> np.ndarray:
+        """ξ(0, 0) = (x0, x0, q0, p0, 0): x̂ initialised to x0 as in the paper's section V."""
+        plan = self.planner.plan(t0, x0, mode=mode)
+        x = np.asarray(x0, dtype=float)
+        xi = np.concatenate([x, x, [plan.q, plan.p, 0.0]])
+        self._plans[self._key(xi)] = plan
+        return xi
+
+    # -- H = (C, F, D, G) -----------------------------------------------------------------------
+    def _reference(self, xi: np.ndarray, taus: np.ndarray) -> np.ndarray:
+        plan = self.plan_of(xi)
+        return np.atleast_2d(plan.trajectory.state_at(taus))
+
+    def _jump_functions(self, ts: np.ndarray, xis: np.ndarray) -> np.ndarray:
+        out = np.empty((ts.size, 2))
+        # within one call all samples share (x̂, q, p) except right at jumps; group by plan
+        keys = [self._key(x) for x in xis] if ts.size < 4 else None
+        if keys is None or len(set(keys)) == 1:
+            plan = self.plan_of(xis[0])
+            xstar = np.atleast_2d(plan.trajectory.state_at(xis[:, I_TAU]))
+            out[:, 0] = np.atleast_1d(self.trigger.error(xis[:, I_X], xstar)) - self.trigger.delta
+            out[:, 1] = xis[:, I_TAU] - plan.eta
+            return out
+        for k, x in enumerate(xis):
+            plan = self.plan_of(x)
+            xstar = plan.trajectory.state_at(float(x[I_TAU]))
+            out[k, 0] = float(self.trigger.error(x[I_X], xstar)) - self.trigger.delta
+            out[k, 1] = x[I_TAU] - plan.eta
+        return out
+
+    def _exact_flow(self, t0: float, xi0: np.ndarray, ts: np.ndarray) -> np.ndarray:
+        assert isinstance(self.disturbance, Sinusoid)
+        dt = ts - t0
+        taus = xi0[I_TAU] + dt
+        plan = self.plan_of(xi0)
+        xstar0 = plan.trajectory.state_at(float(xi0[I_TAU]))
+        e0 = xi0[I_X] - xstar0
+        xstar = np.atleast_2d(plan.trajectory.state_at(taus))
+        e = free_error(e0, dt) + self.disturbance.error_response(t0, ts)
+        out = np.empty((ts.size, xi0.size))
+        out[:, I_X] = xstar + e
+        out[:, I_XHAT] = xi0[I_XHAT]
+        out[:, I_Q] = xi0[I_Q]
+        out[:, I_P] = xi0[I_P]
+        out[:, I_TAU] = taus
+        return out
+
+    def _flow_map(self, t: float, xi: np.ndarray) -> np.ndarray:
+        plan = self.plan_of(xi)
+        u = float(plan.trajectory.input_at(float(xi[I_TAU]))[0]) + float(self.disturbance(t))
+        dxi = np.zeros_like(xi)
+        dxi[I_X] = TRIPLE_INTEGRATOR_A @ xi[I_X] + TRIPLE_INTEGRATOR_B[:, 0] * u
+        dxi[I_TAU] = 1.0
+        return dxi
+
+    def _jump_map(self, t: float, xi: np.ndarray) -> np.ndarray:
+        x = xi[I_X]
+        plan = self.planner.plan(t, x)
+        xi_plus = np.concatenate([x, x, [plan.q, plan.p, 0.0]])
+        self._plans[self._key(xi_plus)] = plan
+        return xi_plus
+
+    # -- running it -----------------------------------------------------------------------------
+    def run(
+        self,
+        x0: object,
+        horizon_s: float,
+        *,
+        t0: float = 0.0,
+        mode: int | None = None,
+        max_jumps: int = 10_000,
+        priority: str = "jump",
+        max_step: float = 0.01,
+    ) -> ClosedLoopResult:
+        xi0 = self.initial_state(x0, t0, mode)
+        sol = simulate(
+            self.system,
+            xi0,
+            (t0, t0 + horizon_s),
+            max_jumps=max_jumps,
+            priority=priority,
+            max_step=max_step,
+        )
+        return ClosedLoopResult(self, sol)
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    loop: ClosedLoop
+    solution: HybridSolution
+
+    @property
+    def events(self) -> list[Event]:
+        out = []
+        for jump in self.solution.jumps:
+            # timer first where both fire, as Trigger.check reports it
+            reason = TIMER if 1 in jump.active else DELTA
+            out.append(
+                Event(
+                    jump.t,
+                    reason,
+                    int(jump.xi_before[I_Q]),
+                    int(jump.xi_after[I_Q]),
+                    tuple(float(v) for v in jump.xi_before[I_X]),
+                )
+            )
+        return out
+
+    def reference(self) -> np.ndarray:
+        """x*(τ) at every sample of the solution, shape (N, 3)."""
+        xis = self.solution.xi
+        out = np.empty((xis.shape[0], N))
+        for k, xi in enumerate(xis):
+            out[k] = self.loop.plan_of(xi).trajectory.state_at(float(xi[I_TAU]))
+        return out
+
+    def tracking_error(self) -> np.ndarray:
+        """|x − x*(τ)|_W at every sample."""
+        return np.asarray(self.loop.trigger.error(self.solution.xi[:, I_X], self.reference()))
+
+    def lyapunov(self, P: np.ndarray) -> np.ndarray:
+        x = self.solution.xi[:, I_X]
+        return np.einsum("ij,jk,ik->i", x, P, x)

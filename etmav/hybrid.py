@@ -1,0 +1,270 @@
+"""Simulation of hybrid systems H = (C, F, D, G) in the semantics of HyEQ (Goebel, Sanfelice, Teel).
+
+One signature convention, used everywhere:
+
+- ``jump_functions(ts, xis) -> (N, m)``: the jump-set functions g_i at N points (ts (N,), xis
+  (N, n)). D = {ξ : max_i g_i(ξ) >= 0} and C = {ξ : max_i g_i(ξ) <= 0} (the closure of the
+  complement of D), which is the shape of every event-triggered loop: each g_i is one trigger.
+- ``jump_map(t, xi) -> xi_plus`` (n,): G, single-valued (a set-valued G picks inside, e.g. with
+  a seeded generator).
+- flows, one of:
+  ``exact_flow(t0, xi0, ts) -> (N, n)``: the closed-form solution of ξ̇ = F(ξ) from (t0, ξ0) at
+  the times ts >= t0, used wherever an exact expression exists; or
+  ``flow_map(t, xi) -> (n,)``: F, integrated numerically by scipy's ``solve_ivp``.
+
+Events are located as roots of the jump-set functions, not at step granularity: the flow is
+sampled every ``max_step`` seconds, and the first sample where some g_i became positive brackets
+a root that Brent's method pins down to ``event_xtol`` (exact flows) or that ``solve_ivp``'s
+event location finds (numerical flows). A function that rises above zero and falls back within
+one ``max_step`` is not seen: choose ``max_step`` below the fastest such excursion.
+
+Hybrid time: every sample carries (t, j). Priority: ``jump`` (default; HyEQ rule 1) jumps as soon
+as ξ ∈ D; ``flow`` (rule 2) flows while it can and jumps only where the flow would leave C.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+JumpFunctions = Callable[[np.ndarray, np.ndarray], np.ndarray]
+JumpMap = Callable[[float, np.ndarray], np.ndarray]
+ExactFlow = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+FlowMap = Callable[[float, np.ndarray], np.ndarray]
+
+# Samples per vectorised evaluation of an exact flow.
+_CHUNK = 128
+
+STATUS_HORIZON = "horizon"
+STATUS_MAX_JUMPS = "max_jumps"
+STATUS_STUCK = "stuck"
+STATUS_FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class HybridSystem:
+    jump_functions: JumpFunctions
+    jump_map: JumpMap
+    exact_flow: ExactFlow | None = None
+    flow_map: FlowMap | None = None
+
+    def __post_init__(self) -> None:
+        if (self.exact_flow is None) == (self.flow_map is None):
+            raise ValueError("give exactly one of exact_flow and flow_map")
+
+    def g(self, t: float, xi: np.ndarray) -> np.ndarray:
+        return np.asarray(self.jump_functions(np.array([t]), xi[None, :]))[0]
+
+
+@dataclass(frozen=True)
+class Jump:
+    """One jump: at hybrid time (t, j) -> (t, j + 1); ``active`` lists the g_i >= 0 (or located)."""
+
+    t: float
+    j: int
+    active: tuple[int, ...]
+    xi_before: np.ndarray = field(repr=False)
+    xi_after: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class HybridSolution:
+    t: np.ndarray
+    j: np.ndarray
+    xi: np.ndarray
+    jumps: tuple[Jump, ...]
+    status: str
+    message: str
+
+    @property
+    def final(self) -> np.ndarray:
+        return self.xi[-1]
+
+
+def simulate(
+    system: HybridSystem,
+    xi0: object,
+    t_span: tuple[float, float],
+    *,
+    max_jumps: int = 10_000,
+    priority: str = "jump",
+    max_step: float = 0.01,
+    event_xtol: float = 1e-12,
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+) -> HybridSolution:
+    """Simulate H from ξ0 over t_span = (t0, tf), at most ``max_jumps`` jumps."""
+    if priority not in ("jump", "flow"):
+        raise ValueError(f"priority must be 'jump' or 'flow', got {priority!r}")
+    t0, tf = (float(v) for v in t_span)
+    if not (np.isfinite(t0) and np.isfinite(tf) and tf >= t0):
+        raise ValueError(f"t_span must be finite with tf >= t0, got {t_span!r}")
+    if not (max_step > 0):
+        raise ValueError(f"max_step must be > 0, got {max_step!r}")
+    if max_jumps < 0:
+        raise ValueError(f"max_jumps must be >= 0, got {max_jumps!r}")
+    xi = np.array(xi0, dtype=float)
+    if xi.ndim != 1 or not np.all(np.isfinite(xi)):
+        raise ValueError(f"xi0 must be a finite 1-D state, got {np.asarray(xi0).tolist()}")
+
+    ts: list[np.ndarray] = [np.array([t0])]
+    js: list[np.ndarray] = [np.array([0])]
+    xs: list[np.ndarray] = [xi[None, :]]
+    jumps: list[Jump] = []
+    t, j = t0, 0
+    located: tuple[int, ...] = ()  # jump-set functions whose root the flow just stopped at
+
+    def finish(status: str, message: str) -> HybridSolution:
+        return HybridSolution(
+            np.concatenate(ts), np.concatenate(js), np.concatenate(xs), tuple(jumps), status, message
+        )
+
+    while True:
+        g = system.g(t, xi)
+        in_d = bool(np.any(g >= 0)) or bool(located)
+        in_c = bool(np.all(g <= 0))
+        must_jump = in_d and (priority == "jump" or not in_c or bool(located))
+        if must_jump:
+            if j >= max_jumps:
+                return finish(STATUS_MAX_JUMPS, f"stopped after {j} jumps at t = {t:.6g}")
+            active = located or tuple(int(i) for i in np.flatnonzero(g >= 0))
+            xi_plus = np.array(system.jump_map(t, xi), dtype=float)
+            if xi_plus.shape != xi.shape or not np.all(np.isfinite(xi_plus)):
+                return finish(STATUS_FAILED, f"jump map returned {xi_plus.tolist()} at t = {t:.6g}")
+            jumps.append(Jump(t, j, active, xi.copy(), xi_plus.copy()))
+            j += 1
+            xi = xi_plus
+            located = ()
+            ts.append(np.array([t]))
+            js.append(np.array([j]))
+            xs.append(xi[None, :])
+            continue
+        if t >= tf:
+            return finish(STATUS_HORIZON, f"reached t = {tf:.6g} after {j} jumps")
+        if not in_c:
+            return finish(STATUS_STUCK, f"ξ is in neither C nor D at t = {t:.6g}")
+        if system.exact_flow is not None:
+            seg = _flow_exact(system, t, xi, tf, max_step, event_xtol)
+        else:
+            seg = _flow_numeric(system, t, xi, tf, max_step, rtol, atol)
+        if seg is None:
+            return finish(STATUS_FAILED, f"the flow failed at t = {t:.6g}")
+        seg_t, seg_x, located = seg
+        if seg_t.size == 0:
+            # the flow cannot leave (t, ξ) without leaving C: a root at the start of the interval
+            located = located or tuple(int(i) for i in np.flatnonzero(g >= 0)) or (int(np.argmax(g)),)
+            continue
+        ts.append(seg_t)
+        js.append(np.full(seg_t.size, j))
+        xs.append(seg_x)
+        t, xi = float(seg_t[-1]), seg_x[-1].copy()
+
+
+def _flow_exact(
+    system: HybridSystem, t0: float, xi0: np.ndarray, tf: float, max_step: float, xtol: float
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
+    """Flow from (t0, ξ0) until the first root of a jump-set function or tf."""
+    assert system.exact_flow is not None
+    flow = system.exact_flow
+    k0 = 0
+    out_t: list[np.ndarray] = []
+    out_x: list[np.ndarray] = []
+    prev_t, prev_g = t0, system.g(t0, xi0)
+    while True:
+        grid = t0 + max_step * np.arange(k0 + 1, k0 + _CHUNK + 1)
+        grid = grid[grid < tf]
+        grid = np.append(grid, tf) if grid.size < _CHUNK else grid
+        xis = np.asarray(flow(t0, xi0, grid))
+        gs = np.asarray(system.jump_functions(grid, xis))
+        above = np.flatnonzero(np.any(gs > 0, axis=1))
+        if above.size:
+            k = int(above[0])
+            lo_t = prev_t if k == 0 else float(grid[k - 1])
+            lo_g = prev_g if k == 0 else gs[k - 1]
+            hi_t = float(grid[k])
+            # the earliest root among the functions that crossed in (lo_t, hi_t]
+            best_t, best_i = hi_t, [int(i) for i in np.flatnonzero(gs[k] > 0)]
+            for i in np.flatnonzero(gs[k] > 0):
+                if lo_g[i] > 0:
+                    # already positive at the start of this bracket (only at the segment start)
+                    root = lo_t
+                else:
+                    root = brentq(
+                        lambda s, i=i: system.jump_functions(
+                            np.array([s]), np.asarray(flow(t0, xi0, np.array([s])))
+                        )[0, i],
+                        lo_t,
+                        hi_t,
+                        xtol=xtol,
+                        rtol=4 * np.finfo(float).eps,
+                    )
+                if root < best_t - xtol:
+                    best_t, best_i = root, [int(i)]
+                elif abs(root - best_t) <= xtol:
+                    best_i = sorted(set(best_i + [int(i)]))
+                    best_t = min(best_t, root)
+            if best_t <= t0:
+                return (np.empty(0), np.empty((0, xi0.size)), tuple(best_i))
+            keep = grid[:k] < best_t
+            out_t.append(grid[:k][keep])
+            out_x.append(xis[:k][keep])
+            out_t.append(np.array([best_t]))
+            out_x.append(np.asarray(flow(t0, xi0, np.array([best_t]))))
+            return np.concatenate(out_t), np.concatenate(out_x), tuple(best_i)
+        out_t.append(grid)
+        out_x.append(xis)
+        if grid[-1] >= tf:
+            return np.concatenate(out_t), np.concatenate(out_x), ()
+        prev_t, prev_g = float(grid[-1]), gs[-1]
+        k0 += _CHUNK
+
+
+def _flow_numeric(
+    system: HybridSystem,
+    t0: float,
+    xi0: np.ndarray,
+    tf: float,
+    max_step: float,
+    rtol: float,
+    atol: float,
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
+    assert system.flow_map is not None
+    m = system.g(t0, xi0).size
+    events = []
+    for i in range(m):
+
+        def ev(t: float, y: np.ndarray, i: int = i) -> float:
+            return float(system.jump_functions(np.array([t]), y[None, :])[0, i])
+
+        ev.terminal = True  # type: ignore[attr-defined]
+        ev.direction = 1.0  # type: ignore[attr-defined]
+        events.append(ev)
+    sol = solve_ivp(
+        system.flow_map,
+        (t0, tf),
+        xi0,
+        method="DOP853",
+        events=events,
+        max_step=max_step,
+        rtol=rtol,
+        atol=atol,
+        dense_output=True,
+    )
+    if sol.status < 0:
+        return None
+    t_end = float(sol.t[-1])
+    grid = t0 + max_step * np.arange(1, int(np.floor((t_end - t0) / max_step)) + 1)
+    grid = grid[grid < t_end]
+    samples = np.concatenate([grid, [t_end]])
+    xis = sol.sol(samples).T
+    xis[-1] = sol.y[:, -1]
+    located: tuple[int, ...] = ()
+    if sol.status == 1:
+        located = tuple(i for i, te in enumerate(sol.t_events) if te.size)
+        if t_end <= t0:
+            return (np.empty(0), np.empty((0, xi0.size)), located)
+    return samples, xis, located
