@@ -30,6 +30,11 @@ import math
 from sim.airframe import Airframe
 
 _LEVEL_EPS = 1e-12
+#: The ground keeps carrying the vehicle until the net upward acceleration exceeds this: a thrust
+#: equal to the weight up to rounding must not make the contact (and the land detector) flicker.
+_LIFTOFF_ACCEL_M_S2 = 1e-6
+#: Distance above the plane that still counts as touching it.
+_CONTACT_TOLERANCE_M = 1e-9
 
 
 class QuadDynamics:
@@ -84,7 +89,7 @@ class QuadDynamics:
         self.qw, self.qx, self.qy, self.qz = qw / n, qx / n, qy / n, qz / n
         self.wx, self.wy, self.wz = (float(v) for v in rates_frd_rad_s)
         self.t0, self.t1, self.t2, self.t3 = (float(v) for v in motor_thrust_n)
-        self.contact = self.pd >= self.ground_down_m - 1e-9
+        self.contact = self.pd >= self.ground_down_m - _CONTACT_TOLERANCE_M
         self.contact_steps = 0
 
     # ------------------------------------------------------------------ hot path
@@ -139,7 +144,7 @@ class QuadDynamics:
         ad = -fm * (1.0 - 2.0 * (qx * qx + qy * qy)) - kd * mi * (vd - self.wind_d) + self._g
         pd = self.pd
         gd = self.ground_down_m
-        if pd >= gd - 1e-9 and ad >= 0.0:
+        if pd >= gd - _CONTACT_TOLERANCE_M and ad > -_LIFTOFF_ACCEL_M_S2:
             # resting on the ground: it carries the load, friction holds the vehicle
             self.pd = gd
             self.vn = self.ve = self.vd = 0.0
@@ -262,24 +267,25 @@ def quat_from_body_z(
 ) -> tuple[float, float, float, float]:
     """The attitude whose body z axis (down) is the unit vector ``z_ned`` and whose heading is ``yaw``.
 
-    The body x axis is the heading direction projected onto the plane normal to z, so the yaw of
-    the result equals ``yaw`` whenever the body is less than 90 degrees from level.
+    The body x axis lies in the vertical plane of the heading (perpendicular to the horizontal
+    vector ``(-sin yaw, cos yaw, 0)``), so the ZYX yaw of the result is ``yaw`` exactly whenever
+    the body is less than 90 degrees from level.
     """
     zx, zy, zz = z_ned
-    cx, cy = math.cos(yaw), math.sin(yaw)
-    # y_b = z_b x (cos yaw, sin yaw, 0)
-    yx = -zz * cy
-    yy = zz * cx
-    yz = zx * cy - zy * cx
-    n = math.sqrt(yx * yx + yy * yy + yz * yz)
-    if n < 1e-9:  # body z horizontal along the heading: any roll about it will do
-        yx, yy, yz = -cy, cx, 0.0
+    hx, hy = -math.sin(yaw), math.cos(yaw)
+    # x_b = h x z_b
+    xx = hy * zz
+    xy = -hx * zz
+    xz = hx * zy - hy * zx
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    if n < 1e-9:  # body z horizontal, across the heading: any body x in the plane will do
+        xx, xy, xz = 0.0, 0.0, -1.0
     else:
-        yx, yy, yz = yx / n, yy / n, yz / n
-    # x_b = y_b x z_b
-    xx = yy * zz - yz * zy
-    xy = yz * zx - yx * zz
-    xz = yx * zy - yy * zx
+        xx, xy, xz = xx / n, xy / n, xz / n
+    # y_b = z_b x x_b
+    yx = zy * xz - zz * xy
+    yy = zz * xx - zx * xz
+    yz = zx * xy - zy * xx
     return quat_from_matrix(((xx, yx, zx), (xy, yy, zy), (xz, yz, zz)))
 
 

@@ -8,9 +8,11 @@ from scratch in physical units:
 * torque ``tau = J alpha + c_w w_sp + w x J w``: the feed-forward cancels the angular drag at
   the commanded rate and the gyroscopic coupling, so a constant rate is held without integrator,
 * mixer: rotor thrusts from (collective, roll, pitch, yaw). Saturation: roll/pitch are scaled down
-  only if their spread alone exceeds the rotor range; the collective is then moved as little as
-  needed to fit (kept exactly when possible); yaw gets what headroom is left. Roll and pitch thus
-  win over yaw, and yaw never changes the collective.
+  if their spread alone exceeds the rotor range, or if they would push a rotor below zero (the
+  collective is never raised to make room, like PX4 with airmode off, so a thrust below hover on
+  the ground never lifts off); a rotor above its maximum lowers the collective as little as
+  needed; yaw gets what headroom is left. Roll and pitch thus win over yaw, and yaw never changes
+  the collective.
 * anti-windup: an axis' integrator is frozen while the mixer saturates that axis, while the
   vehicle rests on the ground, and it is clamped to ``integral_limit``.
 
@@ -128,7 +130,14 @@ class RateController:
             s = 0.5 * tmax
             sat_rp = True
         if c < s:
-            c = s
+            # never raise the collective to make room (PX4 without airmode): give up roll/pitch
+            k = c / s
+            m0 *= k
+            m2 *= k
+            a0 *= k
+            a2 *= k
+            s = c
+            sat_rp = True
         elif c > tmax - s:
             c = tmax - s
         # yaw: rotors 0, 1 get +y, rotors 2, 3 get -y; clip to the headroom left

@@ -29,7 +29,6 @@ from sim.dynamics import (
     euler_from_quat,
     quat_from_body_z,
     quat_from_euler,
-    rotate_ned_to_frd,
 )
 from sim.position_control import AttitudeGains, PositionController, PositionGains, attitude_rates
 from sim.rate_control import RateController, RateGains
@@ -133,10 +132,13 @@ class SimVehicle:
         self._dyn = QuadDynamics(airframe, self._dt, self._ground_down)
         self._rc = RateController(airframe, self._dt, rate_gains)
         self._att_gains = attitude_gains or AttitudeGains()
+        # outer loops run every n-th step; the position loop every k-th attitude update
         self._att_decimation = max(1, round(self.physics_hz / ATTITUDE_LOOP_HZ))
-        self._pos_decimation = max(1, round(self.physics_hz / POSITION_LOOP_HZ))
+        self._pos_per_att = max(
+            1, round(self.physics_hz / POSITION_LOOP_HZ / self._att_decimation)
+        )
         self._pc = PositionController(
-            self._pos_decimation * self._dt,
+            self._pos_per_att * self._att_decimation * self._dt,
             airframe.hover_thrust_norm,
             airframe.gravity_m_s2,
             position_gains,
@@ -415,7 +417,7 @@ class SimVehicle:
         if mode >= _VELOCITY:
             self._pos_countdown -= 1
             if self._pos_countdown <= 0:
-                self._pos_countdown = max(1, self._pos_decimation // self._att_decimation)
+                self._pos_countdown = self._pos_per_att
                 if mode == _POSITION:
                     vel_sp = self._pc.velocity_setpoint(self._pos_sp, (d.pn, d.pe, d.pd))
                 else:
