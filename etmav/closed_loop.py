@@ -20,8 +20,8 @@ from etmav.controller import (
     TRIPLE_INTEGRATOR_A,
     TRIPLE_INTEGRATOR_B,
     Event,
-    Planner,
     Plan,
+    Planner,
 )
 from etmav.hybrid import HybridSolution, HybridSystem, simulate
 from etmav.trigger import DELTA, TIMER, Trigger

@@ -13,7 +13,7 @@ u = u*(τ; x̂, q, p). An event happens when ξ ∈ D = D_δ ∪ D_τ; the jump 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -85,8 +85,8 @@ def plot_figure(
                 for ax in axes:
                     ax.axvline(e.t, color=c, ls="--", lw=0.8)
     axes[3].axhline(cfg.controller.delta, color="k", ls=":", lw=1, label="δ")
-    axes[4].axhline(cfg.controller.eps_bar, color="k", ls=":", lw=1, label=r"$\bar\epsilon$")
-    axes[4].axhline(cfg.controller.eps, color="grey", ls="-.", lw=1, label=r"$\underline\epsilon$")
+    axes[4].axhline(cfg.controller.eps_bar, color="k", ls=":", lw=1, label=r"$\bar{\epsilon}$")
+    axes[4].axhline(cfg.controller.eps, color="grey", ls="-.", lw=1, label=r"$\underline{\epsilon}$")
     axes[4].set_yscale("log")
     for ax, lab in zip(axes, labels):
         ax.set_ylabel(lab)
@@ -118,7 +118,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_paper(args.config)
+    if args.config == DEFAULT_CONFIG and not DEFAULT_CONFIG.exists():
+        cfg = PaperConfig()  # installed without the repository's configs/: the same defaults
+    else:
+        cfg = load_paper(args.config)
     if args.x0 is not None:
         if not all(np.isfinite(args.x0)):
             raise ConfigError("--x0", f"must be finite, got {args.x0}")

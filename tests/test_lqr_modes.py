@@ -31,7 +31,7 @@ def test_gain_and_riccati_match_reference_and_python_control() -> None:
     # the Riccati equation (19) itself, independently of python-control
     res = g.P @ A + A.T @ g.P + Q - g.P @ B @ B.T @ g.P
     assert np.max(np.abs(res)) < 1e-9
-    K2, P2, _ = control.lqr(A, B, Q, 1.0)
+    K2, _P2, _ = control.lqr(A, B, Q, 1.0)
     np.testing.assert_allclose(g.K, K2, rtol=1e-12)
     np.testing.assert_allclose(scipy.linalg.solve_continuous_are(A, B, Q, np.eye(1)), g.P, atol=1e-9)
 
