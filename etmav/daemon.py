@@ -1,0 +1,847 @@
+"""The offboard companion daemon: telemetry in, event-triggered MPC per axis, body-rate and thrust
+setpoints (SET_ATTITUDE_TARGET) out, for one PX4 vehicle.
+
+One loop, one thread. Every telemetry sample feeds the estimator and the executors' trigger; the
+setpoint stream runs at ``setpoint.rate_hz`` from the newest sample (or from a timer when samples
+are late) and never waits for the planner: when a trigger fires, the setpoint of that sample is
+sent from the old plan first, then the planner solves and the executor accepts the new plan.
+
+Planner and executor are separate objects that talk only through :class:`PlanLink`, an in-process
+channel that counts every plan and event-report message, so that a scheduler can account for them
+and move the planner elsewhere.
+
+Phases: ``connect`` (wait for the autopilot's heartbeat) -> ``configure`` (SET_MESSAGE_INTERVAL,
+MPC_THR_HOVER, first telemetry) -> ``prestream`` (setpoints for ``session.prestream_s``) ->
+``arming`` (if disarmed) -> ``engaging`` (DO_SET_MODE OFFBOARD) -> ``takeoff`` (ground spawns: fly
+to the start point) -> ``flying`` (the scenario) -> ``ending`` (HOLD or LAND) -> ``done``; any
+failsafe ends in ``failed``.
+
+Failsafes: stale telemetry -> stop streaming, command HOLD; the mode changed away from OFFBOARD by
+someone else -> relinquish (stop streaming, log, no commands); a non-finite or out-of-limit
+setpoint is never sent; :meth:`Daemon.request_stop` (SIGINT/SIGTERM) -> HOLD or LAND, exit 0.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etmav.config import ControllerConfig, read_controller
+from etmav.configio import Reader
+from etmav.controller import EventReport, EventTriggeredController, Plan
+from etmav.estimation import ACC_SOURCES, AXES, EstimatorConfig, StateEstimator, StateSample
+from etmav.flatness import InputTransform, SetpointLimits, TransformConfig, tilt_rad
+from etmav.mav.link import Link
+from etmav.mav.session import Px4Session
+
+log = logging.getLogger("etmav.daemon")
+
+#: PX4's offboard signal timeout COM_OF_LOSS_T (s) and the docs' minimum stream rate (Hz).
+PX4_OFFBOARD_LOSS_S = 1.0
+PX4_MIN_SETPOINT_RATE_HZ = 2.0
+#: SET_ATTITUDE_TARGET type_mask: ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE (body rates + thrust).
+TYPE_MASK_RATES_THRUST = 128
+#: MAV_LANDED_STATE_ON_GROUND
+LANDED_ON_GROUND = 1
+END_ACTIONS = ("hold", "land")
+#: Telemetry the daemon asks for (message id: name) and PX4's onboard defaults (Hz).
+TELEMETRY = {
+    32: "LOCAL_POSITION_NED",
+    31: "ATTITUDE_QUATERNION",
+    105: "HIGHRES_IMU",
+    245: "EXTENDED_SYS_STATE",
+}
+DEFAULT_RATES_HZ = {
+    "LOCAL_POSITION_NED": 50.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "HIGHRES_IMU": 50.0,
+    "EXTENDED_SYS_STATE": 5.0,
+}
+
+
+# ----------------------------------------------------------------------------------------------
+# configuration
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """Everything the daemon needs besides the vehicle's target and spawn."""
+
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    max_jerk_m_s3: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    setpoint_rate_hz: float = 50.0
+    hover_thrust: float | None = None  # None: read MPC_THR_HOVER from the autopilot
+    attitude_gain_1_s: float = 8.0
+    yaw_gain_1_s: float = 2.0
+    lead_s: float = 0.0
+    linear_drag_1_s: float = 0.0
+    limits: SetpointLimits = field(default_factory=SetpointLimits)
+    acc_source: str = "complementary"
+    acc_filter_tau_s: float = 0.3
+    telemetry_rates_hz: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES_HZ.items())
+    stale_after_s: float = 0.5
+    heartbeat_timeout_s: float = 3.0
+    connect_timeout_s: float = 30.0
+    prestream_s: float = 1.0
+    end_action: str = "hold"
+    signal_action: str = "hold"
+    takeoff_tolerance_m: float = 0.1
+    takeoff_timeout_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not self.setpoint_rate_hz >= PX4_MIN_SETPOINT_RATE_HZ:
+            raise ValueError(
+                f"setpoint_rate_hz must be >= {PX4_MIN_SETPOINT_RATE_HZ} (PX4's offboard keep-alive), "
+                f"got {self.setpoint_rate_hz!r}"
+            )
+        if not self.prestream_s >= 1.0:
+            raise ValueError(f"prestream_s must be >= 1 s (PX4's docs), got {self.prestream_s!r}")
+
+    def transform_config(self, hover_thrust: float) -> TransformConfig:
+        return TransformConfig(hover_thrust, self.attitude_gain_1_s, self.yaw_gain_1_s, self.limits)
+
+    def estimator_config(self, hover_thrust: float) -> EstimatorConfig:
+        return EstimatorConfig(
+            acc_source=self.acc_source,
+            acc_filter_tau_s=self.acc_filter_tau_s,
+            hover_thrust=hover_thrust,
+            linear_drag_1_s=self.linear_drag_1_s,
+            stale_after_s=self.stale_after_s,
+        )
+
+
+def read_daemon_config(r: Reader) -> DaemonConfig:
+    """The daemon's sections of a scenario file (``controller``, ``vehicle``, ``setpoint``,
+    ``limits``, ``estimation``, ``telemetry``, ``session``); every rule checked with its path."""
+    d = DaemonConfig()
+    controller = read_controller(r.sub("controller", optional=True))
+    veh = r.sub("vehicle", optional=True)
+    model = veh.str("model", "per_axis", choices=("per_axis",))
+    del model  # the full 9-state vehicle model is not available yet
+    jerk = veh.vector("max_jerk_m_s3", 3, list(d.max_jerk_m_s3), gt=0)
+    sp = r.sub("setpoint", optional=True)
+    rate = sp.float("rate_hz", d.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
+    hover_raw = sp.raw("hover_thrust", "autopilot")
+    if hover_raw == "autopilot":
+        hover: float | None = None
+    else:
+        hover = sp.float("hover_thrust", gt=0, lt=1)
+    lim = r.sub("limits", optional=True)
+    dl = d.limits
+    tmin = lim.float("thrust_min", dl.thrust_norm_min, ge=0, lt=1)
+    tmax = lim.float("thrust_max", dl.thrust_norm_max, gt=0, le=1)
+    if not tmin < tmax:
+        raise lim.error("thrust_min", f"must be < thrust_max = {tmax:g}, got {tmin:g}")
+    limits = SetpointLimits(
+        max_tilt_rad=math.radians(
+            lim.float("max_tilt_deg", math.degrees(dl.max_tilt_rad), gt=0, lt=90)
+        ),
+        max_roll_pitch_rate_rad_s=math.radians(
+            lim.float("max_roll_pitch_rate_deg_s", math.degrees(dl.max_roll_pitch_rate_rad_s), gt=0)
+        ),
+        max_yaw_rate_rad_s=math.radians(
+            lim.float("max_yaw_rate_deg_s", math.degrees(dl.max_yaw_rate_rad_s), gt=0)
+        ),
+        thrust_norm_min=tmin,
+        thrust_norm_max=tmax,
+    )
+    est = r.sub("estimation", optional=True)
+    tel = r.sub("telemetry", optional=True)
+    rates_r = tel.sub("rates_hz", optional=True)
+    rates = dict(DEFAULT_RATES_HZ)
+    for key in rates_r.keys():  # noqa: SIM118 - a Reader is not iterable
+        if key not in rates:
+            raise rates_r.error(key, f"unknown message; the daemon uses {', '.join(rates)}")
+        rates[key] = rates_r.float(key, gt=0, le=1000)
+    ses = r.sub("session", optional=True)
+    cfg = DaemonConfig(
+        controller=controller,
+        max_jerk_m_s3=(jerk[0], jerk[1], jerk[2]),
+        setpoint_rate_hz=rate,
+        hover_thrust=hover,
+        attitude_gain_1_s=sp.float("attitude_gain_1_s", d.attitude_gain_1_s, ge=0),
+        yaw_gain_1_s=sp.float("yaw_gain_1_s", d.yaw_gain_1_s, ge=0),
+        lead_s=sp.float("lead_s", d.lead_s, ge=0, le=0.5),
+        linear_drag_1_s=sp.float("linear_drag_1_s", d.linear_drag_1_s, ge=0),
+        limits=limits,
+        acc_source=est.str("acc_source", d.acc_source, choices=ACC_SOURCES),
+        acc_filter_tau_s=est.float("acc_filter_tau_s", d.acc_filter_tau_s, gt=0),
+        telemetry_rates_hz=tuple(rates.items()),
+        stale_after_s=tel.float("stale_after_s", d.stale_after_s, gt=0, le=PX4_OFFBOARD_LOSS_S),
+        heartbeat_timeout_s=ses.float("heartbeat_timeout_s", d.heartbeat_timeout_s, gt=0),
+        connect_timeout_s=ses.float("connect_timeout_s", d.connect_timeout_s, gt=0),
+        prestream_s=ses.float("prestream_s", d.prestream_s, ge=1.0),
+        end_action=ses.str("end_action", d.end_action, choices=END_ACTIONS),
+        signal_action=ses.str("signal_action", d.signal_action, choices=END_ACTIONS),
+        takeoff_tolerance_m=ses.float("takeoff_tolerance_m", d.takeoff_tolerance_m, gt=0),
+        takeoff_timeout_s=ses.float("takeoff_timeout_s", d.takeoff_timeout_s, gt=0),
+    )
+    return cfg
+
+
+# ----------------------------------------------------------------------------------------------
+# planner <-> executor
+
+
+@dataclass
+class LinkAccount:
+    messages: int = 0
+    bytes: int = 0
+
+
+class PlanLink:
+    """The plan link between the planner and the executors, in one process: a mailbox each way
+    that counts every message (and its size as a compact JSON document would have)."""
+
+    def __init__(self) -> None:
+        self.plans = LinkAccount()
+        self.reports = LinkAccount()
+        self._to_planner: list[tuple[int, EventReport]] = []
+        self._to_executor: list[tuple[int, Plan]] = []
+
+    def send_report(self, axis: int, report: EventReport) -> None:
+        self.reports.messages += 1
+        self.reports.bytes += len(
+            json.dumps([axis, report.plan_seq, report.t, report.x, report.reason])
+        )
+        self._to_planner.append((axis, report))
+
+    def send_plan(self, axis: int, plan: Plan) -> None:
+        self.plans.messages += 1
+        self.plans.bytes += len(
+            json.dumps([axis, plan.seq, plan.t0, plan.q, plan.p, plan.x_hat, plan.eta])
+        )
+        self._to_executor.append((axis, plan))
+
+    def reports_for_planner(self) -> list[tuple[int, EventReport]]:
+        out, self._to_planner = self._to_planner, []
+        return out
+
+    def plans_for_executor(self) -> list[tuple[int, Plan]]:
+        out, self._to_executor = self._to_executor, []
+        return out
+
+
+class AxisPlanner:
+    """The planner side for the three axes: one :class:`Planner` per axis, solving only at events."""
+
+    def __init__(self, cfg: DaemonConfig) -> None:
+        self.planners = []
+        self.executors = []
+        for jerk in cfg.max_jerk_m_s3:
+            ctl = EventTriggeredController.triple_integrator(cfg.controller, jerk)
+            self.planners.append(ctl.planner)
+            self.executors.append(ctl.executor)
+        self.mode_before: list[int] = [0, 0, 0]
+
+    def plan(self, axis: int, t: float, x: np.ndarray) -> Plan:
+        return self.planners[axis].plan(t, x)
+
+
+# ----------------------------------------------------------------------------------------------
+# the daemon
+
+
+@dataclass(frozen=True)
+class DaemonTarget:
+    """What to fly: the vehicle's name, its target and (for ground spawns) its start point."""
+
+    name: str
+    target_ned_m: tuple[float, float, float]
+    start_ned_m: tuple[float, float, float] | None = None
+    duration_s: float = 12.0
+
+
+CONTROLLED = ("takeoff", "flying")
+STREAMING = ("prestream", "arming", "engaging", "takeoff", "flying", "ending")
+
+
+class Daemon:
+    """One vehicle's companion loop. ``clock`` gives local seconds (``now()``) and, optionally,
+    real seconds (``wall()``) for the latency statistics."""
+
+    def __init__(
+        self,
+        cfg: DaemonConfig,
+        target: DaemonTarget,
+        link: Link,
+        clock: Any,
+        *,
+        target_system: int | None = None,
+        out_dir: str | Path | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.target = target
+        self.link = link
+        self.clock = clock
+        self._wall: Callable[[], float] = getattr(clock, "wall", clock.now)
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.session = Px4Session(
+            link.mav, link.send, target_system=target_system, on_mode_change=self._on_mode_change
+        )
+        self.phase = "connect"
+        self.phase_t = clock.now()
+        self.exit_code = 0
+        self.message = ""
+        self.period_s = 1.0 / cfg.setpoint_rate_hz
+        self.hover_thrust = cfg.hover_thrust
+        self.estimator: StateEstimator | None = None
+        self.transform: InputTransform | None = None
+        self.axes = AxisPlanner(cfg)
+        self.plan_link = PlanLink()
+        self.events: list[dict[str, Any]] = []
+        self.failsafes: list[dict[str, Any]] = []
+        self.trace: list[tuple[float, ...]] = []
+        self.latencies_s: list[float] = []
+        self.setpoints_sent = 0
+        self.setpoints_rejected = 0
+        self._rejected_in_row = 0
+        self.max_tilt_deg = 0.0
+        self.landed_state = 0
+        self.final: dict[str, float] = {}
+        self._last_sp_t = -math.inf
+        self._streaming = False
+        self._t0: float | None = None  # start of the scenario (flying phase)
+        self._yaw_ref: float | None = None
+        self._leaving = False
+        self._stop_reason: str | None = None
+        self._end_cmd: Any = None
+        self._cmd: Any = None
+        self._timesync_sent: dict[int, float] = {}
+        self._next_timesync = -math.inf
+        self._telemetry_requested = False
+        self._param_next = -math.inf
+
+    # -- public ---------------------------------------------------------------------------------
+    def request_stop(self, reason: str = "signal") -> None:
+        """Ask for a clean stop (from a signal handler: only sets a flag)."""
+        self._stop_reason = reason
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in ("done", "failed")
+
+    def run(self) -> int:
+        try:
+            while not self.finished:
+                self.iterate()
+        finally:
+            self.write_outputs()
+        return self.exit_code
+
+    def iterate(self) -> None:
+        now = self.clock.now()
+        wait = min(self._next_setpoint_due() - now, 0.02)
+        if self.link.wait(wait):
+            rx_wall = self._wall()
+            msgs = self.link.recv()
+            now = self.clock.now()
+            for m in msgs:
+                self._on_message(m, now, rx_wall)
+        self._tick(self.clock.now())
+
+    # -- phases ---------------------------------------------------------------------------------
+    def _set_phase(self, phase: str, now: float) -> None:
+        log.info("%s: phase %s -> %s", self.target.name, self.phase, phase)
+        self.phase = phase
+        self.phase_t = now
+
+    def _fail(self, now: float, kind: str, detail: str, *, hold: bool) -> None:
+        t = now - self._t0 if self._t0 is not None else None
+        self.failsafes.append({"t": t, "kind": kind, "detail": detail, "phase": self.phase})
+        log.error("%s: failsafe %s: %s", self.target.name, kind, detail)
+        self._streaming = False
+        if hold and self.session.vehicle is not None:
+            self._leaving = True
+            self.session.set_mode(now, "HOLD")
+        self.exit_code = 1
+        self.message = f"{kind}: {detail}"
+        self._record_final(now)
+        self._set_phase("failed", now)
+
+    def _on_mode_change(self, now: float, old: str, new: str) -> None:
+        if (
+            old == "OFFBOARD"
+            and new != "OFFBOARD"
+            and not self._leaving
+            and self.phase in STREAMING
+        ):
+            # Someone else (a pilot, a ground station, a PX4 failsafe) took the vehicle: let go.
+            self._fail(
+                now,
+                "mode_changed",
+                f"mode changed to {new} by someone else: control relinquished",
+                hold=False,
+            )
+
+    def _next_setpoint_due(self) -> float:
+        return self._last_sp_t + self.period_s if self._streaming else math.inf
+
+    def _tick(self, now: float) -> None:
+        s = self.session
+        if self.phase == "failed":
+            return
+        s.heartbeat(now)
+        s.poll(now)
+        if s.vehicle is not None and now >= self._next_timesync:
+            self._next_timesync = now + 1.0
+            ns = int(now * 1e9)
+            self._timesync_sent[ns] = now
+            if len(self._timesync_sent) > 8:
+                self._timesync_sent.pop(next(iter(self._timesync_sent)))
+            self.link.send(self.link.mav.timesync_encode(0, ns))
+        if self._stop_reason is not None and self.phase not in ("ending", "done"):
+            self._end(now, self.cfg.signal_action, f"stop requested ({self._stop_reason})")
+        if (
+            s.vehicle is not None
+            and self.phase != "connect"
+            and s.heartbeat_age(now) > self.cfg.heartbeat_timeout_s
+        ):
+            if self.phase == "ending":
+                self._set_phase("done", now)
+                return
+            self._fail(
+                now, "heartbeat_lost", f"no heartbeat for {s.heartbeat_age(now):.1f} s", hold=True
+            )
+            return
+        est = self.estimator
+        if (
+            est is not None
+            and self.phase in STREAMING
+            and self.phase != "ending"
+            and est.is_stale(now)
+        ):
+            age = est.position_age_s(now)
+            self._fail(now, "telemetry_stale", f"newest position sample {age:.2f} s old", hold=True)
+            return
+        getattr(self, f"_phase_{self.phase}")(now)
+        if self._streaming and now >= self._next_setpoint_due():
+            self._send_setpoint(now, None)
+
+    def _phase_connect(self, now: float) -> None:
+        s = self.session
+        if s.vehicle is None:
+            if now - self.phase_t > self.cfg.connect_timeout_s:
+                self._fail(
+                    now,
+                    "no_autopilot",
+                    f"no PX4 heartbeat within {self.cfg.connect_timeout_s:g} s",
+                    hold=False,
+                )
+            return
+        for msg_id, name in TELEMETRY.items():
+            rate = dict(self.cfg.telemetry_rates_hz)[name]
+            s.set_message_interval(now, msg_id, rate)
+        self._set_phase("configure", now)
+
+    def _phase_configure(self, now: float) -> None:
+        s = self.session
+        if self.hover_thrust is None:
+            if "MPC_THR_HOVER" in s.params:
+                self.hover_thrust = float(s.params["MPC_THR_HOVER"])
+                log.info(
+                    "%s: hover thrust %.4f from MPC_THR_HOVER", self.target.name, self.hover_thrust
+                )
+            elif now >= self._param_next:
+                self._param_next = now + 0.5
+                s.request_param("MPC_THR_HOVER")
+        if self.hover_thrust is not None and self.estimator is None:
+            self._make_estimator()
+        if self.estimator is not None and self.estimator.ready:
+            self._yaw_ref = self.estimator.yaw_rad
+            self._streaming = True
+            self._set_phase("prestream", now)
+        elif now - self.phase_t > self.cfg.connect_timeout_s:
+            missing = (
+                "MPC_THR_HOVER" if self.hover_thrust is None else "position and attitude telemetry"
+            )
+            self._fail(
+                now,
+                "no_telemetry",
+                f"no {missing} within {self.cfg.connect_timeout_s:g} s",
+                hold=False,
+            )
+
+    def _phase_prestream(self, now: float) -> None:
+        if now - self.phase_t < self.cfg.prestream_s or self.setpoints_sent < 2:
+            return
+        v = self.session.vehicle
+        assert v is not None
+        if v.mode == "OFFBOARD" and v.armed:
+            self._engaged(now)
+        elif not v.armed:
+            self._cmd = self.session.arm(now)
+            self._set_phase("arming", now)
+        else:
+            self._cmd = self.session.set_mode(now, "OFFBOARD")
+            self._set_phase("engaging", now)
+
+    def _phase_arming(self, now: float) -> None:
+        if self._cmd.pending:
+            return
+        if not self._cmd.accepted:
+            self._fail(now, "arm_refused", self._cmd.describe(), hold=False)
+            return
+        self._cmd = self.session.set_mode(now, "OFFBOARD")
+        self._set_phase("engaging", now)
+
+    def _phase_engaging(self, now: float) -> None:
+        if self._cmd.pending:
+            return
+        if not self._cmd.accepted:
+            self._fail(now, "offboard_refused", self._cmd.describe(), hold=False)
+            return
+        self._engaged(now)
+
+    def _engaged(self, now: float) -> None:
+        est = self.estimator
+        assert est is not None
+        st = est.state()
+        on_ground = self.landed_state == LANDED_ON_GROUND
+        if self.target.start_ned_m is not None and (on_ground or st.pos_ned_m[2] > -0.3):
+            self._start_plans(now, self.target.start_ned_m)
+            self._set_phase("takeoff", now)
+        else:
+            self._start_scenario(now)
+
+    def _start_plans(self, now: float, target: tuple[float, float, float]) -> None:
+        est = self.estimator
+        assert est is not None
+        est.target_ned_m = np.asarray(target, dtype=float)
+        st = est.state(now)
+        for i, ex in enumerate(self.axes.executors):
+            plan = self.axes.plan(i, now, st.x[i])
+            self.plan_link.send_plan(i, plan)
+            self.axes.mode_before[i] = plan.q
+        for i, plan in self.plan_link.plans_for_executor():
+            self.axes.executors[i].accept(plan)
+
+    def _start_scenario(self, now: float) -> None:
+        self._t0 = now
+        self._start_plans(now, self.target.target_ned_m)
+        self._set_phase("flying", now)
+
+    def _phase_takeoff(self, now: float) -> None:
+        est = self.estimator
+        assert est is not None
+        st = est.state()
+        err = float(np.linalg.norm(st.x[:, 0]))
+        if (
+            err < self.cfg.takeoff_tolerance_m
+            and float(np.linalg.norm(st.vel_ned_m_s)) < self.cfg.takeoff_tolerance_m
+        ):
+            self._start_scenario(now)
+        elif now - self.phase_t > self.cfg.takeoff_timeout_s:
+            self._fail(
+                now,
+                "takeoff_timeout",
+                f"start point not reached in {self.cfg.takeoff_timeout_s:g} s ({err:.2f} m off)",
+                hold=True,
+            )
+
+    def _phase_flying(self, now: float) -> None:
+        assert self._t0 is not None
+        if now - self._t0 >= self.target.duration_s:
+            self._end(now, self.cfg.end_action, "end of scenario")
+
+    def _end(self, now: float, action: str, why: str) -> None:
+        log.info("%s: %s: commanding %s", self.target.name, why, action.upper())
+        self._record_final(now)
+        if self.session.vehicle is None or self.phase in ("connect", "configure"):
+            self._streaming = False
+            self._set_phase("done", now)
+            return
+        self._leaving = True
+        self._end_cmd = self.session.set_mode(now, "HOLD" if action == "hold" else "LAND")
+        self._set_phase("ending", now)
+
+    def _phase_ending(self, now: float) -> None:
+        cmd = self._end_cmd
+        v = self.session.vehicle
+        left = v is not None and v.mode != "OFFBOARD"
+        if cmd.accepted or left or not v.armed:
+            self._streaming = False
+            self._set_phase("done", now)
+        elif not cmd.pending:
+            self._streaming = False
+            self.exit_code = 1
+            self.message = f"could not leave OFFBOARD: {cmd.describe()}"
+            self._set_phase("done", now)
+
+    def _phase_done(self, now: float) -> None:
+        pass
+
+    # -- telemetry ------------------------------------------------------------------------------
+    def _make_estimator(self) -> None:
+        assert self.hover_thrust is not None
+        self.estimator = StateEstimator(
+            self.cfg.estimator_config(self.hover_thrust), np.asarray(self.target.target_ned_m)
+        )
+        self.transform = InputTransform(self.cfg.transform_config(self.hover_thrust))
+
+    def _on_message(self, m: Any, now: float, rx_wall: float) -> None:
+        self.session.on_message(m, now)
+        v = self.session.vehicle
+        if v is None or m.get_srcSystem() != v.system_id:
+            return
+        kind = m.get_type()
+        est = self.estimator
+        if kind == "TIMESYNC":
+            if m.tc1 == 0:
+                self.link.send(self.link.mav.timesync_encode(int(now * 1e9), m.ts1))
+            else:
+                sent = self._timesync_sent.pop(int(m.ts1), None)
+                if sent is not None and est is not None:
+                    remote = m.tc1 * 1e-9
+                    newest = est.newest_sample_t_s
+                    off = est.aligner.offset_s
+                    # Only a reply on the vehicle's boot clock is usable (PX4: hrt time in ns).
+                    if newest is not None and off is not None and abs(remote + off - now) < 1.0:
+                        est.on_timesync(sent, remote, now)
+            return
+        if kind == "EXTENDED_SYS_STATE":
+            self.landed_state = int(m.landed_state)
+            return
+        if est is None:
+            return
+        if kind == "LOCAL_POSITION_NED":
+            ok = est.on_position(
+                m.time_boot_ms * 1e-3, now, np.array([m.x, m.y, m.z]), np.array([m.vx, m.vy, m.vz])
+            )
+        elif kind == "ATTITUDE_QUATERNION":
+            ok = est.on_attitude(m.time_boot_ms * 1e-3, now, np.array([m.q1, m.q2, m.q3, m.q4]))
+        elif kind == "HIGHRES_IMU":
+            ok = est.on_imu(m.time_usec * 1e-6, now, np.array([m.xacc, m.yacc, m.zacc]))
+        else:
+            return
+        if ok and est.ready and self.phase in CONTROLLED:
+            self._on_sample(now, rx_wall)
+
+    def _on_sample(self, now: float, rx_wall: float) -> None:
+        est = self.estimator
+        assert est is not None
+        st = est.state()
+        if self.phase == "flying":
+            self.max_tilt_deg = max(self.max_tilt_deg, math.degrees(tilt_rad(st.rot_ned_frd)))
+        for i, ex in enumerate(self.axes.executors):
+            report = ex.check(st.t_s, st.x[i])
+            if report is not None:
+                self.plan_link.send_report(i, report)
+        if now >= self._last_sp_t + 0.5 * self.period_s:
+            self._send_setpoint(now, st)
+            self.latencies_s.append(self._wall() - rx_wall)
+        # The planner works after the setpoint went out: the stream never waits for it.
+        for i, report in self.plan_link.reports_for_planner():
+            self._plan_event(i, report)
+        for i, plan in self.plan_link.plans_for_executor():
+            self.axes.executors[i].accept(plan)
+
+    def _plan_event(self, axis: int, report: EventReport) -> None:
+        before = self.axes.mode_before[axis]
+        plan = self.axes.plan(axis, report.t, np.asarray(report.x))
+        self.axes.mode_before[axis] = plan.q
+        self.plan_link.send_plan(axis, plan)
+        if self.phase == "flying" and self._t0 is not None:
+            self.events.append(
+                {
+                    "t": report.t - self._t0,
+                    "axis": AXES[axis],
+                    "reason": report.reason,
+                    "mode": plan.q,
+                    "mode_before": before,
+                    "x": list(report.x),
+                }
+            )
+
+    # -- setpoints ------------------------------------------------------------------------------
+    def _send_setpoint(self, now: float, st: StateSample | None) -> None:
+        est, tf, v = self.estimator, self.transform, self.session.vehicle
+        assert est is not None and tf is not None and v is not None
+        if st is None:
+            st = est.state()
+        ref = np.zeros((3, 3))
+        jerk = np.zeros(3)
+        if self.phase in CONTROLLED:
+            t_ref = now + self.cfg.lead_s
+            for i, ex in enumerate(self.axes.executors):
+                x_ref, u_ref = ex.reference(t_ref)
+                ref[i] = x_ref
+                jerk[i] = u_ref
+        c = self.cfg.linear_drag_1_s
+        # Drag compensation: the plan's a* is kinematic; the rotors must also beat c v.
+        acc_cmd = ref[:, 2] + c * ref[:, 1]
+        jerk_cmd = jerk + c * ref[:, 2]
+        try:
+            sp = tf(acc_cmd, jerk_cmd, st.rot_ned_frd, self._yaw_ref)
+        except ValueError as exc:
+            self._reject(now, f"transformation failed: {exc}")
+            return
+        lim = self.cfg.limits
+        ok = (
+            sp.is_finite()
+            and lim.thrust_norm_min <= sp.thrust_norm <= lim.thrust_norm_max
+            and abs(sp.rates_frd_rad_s[0]) <= lim.max_roll_pitch_rate_rad_s
+            and abs(sp.rates_frd_rad_s[1]) <= lim.max_roll_pitch_rate_rad_s
+            and abs(sp.rates_frd_rad_s[2]) <= lim.max_yaw_rate_rad_s
+        )
+        if not ok:
+            self._reject(now, f"setpoint out of limits or not finite: {sp}")
+            return
+        self._rejected_in_row = 0
+        off = est.aligner.offset_s or 0.0
+        boot_ms = max(0, int((now - off) * 1000)) & 0xFFFFFFFF
+        msg = self.link.mav.set_attitude_target_encode(
+            boot_ms,
+            v.system_id,
+            v.component_id,
+            TYPE_MASK_RATES_THRUST,
+            [1.0, 0.0, 0.0, 0.0],
+            *sp.rates_frd_rad_s,
+            sp.thrust_norm,
+        )
+        self.link.send(msg)
+        self._last_sp_t = now
+        self.setpoints_sent += 1
+        est.on_thrust_command(sp.thrust_norm)
+        if self.phase in CONTROLLED:
+            t_rel = now - self._t0 if self._t0 is not None else now - self.phase_t - 1e3
+            modes = [ex.plan.q if ex.plan is not None else 0 for ex in self.axes.executors]
+            self.trace.append(
+                (
+                    t_rel,
+                    *st.pos_ned_m,
+                    *st.vel_ned_m_s,
+                    *st.acc_ned_m_s2,
+                    *(ref[:, 0] + est.target_ned_m),
+                    *ref[:, 1],
+                    *ref[:, 2],
+                    *jerk,
+                    *sp.rates_frd_rad_s,
+                    sp.thrust_norm,
+                    math.degrees(tilt_rad(st.rot_ned_frd)),
+                    *modes,
+                )
+            )
+
+    def _reject(self, now: float, why: str) -> None:
+        self.setpoints_rejected += 1
+        self._rejected_in_row += 1
+        log.warning("%s: setpoint not sent: %s", self.target.name, why)
+        if self._rejected_in_row >= 3:
+            self._fail(now, "bad_setpoint", why, hold=True)
+
+    # -- results --------------------------------------------------------------------------------
+    def _record_final(self, now: float) -> None:
+        est = self.estimator
+        if self.final or est is None or not est.ready:
+            return
+        st = est.state()
+        target = np.asarray(self.target.target_ned_m)
+        self.final = {
+            "t": (now - self._t0) if self._t0 is not None else math.nan,
+            "position_error_m": float(np.linalg.norm(st.pos_ned_m - target)),
+            "speed_m_s": float(np.linalg.norm(st.vel_ned_m_s)),
+        }
+
+    def latency_stats(self) -> dict[str, float]:
+        if not self.latencies_s:
+            return {}
+        a = np.asarray(self.latencies_s) * 1e3
+        return {
+            "n": int(a.size),
+            "p50_ms": float(np.percentile(a, 50)),
+            "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()),
+        }
+
+    def result(self) -> dict[str, Any]:
+        est = self.estimator
+        return {
+            "name": self.target.name,
+            "target_ned_m": list(self.target.target_ned_m),
+            "final_position_error_m": self.final.get("position_error_m", math.nan),
+            "final_speed_m_s": self.final.get("speed_m_s", math.nan),
+            "final_t_s": self.final.get("t", math.nan),
+            "max_tilt_deg": self.max_tilt_deg,
+            "events": [{k: e[k] for k in ("t", "axis", "reason", "mode")} for e in self.events],
+            "failsafes": self.failsafes,
+            "setpoints_sent": self.setpoints_sent,
+            "setpoints_rejected": self.setpoints_rejected,
+            "phase": self.phase,
+            "exit_code": self.exit_code,
+            "message": self.message,
+            "plan_link": {
+                "plans": asdict(self.plan_link.plans),
+                "event_reports": asdict(self.plan_link.reports),
+            },
+            "clips": dict(self.transform.clip_counts) if self.transform is not None else {},
+            "latency": self.latency_stats(),
+            "estimator": asdict(est.counters) if est is not None else {},
+            "link": asdict(self.link.counters),
+            "statustext": [t for _, _, t in self.session.statustexts],
+        }
+
+    def write_outputs(self) -> None:
+        if self.out_dir is None:
+            return
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        name = self.target.name
+        (self.out_dir / f"{name}.json").write_text(
+            json.dumps(_finite(self.result()), indent=1) + "\n"
+        )
+        with open(self.out_dir / f"{name}_events.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["t_s", "axis", "reason", "mode_before", "mode", "p", "v", "a"])
+            for e in self.events:
+                w.writerow(
+                    [
+                        f"{e['t']:.4f}",
+                        e["axis"],
+                        e["reason"],
+                        e["mode_before"],
+                        e["mode"],
+                        *(f"{x:.5f}" for x in e["x"]),
+                    ]
+                )
+        with open(self.out_dir / f"{name}_trace.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(TRACE_COLUMNS)
+            for row in self.trace:
+                w.writerow([f"{x:.6g}" for x in row])
+
+
+TRACE_COLUMNS = (
+    "t_s",
+    *(f"pos_{a}_m" for a in AXES),
+    *(f"vel_{a}_m_s" for a in AXES),
+    *(f"acc_{a}_m_s2" for a in AXES),
+    *(f"ref_pos_{a}_m" for a in AXES),
+    *(f"ref_vel_{a}_m_s" for a in AXES),
+    *(f"ref_acc_{a}_m_s2" for a in AXES),
+    *(f"ref_jerk_{a}_m_s3" for a in AXES),
+    "rate_roll_rad_s",
+    "rate_pitch_rad_s",
+    "rate_yaw_rad_s",
+    "thrust_norm",
+    "tilt_deg",
+    *(f"mode_{a}" for a in AXES),
+)
+
+
+def _finite(obj: Any) -> Any:
+    """JSON without NaN/inf (they become null)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj

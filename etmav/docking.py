@@ -1,0 +1,180 @@
+"""Scenario configuration (``configs/docking.yaml``): the daemon's settings plus the vehicles, each
+with a spawn and a target (NED), and the scenario's length.
+
+Top-level keys: ``controller`` (see :mod:`etmav.config`), ``vehicle`` (axes model and max jerk),
+``setpoint``, ``limits``, ``estimation``, ``telemetry``, ``session`` (see
+:func:`etmav.daemon.read_daemon_config`), ``scenario`` and ``vehicles``::
+
+    scenario:
+      duration_s: 12.0            # flown time from the start of the manoeuvre
+      seed: 1                     # draws every `spawn: random`
+      center_ned_m: [0, 0, -5]    # the common point the random spawns are drawn around
+      spawn_half_width: 1.0       # p - center, v and a uniform in [-w, w] per component
+    vehicles:
+      - name: left
+        spawn: random             # or {position_ned_m, velocity_ned_m_s, acceleration_ned_m_s2}
+                                  # or {ground_ne_m: [n, e], start_ned_m: [n, e, d]}
+        target_ned_m: [0, -0.0866, -5]
+
+Every key is checked; a bad value is a :class:`etmav.errors.ConfigError` naming its YAML path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from etmav.configio import Reader
+from etmav.daemon import DaemonConfig, read_daemon_config
+
+SPAWN_KINDS = ("airborne", "ground")
+
+
+@dataclass(frozen=True)
+class Spawn:
+    """Where a vehicle starts. ``ground``: on the ground at ``position_ned_m`` (its down value is
+    the ground), taking off to ``start_ned_m``; ``airborne``: flying with the given p, v, a."""
+
+    kind: str
+    position_ned_m: tuple[float, float, float]
+    velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acceleration_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_ned_m: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    name: str
+    spawn: Spawn
+    target_ned_m: tuple[float, float, float]
+    random_spawn: bool = False
+
+
+@dataclass(frozen=True)
+class Scenario:
+    daemon: DaemonConfig
+    vehicles: tuple[VehicleSpec, ...]
+    duration_s: float
+    seed: int
+    center_ned_m: tuple[float, float, float]
+    spawn_half_width: float
+    source: str = ""
+
+    def vehicle(self, name: str | None) -> VehicleSpec:
+        if name is None:
+            return self.vehicles[0]
+        for v in self.vehicles:
+            if v.name == name:
+                return v
+        from etmav.errors import ConfigError
+
+        names = ", ".join(v.name for v in self.vehicles)
+        raise ConfigError("--vehicle", f"no vehicle named {name!r} in the config (have: {names})")
+
+    def with_seed(self, seed: int) -> Scenario:
+        """The same scenario with every random spawn drawn again from ``seed``."""
+        vehicles = draw_spawns(
+            tuple(v for v in self.vehicles), seed, self.center_ned_m, self.spawn_half_width
+        )
+        return replace(self, vehicles=vehicles, seed=seed)
+
+
+def _vec3(v: tuple[float, ...]) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def draw_spawns(
+    vehicles: tuple[VehicleSpec, ...],
+    seed: int,
+    center_ned_m: tuple[float, float, float],
+    half_width: float,
+) -> tuple[VehicleSpec, ...]:
+    """Position (around the centre), velocity and acceleration uniform in [-w, w] per component,
+    drawn in vehicle order from one seeded generator."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for v in vehicles:
+        if not v.random_spawn:
+            out.append(v)
+            continue
+        p, vel, acc = (rng.uniform(-half_width, half_width, size=3) for _ in range(3))
+        spawn = Spawn(
+            "airborne",
+            _vec3(tuple(np.asarray(center_ned_m) + p)),
+            _vec3(tuple(vel)),
+            _vec3(tuple(acc)),
+        )
+        out.append(replace(v, spawn=spawn))
+    return tuple(out)
+
+
+def _read_spawn(r: Reader, key: str) -> tuple[Spawn | None, bool]:
+    raw = r.raw(key)
+    if raw == "random":
+        return None, True
+    s = r.sub(key)
+    if s.has("ground_ne_m"):
+        ne = s.vector("ground_ne_m", 2)
+        start = s.vector("start_ned_m", 3)
+        if not start[2] < 0:
+            raise s.error(
+                "start_ned_m", f"the start point must be above the ground (d < 0), got {start[2]}"
+            )
+        return Spawn("ground", (ne[0], ne[1], 0.0), start_ned_m=_vec3(start)), False
+    pos = s.vector("position_ned_m", 3)
+    if not pos[2] < 0:
+        raise s.error(
+            "position_ned_m", f"an airborne spawn must be above the ground (d < 0), got {pos[2]}"
+        )
+    return (
+        Spawn(
+            "airborne",
+            _vec3(pos),
+            _vec3(s.vector("velocity_ned_m_s", 3, [0.0, 0.0, 0.0])),
+            _vec3(s.vector("acceleration_ned_m_s2", 3, [0.0, 0.0, 0.0])),
+        ),
+        False,
+    )
+
+
+def read_scenario(r: Reader) -> Scenario:
+    daemon = read_daemon_config(r)
+    sc = r.sub("scenario")
+    duration = sc.float("duration_s", gt=0)
+    seed = sc.int("seed", 0, ge=0)
+    center = _vec3(sc.vector("center_ned_m", 3, [0.0, 0.0, -5.0]))
+    half_width = sc.float("spawn_half_width", 1.0, ge=0)
+    vehicles: list[VehicleSpec] = []
+    readers = r.subs("vehicles")
+    if not readers:
+        raise r.error("vehicles", "must list at least one vehicle")
+    for vr in readers:
+        name = vr.str("name")
+        if not name.isidentifier():
+            raise vr.error("name", f"must be a simple name (letters, digits, _), got {name!r}")
+        if any(v.name == name for v in vehicles):
+            raise vr.error("name", f"duplicate vehicle name {name!r}")
+        spawn, random_spawn = _read_spawn(vr, "spawn")
+        target = _vec3(vr.vector("target_ned_m", 3))
+        if not target[2] < 0:
+            raise vr.error(
+                "target_ned_m", f"the target must be above the ground (d < 0), got {target[2]}"
+            )
+        placeholder = Spawn("airborne", center)
+        vehicles.append(VehicleSpec(name, spawn or placeholder, target, random_spawn))
+    r.done()
+    return Scenario(
+        daemon=daemon,
+        vehicles=draw_spawns(tuple(vehicles), seed, center, half_width),
+        duration_s=duration,
+        seed=seed,
+        center_ned_m=center,
+        spawn_half_width=half_width,
+        source=r.source or "",
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    return read_scenario(Reader.from_file(path))

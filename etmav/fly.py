@@ -1,0 +1,134 @@
+"""Fly one PX4 vehicle with the event-triggered multi-mode MPC, as its offboard companion.
+
+    etmav fly --connect udpin:127.0.0.1:14540 --config configs/docking.yaml --vehicle left
+
+waits for the autopilot's heartbeat, requests telemetry, streams body-rate and thrust setpoints
+(SET_ATTITUDE_TARGET), arms if needed, switches to OFFBOARD, flies the vehicle to its target for
+the scenario's duration and ends in HOLD (or LAND). Ctrl-C / SIGTERM stops the stream and commands
+HOLD (or LAND, ``session.signal_action``). Every MAVLink packet in and out goes to
+``OUT/NAME.tlog``; events, trace and a result summary to ``OUT/NAME_*.csv`` / ``OUT/NAME.json``.
+
+This daemon targets PX4: SET_ATTITUDE_TARGET's thrust is a normalised collective thrust there
+(ArduPilot reads it as a climb rate unless GUID_OPTIONS bit 3 is set).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from etmav.clock import MonotonicClock
+from etmav.daemon import Daemon, DaemonTarget
+from etmav.docking import load_scenario
+from etmav.errors import ConfigError, ProtocolError
+from etmav.mav.link import Link
+from etmav.mav.tlog import TlogWriter
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--connect",
+        required=True,
+        metavar="URL",
+        help="udpin:HOST:PORT (PX4 SITL: udpin:127.0.0.1:14540), udpout:HOST:PORT, "
+        "or a serial device /dev/ttyACM0[:BAUD]",
+    )
+    parser.add_argument(
+        "--config", required=True, metavar="FILE", help="scenario YAML (configs/docking.yaml)"
+    )
+    parser.add_argument(
+        "--vehicle", metavar="NAME", help="which of the config's vehicles (default: the first)"
+    )
+    parser.add_argument(
+        "--system-id",
+        type=int,
+        metavar="ID",
+        help="the autopilot's MAVLink system id (default: the first PX4 heard)",
+    )
+    parser.add_argument(
+        "--out", default="out/fly", metavar="DIR", help="tlog, events and result (default out/fly)"
+    )
+    parser.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
+    parser.add_argument("--seed", type=int, help="override scenario.seed (random spawns)")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="the autopilot's clock runs F times real time (a sped-up simulator only)",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    if not args.speed > 0:
+        raise ConfigError("--speed", f"must be > 0, got {args.speed}")
+    scenario = load_scenario(args.config)
+    if args.seed is not None:
+        scenario = scenario.with_seed(args.seed)
+    spec = scenario.vehicle(args.vehicle)
+    duration = scenario.duration_s if args.duration is None else args.duration
+    if not duration > 0:
+        raise ConfigError("--duration", f"must be > 0, got {duration}")
+    start = spec.spawn.start_ned_m if spec.spawn.kind == "ground" else None
+    target = DaemonTarget(spec.name, spec.target_ned_m, start, duration)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tlog = TlogWriter(out / f"{spec.name}.tlog")
+    try:
+        link = Link(args.connect, tlog=tlog)
+    except ProtocolError as exc:
+        tlog.close()
+        print(f"etmav fly: {exc}", file=sys.stderr)
+        return 1
+    daemon = Daemon(
+        scenario.daemon,
+        target,
+        link,
+        MonotonicClock(args.speed),
+        target_system=args.system_id,
+        out_dir=out,
+    )
+    return fly(daemon)
+
+
+def fly(daemon: Daemon) -> int:
+    """Run the daemon with SIGINT/SIGTERM turned into a clean stop; close the link at the end."""
+
+    def on_signal(signum: int, frame: Any) -> None:
+        daemon.request_stop(signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        code = daemon.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        daemon.link.close()
+    res = daemon.result()
+    brief = {
+        k: res[k]
+        for k in (
+            "name",
+            "phase",
+            "final_position_error_m",
+            "final_speed_m_s",
+            "max_tilt_deg",
+            "setpoints_sent",
+            "message",
+        )
+    }
+    brief["events"] = len(res["events"])
+    brief["failsafes"] = [f["kind"] for f in res["failsafes"]]
+    print(json.dumps(brief))
+    return code
