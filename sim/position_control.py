@@ -11,7 +11,10 @@ Behaviour follows PX4's ``mc_att_control`` and ``mc_pos_control``, written from 
   ``a_sp = P (v_sp - v) + I int(v_sp - v) - D a``; the acceleration becomes a thrust direction
   (body z along ``-(a_sp - g)``, tilt limited) and a collective thrust that keeps the vertical
   acceleration (vertical priority), scaled by the hover thrust; integrators are frozen while the
-  tilt or the thrust saturates or the vehicle rests on the ground (anti-windup).
+  tilt or the thrust saturates or the vehicle rests on the ground (anti-windup);
+* a drag feed-forward ``(c_d / m) v_sp`` (the simulator knows its own airframe; PX4 leaves drag
+  to the integrator) makes velocity tracking in still air exact, and entering in flight preloads
+  the integrators with the thrust acting at that moment, so switching modes does not bump.
 """
 
 from __future__ import annotations
@@ -53,6 +56,13 @@ class PositionGains:
     thrust_min_norm: float = 0.12
     thrust_max_norm: float = 1.0
     integral_limit_m_s2: float = 5.0
+    #: the velocity setpoint slews at most this fast (PX4 smooths it likewise: MPC_ACC_HOR,
+    #: MPC_ACC_UP_MAX, MPC_ACC_DOWN_MAX); the slew is fed forward as acceleration
+    max_accel_xy_m_s2: float = 3.0
+    max_accel_up_m_s2: float = 4.0
+    max_accel_down_m_s2: float = 3.0
+    #: natural frequency of the critically damped smoothing after the slew limit
+    smoothing_1_s: float = 8.0
 
 
 def attitude_rates(
@@ -134,15 +144,38 @@ class PositionController:
         hover_thrust_norm: float,
         gravity_m_s2: float,
         gains: PositionGains | None = None,
+        *,
+        drag_per_mass_1_s: float = 0.0,
     ) -> None:
         self.dt = dt_s
         self.hover = hover_thrust_norm
         self.g = gravity_m_s2
         self.gains = gains or PositionGains()
+        self.drag = drag_per_mass_1_s
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, vel: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Zero the velocity integrators (on the ground, before a take-off); the smoothed
+        velocity setpoint starts at ``vel``."""
         self.int_n = self.int_e = self.int_d = 0.0
+        self._start_reference(vel)
+
+    def _start_reference(self, vel: tuple[float, float, float]) -> None:
+        self.ref_n, self.ref_e, self.ref_d = vel
+        self.fv_n, self.fv_e, self.fv_d = vel
+        self.fa_n = self.fa_e = self.fa_d = 0.0
+
+    def initialise(
+        self, thrust_accel_ned: tuple[float, float, float], vel: tuple[float, float, float]
+    ) -> None:
+        """Bumpless entry in flight: preload the integrators so that, with zero velocity error,
+        the output is the thrust acting now (``thrust_accel_ned``: rotor thrust / mass, NED)."""
+        lim = self.gains.integral_limit_m_s2
+        k = self.drag
+        self._start_reference(vel)
+        self.int_n = _clip(thrust_accel_ned[0] - k * vel[0], lim)
+        self.int_e = _clip(thrust_accel_ned[1] - k * vel[1], lim)
+        self.int_d = _clip(thrust_accel_ned[2] + self.g - k * vel[2], lim)
 
     def velocity_setpoint(
         self, pos_sp: tuple[float, float, float], pos: tuple[float, float, float]
@@ -174,10 +207,39 @@ class PositionController:
             vd = -g.max_speed_up_m_s
         elif vd > g.max_speed_down_m_s:
             vd = g.max_speed_down_m_s
+        # slew-limited reference velocity and its rate (fed forward)
+        dt = self.dt
+        dn, de = vn - self.ref_n, ve - self.ref_e
+        step_h = g.max_accel_xy_m_s2 * dt
+        h = math.hypot(dn, de)
+        if h > step_h:
+            dn *= step_h / h
+            de *= step_h / h
+        dd = vd - self.ref_d
+        if dd > g.max_accel_down_m_s2 * dt:
+            dd = g.max_accel_down_m_s2 * dt
+        elif dd < -g.max_accel_up_m_s2 * dt:
+            dd = -g.max_accel_up_m_s2 * dt
+        self.ref_n += dn
+        self.ref_e += de
+        self.ref_d += dd
+        # critically damped second-order smoothing of the slewed reference rounds the corners
+        # (so the lagging vehicle does not overshoot the speed limits); its rate is fed forward
+        w = g.smoothing_1_s
+        k1 = w * w * dt
+        k2 = 2.0 * w * dt
+        fa_n = self.fa_n + k1 * (self.ref_n - self.fv_n) - k2 * self.fa_n
+        fa_e = self.fa_e + k1 * (self.ref_e - self.fv_e) - k2 * self.fa_e
+        fa_d = self.fa_d + k1 * (self.ref_d - self.fv_d) - k2 * self.fa_d
+        self.fa_n, self.fa_e, self.fa_d = fa_n, fa_e, fa_d
+        vn = self.fv_n = self.fv_n + fa_n * dt
+        ve = self.fv_e = self.fv_e + fa_e * dt
+        vd = self.fv_d = self.fv_d + fa_d * dt
         en, ee, ed = vn - vel[0], ve - vel[1], vd - vel[2]
-        an = g.vel_p_xy_1_s * en + self.int_n - g.vel_d_xy * accel[0]
-        ae = g.vel_p_xy_1_s * ee + self.int_e - g.vel_d_xy * accel[1]
-        ad = g.vel_p_z_1_s * ed + self.int_d - g.vel_d_z * accel[2]
+        k = self.drag
+        an = g.vel_p_xy_1_s * en + self.int_n - g.vel_d_xy * accel[0] + k * vn + fa_n
+        ae = g.vel_p_xy_1_s * ee + self.int_e - g.vel_d_xy * accel[1] + k * ve + fa_e
+        ad = g.vel_p_z_1_s * ed + self.int_d - g.vel_d_z * accel[2] + k * vd + fa_d
         # thrust direction: body z along -(a - g); keep some positive vertical thrust
         up = self.g - ad
         min_up = self.g * g.thrust_min_norm / self.hover * math.cos(g.max_tilt_rad)
@@ -203,7 +265,6 @@ class PositionController:
             thrust_limited = True
         if not freeze_integral:
             lim = g.integral_limit_m_s2
-            dt = self.dt
             if not tilt_limited:
                 self.int_n = _clip(self.int_n + g.vel_i_xy_1_s2 * en * dt, lim)
                 self.int_e = _clip(self.int_e + g.vel_i_xy_1_s2 * ee * dt, lim)

@@ -32,7 +32,7 @@ class RateGains:
     """Per-axis (roll, pitch, yaw) gains of the rate PID, in angular-acceleration units."""
 
     p_1_s: tuple[float, float, float] = (20.0, 20.0, 10.0)
-    i_1_s2: tuple[float, float, float] = (8.0, 8.0, 4.0)
+    i_1_s2: tuple[float, float, float] = (0.5, 0.5, 0.3)
     d: tuple[float, float, float] = (0.4, 0.4, 0.0)
     integral_limit_rad_s2: tuple[float, float, float] = (10.0, 10.0, 4.0)
 

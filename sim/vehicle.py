@@ -142,6 +142,7 @@ class SimVehicle:
             airframe.hover_thrust_norm,
             airframe.gravity_m_s2,
             position_gains,
+            drag_per_mass_1_s=airframe.linear_drag_n_s_m / airframe.mass_kg,
         )
         self._thrust_scale = 4.0 * airframe.max_thrust_per_rotor_n
         self._landed_steps = max(1, math.ceil(LANDED_HYSTERESIS_S * self.physics_hz - 1e-9))
@@ -373,7 +374,19 @@ class SimVehicle:
 
     def _enter_cascade(self, mode: int) -> None:
         if self._mode not in (_POSITION, _VELOCITY):
-            self._pc.reset()
+            d = self._dyn
+            if d.contact or self._mode == _OFF:
+                self._pc.reset((d.vn, d.ve, d.vd))
+            else:
+                f = -(d.t0 + d.t1 + d.t2 + d.t3) / self.airframe.mass_kg
+                self._pc.initialise(
+                    (
+                        f * 2.0 * (d.qx * d.qz + d.qw * d.qy),
+                        f * 2.0 * (d.qy * d.qz - d.qw * d.qx),
+                        f * (1.0 - 2.0 * (d.qx * d.qx + d.qy * d.qy)),
+                    ),
+                    (d.vn, d.ve, d.vd),
+                )
             self._att_countdown = 0
             self._pos_countdown = 0
         self._enter(mode)
