@@ -80,7 +80,7 @@ _MAY_BE_ZERO = ("linear_drag_n_s_m", "angular_drag_n_m_s_rad")
 
 def _check_positive(name: str, value: object, *, allow_zero: bool = False) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"Airframe.{name} must be a number, got {value!r}")
+        raise ValueError(f"Airframe.{name} must be a number, got {value!r}")  # noqa: TRY004
     if allow_zero:
         if not math.isfinite(value) or value < 0:
             raise ValueError(f"Airframe.{name} must be finite and >= 0, got {value!r}")

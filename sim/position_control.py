@@ -87,8 +87,7 @@ def attitude_rates(
     cy = ezz * fzx - ezx * fzz
     cz = ezx * fzy - ezy * fzx
     yaw_w = gains.p_1_s[2] / gains.p_1_s[0] if gains.p_1_s[0] > 0 else 1.0
-    if yaw_w > 1.0:
-        yaw_w = 1.0
+    yaw_w = min(yaw_w, 1.0)
     n2 = cw * cw + cx * cx + cy * cy + cz * cz
     if cw > 1e-6 and n2 > 1e-12:
         n = 1.0 / math.sqrt(n2)
@@ -129,9 +128,9 @@ def attitude_rates(
         rz_sp += yaw_rate_ff_rad_s * ezz
     lx, ly, lz = gains.max_rate_rad_s
     return (
-        lx if rx_sp > lx else (-lx if rx_sp < -lx else rx_sp),
-        ly if ry_sp > ly else (-ly if ry_sp < -ly else ry_sp),
-        lz if rz_sp > lz else (-lz if rz_sp < -lz else rz_sp),
+        lx if rx_sp > lx else (max(rx_sp, -lx)),
+        ly if ry_sp > ly else (max(ry_sp, -ly)),
+        lz if rz_sp > lz else (max(rz_sp, -lz)),
     )
 
 
@@ -243,8 +242,7 @@ class PositionController:
         # thrust direction: body z along -(a - g); keep some positive vertical thrust
         up = self.g - ad
         min_up = self.g * g.thrust_min_norm / self.hover * math.cos(g.max_tilt_rad)
-        if up < min_up:
-            up = min_up
+        up = max(up, min_up)
         horiz = math.hypot(an, ae)
         max_h = up * math.tan(g.max_tilt_rad)
         tilt_limited = horiz > max_h
@@ -274,4 +272,4 @@ class PositionController:
 
 
 def _clip(v: float, lim: float) -> float:
-    return lim if v > lim else (-lim if v < -lim else v)
+    return lim if v > lim else (max(v, -lim))

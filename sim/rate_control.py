@@ -41,10 +41,35 @@ class RateController:
     """Rate PID + mixer. :meth:`update` returns the four rotor thrust targets in newtons."""
 
     __slots__ = (
-        "dt", "ix", "iy", "iz", "kw", "tmax", "inv4d", "inv4k",
-        "px", "py", "pz", "ix_gain", "iy_gain", "iz_gain", "dx", "dy", "dz",
-        "lx", "ly", "lz", "int_x", "int_y", "int_z", "prev_x", "prev_y", "prev_z",
-        "saturated_rp", "saturated_yaw", "gains",
+        "dt",
+        "dx",
+        "dy",
+        "dz",
+        "gains",
+        "int_x",
+        "int_y",
+        "int_z",
+        "inv4d",
+        "inv4k",
+        "ix",
+        "ix_gain",
+        "iy",
+        "iy_gain",
+        "iz",
+        "iz_gain",
+        "kw",
+        "lx",
+        "ly",
+        "lz",
+        "prev_x",
+        "prev_y",
+        "prev_z",
+        "px",
+        "py",
+        "pz",
+        "saturated_rp",
+        "saturated_yaw",
+        "tmax",
     )
 
     def __init__(self, airframe: Airframe, dt_s: float, gains: RateGains | None = None) -> None:
@@ -72,8 +97,12 @@ class RateController:
 
     def update(
         self,
-        spx: float, spy: float, spz: float,
-        wx: float, wy: float, wz: float,
+        spx: float,
+        spy: float,
+        spz: float,
+        wx: float,
+        wy: float,
+        wz: float,
         thrust_total_n: float,
         freeze_integral: bool,
     ) -> tuple[float, float, float, float]:
@@ -84,12 +113,12 @@ class RateController:
         if not freeze_integral:
             if not self.saturated_rp:
                 v = self.int_x + self.ix_gain * ex
-                self.int_x = self.lx if v > self.lx else (-self.lx if v < -self.lx else v)
+                self.int_x = self.lx if v > self.lx else (max(v, -self.lx))
                 v = self.int_y + self.iy_gain * ey
-                self.int_y = self.ly if v > self.ly else (-self.ly if v < -self.ly else v)
+                self.int_y = self.ly if v > self.ly else (max(v, -self.ly))
             if not self.saturated_yaw:
                 v = self.int_z + self.iz_gain * ez
-                self.int_z = self.lz if v > self.lz else (-self.lz if v < -self.lz else v)
+                self.int_z = self.lz if v > self.lz else (max(v, -self.lz))
         ax = self.px * ex + self.int_x - self.dx * (wx - self.prev_x)
         ay = self.py * ey + self.int_y - self.dy * (wy - self.prev_y)
         az = self.pz * ez + self.int_z - self.dz * (wz - self.prev_z)
@@ -119,7 +148,7 @@ class RateController:
         m2 = r + p
         a0 = m0 if m0 >= 0.0 else -m0
         a2 = m2 if m2 >= 0.0 else -m2
-        s = a0 if a0 > a2 else a2
+        s = max(a2, a0)
         sat_rp = False
         if 2.0 * s > tmax:
             k = 0.5 * tmax / s
@@ -148,11 +177,10 @@ class RateController:
             ymax = tmax - c - a2
             lim = c - a0
             y = -y
-        if lim < ymax:
-            ymax = lim
+        ymax = min(ymax, lim)
         sat_yaw = False
         if y > ymax:
-            y = ymax if ymax > 0.0 else 0.0
+            y = max(0.0, ymax)
             sat_yaw = True
         if tz < 0.0:
             y = -y

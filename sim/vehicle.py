@@ -41,6 +41,9 @@ LANDED_HYSTERESIS_S = 0.3
 ATTITUDE_LOOP_HZ = 250.0
 POSITION_LOOP_HZ = 100.0
 
+#: The SIH quadrotor (a frozen dataclass: safe to share as a default).
+DEFAULT_AIRFRAME = Airframe()
+
 _OFF, _RATES, _ATTITUDE, _VELOCITY, _POSITION = 0, 1, 2, 3, 4
 
 
@@ -101,7 +104,7 @@ class SimVehicle:
 
     def __init__(
         self,
-        airframe: Airframe = Airframe(),
+        airframe: Airframe = DEFAULT_AIRFRAME,
         *,
         physics_hz: float = 400.0,
         wind: Wind | None = None,
@@ -114,7 +117,9 @@ class SimVehicle:
         position_gains: PositionGains | None = None,
     ) -> None:
         if not isinstance(airframe, Airframe):
-            raise ValueError(f"airframe must be an Airframe, got {type(airframe).__name__}")
+            raise ValueError(  # noqa: TRY004
+                f"airframe must be an Airframe, got {type(airframe).__name__}"
+            )
         _check_finite("physics_hz", physics_hz)
         if not PHYSICS_HZ_MIN <= physics_hz <= PHYSICS_HZ_MAX:
             raise ValueError(
@@ -134,9 +139,7 @@ class SimVehicle:
         self._att_gains = attitude_gains or AttitudeGains()
         # outer loops run every n-th step; the position loop every k-th attitude update
         self._att_decimation = max(1, round(self.physics_hz / ATTITUDE_LOOP_HZ))
-        self._pos_per_att = max(
-            1, round(self.physics_hz / POSITION_LOOP_HZ / self._att_decimation)
-        )
+        self._pos_per_att = max(1, round(self.physics_hz / POSITION_LOOP_HZ / self._att_decimation))
         self._pc = PositionController(
             self._pos_per_att * self._att_decimation * self._dt,
             airframe.hover_thrust_norm,
@@ -165,7 +168,7 @@ class SimVehicle:
     def spawn_on_ground(self, pos_ned_m: tuple[float, float, float], yaw_rad: float = 0.0) -> None:
         """Rest on the ground at (north, east) of ``pos_ned_m`` (its down value is replaced by the
         ground plane), level, motors off, landed."""
-        pos = _vec("pos_ned_m", pos_ned_m, 3)
+        pos = _vec3("pos_ned_m", pos_ned_m)
         _check_finite("yaw_rad", yaw_rad)
         self._dyn.reset(
             (pos[0], pos[1], self._ground_down), (0.0, 0.0, 0.0), quat_from_euler(0.0, 0.0, yaw_rad)
@@ -191,9 +194,9 @@ class SimVehicle:
         ``command_rates((0, 0, 0), matching thrust)``, so the acceleration holds at the start.
         Raises ValueError if that thrust exceeds the rotors' maximum.
         """
-        pos = _vec("pos_ned_m", pos_ned_m, 3)
-        vel = _vec("vel_ned_m_s", vel_ned_m_s, 3)
-        acc = _vec("accel_ned_m_s2", accel_ned_m_s2, 3)
+        pos = _vec3("pos_ned_m", pos_ned_m)
+        vel = _vec3("vel_ned_m_s", vel_ned_m_s)
+        acc = _vec3("accel_ned_m_s2", accel_ned_m_s2)
         _check_finite("yaw_rad", yaw_rad)
         if not pos[2] < self._ground_down:
             raise ValueError(
@@ -307,9 +310,11 @@ class SimVehicle:
         self._thrust_norm = 0.0
         self._reset_control()
 
-    def command_rates(self, rates_frd_rad_s: tuple[float, float, float], thrust_norm: float) -> None:
+    def command_rates(
+        self, rates_frd_rad_s: tuple[float, float, float], thrust_norm: float
+    ) -> None:
         """Body-rate setpoint (FRD, rad/s) and normalised collective thrust (clipped to [0, 1])."""
-        r = _vec("rates_frd_rad_s", rates_frd_rad_s, 3)
+        r = _vec3("rates_frd_rad_s", rates_frd_rad_s)
         t = _thrust("thrust_norm", thrust_norm)
         self._enter(_RATES)
         self._rates_sp = r
@@ -323,7 +328,7 @@ class SimVehicle:
     ) -> None:
         """Attitude setpoint (body FRD -> NED, normalised here), thrust, optional yaw-rate
         feed-forward about NED down."""
-        q = _vec("quat_wxyz", quat_wxyz, 4)
+        q = _vec4("quat_wxyz", quat_wxyz)
         n = math.sqrt(sum(v * v for v in q))
         if not n > 1e-6:
             raise ValueError(f"quat_wxyz must have a non-zero norm, got {quat_wxyz!r}")
@@ -343,7 +348,7 @@ class SimVehicle:
         self, pos_ned_m: tuple[float, float, float], yaw_rad: float | None = None
     ) -> None:
         """Fly to and hold a NED position; heading ``yaw_rad`` or, if None, the current one."""
-        p = _vec("pos_ned_m", pos_ned_m, 3)
+        p = _vec3("pos_ned_m", pos_ned_m)
         yaw = self._yaw_target(yaw_rad)
         self._enter_cascade(_POSITION)
         self._pos_sp = p
@@ -353,7 +358,7 @@ class SimVehicle:
         self, vel_ned_m_s: tuple[float, float, float], yaw_rad: float | None = None
     ) -> None:
         """Fly a NED velocity (limited to the speed limits); (0, 0, +0.7) descends and lands."""
-        v = _vec("vel_ned_m_s", vel_ned_m_s, 3)
+        v = _vec3("vel_ned_m_s", vel_ned_m_s)
         yaw = self._yaw_target(yaw_rad)
         self._enter_cascade(_VELOCITY)
         self._vel_sp = v
@@ -480,7 +485,7 @@ def benchmark_steps(n: int = 20000, *, mode: str = "rates", physics_hz: float = 
 # ---------------------------------------------------------------------- validation helpers
 def _check_finite(name: str, value: object) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
+        raise ValueError(f"{name} must be a number, got {value!r}")  # noqa: TRY004
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value!r}")
 
@@ -491,9 +496,9 @@ def _check_nonneg(name: str, value: object) -> None:
         raise ValueError(f"{name} must be >= 0, got {value!r}")
 
 
-def _vec(name: str, value: object, n: int) -> tuple[float, ...]:
+def _floats(name: str, value: object, n: int) -> list[float]:
     try:
-        items = tuple(value)  # type: ignore[arg-type]
+        items = list(value)  # type: ignore[call-overload]
     except TypeError:
         raise ValueError(f"{name} must be a sequence of {n} numbers, got {value!r}") from None
     if len(items) != n:
@@ -507,10 +512,20 @@ def _vec(name: str, value: object, n: int) -> tuple[float, ...]:
         if not math.isfinite(f):
             raise ValueError(f"{name}[{i}] must be finite, got {v!r}")
         out.append(f)
-    return tuple(out)
+    return out
+
+
+def _vec3(name: str, value: object) -> tuple[float, float, float]:
+    a = _floats(name, value, 3)
+    return a[0], a[1], a[2]
+
+
+def _vec4(name: str, value: object) -> tuple[float, float, float, float]:
+    a = _floats(name, value, 4)
+    return a[0], a[1], a[2], a[3]
 
 
 def _thrust(name: str, value: object) -> float:
     _check_finite(name, value)
     t = float(value)  # type: ignore[arg-type]
-    return 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+    return 0.0 if t < 0.0 else (min(t, 1.0))

@@ -177,10 +177,10 @@ def test_roll_and_pitch_torque_signs_from_rotor_positions() -> None:
         return d.wx, d.wy, d.wz
 
     # left rotors (1: rear left, 2: front left) up -> roll right (+x)
-    wx, wy, wz = rates_after((t, 1.2 * t, 1.2 * t, t))
+    wx, wy, _ = rates_after((t, 1.2 * t, 1.2 * t, t))
     assert wx > 0 and abs(wy) < 1e-9
     # front rotors (0: front right, 2: front left) up -> pitch up (+y)
-    wx, wy, wz = rates_after((1.2 * t, t, 1.2 * t, t))
+    wx, wy, _ = rates_after((1.2 * t, t, 1.2 * t, t))
     assert wy > 0 and abs(wx) < 1e-9
 
 
@@ -190,7 +190,7 @@ def test_positive_roll_rate_command_rolls_right() -> None:
     v.command_rates((0.5, 0.0, 0.0), v.airframe.hover_thrust_norm)
     v.step(200)
     s = v.state
-    roll, pitch, _ = euler_from_quat(s.quat_wxyz)
+    roll, _, _ = euler_from_quat(s.quat_wxyz)
     assert s.rates_frd_rad_s[0] > 0.4 and roll > 0.0
     # right side down: the body y axis points below the horizon, and the vehicle drifts right
     q = s.quat_wxyz
@@ -346,7 +346,9 @@ def test_mean_wind_pushes_a_level_vehicle_downwind() -> None:
 def test_seeded_noise_and_gusts_are_deterministic() -> None:
     def run(seed: int) -> list[object]:
         v = SimVehicle(
-            noise=SensorNoise(accel_std_m_s2=0.1, gyro_std_rad_s=0.01, pos_std_m=0.2, vel_std_m_s=0.1),
+            noise=SensorNoise(
+                accel_std_m_s2=0.1, gyro_std_rad_s=0.01, pos_std_m=0.2, vel_std_m_s=0.1
+            ),
             wind=Wind(gust_std_m_s=1.0, gust_time_constant_s=0.5),
             seed=seed,
         )

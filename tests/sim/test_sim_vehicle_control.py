@@ -23,7 +23,7 @@ def hovering(**kwargs: object) -> SimVehicle:
 
 
 def tilt_deg(q: tuple[float, float, float, float]) -> float:
-    w, x, y, z = q
+    _, x, y, _ = q
     return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
 
 
@@ -115,7 +115,7 @@ def test_attitude_tilts_before_yawing() -> None:
     target = quat_from_euler(math.radians(20.0), 0.0, math.radians(90.0))
     v.command_attitude(target, v.airframe.hover_thrust_norm)
     v.step(round(0.4 / v.dt_s))
-    roll, _, yaw = euler_from_quat(v.state.quat_wxyz)
+    _, _, yaw = euler_from_quat(v.state.quat_wxyz)
     assert tilt_deg(v.state.quat_wxyz) > 0.8 * 20.0
     assert math.degrees(yaw) < 0.8 * 90.0
 
