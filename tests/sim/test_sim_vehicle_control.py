@@ -275,3 +275,49 @@ def test_step_is_fast_enough() -> None:
     print(f"\nsim step: {per_step * 1e6:.2f} us (rates), {per_step_pos * 1e6:.2f} us (position)")
     # generous bound so a loaded CI machine does not flake; the budget is checked by hand
     assert per_step < 60e-6
+
+
+def test_ideal_rate_loop_supports_the_outer_loops() -> None:
+    v = SimVehicle(rate_loop_ideal=True)
+    v.command_position((1.0, 1.0, -3.0), yaw_rad=-0.5)
+    v.step(round(10.0 / v.dt_s))
+    assert math.dist(v.state.pos_ned_m, (1.0, 1.0, -3.0)) < 0.1
+    v.command_velocity((0.0, 0.0, 0.7))
+    v.step(round(8.0 / v.dt_s))
+    assert v.state.landed
+
+
+def test_mode_switches_in_flight_do_not_bump() -> None:
+    """Position hold -> rates at the current thrust -> position hold again: no jolt."""
+    v = SimVehicle(wind=Wind(mean_ned_m_s=(1.5, 0.0, 0.0)))
+    v.spawn_airborne((0.0, 0.0, -8.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    v.command_position((0.0, 0.0, -8.0))
+    v.step(round(3.0 / v.dt_s))
+    thrust = v.state.thrust_norm
+    v.command_rates((0.0, 0.0, 0.0), thrust)
+    v.step(round(0.5 / v.dt_s))
+    here = v.state.pos_ned_m
+    v.command_position(here)
+    worst = 0.0
+    for _ in range(40):
+        v.step(round(0.05 / v.dt_s))
+        worst = max(worst, math.dist(v.state.pos_ned_m, here))
+    assert worst < 0.1
+
+
+def test_four_vehicles_step_fast_enough_for_20x() -> None:
+    """Four vehicles at 400 Hz and 20x real time need 32000 steps per second in all."""
+    from etmav.clock import MonotonicClock
+
+    fleet = [SimVehicle(seed=i) for i in range(4)]
+    for i, v in enumerate(fleet):
+        v.spawn_airborne((float(i), 0.0, -5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        v.command_position((float(i), 1.0, -5.0))
+    clock = MonotonicClock()
+    t0 = clock.wall()
+    for _ in range(100):
+        for v in fleet:
+            v.step(10)
+    per_step = (clock.wall() - t0) / 4000
+    print(f"\nfleet of 4, position mode: {per_step * 1e6:.2f} us per vehicle step")
+    assert per_step < 60e-6
