@@ -1,0 +1,164 @@
+"""Run the PX4-like MAVLink multirotor simulator.
+
+Each vehicle i (system id i+1) binds UDP onboard-bind+i and sends to onboard-send+i (PX4 SITL:
+14580 -> 14540), and has a ground-station link gcs-bind+i -> gcs-send+i (18570 -> 14550).
+Connect MAVSDK with udpin://127.0.0.1:14540, pymavlink with udpin:127.0.0.1:14540.
+
+Examples:
+  etmav sim --config configs/sim/quad.yaml
+  python -m sim --vehicles 2 --speed 10 --seed 3 --port-offset 1000
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+
+from etmav.errors import ConfigError
+from sim.config import SimConfig, load_config, parse_param_override
+
+log = logging.getLogger("sim")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="YAML", help="simulator config (default: built-in "
+                        "PX4 SITL defaults; see configs/sim/quad.yaml)")
+    parser.add_argument("--vehicles", type=int, metavar="N", help="number of vehicles (config: "
+                        "run.vehicles, default 1)")
+    parser.add_argument("--speed", type=float, metavar="F", help="simulated time runs F times "
+                        "faster than wall time (config: run.speed, default 1)")
+    parser.add_argument("--seed", type=int, metavar="S", help="random seed (noise, wind, faults)")
+    parser.add_argument("--host", metavar="ADDR", help="address to bind and send to (default "
+                        "127.0.0.1)")
+    parser.add_argument("--port-offset", type=int, default=0, metavar="K",
+                        help="add K to all four base ports (tests: free ports)")
+    parser.add_argument("--onboard-bind", type=int, metavar="PORT", help="onboard link bind base "
+                        "port (14580)")
+    parser.add_argument("--onboard-send", type=int, metavar="PORT", help="onboard link send base "
+                        "port (14540)")
+    parser.add_argument("--gcs-bind", type=int, metavar="PORT", help="ground link bind base (18570)")
+    parser.add_argument("--gcs-send", type=int, metavar="PORT", help="ground link send base (14550)")
+    parser.add_argument("--no-gcs", action="store_true", help="no ground-station link")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="set a PX4 parameter at boot (repeatable), e.g. COM_DISARM_PRFLT=-1")
+    parser.add_argument("--processes", type=int, metavar="P", help="worker processes for "
+                        "--vehicles N (default: min(N, CPUs)); 1 runs all in this process")
+    parser.add_argument("--log-level", default="INFO",
+                        choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def build_config(args: argparse.Namespace) -> SimConfig:
+    """The config file with the command line's overrides applied (raises ConfigError)."""
+    cfg = load_config(args.config)
+    changes: dict[str, object] = {}
+    if args.vehicles is not None:
+        if not 1 <= args.vehicles <= 64:
+            raise ConfigError("--vehicles", f"must be in [1, 64], got {args.vehicles}")
+        changes["vehicles"] = args.vehicles
+    if args.speed is not None:
+        if not 0 < args.speed <= 1000:
+            raise ConfigError("--speed", f"must be in (0, 1000], got {args.speed}")
+        changes["speed"] = args.speed
+    if args.seed is not None:
+        if args.seed < 0:
+            raise ConfigError("--seed", f"must be >= 0, got {args.seed}")
+        changes["seed"] = args.seed
+    if args.host is not None:
+        changes["host"] = args.host
+    if args.param:
+        params = dict(cfg.params)
+        for text in args.param:
+            name, value = parse_param_override(text)
+            params[name] = value
+        changes["params"] = params
+    onboard, gcs = cfg.onboard, cfg.gcs
+    if args.onboard_bind is not None:
+        onboard = dataclasses.replace(onboard, bind_port=args.onboard_bind)
+    if args.onboard_send is not None:
+        onboard = dataclasses.replace(onboard, send_port=args.onboard_send)
+    if args.gcs_bind is not None:
+        gcs = dataclasses.replace(gcs, bind_port=args.gcs_bind)
+    if args.gcs_send is not None:
+        gcs = dataclasses.replace(gcs, send_port=args.gcs_send)
+    if args.no_gcs:
+        gcs = dataclasses.replace(gcs, enabled=False)
+    changes["onboard"] = onboard
+    changes["gcs"] = gcs
+    cfg = cfg.with_overrides(**changes)
+    if args.port_offset:
+        cfg = cfg.with_port_offset(args.port_offset)
+    top = cfg.vehicles - 1
+    for lc in (cfg.onboard, cfg.gcs):
+        for port in (lc.bind_port, lc.send_port):
+            if not 1 <= port <= 65535 - top:
+                raise ConfigError(f"{lc.name} port", f"{port} (+{top}) is not a valid UDP port")
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=getattr(logging, args.log_level, logging.INFO),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    # deferred: importing the server pulls in the physics and sockets
+    from sim.server import SimServer, banner, default_processes, run_processes
+
+    try:
+        cfg = build_config(args)
+    except ConfigError as exc:
+        print(f"sim: config error: {exc}", file=sys.stderr)
+        return 2
+    processes = args.processes if args.processes is not None else default_processes(cfg.vehicles)
+    if processes < 1:
+        print("sim: config error: --processes must be >= 1", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    server: SimServer | None = None
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("sim: %s, stopping", signal.Signals(signum).name)
+        stop.set()
+        if server is not None:
+            server.request_stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    if processes == 1 or cfg.vehicles == 1:
+        try:
+            server = SimServer(cfg)
+        except OSError as exc:
+            print(f"sim: cannot bind the simulator's ports: {exc}", file=sys.stderr)
+            return 1
+        log.info("%s", banner(cfg, cfg.speed))
+        if stop.is_set():
+            server.close()
+            return 0
+        try:
+            stats = server.run()
+        finally:
+            server.close()
+        log.info("sim: stopped after %.1f s simulated in %.1f s wall (%.1fx)", stats.sim_s,
+                 stats.wall_s, stats.realtime_factor)
+        return 0
+    log.info("%s (%d processes)", banner(cfg, cfg.speed), processes)
+    rc = run_processes(cfg, cfg.speed, processes, stop)
+    log.info("sim: stopped")
+    return rc
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    configure(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except ConfigError as exc:
+        print(f"sim: config error: {exc}", file=sys.stderr)
+        return 2
