@@ -31,17 +31,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, overload
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["MinTimeSolution", "durations", "solve"]
 
-# Arcs shorter than this fraction of the total time are dropped: they move the end state by less
-# than this fraction of its natural scale, and keeping them would put switches on top of each
-# other (or on the final time) after rounding.
-ARC_DROP_RELATIVE = 1e-13
+# An arc shorter than this fraction of the duration is merged into its neighbour (its switch is
+# dropped): that moves the end state by less than this fraction of its natural scale, whereas
+# keeping it could put switches on top of each other (or on the final time) after rounding. The
+# duration is not changed.
+ARC_MERGE_RELATIVE = 1e-13
 
 # The smaller quadratic factor of Ferrari's split holds the admissible root when that root is
 # (nearly) double; rounding can make its discriminant slightly negative. Discriminants above
@@ -57,7 +58,17 @@ NEWTON_SAFETY = 0.1
 VIOLATION_TOLERANCE = 1e-12
 
 _THIRD = 1.0 / 3.0
+_SIXTH = 1.0 / 6.0
+_TWO_THIRDS = 2.0 / 3.0
+_FOUR_THIRDS = 4.0 / 3.0
 _CARDANO_C = 26.0 / 27.0
+_INV_729 = 1.0 / 729.0
+_INF = math.inf
+_sqrt = math.sqrt
+_cbrt = math.cbrt
+_copysign = math.copysign
+_cos = math.cos
+_acos = math.acos
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,11 +85,6 @@ class MinTimeSolution:
     duration: float
     switch_times: tuple[float, ...]
     jerk: tuple[float, ...]
-
-    @overload
-    def at(self, t: float) -> NDArray[np.float64]: ...
-    @overload
-    def at(self, t: ArrayLike) -> NDArray[np.float64]: ...
 
     def at(self, t: ArrayLike) -> NDArray[np.float64]:
         """State (position, velocity, acceleration) at time ``t`` on the optimal trajectory.
@@ -165,7 +171,7 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
     Closed form on Python floats (no numpy in the computation): cheap enough to call per control
     event. Raises ValueError for a non-finite or wrongly shaped ``x`` or a bad ``max_jerk``.
     """
-    if isinstance(x, np.ndarray) and x.shape != (3,):
+    if x.__class__ is np.ndarray and x.shape != (3,):  # type: ignore[union-attr]
         raise ValueError(f"x must be a finite 3-vector, got {_show(x)}")
     try:
         x1, x2, x3 = x  # type: ignore[misc]
@@ -174,45 +180,88 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
         x3 = float(x3)
     except (TypeError, ValueError):
         raise ValueError(f"x must be a finite 3-vector, got {_show(x)}") from None
-    if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(x3)):
+    if x1 * 0.0 + x2 * 0.0 + x3 * 0.0 != 0.0:  # inf * 0 and nan * 0 are nan
         raise ValueError(f"x must be a finite 3-vector, got {_show(x)}")
+    x0 = (x1, x2, x3)
     if max_jerk == 1.0:
         u = 1.0
-        p, v, a = x1, x2, x3
     else:
         u = _check_max_jerk(max_jerk)
-        p, v, a = x1 / u, x2 / u, x3 / u
-    x0 = (x1, x2, x3)
-    if p == 0.0 and v == 0.0 and a == 0.0:
-        return MinTimeSolution(x0, u, 0.0, (), (0.0,))
+        x1 /= u
+        x2 /= u
+        x3 /= u
+    if x1 == 0.0 and x2 == 0.0 and x3 == 0.0:
+        return _make(x0, u, 0.0, (), (0.0,))
 
-    s, t1, t2, t3 = _arcs_scalar(p, v, a)
+    s, t1, t2, rest = _arcs_scalar(x1, x2, x3)
 
-    # Zero (or negligible) arcs are dropped; a dropped middle arc merges its neighbours.
-    drop = ARC_DROP_RELATIVE * (t1 + t2 + t3)
+    total = t2 + rest
+    merge = ARC_MERGE_RELATIVE * total
     j = s * u
-    if t2 <= drop:
-        return MinTimeSolution(x0, u, t1 + t2 + t3, (), (j,))
-    if t1 <= drop:
-        if t3 <= drop:
-            return MinTimeSolution(x0, u, t2, (), (-j,))
-        return MinTimeSolution(x0, u, t2 + t3, (t2,), (-j, j))
-    if t3 <= drop:
-        return MinTimeSolution(x0, u, t1 + t2, (t1,), (j, -j))
-    return MinTimeSolution(x0, u, t1 + t2 + t3, (t1, t1 + t2), (j, -j, j))
+    if t2 <= merge:
+        return _make(x0, u, total, (), (j,))
+    t12 = t1 + t2
+    if t1 > merge:
+        if rest - t1 > merge:
+            return _make(x0, u, total, (t1, t12), (j, -j, j))
+        return _make(x0, u, total, (t1,), (j, -j))
+    if rest - t1 > merge:
+        return _make(x0, u, total, (t12,), (-j, j))
+    return _make(x0, u, total, (), (-j,))
+
+
+def _make_solution() -> Any:
+    # The generated __init__ of a frozen dataclass goes through object.__setattr__ per field
+    # (~0.7 µs); writing the slots directly builds the same object in half the time.
+    new = object.__new__
+    cls = MinTimeSolution
+    set_x0 = cls.x0.__set__  # type: ignore[attr-defined]
+    set_u = cls.max_jerk.__set__  # type: ignore[attr-defined]
+    set_t = cls.duration.__set__  # type: ignore[attr-defined]
+    set_sw = cls.switch_times.__set__  # type: ignore[attr-defined]
+    set_j = cls.jerk.__set__  # type: ignore[attr-defined]
+
+    def make(
+        x0: tuple[float, float, float],
+        max_jerk: float,
+        duration: float,
+        switch_times: tuple[float, ...],
+        jerk: tuple[float, ...],
+    ) -> MinTimeSolution:
+        obj = new(cls)
+        set_x0(obj, x0)
+        set_u(obj, max_jerk)
+        set_t(obj, duration)
+        set_sw(obj, switch_times)
+        set_j(obj, jerk)
+        return obj
+
+    return make
+
+
+_make = _make_solution()
 
 
 def _arcs_scalar(p: float, v: float, a: float) -> tuple[float, float, float, float]:
-    """Sign s of the first arc and the arc durations t1, t2, t3 >= 0 for |u| <= 1, x != 0."""
+    """Sign s of the first arc, durations t1, t2 of the first two arcs and t1 + t3, for
+    |u| <= 1 and x != 0 (all >= 0, t1 <= t1 + t3)."""
     # Switching surface: the states reaching the origin with jerk -r then +r (r = ±1), given
     # as position over (v, a); s = +1 below it. On it, the s = r solution (first arc 0, a simple
     # root) is taken rather than the s = -r one (last arc 0, a double root).
-    f = v + 0.5 * a * abs(a)
-    r = 1.0 if f >= 0.0 else -1.0
-    g = 0.5 * a * a + r * v
-    gap = a * a * a / 6.0 - r * g * (r * a + math.sqrt(g)) - p
+    aa = a * a
+    if v + 0.5 * a * abs(a) >= 0.0:
+        r = 1.0
+        g = 0.5 * aa + v
+        gap = aa * a * _SIXTH - g * (a + _sqrt(g)) - p
+    else:
+        r = -1.0
+        g = 0.5 * aa - v
+        gap = aa * a * _SIXTH + g * (_sqrt(g) - a) - p
     s = 1.0 if gap > 0.0 else -1.0 if gap < 0.0 else r
-    t1, t2, t3, bad = _profile(s * p, s * v, s * a)
+    if s > 0.0:
+        t1, t2, t3, bad = _profile(p, v, a)
+    else:
+        t1, t2, t3, bad = _profile(-p, -v, -a)
     if bad > VIOLATION_TOLERANCE:  # rounding put s on the wrong side: keep the better one
         u1, u2, u3, other = _profile(-s * p, -s * v, -s * a)
         if other < bad:
@@ -221,45 +270,51 @@ def _arcs_scalar(p: float, v: float, a: float) -> tuple[float, float, float, flo
 
 
 def _profile(p: float, v: float, a: float) -> tuple[float, float, float, float]:
-    """Arc durations t1, t2, t3 >= 0 of the profile +1, -1, +1 from (p, v, a) to the origin, and
-    by how much (relative to the duration) the unclamped t1 or t3 came out negative."""
-    sqrt = math.sqrt
+    """t1, t2 and t1 + t3 of the profile +1, -1, +1 from (p, v, a) to the origin, and by how much
+    (relative to the duration) the unclamped t1 or t3 came out negative."""
+    sqrt = _sqrt
     big_f = v - 0.5 * a * a
     big_p = p + a * (a * a * _THIRD - v)
     f2 = big_f * big_f
 
     # Resolvent cubic m·((m + 2F)² + F²) = 2P², largest real root, with m = y − 4F/3.
-    hq = _CARDANO_C * f2 * big_f + big_p * big_p
-    disc = hq * hq - f2 * f2 * f2 / 729.0
+    p2 = big_p * big_p
+    hq = _CARDANO_C * f2 * big_f + p2
+    f6 = f2 * f2 * f2
+    disc = hq * hq - f6 * _INV_729
     if disc >= 0.0:
-        c = math.cbrt(hq + math.copysign(sqrt(disc), hq))
+        c = _cbrt(hq + _copysign(sqrt(disc), hq))
         y = c + f2 / (9.0 * c) if c != 0.0 else 0.0
     else:  # three real roots (F < 0): Viète
-        abs_f = -big_f
-        cos3 = min(1.0, max(-1.0, 27.0 * hq / (abs_f * f2)))
-        y = (2.0 * _THIRD) * abs_f * math.cos(math.acos(cos3) * _THIRD)
-    m = y - 4.0 * _THIRD * big_f
-    # Newton on the resolvent: Cardano loses m to cancellation when m << |F|.
+        cos3 = -27.0 * hq / (big_f * f2)
+        cos3 = 1.0 if cos3 > 1.0 else -1.0 if cos3 < -1.0 else cos3  # noqa: FURB136
+        y = -_TWO_THIRDS * big_f * _cos(_acos(cos3) * _THIRD)
+    m = y - _FOUR_THIRDS * big_f
     mf = m + 2.0 * big_f
-    hres = m * (mf * mf + f2) - 2.0 * big_p * big_p
-    hder = (3.0 * m + 5.0 * big_f) * (m + big_f)
-    if hder > 0.0 and abs(hres) * abs(6.0 * m + 8.0 * big_f) < NEWTON_SAFETY * hder * hder:
-        m -= hres / hder
-    m = m if m > 0.0 else 0.0  # (a branch is cheaper than max() on this hot path)
+    if m < abs(big_f):
+        # Newton on the resolvent: m = y − 4F/3 lost digits to cancellation.
+        hres = m * (mf * mf + f2) - 2.0 * p2
+        hder = (3.0 * m + 5.0 * big_f) * (m + big_f)
+        if hder > 0.0 and abs(hres) * abs(6.0 * m + 8.0 * big_f) < NEWTON_SAFETY * hder * hder:
+            m -= hres / hder
+            mf = m + 2.0 * big_f
+        # (conditional expressions here: max() costs ~80 ns more per call on this hot path)
+        if m < 0.0:
+            m = 0.0
+            mf = 2.0 * big_f
 
     # Ferrari: the quartic splits into σ² ∓ kσ + ... with k = √(2m); P/k = ±√H/2 avoids
     # dividing by a small k.
     k = sqrt(2.0 * m)
-    mf = m + 2.0 * big_f
     root_h = 4.0 * sqrt(mf * mf + f2)
     base = -2.0 * m - 8.0 * big_f
     tk = k if big_p <= 0.0 else -k
-    d_a = base + root_h
-    sigma = 0.5 * (tk + sqrt(d_a)) if d_a > 0.0 else 0.5 * tk
-    d_b = base - root_h
-    if d_b > -DISCRIMINANT_SLACK * (abs(base) + root_h):
-        sigma_b = 0.5 * (-tk + sqrt(d_b)) if d_b > 0.0 else -0.5 * tk
-        sigma = sigma_b if sigma_b > sigma else sigma
+    d = base + root_h
+    sigma = 0.5 * (tk + sqrt(d)) if d > 0.0 else 0.5 * tk
+    d = base - root_h
+    if d > -DISCRIMINANT_SLACK * (abs(base) + root_h):
+        sigma_b = 0.5 * (sqrt(d) - tk) if d > 0.0 else -0.5 * tk
+        sigma = sigma_b if sigma_b > sigma else sigma  # noqa: FURB136
 
     # Newton polish on g(σ) = σ⁴ + 4Fσ² + 4Pσ − F².
     s2 = sigma * sigma
@@ -271,22 +326,26 @@ def _profile(p: float, v: float, a: float) -> tuple[float, float, float, float]:
     # T = t1 + t2 + t3 = 2σ − a depends on σ alone; the split of σ − a into t1 and t3 is
     # ill-conditioned near the one-arc curves (σ -> 0, where it does not matter), so it is
     # clamped into [0, σ − a] without touching T.
-    sigma = sigma if sigma > 0.0 else 0.0
+    if sigma <= 0.0:
+        sigma = 0.0
+        t1 = 0.0
+    else:
+        t1 = 0.5 * (sigma - big_f / sigma) - a
     rest = sigma - a
-    if rest <= 0.0:
-        return 0.0, sigma, 0.0, (-rest + 1.0) / (sigma + 1e-300)
-    t1 = 0.5 * (sigma - big_f / sigma) - a if sigma > 0.0 else 0.0
+    if rest <= 0.0:  # T = 2σ − a <= σ: not this sign
+        return 0.0, sigma, 0.0, _INF
     if t1 < 0.0:
         return 0.0, sigma, rest, -t1 / (sigma + rest)
     if t1 > rest:
-        return rest, sigma, 0.0, (t1 - rest) / (sigma + rest)
-    return t1, sigma, rest - t1, 0.0
+        return rest, sigma, rest, (t1 - rest) / (sigma + rest)
+    return t1, sigma, rest, 0.0
 
 
 def durations(X: ArrayLike, max_jerk: float = 1.0) -> NDArray[np.float64]:
     """Minimum times to the origin for the states in the rows of ``X`` (shape (N, 3)).
 
-    Vectorised twin of ``solve(x, max_jerk).duration`` (same formulas, numpy arrays).
+    Vectorised twin of ``solve(x, max_jerk).duration``: the same formulas on numpy arrays, equal
+    to it up to rounding (numpy's cbrt and arccos may differ from math's in the last bit).
     """
     xs = np.asarray(X, dtype=float)
     if xs.ndim != 2 or xs.shape[1] != 3:
@@ -296,75 +355,94 @@ def durations(X: ArrayLike, max_jerk: float = 1.0) -> NDArray[np.float64]:
         row = int(np.flatnonzero(bad)[0])
         raise ValueError(f"X must be finite, got {_show(xs[row])} in row {row}")
     u = _check_max_jerk(max_jerk)
-    ys = xs / u if u != 1.0 else xs
+    ys = (xs / u if u != 1.0 else xs).T
+    out = np.empty(len(xs))
     with np.errstate(all="ignore"):
-        t1, t2, t3 = _arcs_array(ys[:, 0], ys[:, 1], ys[:, 2])
-    drop = ARC_DROP_RELATIVE * (t1 + t2 + t3)
-    keep1 = (t1 > drop) & (t2 > drop)
-    keep3 = (t3 > drop) & (t2 > drop)
-    # A dropped middle arc merges its neighbours (solve keeps all of t1 + t2 + t3 then).
-    merged = t2 <= drop
-    total = np.where(keep1, t1, 0.0) + np.where(t2 > drop, t2, 0.0) + np.where(keep3, t3, 0.0)
-    return np.where(merged, t1 + t2 + t3, total)
+        for i in range(0, len(xs), _CHUNK):
+            out[i : i + _CHUNK] = _durations_chunk(
+                ys[0, i : i + _CHUNK], ys[1, i : i + _CHUNK], ys[2, i : i + _CHUNK]
+            )
+    return out
 
 
-def _arcs_array(
-    p: NDArray[np.float64], v: NDArray[np.float64], a: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """``_arcs_scalar`` on arrays (t1, t2, t3 only); the origin gives zeros."""
-    f = v + 0.5 * a * np.abs(a)
-    r = np.where(f >= 0.0, 1.0, -1.0)
-    g = 0.5 * a * a + r * v
-    surface = a * a * a / 6.0 - r * g * (r * a + np.sqrt(g))
-    s = np.where(surface > p, 1.0, np.where(surface < p, -1.0, r))
-    p = s * p
-    v = s * v
-    a = s * a
+# Rows per block in durations: the temporaries of one block stay in the CPU cache (2-3x faster
+# than whole-array passes for large N).
+_CHUNK = 2048
 
+_F64 = NDArray[np.float64]
+
+
+def _durations_chunk(p: _F64, v: _F64, a: _F64) -> _F64:
+    """``_arcs_scalar`` on arrays, durations only; the origin gives 0."""
+    aa = a * a
+    pos = v + 0.5 * a * np.abs(a) >= 0.0
+    r = np.where(pos, 1.0, -1.0)
+    g = 0.5 * aa + r * v
+    sg = np.sqrt(g)
+    gap = np.where(pos, aa * a * _SIXTH - g * (a + sg), aa * a * _SIXTH + g * (sg - a)) - p
+    s = np.where(gap > 0.0, 1.0, np.where(gap < 0.0, -1.0, r))
+    total, bad = _profile_array(s * p, s * v, s * a)
+    retry = np.flatnonzero(bad > VIOLATION_TOLERANCE)
+    if retry.size:
+        sr = -s[retry]
+        other_total, other = _profile_array(sr * p[retry], sr * v[retry], sr * a[retry])
+        better = other < bad[retry]
+        total[retry[better]] = other_total[better]
+    return total
+
+
+def _profile_array(p: _F64, v: _F64, a: _F64) -> tuple[_F64, _F64]:
+    """``_profile`` on arrays: the duration t1 + t2 + t3 and the violation."""
     big_f = v - 0.5 * a * a
     big_p = p + a * (a * a * _THIRD - v)
     f2 = big_f * big_f
 
-    hq = _CARDANO_C * f2 * big_f + big_p * big_p
-    disc = hq * hq - f2 * f2 * f2 / 729.0
+    p2 = big_p * big_p
+    hq = _CARDANO_C * f2 * big_f + p2
+    disc = hq * hq - f2 * f2 * f2 * _INV_729
     c = np.cbrt(hq + np.copysign(np.sqrt(disc), hq))
-    y_cardano = np.where(c != 0.0, c + f2 / (9.0 * c), 0.0)
-    abs_f = -big_f
-    cos3 = np.clip(27.0 * hq / (abs_f * f2), -1.0, 1.0)
-    y_viete = (2.0 * _THIRD) * abs_f * np.cos(np.arccos(cos3) * _THIRD)
-    y = np.where(disc >= 0.0, y_cardano, y_viete)
-    m = y - 4.0 * _THIRD * big_f
-    mf = m + 2.0 * big_f
-    hres = m * (mf * mf + f2) - 2.0 * big_p * big_p
-    hder = (3.0 * m + 5.0 * big_f) * (m + big_f)
-    newton = (hder > 0.0) & (
-        np.abs(hres) * np.abs(6.0 * m + 8.0 * big_f) < NEWTON_SAFETY * hder * hder
-    )
-    m = np.where(newton, m - hres / hder, m)
-    m = np.maximum(m, 0.0)
+    y = np.where(c != 0.0, c + f2 / (9.0 * c), 0.0)
+    viete = np.flatnonzero(disc < 0.0)
+    if viete.size:
+        fv = big_f[viete]
+        cos3 = np.clip(-27.0 * hq[viete] / (fv * f2[viete]), -1.0, 1.0)
+        y[viete] = -_TWO_THIRDS * fv * np.cos(np.arccos(cos3) * _THIRD)
+    m = y - _FOUR_THIRDS * big_f
+    small = np.flatnonzero(m < np.abs(big_f))
+    if small.size:
+        ms = m[small]
+        fs = big_f[small]
+        mf = ms + 2.0 * fs
+        hres = ms * (mf * mf + f2[small]) - 2.0 * p2[small]
+        hder = (3.0 * ms + 5.0 * fs) * (ms + fs)
+        newton = (hder > 0.0) & (
+            np.abs(hres) * np.abs(6.0 * ms + 8.0 * fs) < NEWTON_SAFETY * hder * hder
+        )
+        ms = np.where(newton, ms - hres / hder, ms)
+        m[small] = np.where(ms < 0.0, 0.0, ms)
 
     k = np.sqrt(2.0 * m)
     mf = m + 2.0 * big_f
     root_h = 4.0 * np.sqrt(mf * mf + f2)
     base = -2.0 * m - 8.0 * big_f
     tk = np.where(big_p <= 0.0, k, -k)
-    d_a = base + root_h
-    sigma = 0.5 * (tk + np.sqrt(np.maximum(d_a, 0.0)))
-    d_b = base - root_h
-    sigma_b = 0.5 * (-tk + np.sqrt(np.maximum(d_b, 0.0)))
-    use_b = (d_b > -DISCRIMINANT_SLACK * (np.abs(base) + root_h)) & (sigma_b > sigma)
-    sigma = np.where(use_b, sigma_b, sigma)
+    d = base + root_h
+    sigma = 0.5 * (tk + np.sqrt(np.maximum(d, 0.0)))
+    d = base - root_h
+    near = np.flatnonzero(d > -DISCRIMINANT_SLACK * (np.abs(base) + root_h))
+    if near.size:
+        sigma_b = 0.5 * (np.sqrt(np.maximum(d[near], 0.0)) - tk[near])
+        sigma[near] = np.maximum(sigma[near], sigma_b)
 
     s2 = sigma * sigma
     gval = (s2 + 4.0 * big_f) * s2 + 4.0 * big_p * sigma - f2
     gder = 4.0 * (sigma * (s2 + 2.0 * big_f) + big_p)
-    newton = (gder > 0.0) & (
-        np.abs(gval) * (12.0 * s2 + 8.0 * big_f) < NEWTON_SAFETY * gder * gder
-    )
-    sigma = np.where(newton, sigma - gval / gder, sigma)
+    newton = (gder > 0.0) & (np.abs(gval) * (12.0 * s2 + 8.0 * big_f) < NEWTON_SAFETY * gder * gder)
+    sigma = np.maximum(np.where(newton, sigma - gval / gder, sigma), 0.0)
 
-    sigma = np.maximum(sigma, 0.0)
-    rest = np.maximum(sigma - a, 0.0)
+    rest = sigma - a
+    total = sigma + rest
     t1 = np.where(sigma > 0.0, 0.5 * (sigma - big_f / sigma) - a, 0.0)
-    t1 = np.minimum(np.maximum(t1, 0.0), rest)
-    return t1, sigma, rest - t1
+    bad = np.maximum(np.maximum(-t1, t1 - rest), 0.0) / total
+    bad[rest <= 0.0] = np.inf
+    return np.where(rest > 0.0, total, sigma), bad
