@@ -18,7 +18,8 @@ setpoint:
   hover_thrust: autopilot       # MPC_THR_HOVER read from the autopilot, or a number in (0, 1)
   attitude_gain_1_s: 8.0        # turns the thrust axis toward the planned one (0: feed-forward only)
   yaw_gain_1_s: 2.0             # holds the heading
-  lead_s: 0.0
+  rate_lead_s: 0.07             # rate feed-forward taken this far ahead (the rate loop's lag)
+  thrust_lead_s: 0.05           # thrust magnitude taken this far ahead (the rotors' lag)
   linear_drag_1_s: 1.0          # airframe drag / mass (PX4 SIH: 1 N/(m/s), 1 kg), compensated
 limits:
   max_tilt_deg: 30
@@ -29,6 +30,7 @@ limits:
 estimation:
   acc_source: complementary     # thrust model corrected by HIGHRES_IMU
   acc_filter_tau_s: 0.3
+  thrust_time_constant_s: 0.05  # rotors' lag in the thrust model (PX4 SIH: 0.05 s)
 telemetry:
   rates_hz: {LOCAL_POSITION_NED: 50, ATTITUDE_QUATERNION: 50, HIGHRES_IMU: 50, EXTENDED_SYS_STATE: 5}
   stale_after_s: 0.5            # older position/attitude -> stop streaming, HOLD

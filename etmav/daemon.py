@@ -81,11 +81,13 @@ class DaemonConfig:
     hover_thrust: float | None = None  # None: read MPC_THR_HOVER from the autopilot
     attitude_gain_1_s: float = 8.0
     yaw_gain_1_s: float = 2.0
-    lead_s: float = 0.0
+    rate_lead_s: float = 0.0
+    thrust_lead_s: float = 0.0
     linear_drag_1_s: float = 0.0
     limits: SetpointLimits = field(default_factory=SetpointLimits)
     acc_source: str = "complementary"
     acc_filter_tau_s: float = 0.3
+    thrust_time_constant_s: float = 0.0
     telemetry_rates_hz: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES_HZ.items())
     stale_after_s: float = 0.5
     heartbeat_timeout_s: float = 3.0
@@ -115,6 +117,7 @@ class DaemonConfig:
             hover_thrust=hover_thrust,
             linear_drag_1_s=self.linear_drag_1_s,
             stale_after_s=self.stale_after_s,
+            thrust_time_constant_s=self.thrust_time_constant_s,
         )
 
 
@@ -169,11 +172,13 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
         hover_thrust=hover,
         attitude_gain_1_s=sp.float("attitude_gain_1_s", d.attitude_gain_1_s, ge=0),
         yaw_gain_1_s=sp.float("yaw_gain_1_s", d.yaw_gain_1_s, ge=0),
-        lead_s=sp.float("lead_s", d.lead_s, ge=0, le=0.5),
+        rate_lead_s=sp.float("rate_lead_s", d.rate_lead_s, ge=0, le=0.5),
+        thrust_lead_s=sp.float("thrust_lead_s", d.thrust_lead_s, ge=0, le=0.5),
         linear_drag_1_s=sp.float("linear_drag_1_s", d.linear_drag_1_s, ge=0),
         limits=limits,
         acc_source=est.str("acc_source", d.acc_source, choices=ACC_SOURCES),
         acc_filter_tau_s=est.float("acc_filter_tau_s", d.acc_filter_tau_s, gt=0),
+        thrust_time_constant_s=est.float("thrust_time_constant_s", d.thrust_time_constant_s, ge=0),
         telemetry_rates_hz=tuple(rates.items()),
         stale_after_s=tel.float("stale_after_s", d.stale_after_s, gt=0, le=PX4_OFFBOARD_LOSS_S),
         heartbeat_timeout_s=ses.float("heartbeat_timeout_s", d.heartbeat_timeout_s, gt=0),
@@ -667,20 +672,31 @@ class Daemon:
         assert est is not None and tf is not None and v is not None
         if st is None:
             st = est.state()
-        ref = np.zeros((3, 3))
-        jerk = np.zeros(3)
-        if self.phase in CONTROLLED:
-            t_ref = now + self.cfg.lead_s
-            for i, ex in enumerate(self.axes.executors):
-                x_ref, u_ref = ex.reference(t_ref)
-                ref[i] = x_ref
-                jerk[i] = u_ref
         c = self.cfg.linear_drag_1_s
+        if self.phase in CONTROLLED:
+            # The thrust direction is compared with the plan now; the rate feed-forward and the
+            # thrust magnitude are taken ahead, by the rate loop's and the rotors' lag.
+            ref, jerk = self._reference(now)
+            ref_r, jerk_r = (
+                self._reference(now + self.cfg.rate_lead_s) if self.cfg.rate_lead_s else (ref, jerk)
+            )
+            ref_t, _ = (
+                self._reference(now + self.cfg.thrust_lead_s)
+                if self.cfg.thrust_lead_s
+                else (ref, jerk)
+            )
+        else:
+            ref = ref_r = ref_t = np.zeros((3, 3))
+            jerk = jerk_r = np.zeros(3)
         # Drag compensation: the plan's a* is kinematic; the rotors must also beat c v.
-        acc_cmd = ref[:, 2] + c * ref[:, 1]
-        jerk_cmd = jerk + c * ref[:, 2]
         try:
-            sp = tf(acc_cmd, jerk_cmd, st.rot_ned_frd, self._yaw_ref)
+            sp = tf(
+                ref[:, 2] + c * ref[:, 1],
+                jerk_r + c * ref_r[:, 2],
+                st.rot_ned_frd,
+                self._yaw_ref,
+                thrust_acc_ned_m_s2=ref_t[:, 2] + c * ref_t[:, 1],
+            )
         except ValueError as exc:
             self._reject(now, f"transformation failed: {exc}")
             return
@@ -710,7 +726,7 @@ class Daemon:
         self.link.send(msg)
         self._last_sp_t = now
         self.setpoints_sent += 1
-        est.on_thrust_command(sp.thrust_norm)
+        est.on_thrust_command(sp.thrust_norm, now)
         if self.phase in CONTROLLED:
             t_rel = now - self._t0 if self._t0 is not None else now - self.phase_t - 1e3
             modes = [ex.plan.q if ex.plan is not None else 0 for ex in self.axes.executors]
@@ -730,6 +746,15 @@ class Daemon:
                     *modes,
                 )
             )
+
+    def _reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        ref = np.empty((3, 3))
+        jerk = np.empty(3)
+        for i, ex in enumerate(self.axes.executors):
+            x_ref, u_ref = ex.reference(t)
+            ref[i] = x_ref
+            jerk[i] = u_ref
+        return ref, jerk
 
     def _reject(self, now: float, why: str) -> None:
         self.setpoints_rejected += 1

@@ -33,7 +33,9 @@ class EstimatorConfig:
     ``acc_source``: ``imu`` (low-passed R f + g), ``thrust_model`` (R r mu_cmd + g - drag v) or
     ``complementary`` (the model plus the low-passed IMU residual). ``acc_filter_tau_s`` is the
     low-pass time constant. ``linear_drag_1_s`` is the airframe's drag per unit mass (PX4's SIH:
-    1 N/(m/s) on 1 kg). ``stale_after_s`` bounds the age of the newest position sample.
+    1 N/(m/s) on 1 kg). ``thrust_time_constant_s`` models the rotors' first-order lag between
+    the thrust command and the thrust (0: none). ``stale_after_s`` bounds the age of the newest
+    position sample.
     """
 
     acc_source: str = "complementary"
@@ -42,6 +44,7 @@ class EstimatorConfig:
     linear_drag_1_s: float = 0.0
     stale_after_s: float = 0.5
     extrapolate: bool = True
+    thrust_time_constant_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.acc_source not in ACC_SOURCES:
@@ -52,6 +55,10 @@ class EstimatorConfig:
             raise ValueError(f"hover_thrust must be in (0, 1), got {self.hover_thrust!r}")
         if not self.linear_drag_1_s >= 0:
             raise ValueError(f"linear_drag_1_s must be >= 0, got {self.linear_drag_1_s!r}")
+        if not self.thrust_time_constant_s >= 0:
+            raise ValueError(
+                f"thrust_time_constant_s must be >= 0, got {self.thrust_time_constant_s!r}"
+            )
         if not self.stale_after_s > 0:
             raise ValueError(f"stale_after_s must be > 0, got {self.stale_after_s!r}")
 
@@ -141,7 +148,9 @@ class StateEstimator:
         self._imu_acc: np.ndarray | None = None  # low-passed R f + g
         self._residual = np.zeros(3)  # low-passed (IMU - model)
         self._imu_t: float | None = None
-        self._thrust_norm: float | None = None
+        self._thrust_norm: float | None = None  # the newest command
+        self._thrust_eff: float | None = None  # the command through the rotors' lag
+        self._thrust_t: float | None = None
         self._newest_t: float | None = None
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -193,6 +202,7 @@ class StateEstimator:
         if t is None:
             return False
         acc = self._rot @ np.asarray(specific_force_frd_m_s2, dtype=float) + GRAVITY_NED_M_S2
+        self._advance_thrust(t)
         dt = 0.0 if self._imu_t is None else max(0.0, t - self._imu_t)
         alpha = (
             1.0 - math.exp(-dt / self.config.acc_filter_tau_s) if self._imu_t is not None else 1.0
@@ -205,17 +215,35 @@ class StateEstimator:
             self._residual = self._residual + alpha * (acc - self._model_acc() - self._residual)
         return True
 
-    def on_thrust_command(self, thrust_norm: float) -> None:
-        """The normalised thrust just sent: the thrust model's input."""
-        if math.isfinite(thrust_norm):
-            self._thrust_norm = float(thrust_norm)
+    def on_thrust_command(self, thrust_norm: float, t_s: float | None = None) -> None:
+        """The normalised thrust sent at local time ``t_s``: the thrust model's input."""
+        if not math.isfinite(thrust_norm):
+            return
+        if t_s is not None:
+            self._advance_thrust(t_s)
+        if self._thrust_eff is None:
+            self._thrust_eff = float(thrust_norm)
+        self._thrust_norm = float(thrust_norm)
+
+    def _advance_thrust(self, t: float) -> None:
+        """Move the lagged thrust to time t (exact first-order step for a held command)."""
+        if self._thrust_norm is None or self._thrust_eff is None:
+            return
+        tau = self.config.thrust_time_constant_s
+        if self._thrust_t is not None and tau > 0 and t > self._thrust_t:
+            k = 1.0 - math.exp(-(t - self._thrust_t) / tau)
+            self._thrust_eff += k * (self._thrust_norm - self._thrust_eff)
+        elif tau == 0:
+            self._thrust_eff = self._thrust_norm
+        if self._thrust_t is None or t > self._thrust_t:
+            self._thrust_t = t
 
     def on_timesync(self, local_sent_s: float, remote_s: float, local_rx_s: float) -> None:
         self.aligner.observe_timesync(local_sent_s, remote_s, local_rx_s)
 
     # -- outputs --------------------------------------------------------------------------------
     def _model_acc(self) -> np.ndarray:
-        thrust = self.config.hover_thrust if self._thrust_norm is None else self._thrust_norm
+        thrust = self.config.hover_thrust if self._thrust_eff is None else self._thrust_eff
         mu = thrust / self.config.hover_thrust * STANDARD_GRAVITY_M_S2
         return (
             self._rot @ THRUST_AXIS_FRD * mu

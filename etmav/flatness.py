@@ -176,11 +176,18 @@ class InputTransform:
         jerk_ned_m_s3: np.ndarray,
         rot_ned_frd: np.ndarray,
         yaw_ref_rad: float | None = None,
+        thrust_acc_ned_m_s2: np.ndarray | None = None,
     ) -> RateSetpoint:
+        """``acc_ned_m_s2`` gives the thrust direction the feedback turns toward and M(mu)^+;
+        ``thrust_acc_ned_m_s2`` (default: the same) the thrust magnitude, so that a caller can
+        evaluate it ahead of time to cover the rotors' lag."""
         cfg, lim = self.config, self.config.limits
         clipped: list[str] = []
         rot = np.asarray(rot_ned_frd, dtype=float)
         mu, b_des = thrust_from_acceleration(acc_ned_m_s2)
+        mu_cmd = (
+            mu if thrust_acc_ned_m_s2 is None else thrust_from_acceleration(thrust_acc_ned_m_s2)[0]
+        )
         # Tilt limit on the planned thrust direction: rotate it toward up, keep its heading.
         cos_tilt = -b_des[2]
         if cos_tilt < math.cos(lim.max_tilt_rad):
@@ -215,7 +222,7 @@ class InputTransform:
             if abs(rates[i]) > bound:
                 rates[i] = math.copysign(bound, rates[i])
                 clipped.append(name)
-        thrust = cfg.hover_thrust * mu / STANDARD_GRAVITY_M_S2
+        thrust = cfg.hover_thrust * mu_cmd / STANDARD_GRAVITY_M_S2
         if thrust > lim.thrust_norm_max or thrust < lim.thrust_norm_min:
             thrust = min(lim.thrust_norm_max, max(lim.thrust_norm_min, thrust))
             clipped.append("thrust")
@@ -224,7 +231,7 @@ class InputTransform:
         return RateSetpoint(
             rates_frd_rad_s=(rates[0], rates[1], rates[2]),
             thrust_norm=thrust,
-            mu_m_s2=mu,
+            mu_m_s2=mu_cmd,
             mu_dot_m_s3=mu_dot,
             clipped=tuple(clipped),
         )

@@ -1,0 +1,150 @@
+"""Figures of an `etmav sitl` run (matplotlib, headless): 3-D trajectories with the modules drawn
+at intervals (the paper's figure 2), thrust over time, per-axis error with event markers.
+
+Input: the daemons' ``NAME_trace.csv`` and ``NAME.json`` in the run directory.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etmav.estimation import AXES
+
+MODULE_SIDE_M = 0.1
+COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def read_trace(path: str | Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, data = rows[0], rows[1:]
+    arr = np.array([[float(x) for x in r] for r in data]) if data else np.zeros((0, len(header)))
+    return {name: arr[:, i] for i, name in enumerate(header)}
+
+
+def _module_outline(center_neu: np.ndarray, side: float) -> np.ndarray:
+    """A square module of the given side, level, around its centre (n, e, up)."""
+    h = side / 2
+    corners = np.array([[h, h], [h, -h], [-h, -h], [-h, h], [h, h]])
+    return np.column_stack(
+        [center_neu[0] + corners[:, 0], center_neu[1] + corners[:, 1], np.full(5, center_neu[2])]
+    )
+
+
+def plot_run(
+    run_dir: str | Path,
+    vehicles: Sequence[dict[str, Any]],
+    out_dir: str | Path | None = None,
+    module_every_s: float = 1.0,
+) -> list[Path]:
+    """Write trajectories_3d.png, thrust.png and errors.png; return their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    out = Path(out_dir) if out_dir is not None else run_dir
+    out.mkdir(parents=True, exist_ok=True)
+    traces = {}
+    for v in vehicles:
+        p = run_dir / f"{v['name']}_trace.csv"
+        if p.exists():
+            tr = read_trace(p)
+            keep = tr["t_s"] >= 0  # the scenario only (take-off rows have negative times)
+            traces[v["name"]] = {k: a[keep] for k, a in tr.items()}
+    paths: list[Path] = []
+
+    # -- 3-D trajectories (north, east, up), modules every module_every_s ----------------------
+    fig = plt.figure(figsize=(7.5, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    for k, v in enumerate(vehicles):
+        tr = traces.get(v["name"])
+        if tr is None or tr["t_s"].size == 0:
+            continue
+        c = COLOURS[k % len(COLOURS)]
+        n, e, up = tr["pos_n_m"], tr["pos_e_m"], -tr["pos_d_m"]
+        ax.plot(n, e, up, color=c, lw=1.2, label=f"{v['name']}")
+        t = tr["t_s"]
+        marks = np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, module_every_s))
+        for j in np.unique(np.clip(marks, 0, t.size - 1)):
+            sq = _module_outline(np.array([n[j], e[j], up[j]]), MODULE_SIDE_M)
+            ax.plot(sq[:, 0], sq[:, 1], sq[:, 2], color=c, lw=1.0)
+        ax.scatter([n[0]], [e[0]], [up[0]], color=c, marker="o", s=20)
+        tgt = v["target_ned_m"]
+        ax.scatter([tgt[0]], [tgt[1]], [-tgt[2]], color=c, marker="x", s=40)
+    ax.set_xlabel("north [m]")
+    ax.set_ylabel("east [m]")
+    ax.set_zlabel("up [m]")
+    ax.set_title(f"docking: trajectories, modules (0.1 m) every {module_every_s:.1f} s, targets x")
+    ax.legend(loc="upper left")
+    p = out / "trajectories_3d.png"
+    fig.savefig(p, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    paths.append(p)
+
+    # -- thrust and tilt over time --------------------------------------------------------------
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for k, v in enumerate(vehicles):
+        tr = traces.get(v["name"])
+        if tr is None:
+            continue
+        c = COLOURS[k % len(COLOURS)]
+        a1.plot(tr["t_s"], tr["thrust_norm"], color=c, lw=1.0, label=v["name"])
+        a2.plot(tr["t_s"], tr["tilt_deg"], color=c, lw=1.0, label=v["name"])
+    a1.set_ylabel("thrust setpoint (normalised)")
+    a2.set_ylabel("tilt [deg]")
+    a2.set_xlabel("t [s]")
+    a1.legend()
+    a1.grid(alpha=0.3)
+    a2.grid(alpha=0.3)
+    a1.set_title("collective thrust sent (SET_ATTITUDE_TARGET) and measured tilt")
+    p = out / "thrust.png"
+    fig.savefig(p, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    paths.append(p)
+
+    # -- per-axis position error with events ----------------------------------------------------
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for k, v in enumerate(vehicles):
+        tr = traces.get(v["name"])
+        if tr is None:
+            continue
+        c = COLOURS[k % len(COLOURS)]
+        for i, a in enumerate(AXES):
+            err = tr[f"pos_{a}_m"] - v["target_ned_m"][i]
+            axes[i].plot(tr["t_s"], err, color=c, lw=1.0, label=v["name"] if i == 0 else None)
+            evs = [e for e in v.get("events", []) if e["axis"] == a]
+            for e in evs:
+                j = min(int(np.searchsorted(tr["t_s"], e["t"])), tr["t_s"].size - 1)
+                marker = "*" if e["reason"] == "delta" else "o"
+                axes[i].plot(
+                    [e["t"]],
+                    [err[j]],
+                    marker=marker,
+                    color=c,
+                    ms=7 if marker == "*" else 4,
+                    mfc="none" if marker == "o" else c,
+                )
+    for i, a in enumerate(AXES):
+        axes[i].set_ylabel(f"{a} error [m]")
+        axes[i].grid(alpha=0.3)
+        axes[i].axhline(0.0, color="k", lw=0.5)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].legend()
+    axes[0].set_title("position error per axis; events: o timer, * send-on-delta")
+    p = out / "errors.png"
+    fig.savefig(p, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def tilt_deg_max(tr: dict[str, np.ndarray]) -> float:
+    return float(np.max(tr["tilt_deg"])) if tr["tilt_deg"].size else math.nan
