@@ -45,6 +45,8 @@ scenario:
   seed: 1                       # draws every `spawn: random`
   center_ned_m: [0.0, 0.0, -5.0]   # common point 5 m above the ground
   spawn_half_width: 1.0         # p - center, v, a uniform in [-1, 1] per component
+  launch_s: 3.0                 # PX4 holds a spawned vehicle still: the random (p, v, a) is
+                                # flown into along a quintic from rest before t = 0
 vehicles:
   - name: left
     spawn: random

@@ -257,16 +257,82 @@ class AxisPlanner:
 
 @dataclass(frozen=True)
 class DaemonTarget:
-    """What to fly: the vehicle's name, its target and (for ground spawns) its start point."""
+    """What to fly: the vehicle's name and target (NED), the scenario's length and how it starts.
+
+    ``start_ned_m``: a ground spawn takes off to this point first. ``initial_state``: the
+    scenario starts at this (p, v, a) NED (rows p, v, a), reached by a launch of ``launch_s``
+    along a quintic from wherever the vehicle is when OFFBOARD engages (PX4 keeps a vehicle in
+    HOLD until then, so a random initial velocity and acceleration must be flown into).
+    """
 
     name: str
     target_ned_m: tuple[float, float, float]
     start_ned_m: tuple[float, float, float] | None = None
     duration_s: float = 12.0
+    initial_state: tuple[tuple[float, float, float], ...] | None = None
+    launch_s: float = 3.0
 
 
-CONTROLLED = ("takeoff", "flying")
-STREAMING = ("prestream", "arming", "engaging", "takeoff", "flying", "ending")
+class QuinticReference:
+    """x*(t) per axis along quintics from (p, v, a) at ``t0`` to (p, v, a) at ``t0 + T``; the same
+    ``reference(t) -> (x (3,), jerk)`` shape as an executor, one object per axis."""
+
+    def __init__(self, t0: float, duration_s: float, start: np.ndarray, end: np.ndarray) -> None:
+        self.t0 = t0
+        self.duration_s = duration_s
+        self.coeffs = quintic_coefficients(start, end, duration_s)
+
+    def reference(self, t: float) -> tuple[np.ndarray, float]:
+        tau = min(max(t - self.t0, 0.0), self.duration_s)
+        c = self.coeffs
+        p = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
+        v = c[1] + tau * (2 * c[2] + tau * (3 * c[3] + tau * (4 * c[4] + tau * 5 * c[5])))
+        a = 2 * c[2] + tau * (6 * c[3] + tau * (12 * c[4] + tau * 20 * c[5]))
+        j = 6 * c[3] + tau * (24 * c[4] + tau * 60 * c[5])
+        if t - self.t0 > self.duration_s:  # past the end: keep the end state, no jerk
+            return np.array([p, v, a]), 0.0
+        return np.array([p, v, a]), float(j)
+
+
+def quintic_coefficients(start: np.ndarray, end: np.ndarray, duration_s: float) -> np.ndarray:
+    """c0..c5 of p(t) = sum c_k t^k with (p, v, a)(0) = start and (p, v, a)(T) = end."""
+    T = float(duration_s)
+    if not T > 0:
+        raise ValueError(f"duration_s must be > 0, got {duration_s!r}")
+    m = np.array(
+        [
+            [1, 0, 0, 0, 0, 0],
+            [0, 1, 0, 0, 0, 0],
+            [0, 0, 2, 0, 0, 0],
+            [1, T, T**2, T**3, T**4, T**5],
+            [0, 1, 2 * T, 3 * T**2, 4 * T**3, 5 * T**4],
+            [0, 0, 2, 6 * T, 12 * T**2, 20 * T**3],
+        ],
+        dtype=float,
+    )
+    return np.linalg.solve(m, np.concatenate([np.asarray(start, float), np.asarray(end, float)]))
+
+
+def launch_start_ned_m(initial_state: np.ndarray, duration_s: float) -> np.ndarray:
+    """Where to be at rest so that the launch quintic to ``initial_state`` (rows p, v, a; columns
+    n, e, d) has the least integral of squared jerk: the spawn point a simulator should use."""
+    x = np.asarray(initial_state, dtype=float)
+    taus = np.linspace(0.0, duration_s, 64)
+    out = np.empty(3)
+    for i in range(3):
+        end = x[:, i]
+
+        def jerk(p_start: float, end: np.ndarray = end) -> np.ndarray:
+            c = quintic_coefficients(np.array([p_start, 0.0, 0.0]), end, duration_s)
+            return 6 * c[3] + taus * (24 * c[4] + taus * 60 * c[5])
+
+        j0, j1 = jerk(0.0), jerk(1.0) - jerk(0.0)  # jerk is affine in the start position
+        out[i] = -float(j0 @ j1) / float(j1 @ j1)
+    return out
+
+
+CONTROLLED = ("takeoff", "launch", "flying")
+STREAMING = ("prestream", "arming", "engaging", "takeoff", "launch", "flying", "ending")
 
 
 class Daemon:
@@ -324,6 +390,10 @@ class Daemon:
         self._next_timesync = -math.inf
         self._telemetry_requested = False
         self._param_next = -math.inf
+        self._launch: list[QuinticReference] | None = None
+        self.initial_measured: list[list[float]] | None = None
+        self._first_plans: list[Plan | None] = [None, None, None]
+        self.first_plan_deviation_m = [0.0, 0.0, 0.0]
 
     # -- public ---------------------------------------------------------------------------------
     def request_stop(self, reason: str = "signal") -> None:
@@ -515,6 +585,26 @@ class Daemon:
             self._start_plans(now, self.target.start_ned_m)
             self._set_phase("takeoff", now)
         else:
+            self._after_takeoff(now)
+
+    def _after_takeoff(self, now: float) -> None:
+        if self.target.initial_state is None:
+            self._start_scenario(now)
+            return
+        est = self.estimator
+        assert est is not None
+        st = est.state()
+        start = np.vstack([st.pos_ned_m, st.vel_ned_m_s, st.acc_ned_m_s2])
+        end = np.asarray(self.target.initial_state, dtype=float)
+        self._launch = [
+            QuinticReference(now, self.target.launch_s, start[:, i], end[:, i]) for i in range(3)
+        ]
+        est.target_ned_m = np.zeros(3)
+        self._set_phase("launch", now)
+
+    def _phase_launch(self, now: float) -> None:
+        if now - self.phase_t >= self.target.launch_s:
+            self._launch = None
             self._start_scenario(now)
 
     def _start_plans(self, now: float, target: tuple[float, float, float]) -> None:
@@ -532,6 +622,11 @@ class Daemon:
     def _start_scenario(self, now: float) -> None:
         self._t0 = now
         self._start_plans(now, self.target.target_ned_m)
+        est = self.estimator
+        assert est is not None
+        st = est.state(now)
+        self.initial_measured = [list(st.pos_ned_m), list(st.vel_ned_m_s), list(st.acc_ned_m_s2)]
+        self._first_plans = [ex.plan for ex in self.axes.executors]
         self._set_phase("flying", now)
 
     def _phase_takeoff(self, now: float) -> None:
@@ -636,10 +731,15 @@ class Daemon:
         st = est.state()
         if self.phase == "flying":
             self.max_tilt_deg = max(self.max_tilt_deg, math.degrees(tilt_rad(st.rot_ned_frd)))
-        for i, ex in enumerate(self.axes.executors):
-            report = ex.check(st.t_s, st.x[i])
-            if report is not None:
-                self.plan_link.send_report(i, report)
+        if self.phase != "launch":
+            for i, ex in enumerate(self.axes.executors):
+                first = self._first_plans[i]
+                if first is not None and ex.plan is first and self.phase == "flying":
+                    dev = abs(float(st.x[i, 0]) - float(first.state_at(st.t_s)[0]))
+                    self.first_plan_deviation_m[i] = max(self.first_plan_deviation_m[i], dev)
+                report = ex.check(st.t_s, st.x[i])
+                if report is not None:
+                    self.plan_link.send_report(i, report)
         if now >= self._last_sp_t + 0.5 * self.period_s:
             self._send_setpoint(now, st)
             self.latencies_s.append(self._wall() - rx_wall)
@@ -728,8 +828,12 @@ class Daemon:
         self.setpoints_sent += 1
         est.on_thrust_command(sp.thrust_norm, now)
         if self.phase in CONTROLLED:
-            t_rel = now - self._t0 if self._t0 is not None else now - self.phase_t - 1e3
-            modes = [ex.plan.q if ex.plan is not None else 0 for ex in self.axes.executors]
+            launching = self._launch is not None
+            if self._t0 is not None:
+                t_rel = now - self._t0
+            else:  # before the scenario: negative times (launch: -launch_s .. 0)
+                t_rel = now - self.phase_t - (self.target.launch_s if launching else 1000.0)
+            modes = [0 if launching or ex.plan is None else ex.plan.q for ex in self.axes.executors]
             self.trace.append(
                 (
                     t_rel,
@@ -750,7 +854,8 @@ class Daemon:
     def _reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         ref = np.empty((3, 3))
         jerk = np.empty(3)
-        for i, ex in enumerate(self.axes.executors):
+        sources: Any = self._launch if self._launch is not None else self.axes.executors
+        for i, ex in enumerate(sources):
             x_ref, u_ref = ex.reference(t)
             ref[i] = x_ref
             jerk[i] = u_ref
@@ -796,6 +901,19 @@ class Daemon:
             "final_speed_m_s": self.final.get("speed_m_s", math.nan),
             "final_t_s": self.final.get("t", math.nan),
             "max_tilt_deg": self.max_tilt_deg,
+            "initial_state_planned": (
+                [list(r) for r in self.target.initial_state] if self.target.initial_state else None
+            ),
+            "initial_state_measured": self.initial_measured,
+            "first_plan": {
+                AXES[i]: {
+                    "mode": p.q,
+                    "duration_s": p.eta,
+                    "max_position_deviation_m": self.first_plan_deviation_m[i],
+                }
+                for i, p in enumerate(self._first_plans)
+                if p is not None
+            },
             "events": [{k: e[k] for k in ("t", "axis", "reason", "mode")} for e in self.events],
             "failsafes": self.failsafes,
             "setpoints_sent": self.setpoints_sent,

@@ -10,6 +10,7 @@ Top-level keys: ``controller`` (see :mod:`etmav.config`), ``vehicle`` (axes mode
       seed: 1                     # draws every `spawn: random`
       center_ned_m: [0, 0, -5]    # the common point the random spawns are drawn around
       spawn_half_width: 1.0       # p - center, v and a uniform in [-w, w] per component
+      launch_s: 3.0               # a random initial state is flown into along a quintic
     vehicles:
       - name: left
         spawn: random             # or {position_ned_m, velocity_ned_m_s, acceleration_ned_m_s2}
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from etmav.configio import Reader
-from etmav.daemon import DaemonConfig, read_daemon_config
+from etmav.daemon import DaemonConfig, launch_start_ned_m, read_daemon_config
 
 SPAWN_KINDS = ("airborne", "ground")
 
@@ -50,6 +51,7 @@ class VehicleSpec:
     spawn: Spawn
     target_ned_m: tuple[float, float, float]
     random_spawn: bool = False
+    initial_state: tuple[tuple[float, float, float], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,7 @@ class Scenario:
     seed: int
     center_ned_m: tuple[float, float, float]
     spawn_half_width: float
+    launch_s: float = 3.0
     source: str = ""
 
     def vehicle(self, name: str | None) -> VehicleSpec:
@@ -76,7 +79,7 @@ class Scenario:
     def with_seed(self, seed: int) -> Scenario:
         """The same scenario with every random spawn drawn again from ``seed``."""
         vehicles = draw_spawns(
-            tuple(v for v in self.vehicles), seed, self.center_ned_m, self.spawn_half_width
+            self.vehicles, seed, self.center_ned_m, self.spawn_half_width, self.launch_s
         )
         return replace(self, vehicles=vehicles, seed=seed)
 
@@ -90,9 +93,11 @@ def draw_spawns(
     seed: int,
     center_ned_m: tuple[float, float, float],
     half_width: float,
+    launch_s: float,
 ) -> tuple[VehicleSpec, ...]:
     """Position (around the centre), velocity and acceleration uniform in [-w, w] per component,
-    drawn in vehicle order from one seeded generator."""
+    drawn in vehicle order from one seeded generator: the state the scenario starts from. The
+    vehicle spawns at rest where the launch quintic of ``launch_s`` into that state begins."""
     rng = np.random.default_rng(seed)
     out = []
     for v in vehicles:
@@ -100,13 +105,11 @@ def draw_spawns(
             out.append(v)
             continue
         p, vel, acc = (rng.uniform(-half_width, half_width, size=3) for _ in range(3))
-        spawn = Spawn(
-            "airborne",
-            _vec3(tuple(np.asarray(center_ned_m) + p)),
-            _vec3(tuple(vel)),
-            _vec3(tuple(acc)),
-        )
-        out.append(replace(v, spawn=spawn))
+        initial = np.vstack([np.asarray(center_ned_m) + p, vel, acc])
+        start = launch_start_ned_m(initial, launch_s)
+        spawn = Spawn("airborne", _vec3(tuple(start)))
+        state = tuple(_vec3(tuple(row)) for row in initial)
+        out.append(replace(v, spawn=spawn, initial_state=state))
     return tuple(out)
 
 
@@ -146,6 +149,7 @@ def read_scenario(r: Reader) -> Scenario:
     seed = sc.int("seed", 0, ge=0)
     center = _vec3(sc.vector("center_ned_m", 3, [0.0, 0.0, -5.0]))
     half_width = sc.float("spawn_half_width", 1.0, ge=0)
+    launch_s = sc.float("launch_s", 3.0, gt=0)
     vehicles: list[VehicleSpec] = []
     readers = r.subs("vehicles")
     if not readers:
@@ -167,11 +171,12 @@ def read_scenario(r: Reader) -> Scenario:
     r.done()
     return Scenario(
         daemon=daemon,
-        vehicles=draw_spawns(tuple(vehicles), seed, center, half_width),
+        vehicles=draw_spawns(tuple(vehicles), seed, center, half_width, launch_s),
         duration_s=duration,
         seed=seed,
         center_ned_m=center,
         spawn_half_width=half_width,
+        launch_s=launch_s,
         source=r.source or "",
     )
 

@@ -81,7 +81,9 @@ def run(args: argparse.Namespace) -> int:
     if not duration > 0:
         raise ConfigError("--duration", f"must be > 0, got {duration}")
     start = spec.spawn.start_ned_m if spec.spawn.kind == "ground" else None
-    target = DaemonTarget(spec.name, spec.target_ned_m, start, duration)
+    target = DaemonTarget(
+        spec.name, spec.target_ned_m, start, duration, spec.initial_state, scenario.launch_s
+    )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tlog = TlogWriter(out / f"{spec.name}.tlog")
