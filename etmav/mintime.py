@@ -57,12 +57,6 @@ NEWTON_SAFETY = 0.1
 # (before clamping) is the wrong one: the other sign of the first arc is tried.
 VIOLATION_TOLERANCE = 1e-12
 
-_THIRD = 1.0 / 3.0
-_SIXTH = 1.0 / 6.0
-_TWO_THIRDS = 2.0 / 3.0
-_FOUR_THIRDS = 4.0 / 3.0
-_CARDANO_C = 26.0 / 27.0
-_INV_729 = 1.0 / 729.0
 _INF = math.inf
 _sqrt = math.sqrt
 _cbrt = math.cbrt
@@ -171,8 +165,10 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
     Closed form on Python floats (no numpy in the computation): cheap enough to call per control
     event. Raises ValueError for a non-finite or wrongly shaped ``x`` or a bad ``max_jerk``.
     """
-    if x.__class__ is np.ndarray and x.shape != (3,):  # type: ignore[union-attr]
-        raise ValueError(f"x must be a finite 3-vector, got {_show(x)}")
+    if x.__class__ is np.ndarray:
+        if x.shape != (3,):  # type: ignore[union-attr]
+            raise ValueError(f"x must be a finite 3-vector, got {_show(x)}")
+        x = x.tolist()  # type: ignore[union-attr]  # (Python floats: faster from here on)
     try:
         x1, x2, x3 = x  # type: ignore[misc]
         x1 = float(x1)
@@ -193,7 +189,28 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
     if x1 == 0.0 and x2 == 0.0 and x3 == 0.0:
         return _make(x0, u, 0.0, (), (0.0,))
 
-    s, t1, t2, rest = _arcs_scalar(x1, x2, x3)
+    # Switching surface: the states reaching the origin with jerk -r then +r (r = ±1), given
+    # as position over (v, a); the first arc has s = +1 below it. On it, the s = r solution
+    # (first arc 0, a simple root) is taken rather than the s = -r one (last arc 0, a double
+    # root).
+    aa = x3 * x3
+    if x2 + 0.5 * x3 * abs(x3) >= 0.0:
+        r = 1.0
+        g = 0.5 * aa + x2
+        gap = aa * x3 * (1.0 / 6.0) - g * (x3 + _sqrt(g)) - x1
+    else:
+        r = -1.0
+        g = 0.5 * aa - x2
+        gap = aa * x3 * (1.0 / 6.0) + g * (_sqrt(g) - x3) - x1
+    s = 1.0 if gap > 0.0 else -1.0 if gap < 0.0 else r
+    if s > 0.0:
+        t1, t2, rest, bad = _profile(x1, x2, x3)
+    else:
+        t1, t2, rest, bad = _profile(-x1, -x2, -x3)
+    if bad > VIOLATION_TOLERANCE:  # rounding put s on the wrong side: keep the better one
+        u1, u2, u3, other = _profile(-s * x1, -s * x2, -s * x3)
+        if other < bad:
+            s, t1, t2, rest = -s, u1, u2, u3
 
     total = t2 + rest
     merge = ARC_MERGE_RELATIVE * total
@@ -242,86 +259,61 @@ def _make_solution() -> Any:
 _make = _make_solution()
 
 
-def _arcs_scalar(p: float, v: float, a: float) -> tuple[float, float, float, float]:
-    """Sign s of the first arc, durations t1, t2 of the first two arcs and t1 + t3, for
-    |u| <= 1 and x != 0 (all >= 0, t1 <= t1 + t3)."""
-    # Switching surface: the states reaching the origin with jerk -r then +r (r = ±1), given
-    # as position over (v, a); s = +1 below it. On it, the s = r solution (first arc 0, a simple
-    # root) is taken rather than the s = -r one (last arc 0, a double root).
-    aa = a * a
-    if v + 0.5 * a * abs(a) >= 0.0:
-        r = 1.0
-        g = 0.5 * aa + v
-        gap = aa * a * _SIXTH - g * (a + _sqrt(g)) - p
-    else:
-        r = -1.0
-        g = 0.5 * aa - v
-        gap = aa * a * _SIXTH + g * (_sqrt(g) - a) - p
-    s = 1.0 if gap > 0.0 else -1.0 if gap < 0.0 else r
-    if s > 0.0:
-        t1, t2, t3, bad = _profile(p, v, a)
-    else:
-        t1, t2, t3, bad = _profile(-p, -v, -a)
-    if bad > VIOLATION_TOLERANCE:  # rounding put s on the wrong side: keep the better one
-        u1, u2, u3, other = _profile(-s * p, -s * v, -s * a)
-        if other < bad:
-            return -s, u1, u2, u3
-    return s, t1, t2, t3
-
-
 def _profile(p: float, v: float, a: float) -> tuple[float, float, float, float]:
     """t1, t2 and t1 + t3 of the profile +1, -1, +1 from (p, v, a) to the origin, and by how much
     (relative to the duration) the unclamped t1 or t3 came out negative."""
+    # (Constant expressions such as 26.0 / 27.0 are folded by the compiler; conditional
+    # expressions stand in for min/max, which cost ~80 ns more per call on this hot path.)
     sqrt = _sqrt
     big_f = v - 0.5 * a * a
-    big_p = p + a * (a * a * _THIRD - v)
+    big_p = p + a * (a * a * (1.0 / 3.0) - v)
     f2 = big_f * big_f
 
     # Resolvent cubic m·((m + 2F)² + F²) = 2P², largest real root, with m = y − 4F/3.
     p2 = big_p * big_p
-    hq = _CARDANO_C * f2 * big_f + p2
-    f6 = f2 * f2 * f2
-    disc = hq * hq - f6 * _INV_729
-    if disc >= 0.0:
+    hq = (26.0 / 27.0) * f2 * big_f + p2
+    disc = hq * hq - f2 * f2 * f2 * (1.0 / 729.0)
+    if disc >= 0.0:  # one real root: Cardano
         c = _cbrt(hq + _copysign(sqrt(disc), hq))
-        y = c + f2 / (9.0 * c) if c != 0.0 else 0.0
-    else:  # three real roots (F < 0): Viète
+        if c != 0.0:
+            c2 = f2 / (9.0 * c)
+            m = c + c2 - (4.0 / 3.0) * big_f
+            if m < abs(big_f):
+                # m = y − 4F/3 lost digits to cancellation; 2P² over the squared modulus of
+                # the complex pair of roots has none.
+                re = 0.5 * m + 2.0 * big_f
+                m = 2.0 * p2 / (re * re + 0.75 * (c - c2) * (c - c2))
+        else:
+            m = -(4.0 / 3.0) * big_f
+    else:  # three real roots (F < 0, and then m > |F|): Viète
         cos3 = -27.0 * hq / (big_f * f2)
         cos3 = 1.0 if cos3 > 1.0 else -1.0 if cos3 < -1.0 else cos3  # noqa: FURB136
-        y = -_TWO_THIRDS * big_f * _cos(_acos(cos3) * _THIRD)
-    m = y - _FOUR_THIRDS * big_f
-    mf = m + 2.0 * big_f
-    if m < abs(big_f):
-        # Newton on the resolvent: m = y − 4F/3 lost digits to cancellation.
-        hres = m * (mf * mf + f2) - 2.0 * p2
-        hder = (3.0 * m + 5.0 * big_f) * (m + big_f)
-        if hder > 0.0 and abs(hres) * abs(6.0 * m + 8.0 * big_f) < NEWTON_SAFETY * hder * hder:
-            m -= hres / hder
-            mf = m + 2.0 * big_f
-        # (conditional expressions here: max() costs ~80 ns more per call on this hot path)
-        if m < 0.0:
-            m = 0.0
-            mf = 2.0 * big_f
+        m = -(2.0 / 3.0) * big_f * (_cos(_acos(cos3) * (1.0 / 3.0)) + 2.0)
 
-    # Ferrari: the quartic splits into σ² ∓ kσ + ... with k = √(2m); P/k = ±√H/2 avoids
-    # dividing by a small k.
+    # Ferrari: the quartic splits into σ² ∓ kσ + ... with k = √(2m); P/k = ±√H/2 (H the
+    # bracket of the resolvent) avoids dividing by a small k.
     k = sqrt(2.0 * m)
+    mf = m + 2.0 * big_f
     root_h = 4.0 * sqrt(mf * mf + f2)
     base = -2.0 * m - 8.0 * big_f
     tk = k if big_p <= 0.0 else -k
     d = base + root_h
     sigma = 0.5 * (tk + sqrt(d)) if d > 0.0 else 0.5 * tk
-    d = base - root_h
-    if d > -DISCRIMINANT_SLACK * (abs(base) + root_h):
-        sigma_b = 0.5 * (sqrt(d) - tk) if d > 0.0 else -0.5 * tk
-        sigma = sigma_b if sigma_b > sigma else sigma  # noqa: FURB136
+    d_b = base - root_h
+    if d_b > -DISCRIMINANT_SLACK * (abs(base) + root_h):
+        sigma_b = 0.5 * (sqrt(d_b) - tk) if d_b > 0.0 else -0.5 * tk
+        if sigma_b > sigma:
+            sigma = sigma_b
+            d = d_b
 
-    # Newton polish on g(σ) = σ⁴ + 4Fσ² + 4Pσ − F².
-    s2 = sigma * sigma
-    gval = (s2 + 4.0 * big_f) * s2 + 4.0 * big_p * sigma - f2
-    gder = 4.0 * (sigma * (s2 + 2.0 * big_f) + big_p)
-    if gder > 0.0 and abs(gval) * (12.0 * s2 + 8.0 * big_f) < NEWTON_SAFETY * gder * gder:
-        sigma -= gval / gder
+    if 2.0 * sigma < k or 8.0 * d < root_h:
+        # Cancellation in the last step: one guarded Newton step on the quartic
+        # g(σ) = σ⁴ + 4Fσ² + 4Pσ − F².
+        s2 = sigma * sigma
+        gval = (s2 + 4.0 * big_f) * s2 + 4.0 * big_p * sigma - f2
+        gder = 4.0 * (sigma * (s2 + 2.0 * big_f) + big_p)
+        if gder > 0.0 and abs(gval) * (12.0 * s2 + 8.0 * big_f) < NEWTON_SAFETY * gder * gder:
+            sigma -= gval / gder
 
     # T = t1 + t2 + t3 = 2σ − a depends on σ alone; the split of σ − a into t1 and t3 is
     # ill-conditioned near the one-arc curves (σ -> 0, where it does not matter), so it is
@@ -373,13 +365,15 @@ _F64 = NDArray[np.float64]
 
 
 def _durations_chunk(p: _F64, v: _F64, a: _F64) -> _F64:
-    """``_arcs_scalar`` on arrays, durations only; the origin gives 0."""
+    """The computation of ``solve`` on arrays, durations only; the origin gives 0."""
     aa = a * a
     pos = v + 0.5 * a * np.abs(a) >= 0.0
     r = np.where(pos, 1.0, -1.0)
     g = 0.5 * aa + r * v
     sg = np.sqrt(g)
-    gap = np.where(pos, aa * a * _SIXTH - g * (a + sg), aa * a * _SIXTH + g * (sg - a)) - p
+    gap = (
+        np.where(pos, aa * a * (1.0 / 6.0) - g * (a + sg), aa * a * (1.0 / 6.0) + g * (sg - a)) - p
+    )
     s = np.where(gap > 0.0, 1.0, np.where(gap < 0.0, -1.0, r))
     total, bad = _profile_array(s * p, s * v, s * a)
     retry = np.flatnonzero(bad > VIOLATION_TOLERANCE)
@@ -394,32 +388,25 @@ def _durations_chunk(p: _F64, v: _F64, a: _F64) -> _F64:
 def _profile_array(p: _F64, v: _F64, a: _F64) -> tuple[_F64, _F64]:
     """``_profile`` on arrays: the duration t1 + t2 + t3 and the violation."""
     big_f = v - 0.5 * a * a
-    big_p = p + a * (a * a * _THIRD - v)
+    big_p = p + a * (a * a * (1.0 / 3.0) - v)
     f2 = big_f * big_f
 
     p2 = big_p * big_p
-    hq = _CARDANO_C * f2 * big_f + p2
-    disc = hq * hq - f2 * f2 * f2 * _INV_729
+    hq = (26.0 / 27.0) * f2 * big_f + p2
+    disc = hq * hq - f2 * f2 * f2 * (1.0 / 729.0)
     c = np.cbrt(hq + np.copysign(np.sqrt(disc), hq))
-    y = np.where(c != 0.0, c + f2 / (9.0 * c), 0.0)
+    c2 = f2 / (9.0 * c)
+    m = np.where(c != 0.0, c + c2 - (4.0 / 3.0) * big_f, -(4.0 / 3.0) * big_f)
+    small = np.flatnonzero((m < np.abs(big_f)) & (c != 0.0) & (disc >= 0.0))
+    if small.size:
+        re = 0.5 * m[small] + 2.0 * big_f[small]
+        dc = c[small] - c2[small]
+        m[small] = 2.0 * p2[small] / (re * re + 0.75 * dc * dc)
     viete = np.flatnonzero(disc < 0.0)
     if viete.size:
         fv = big_f[viete]
         cos3 = np.clip(-27.0 * hq[viete] / (fv * f2[viete]), -1.0, 1.0)
-        y[viete] = -_TWO_THIRDS * fv * np.cos(np.arccos(cos3) * _THIRD)
-    m = y - _FOUR_THIRDS * big_f
-    small = np.flatnonzero(m < np.abs(big_f))
-    if small.size:
-        ms = m[small]
-        fs = big_f[small]
-        mf = ms + 2.0 * fs
-        hres = ms * (mf * mf + f2[small]) - 2.0 * p2[small]
-        hder = (3.0 * ms + 5.0 * fs) * (ms + fs)
-        newton = (hder > 0.0) & (
-            np.abs(hres) * np.abs(6.0 * ms + 8.0 * fs) < NEWTON_SAFETY * hder * hder
-        )
-        ms = np.where(newton, ms - hres / hder, ms)
-        m[small] = np.where(ms < 0.0, 0.0, ms)
+        m[viete] = -(2.0 / 3.0) * fv * (np.cos(np.arccos(cos3) * (1.0 / 3.0)) + 2.0)
 
     k = np.sqrt(2.0 * m)
     mf = m + 2.0 * big_f
@@ -428,17 +415,28 @@ def _profile_array(p: _F64, v: _F64, a: _F64) -> tuple[_F64, _F64]:
     tk = np.where(big_p <= 0.0, k, -k)
     d = base + root_h
     sigma = 0.5 * (tk + np.sqrt(np.maximum(d, 0.0)))
-    d = base - root_h
-    near = np.flatnonzero(d > -DISCRIMINANT_SLACK * (np.abs(base) + root_h))
+    d_b = base - root_h
+    near = np.flatnonzero(d_b > -DISCRIMINANT_SLACK * (np.abs(base) + root_h))
     if near.size:
-        sigma_b = 0.5 * (np.sqrt(np.maximum(d[near], 0.0)) - tk[near])
-        sigma[near] = np.maximum(sigma[near], sigma_b)
+        sigma_b = 0.5 * (np.sqrt(np.maximum(d_b[near], 0.0)) - tk[near])
+        use_b = sigma_b > sigma[near]
+        rows = near[use_b]
+        sigma[rows] = sigma_b[use_b]
+        d[rows] = d_b[rows]
 
-    s2 = sigma * sigma
-    gval = (s2 + 4.0 * big_f) * s2 + 4.0 * big_p * sigma - f2
-    gder = 4.0 * (sigma * (s2 + 2.0 * big_f) + big_p)
-    newton = (gder > 0.0) & (np.abs(gval) * (12.0 * s2 + 8.0 * big_f) < NEWTON_SAFETY * gder * gder)
-    sigma = np.maximum(np.where(newton, sigma - gval / gder, sigma), 0.0)
+    polish = np.flatnonzero((2.0 * sigma < k) | (8.0 * d < root_h))
+    if polish.size:
+        sp = sigma[polish]
+        fp = big_f[polish]
+        pp = big_p[polish]
+        s2 = sp * sp
+        gval = (s2 + 4.0 * fp) * s2 + 4.0 * pp * sp - f2[polish]
+        gder = 4.0 * (sp * (s2 + 2.0 * fp) + pp)
+        newton = (gder > 0.0) & (
+            np.abs(gval) * (12.0 * s2 + 8.0 * fp) < NEWTON_SAFETY * gder * gder
+        )
+        sigma[polish] = np.where(newton, sp - gval / gder, sp)
+    sigma = np.maximum(sigma, 0.0)
 
     rest = sigma - a
     total = sigma + rest
