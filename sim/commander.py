@@ -250,6 +250,7 @@ class Commander:
         self._hold_target: tuple[tuple[float, float, float], float] | None = None
         self._takeoff_alt_rel_m: float | None = None
         self._takeoff_target: tuple[tuple[float, float, float], float] | None = None
+        self._hold_override: tuple[tuple[float, float, float], float] | None = None
         self._applied: object = None  # the actuation last sent, to send only changes
         self._last_landed = True
 
@@ -406,7 +407,10 @@ class Commander:
         pos = tuple(float(v) for v in state.pos_ned_m)
         yaw = yaw_of(state.quat_wxyz)
         if mode in _HOLD_LIKE:
-            self._hold_target = ((pos[0], pos[1], pos[2]), yaw)
+            if self._hold_override is not None:
+                self._hold_target, self._hold_override = self._hold_override, None
+            else:
+                self._hold_target = ((pos[0], pos[1], pos[2]), yaw)
         elif mode is Mode.TAKEOFF:
             rel = self._takeoff_alt_rel_m
             if rel is None:
@@ -450,8 +454,8 @@ class Commander:
         if self.armed and self.mode is Mode.TAKEOFF and self._takeoff_target is not None:
             if abs(state.pos_ned_m[2] - self._takeoff_target[0][2]) < TAKEOFF_REACHED_TOLERANCE_M:
                 self.user_mode = Mode.HOLD
+                self._hold_override = self._takeoff_target  # hold the take-off point itself
                 self._set_mode(Mode.HOLD, now_s, state, "takeoff complete")
-                self._hold_target = self._takeoff_target
 
         if self.armed:
             self._check_auto_disarm(now_s, state, landed)

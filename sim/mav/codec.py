@@ -57,12 +57,10 @@ class MessageCodec:
     def of(cls, msg_class: Any) -> MessageCodec:
         fmt = msg_class.unpacker.format
         names = tuple(msg_class.ordered_fieldnames)
-        # array_lengths and fieldtypes are in declaration order; map them to wire order.
-        decl = list(msg_class.fieldnames)
-        lengths_decl = list(msg_class.array_lengths)
-        types_decl = list(msg_class.fieldtypes)
-        lengths = tuple(lengths_decl[decl.index(n)] for n in names)
-        chars = tuple(types_decl[decl.index(n)] == "char" for n in names)
+        # array_lengths is in wire order; fieldtypes in declaration order (fieldnames)
+        lengths = tuple(msg_class.array_lengths)
+        types = dict(zip(msg_class.fieldnames, msg_class.fieldtypes))
+        chars = tuple(types[n] == "char" for n in names)
         return cls(
             msg_id=msg_class.id,
             name=msg_class.msgname,
@@ -216,9 +214,10 @@ class Decoder:
             raise FrameError("malformed", str(exc)) from exc
 
 
-def raw_payload(msg: Any, length: int) -> bytes:
-    """The message's payload bytes as received, zero-padded back to ``length`` (MAVLink 2 trims)."""
-    payload = bytes(msg.get_payload() or b"")
+def frame_payload(frame: bytes, length: int) -> bytes:
+    """A whole frame's payload bytes, zero-padded back to ``length`` (MAVLink 2 trims zeros)."""
+    header = MAVLINK2_HEADER_LEN if frame[0] == MAVLINK2_STX else MAVLINK1_HEADER_LEN
+    payload = bytes(frame[header : header + frame[1]])
     return payload + bytes(max(0, length - len(payload)))
 
 

@@ -25,7 +25,7 @@ from sim.commander import (
     Mode,
     validate_attitude_target,
 )
-from sim.mav.codec import Decoder, FrameError, codec, raw_payload, split_frames
+from sim.mav.codec import Decoder, FrameError, codec, frame_payload, split_frames
 from sim.mav.link import UdpLink
 from sim.params import (
     ParamError,
@@ -199,6 +199,7 @@ class VehicleEndpoint:
         self._decoder = Decoder()
         self._state: Any = None
         self._state_time = -1.0
+        self._frame = b""
         self._builders: dict[int, Callable[[Any, float], tuple[Any, tuple[Any, ...]]]] = {
             C_HEARTBEAT.msg_id: self._heartbeat,
             C_SYS_STATUS.msg_id: self._sys_status,
@@ -440,6 +441,7 @@ class VehicleEndpoint:
                 self._count(f"rx_{exc.reason}")
                 continue
             self._count("rx_messages")
+            self._frame = frame
             name = msg.get_type()
             handler = self._handlers.get(name)
             if handler is None:
@@ -595,7 +597,7 @@ class VehicleEndpoint:
         if name not in self.params:
             self._count("rx_param_unknown")
             return
-        raw = raw_payload(msg, _PARAM_SET_LEN)[:4]
+        raw = frame_payload(self._frame, _PARAM_SET_LEN)[:4]
         try:
             value = from_wire(raw, msg.param_type)
             old = self.params[name]
