@@ -23,6 +23,7 @@ setpoint is never sent; :meth:`Daemon.request_stop` (SIGINT/SIGTERM) -> HOLD or 
 
 from __future__ import annotations
 
+import cmath
 import csv
 import json
 import logging
@@ -251,6 +252,82 @@ class AxisPlanner:
         return self.planners[axis].plan(t, x)
 
 
+class PlanEvaluator:
+    """Exact evaluation of one plan's x*(τ) and u*(τ) in plain floats: the executor's hot path.
+
+    A minimum-time plan is integrated arc by arc (constant jerk), an LQR plan is expanded in the
+    closed loop's eigenvectors once, so each call costs microseconds instead of numpy's tens.
+    Same semantics as :meth:`etmav.controller.Plan.state_at` / ``input_at`` (tested against it).
+    """
+
+    def __init__(self, plan: Plan) -> None:
+        self.plan = plan
+        self.t0 = plan.t0
+        self.eta = plan.eta
+        traj = plan.trajectory
+        self.kind = traj.kind
+        if self.kind == "mintime":
+            sol = traj.solution  # type: ignore[attr-defined]
+            starts = (0.0, *sol.switch_times)
+            ends = (*sol.switch_times, sol.duration)
+            p, v, a = (float(c) for c in sol.x0)
+            self._arcs: list[tuple[float, float, float, float, float]] = []
+            for t0, t1, j in zip(starts, ends, sol.jerk, strict=True):
+                self._arcs.append((t0, p, v, a, float(j)))
+                dt = t1 - t0
+                p, v, a = (
+                    p + dt * (v + dt * (0.5 * a + dt * (j / 6.0))),
+                    v + dt * (a + dt * (0.5 * j)),
+                    a + dt * j,
+                )
+            self._duration = float(sol.duration)
+            self._end = (p, v, a)
+        elif self.kind == "lqr":
+            gain = traj.gain  # type: ignore[attr-defined]
+            lams, vecs = np.linalg.eig(gain.closed_loop)
+            coeffs = np.linalg.solve(vecs, np.asarray(traj.x_hat, dtype=complex))
+            self._modes = [
+                (complex(lams[k]), [complex(vecs[i, k] * coeffs[k]) for i in range(3)])
+                for k in range(3)
+            ]
+            self._k = [float(v) for v in np.asarray(gain.K).reshape(-1)]
+
+    def at(self, t: float) -> tuple[float, float, float, float]:
+        """(p, v, a, u) at time t (τ = t − t0)."""
+        tau = t - self.t0
+        if self.kind == "mintime":
+            if tau >= self._duration:
+                p, v, a = self._end
+                return p, v, a, 0.0
+            tau = max(tau, 0.0)
+            arc = self._arcs[0]
+            for cand in self._arcs:
+                if cand[0] <= tau:
+                    arc = cand
+                else:
+                    break
+            t0, p, v, a, j = arc
+            dt = tau - t0
+            return (
+                p + dt * (v + dt * (0.5 * a + dt * (j / 6.0))),
+                v + dt * (a + dt * (0.5 * j)),
+                a + dt * j,
+                j,
+            )
+        if self.kind == "lqr":
+            x0 = x1 = x2 = 0.0
+            for lam, w in self._modes:
+                e = cmath.exp(lam * tau)
+                x0 += (e * w[0]).real
+                x1 += (e * w[1]).real
+                x2 += (e * w[2]).real
+            k = self._k
+            return x0, x1, x2, -(k[0] * x0 + k[1] * x1 + k[2] * x2)
+        x = self.plan.state_at(t)
+        u = self.plan.input_at(t)
+        return float(x[0]), float(x[1]), float(x[2]), float(np.asarray(u).reshape(-1)[0])
+
+
 # ----------------------------------------------------------------------------------------------
 # the daemon
 
@@ -393,6 +470,7 @@ class Daemon:
         self._launch: list[QuinticReference] | None = None
         self.initial_measured: list[list[float]] | None = None
         self._first_plans: list[Plan | None] = [None, None, None]
+        self._evals: list[PlanEvaluator | None] = [None, None, None]
         self.first_plan_deviation_m = [0.0, 0.0, 0.0]
 
     # -- public ---------------------------------------------------------------------------------
@@ -616,8 +694,24 @@ class Daemon:
             plan = self.axes.plan(i, now, st.x[i])
             self.plan_link.send_plan(i, plan)
             self.axes.mode_before[i] = plan.q
+        self._accept_plans()
+
+    def _accept_plans(self) -> None:
+        """The executor side of the plan link: take every plan that arrived."""
         for i, plan in self.plan_link.plans_for_executor():
             self.axes.executors[i].accept(plan)
+            self._evals[i] = PlanEvaluator(plan)
+
+    def _check(self, axis: int, t: float, x: np.ndarray) -> EventReport | None:
+        """The executor's trigger (|x − x*(τ)|_W >= δ or τ >= η) with the fast plan evaluation."""
+        ev = self._evals[axis]
+        assert ev is not None
+        p, v, a, _ = ev.at(t)
+        trigger = self.axes.executors[axis].trigger
+        reason = trigger.check(t - ev.t0, ev.eta, x, np.array([p, v, a]))
+        if reason is None:
+            return None
+        return EventReport(ev.plan.seq, float(t), (float(x[0]), float(x[1]), float(x[2])), reason)
 
     def _start_scenario(self, now: float) -> None:
         self._t0 = now
@@ -731,23 +825,24 @@ class Daemon:
         st = est.state()
         if self.phase == "flying":
             self.max_tilt_deg = max(self.max_tilt_deg, math.degrees(tilt_rad(st.rot_ned_frd)))
-        if self.phase != "launch":
-            for i, ex in enumerate(self.axes.executors):
-                first = self._first_plans[i]
-                if first is not None and ex.plan is first and self.phase == "flying":
-                    dev = abs(float(st.x[i, 0]) - float(first.state_at(st.t_s)[0]))
-                    self.first_plan_deviation_m[i] = max(self.first_plan_deviation_m[i], dev)
-                report = ex.check(st.t_s, st.x[i])
-                if report is not None:
-                    self.plan_link.send_report(i, report)
+        # The setpoint goes out first (from the current plan); the trigger is evaluated next and
+        # the planner works last: the stream never waits for either.
         if now >= self._last_sp_t + 0.5 * self.period_s:
             self._send_setpoint(now, st)
             self.latencies_s.append(self._wall() - rx_wall)
-        # The planner works after the setpoint went out: the stream never waits for it.
+        if self.phase != "launch":
+            for i in range(3):
+                first = self._first_plans[i]
+                ev = self._evals[i]
+                if first is not None and ev is not None and ev.plan is first:
+                    dev = abs(float(st.x[i, 0]) - ev.at(st.t_s)[0])
+                    self.first_plan_deviation_m[i] = max(self.first_plan_deviation_m[i], dev)
+                report = self._check(i, st.t_s, st.x[i])
+                if report is not None:
+                    self.plan_link.send_report(i, report)
         for i, report in self.plan_link.reports_for_planner():
             self._plan_event(i, report)
-        for i, plan in self.plan_link.plans_for_executor():
-            self.axes.executors[i].accept(plan)
+        self._accept_plans()
 
     def _plan_event(self, axis: int, report: EventReport) -> None:
         before = self.axes.mode_before[axis]
@@ -854,11 +949,17 @@ class Daemon:
     def _reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         ref = np.empty((3, 3))
         jerk = np.empty(3)
-        sources: Any = self._launch if self._launch is not None else self.axes.executors
-        for i, ex in enumerate(sources):
-            x_ref, u_ref = ex.reference(t)
-            ref[i] = x_ref
-            jerk[i] = u_ref
+        if self._launch is not None:
+            for i, q in enumerate(self._launch):
+                x_ref, u_ref = q.reference(t)
+                ref[i] = x_ref
+                jerk[i] = u_ref
+            return ref, jerk
+        for i, ev in enumerate(self._evals):
+            assert ev is not None
+            p, v, a, u = ev.at(t)
+            ref[i, 0], ref[i, 1], ref[i, 2] = p, v, a
+            jerk[i] = u
         return ref, jerk
 
     def _reject(self, now: float, why: str) -> None:

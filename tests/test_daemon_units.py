@@ -1,0 +1,149 @@
+"""The daemon's pure parts: fast plan evaluation, the launch quintic, the plan link, the session's
+mode table, and the scenario config's validation (errors carry the YAML path)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from etmav.config import ControllerConfig
+from etmav.configio import Reader
+from etmav.controller import EventTriggeredController
+from etmav.daemon import (
+    PlanEvaluator,
+    PlanLink,
+    QuinticReference,
+    launch_start_ned_m,
+    quintic_coefficients,
+)
+from etmav.docking import load_scenario, read_scenario
+from etmav.errors import ConfigError
+from etmav.mav.link import parse_url
+from etmav.mav.session import PX4_MODES, custom_mode_of, mode_name
+
+REPO = Path(__file__).resolve().parents[1]
+DOCKING = REPO / "configs" / "docking.yaml"
+
+
+def test_plan_evaluator_matches_the_plan_exactly() -> None:
+    rng = np.random.default_rng(0)
+    ctl = EventTriggeredController.triple_integrator(ControllerConfig(), 1.0)
+    kinds = set()
+    for _ in range(300):
+        scale = rng.choice([0.05, 0.3, 2.0])
+        x = rng.uniform(-1, 1, size=3) * scale
+        t0 = float(rng.uniform(0, 100))
+        plan = ctl.planner.plan(t0, x)
+        kinds.add(plan.kind)
+        ev = PlanEvaluator(plan)
+        for tau in np.concatenate([rng.uniform(-0.1, plan.eta + 0.5, size=20), [0.0, plan.eta]]):
+            t = t0 + float(tau)
+            p, v, a, u = ev.at(t)
+            np.testing.assert_allclose([p, v, a], plan.state_at(t), atol=1e-9, rtol=1e-9)
+            if plan.kind == "lqr" or abs(tau - np.round(tau, 6)) > 0:  # away from switch instants
+                assert u == pytest.approx(
+                    float(np.asarray(plan.input_at(t)).reshape(-1)[0]), abs=1e-9
+                )
+    assert kinds == {"mintime", "lqr"}
+
+
+def test_quintic_meets_its_boundaries() -> None:
+    start, end = np.array([1.0, 0.0, 0.0]), np.array([0.3, 0.9, -0.4])
+    q = QuinticReference(5.0, 3.0, start, end)
+    x0, _ = q.reference(5.0)
+    x1, _ = q.reference(8.0)
+    np.testing.assert_allclose(x0, start, atol=1e-12)
+    np.testing.assert_allclose(x1, end, atol=1e-9)
+    c = quintic_coefficients(start, end, 3.0)
+    # jerk from the coefficients equals the finite difference of the acceleration
+    h = 1e-5
+    a = lambda t: q.reference(5.0 + t)[0][2]
+    assert q.reference(6.0)[1] == pytest.approx((a(1 + h) - a(1 - h)) / (2 * h), abs=1e-5)
+    assert c.shape == (6,)
+
+
+def test_launch_start_minimises_jerk() -> None:
+    x = np.array([[0.2, -0.5, -5.3], [0.9, -0.3, 0.4], [0.6, 0.2, -0.8]])
+    p_s = launch_start_ned_m(x, 3.0)
+
+    def cost(p: float, i: int) -> float:
+        ts = np.linspace(0, 3, 400)
+        c = quintic_coefficients(np.array([p, 0, 0]), x[:, i], 3.0)
+        j = 6 * c[3] + ts * (24 * c[4] + ts * 60 * c[5])
+        return float(j @ j)
+
+    for i in range(3):
+        assert cost(p_s[i], i) <= min(cost(p_s[i] + d, i) for d in (-0.05, 0.05))
+
+
+def test_plan_link_counts_both_ways() -> None:
+    ctl = EventTriggeredController.triple_integrator()
+    link = PlanLink()
+    plan = ctl.start(0.0, [0.3, 0.1, 0.0])
+    link.send_plan(0, plan)
+    report = ctl.executor.check(plan.eta + 0.01, [0.0, 0.0, 0.0])
+    assert report is not None and report.reason == "timer"
+    link.send_report(0, report)
+    assert link.plans.messages == 1 and link.reports.messages == 1
+    assert link.plans.bytes > 0 and link.reports.bytes > 0
+    assert link.plans_for_executor() == [(0, plan)] and link.plans_for_executor() == []
+    assert link.reports_for_planner() == [(0, report)]
+
+
+def test_px4_mode_table() -> None:
+    assert custom_mode_of("OFFBOARD") == 393216
+    assert custom_mode_of("HOLD") == 50593792
+    assert custom_mode_of("LAND") == 100925440
+    for name in PX4_MODES:
+        assert mode_name(custom_mode_of(name)) == name
+
+
+def test_connect_urls() -> None:
+    assert parse_url("udpin:127.0.0.1:14540").port == 14540
+    assert parse_url("udpin://127.0.0.1:14541").kind == "udpin"
+    assert parse_url("/dev/ttyACM0:921600").baud == 921600
+    with pytest.raises(ConfigError, match="--connect"):
+        parse_url("tcp:1.2.3.4:5760")
+
+
+def test_docking_config_is_the_papers_demo() -> None:
+    sc = load_scenario(DOCKING)
+    assert len(sc.vehicles) == 2
+    ys = sorted(v.target_ned_m[1] for v in sc.vehicles)
+    assert ys == pytest.approx([-0.1 * math.sqrt(3) / 2, 0.1 * math.sqrt(3) / 2])
+    for v in sc.vehicles:
+        assert v.initial_state is not None
+        p, vel, acc = (np.asarray(r) for r in v.initial_state)
+        assert np.all(np.abs(p - np.array([0, 0, -5])) <= 1) and np.all(np.abs(vel) <= 1)
+        assert np.all(np.abs(acc) <= 1)
+    assert sc.daemon.controller == ControllerConfig(trigger_weights=(1.0, 1.0, 1.0))
+    other = sc.with_seed(sc.seed + 1)
+    assert other.vehicles[0].initial_state != sc.vehicles[0].initial_state
+    assert sc.with_seed(sc.seed).vehicles == sc.vehicles
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "where"),
+    [
+        (("setpoint", "rate_hz"), 1.0, "setpoint.rate_hz"),
+        (("limits", "max_tilt_deg"), 95, "limits.max_tilt_deg"),
+        (("session", "end_action"), "fight", "session.end_action"),
+        (("vehicles", 1, "target_ned_m"), [0, 0], "vehicles[1].target_ned_m"),
+        (("scenario", "bogus"), 1, "scenario.bogus"),
+        (("telemetry", "rates_hz", "GPS_RAW_INT"), 5, "telemetry.rates_hz.GPS_RAW_INT"),
+        (("controller", "delta"), -1, "controller.delta"),
+    ],
+)
+def test_bad_config_names_its_path(path: tuple, value: object, where: str) -> None:
+    data = yaml.safe_load(DOCKING.read_text())
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    with pytest.raises(ConfigError) as info:
+        read_scenario(Reader(data, "", "docking.yaml"))
+    assert info.value.path == where
