@@ -188,12 +188,27 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
         x3 /= u
     if x1 == 0.0 and x2 == 0.0 and x3 == 0.0:
         return _make(x0, u, 0.0, (), (0.0,))
+    aa = x3 * x3
+    size = aa * aa * aa + x2 * x2 * abs(x2) + x1 * x1  # ~ (time scale)⁶
+    scale = 1.0
+    if not _SIZE_LOW < size < _SIZE_HIGH:
+        # The formulas reach the 12th power of the time scale: normalise by a power of two
+        # (exact, since the problem is homogeneous: T(λ³p, λ²v, λa) = λ·T(p, v, a)).
+        if x1 * 0.0 + x2 * 0.0 + x3 * 0.0 != 0.0:
+            raise ValueError(
+                f"x / max_jerk must be finite, got x = {_show(x0)}, max_jerk = {max_jerk!r}"
+            )
+        k = _scale_exponent(x1, x2, x3)
+        scale = math.ldexp(1.0, k)
+        x1 = math.ldexp(x1, -3 * k)
+        x2 = math.ldexp(x2, -2 * k)
+        x3 = math.ldexp(x3, -k)
+        aa = x3 * x3
 
     # Switching surface: the states reaching the origin with jerk -r then +r (r = ±1), given
     # as position over (v, a); the first arc has s = +1 below it. On it, the s = r solution
     # (first arc 0, a simple root) is taken rather than the s = -r one (last arc 0, a double
     # root).
-    aa = x3 * x3
     if x2 + 0.5 * x3 * abs(x3) >= 0.0:
         r = 1.0
         g = 0.5 * aa + x2
@@ -211,6 +226,10 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
         u1, u2, u3, other = _profile(-s * x1, -s * x2, -s * x3)
         if other < bad:
             s, t1, t2, rest = -s, u1, u2, u3
+    if scale != 1.0:
+        t1 *= scale
+        t2 *= scale
+        rest *= scale
 
     total = t2 + rest
     merge = ARC_MERGE_RELATIVE * total
@@ -225,6 +244,17 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
     if rest - t1 > merge:
         return _make(x0, u, total, (t12,), (-j, j))
     return _make(x0, u, total, (), (-j,))
+
+
+# Outside this range of |a|⁶ + |v|³ + p² (units of max_jerk) the state is normalised first.
+_SIZE_LOW = 1e-120
+_SIZE_HIGH = 1e120
+
+
+def _scale_exponent(x1: float, x2: float, x3: float) -> int:
+    """k with 2**k near the time scale max(|x3|, |x2|^(1/2), |x1|^(1/3)) of a state."""
+    tau = max(abs(x3), math.sqrt(abs(x2)), math.cbrt(abs(x1)))
+    return math.frexp(tau)[1]
 
 
 def _make_solution() -> Any:
@@ -347,9 +377,15 @@ def durations(X: ArrayLike, max_jerk: float = 1.0) -> NDArray[np.float64]:
         row = int(np.flatnonzero(bad)[0])
         raise ValueError(f"X must be finite, got {_show(xs[row])} in row {row}")
     u = _check_max_jerk(max_jerk)
-    ys = (xs / u if u != 1.0 else xs).T
-    out = np.empty(len(xs))
     with np.errstate(all="ignore"):
+        ys = (xs / u if u != 1.0 else xs).T
+        if not np.isfinite(ys).all():
+            row = int(np.flatnonzero(~np.isfinite(ys).all(axis=0))[0])
+            raise ValueError(
+                f"X / max_jerk must be finite, got {_show(xs[row])} in row {row}, "
+                f"max_jerk = {max_jerk!r}"
+            )
+        out = np.empty(len(xs))
         for i in range(0, len(xs), _CHUNK):
             out[i : i + _CHUNK] = _durations_chunk(
                 ys[0, i : i + _CHUNK], ys[1, i : i + _CHUNK], ys[2, i : i + _CHUNK]
@@ -367,6 +403,24 @@ _F64 = NDArray[np.float64]
 def _durations_chunk(p: _F64, v: _F64, a: _F64) -> _F64:
     """The computation of ``solve`` on arrays, durations only; the origin gives 0."""
     aa = a * a
+    size = aa * aa * aa + v * v * np.abs(v) + p * p
+    odd = np.flatnonzero(
+        ~((size > _SIZE_LOW) & (size < _SIZE_HIGH)) & ((p != 0.0) | (v != 0.0) | (a != 0.0))
+    )
+    scale = None
+    if odd.size:
+        tau = np.maximum(
+            np.abs(a[odd]), np.maximum(np.sqrt(np.abs(v[odd])), np.cbrt(np.abs(p[odd])))
+        )
+        k = np.frexp(tau)[1]
+        p = p.copy()
+        v = v.copy()
+        a = a.copy()
+        p[odd] = np.ldexp(p[odd], -3 * k)
+        v[odd] = np.ldexp(v[odd], -2 * k)
+        a[odd] = np.ldexp(a[odd], -k)
+        aa = a * a
+        scale = np.ldexp(1.0, k)
     pos = v + 0.5 * a * np.abs(a) >= 0.0
     r = np.where(pos, 1.0, -1.0)
     g = 0.5 * aa + r * v
@@ -382,6 +436,8 @@ def _durations_chunk(p: _F64, v: _F64, a: _F64) -> _F64:
         other_total, other = _profile_array(sr * p[retry], sr * v[retry], sr * a[retry])
         better = other < bad[retry]
         total[retry[better]] = other_total[better]
+    if scale is not None:
+        total[odd] *= scale
     return total
 
 
