@@ -461,6 +461,8 @@ class Daemon:
         self._yaw_ref: float | None = None
         self._leaving = False
         self._stop_reason: str | None = None
+        self._abort = False
+        self._fail_cmd: Any = None
         self._end_cmd: Any = None
         self._cmd: Any = None
         self._timesync_sent: dict[int, float] = {}
@@ -475,12 +477,20 @@ class Daemon:
 
     # -- public ---------------------------------------------------------------------------------
     def request_stop(self, reason: str = "signal") -> None:
-        """Ask for a clean stop (from a signal handler: only sets a flag)."""
+        """Ask for a clean stop (from a signal handler: only sets flags). A second request while
+        the first is being served ends at once."""
+        if self._stop_reason is not None:
+            self._abort = True
         self._stop_reason = reason
 
     @property
     def finished(self) -> bool:
-        return self.phase in ("done", "failed")
+        if self._abort:
+            return True
+        if self.phase == "failed":
+            # after a failsafe, keep retrying HOLD until the autopilot answers (or gives up)
+            return self._fail_cmd is None or not self._fail_cmd.pending
+        return self.phase == "done"
 
     def run(self) -> int:
         try:
@@ -514,7 +524,7 @@ class Daemon:
         self._streaming = False
         if hold and self.session.vehicle is not None:
             self._leaving = True
-            self.session.set_mode(now, "HOLD")
+            self._fail_cmd = self.session.set_mode(now, "HOLD")
         self.exit_code = 1
         self.message = f"{kind}: {detail}"
         self._record_final(now)
@@ -541,6 +551,7 @@ class Daemon:
     def _tick(self, now: float) -> None:
         s = self.session
         if self.phase == "failed":
+            s.poll(now)  # the HOLD of a failsafe is retried; nothing else happens any more
             return
         s.heartbeat(now)
         s.poll(now)
@@ -1020,6 +1031,7 @@ class Daemon:
             "setpoints_sent": self.setpoints_sent,
             "setpoints_rejected": self.setpoints_rejected,
             "phase": self.phase,
+            "stop_reason": self._stop_reason,
             "exit_code": self.exit_code,
             "message": self.message,
             "plan_link": {
@@ -1055,6 +1067,9 @@ class Daemon:
                         *(f"{x:.5f}" for x in e["x"]),
                     ]
                 )
+        with open(self.out_dir / f"{name}_latency.csv", "w") as f:
+            f.write("telemetry_to_setpoint_s\n")
+            f.writelines(f"{x:.7f}\n" for x in self.latencies_s)
         with open(self.out_dir / f"{name}_trace.csv", "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(TRACE_COLUMNS)

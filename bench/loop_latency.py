@@ -1,0 +1,145 @@
+"""Telemetry-in to setpoint-out latency of the companion daemon, against the in-repo simulator.
+
+    python bench/loop_latency.py [--duration 20] [--speed 1] [--json out/bench/loop_latency.json]
+
+Starts the simulator (one vehicle) and `etmav fly` on free loopback ports, flies the docking
+scenario's first vehicle for DURATION simulated seconds, and reads the daemon's own measurement:
+for every setpoint sent in answer to a telemetry sample, the real time from the moment the
+telemetry datagram was readable (select returned) to the return of the setpoint's sendto. That
+covers MAVLink parsing, the state estimate, the trigger and the input transformation; the planner
+runs after the send by design. Prints the distribution; the requirement is p99 <= 1 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from etmav.docking import load_scenario
+from etmav.sitl import sim_config
+
+
+def free_offset() -> int:
+    rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(200):
+        k = rng.randrange(1000, 40000, 10)
+        socks = []
+        try:
+            for base in (14540, 14580, 14550, 18570):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return k
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free ports")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds of flight")
+    ap.add_argument("--speed", type=float, default=1.0, help="simulator speed factor")
+    ap.add_argument("--config", default=str(REPO / "configs" / "docking.yaml"))
+    ap.add_argument("--json", help="write the numbers here")
+    args = ap.parse_args()
+    scenario = load_scenario(args.config)
+    one = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
+    name = one.vehicles[0].name
+    k = free_offset()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        (out / "sim.yaml").write_text(
+            yaml.safe_dump(sim_config(one, speed=args.speed, ideal_rates=False))
+        )
+        daemon = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "etmav.cli",
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{14540 + k}",
+                "--config",
+                args.config,
+                "--vehicle",
+                name,
+                "--out",
+                str(out),
+                "--speed",
+                str(args.speed),
+                "--duration",
+                str(args.duration),
+                "--seed",
+                str(scenario.seed),
+            ],
+            cwd=REPO,
+        )
+        sim = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "sim",
+                "--config",
+                str(out / "sim.yaml"),
+                "--port-offset",
+                str(k),
+                "--no-gcs",
+                "--log-level",
+                "WARNING",
+            ],
+            cwd=REPO,
+        )
+        try:
+            code = daemon.wait(60 + (args.duration + 10) / args.speed)
+        finally:
+            sim.send_signal(signal.SIGTERM)
+            sim.wait(10)
+        res = json.loads((out / f"{name}.json").read_text())
+        raw = np.loadtxt(out / f"{name}_latency.csv", skiprows=1, ndmin=1) * 1e3
+    pct = {f"p{p:g}_ms": float(np.percentile(raw, p)) for p in (50, 90, 99, 99.9)}
+    numbers = {
+        "samples": int(raw.size),
+        **pct,
+        "max_ms": float(raw.max()),
+        "mean_ms": float(raw.mean()),
+        "daemon_exit_code": code,
+        "setpoints_sent": res["setpoints_sent"],
+        "requirement_p99_ms": 1.0,
+        "meets_requirement": pct["p99_ms"] <= 1.0,
+    }
+    hist, edges = np.histogram(
+        raw, bins=[0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5, 2, 5, 1e9]
+    )
+    print(f"telemetry-in -> setpoint-out over {raw.size} setpoints (daemon exit {code}):")
+    for key in ("p50_ms", "p90_ms", "p99_ms", "p99.9_ms", "max_ms"):
+        print(f"  {key:9s} {numbers[key]:.3f} ms")
+    for n, lo, hi in zip(hist, edges[:-1], edges[1:]):
+        print(f"  [{lo:5.2f}, {hi:5.2f}) ms: {n}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(numbers, indent=1) + "\n")
+    return 0 if numbers["meets_requirement"] and code == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,307 @@
+"""The companion daemon against the in-repo simulator over real loopback sockets, sped up.
+
+- the docking scenario flown by `etmav sitl` (two vehicles, two daemons): the must-reach numbers,
+  the tlogs readable by pymavlink and holding every setpoint sent;
+- the ideal rate loop: the flown position follows the triple integrator's plan within 1 cm;
+- failsafes: telemetry loss (the simulator frozen), a pilot's mode change, SIGINT.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from pymavlink import mavutil
+
+from etmav.docking import load_scenario
+from etmav.sitl import sim_config
+
+pytestmark = pytest.mark.sitl
+
+REPO = Path(__file__).resolve().parents[1]
+DOCKING = REPO / "configs" / "docking.yaml"
+SPEED = 2.0
+OFFBOARD = 6 << 16
+HOLD = 4 << 16 | 3 << 24
+POSCTL = 3 << 16
+
+
+def _free_offset(n: int = 2) -> int:
+    rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(200):
+        k = rng.randrange(1000, 40000, 10)
+        ok = True
+        for base in (14540, 14580, 14550, 18570):
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                try:
+                    s.bind(("127.0.0.1", base + k + i))
+                except OSError:
+                    ok = False
+                finally:
+                    s.close()
+        if ok:
+            return k
+    raise RuntimeError("no free ports")
+
+
+def _etmav(*args: str) -> list[str]:
+    return [sys.executable, "-m", "etmav.cli", *args]
+
+
+def _tlog_messages(path: Path) -> list[Any]:
+    conn = mavutil.mavlink_connection(str(path), dialect="common")
+    out = []
+    while True:
+        m = conn.recv_match()
+        if m is None:
+            break
+        out.append(m)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# the docking scenario
+
+
+@pytest.fixture(scope="module")
+def docking_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    out = tmp_path_factory.mktemp("sitl")
+    cmd = _etmav(
+        "sitl",
+        "--config",
+        str(DOCKING),
+        "--out",
+        str(out),
+        "--speed",
+        str(SPEED),
+        "--port-offset",
+        str(_free_offset()),
+        "--seed",
+        "3",
+    )
+    proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def test_docking_reaches_targets(docking_run: tuple[Path, dict[str, Any]]) -> None:
+    out, summary = docking_run
+    assert summary["duration_s"] == 12.0 and summary["ok"]
+    assert len(summary["vehicles"]) == 2
+    for v in summary["vehicles"]:
+        assert v["final_position_error_m"] < 0.03, v["name"]
+        assert v["final_speed_m_s"] < 0.03, v["name"]
+        assert v["max_tilt_deg"] <= 20.0
+        assert v["failsafes"] == []
+        assert v["events"] and {e["reason"] for e in v["events"]} <= {"timer", "delta"}
+        assert {e["axis"] for e in v["events"]} == {"n", "e", "d"}
+        assert all(e["mode"] in (1, 2) for e in v["events"])
+        # every setpoint is a proof of life at >= 2 Hz: about the configured 50 Hz
+        assert v["setpoints_sent"] > 40 * 12
+    for name in ("trajectories_3d.png", "thrust.png", "errors.png"):
+        assert (out / name).stat().st_size > 10_000
+
+
+def test_tlog_holds_every_setpoint(docking_run: tuple[Path, dict[str, Any]]) -> None:
+    out, summary = docking_run
+    for v in summary["vehicles"]:
+        msgs = _tlog_messages(out / v["tlog"])
+        types = {m.get_type() for m in msgs}
+        assert {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "COMMAND_ACK"} <= types
+        sps = [m for m in msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
+        assert len(sps) == v["setpoints_sent"]
+        assert all(m.type_mask == 128 and 0 < m.thrust < 1 for m in sps)
+        modes = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 176]
+        assert [int(m.param2) for m in modes][:1] == [6]  # OFFBOARD first ...
+        assert int(modes[-1].param2) == 4  # ... HOLD at the end
+        stamps = [m._timestamp for m in msgs]
+        assert stamps == sorted(stamps)
+
+
+# ----------------------------------------------------------------------------------------------
+# one vehicle, one daemon, a ground-station client watching (and meddling)
+
+
+class Flight:
+    def __init__(
+        self, tmp: Path, *, ideal: bool = False, duration: float = 12.0, seed: int = 5
+    ) -> None:
+        self.out = tmp
+        self._logs: list[Any] = []
+        self.offset = _free_offset(1)
+        scenario = load_scenario(DOCKING).with_seed(seed)
+        scenario = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
+        cfg = sim_config(scenario, speed=SPEED, ideal_rates=ideal)
+        (tmp / "sim.yaml").write_text(yaml.safe_dump(cfg))
+        port = 14540 + self.offset
+        self.daemon = subprocess.Popen(
+            _etmav(
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--config",
+                str(DOCKING),
+                "--vehicle",
+                scenario.vehicles[0].name,
+                "--out",
+                str(tmp),
+                "--speed",
+                str(SPEED),
+                "--seed",
+                str(seed),
+                "--duration",
+                str(duration),
+                "--verbose",
+            ),
+            cwd=REPO,
+            stdout=self._log("daemon.out"),
+            stderr=subprocess.STDOUT,
+        )
+        self.sim = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "sim",
+                "--config",
+                str(tmp / "sim.yaml"),
+                "--port-offset",
+                str(self.offset),
+                "--log-level",
+                "WARNING",
+            ],
+            cwd=REPO,
+            stdout=self._log("sim.out"),
+            stderr=subprocess.STDOUT,
+        )
+        self.gcs = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{14550 + self.offset}",
+            source_system=245,
+            source_component=190,
+            dialect="common",
+        )
+        self.name = scenario.vehicles[0].name
+
+    def _log(self, name: str) -> Any:
+        f = open(self.out / name, "wb")  # noqa: SIM115 - closed in close()
+        self._logs.append(f)
+        return f
+
+    def heartbeat(self, timeout: float = 5.0) -> Any:
+        m = self.gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=timeout)
+        assert m is not None, "no heartbeat from the simulator"
+        return m
+
+    def wait_mode(self, custom_mode: int, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.heartbeat()
+            if m.custom_mode == custom_mode:
+                return
+        raise AssumptionError(f"mode {custom_mode} not seen in {timeout} s")
+
+    def result(self, timeout: float = 60.0) -> tuple[int, dict[str, Any]]:
+        code = self.daemon.wait(timeout)
+        return code, json.loads((self.out / f"{self.name}.json").read_text())
+
+    def close(self) -> None:
+        for p in (self.daemon, self.sim):
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.terminate()
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        self.gcs.close()
+        for f in self._logs:
+            f.close()
+
+
+class AssumptionError(AssertionError):
+    pass
+
+
+@pytest.fixture
+def flight(tmp_path: Path) -> Iterator[Any]:
+    made: list[Flight] = []
+
+    def make(**kw: Any) -> Flight:
+        f = Flight(tmp_path, **kw)
+        made.append(f)
+        return f
+
+    yield make
+    for f in made:
+        f.close()
+
+
+def test_ideal_rate_loop_follows_the_triple_integrator(flight: Any) -> None:
+    f = flight(ideal=True, duration=8.0, seed=5)
+    code, res = f.result()
+    assert code == 0, (f.out / "daemon.out").read_text()
+    first = res["first_plan"]
+    full = 0
+    for axis, info in first.items():
+        evs = [e for e in res["events"] if e["axis"] == axis]
+        if info["mode"] == 1 and evs and evs[0]["reason"] == "timer":
+            full += 1  # the whole minimum-time arc was flown open loop
+            assert info["max_position_deviation_m"] < 0.01, (axis, info)
+    assert full >= 2, first
+
+
+def test_telemetry_loss_stops_streaming_and_holds(flight: Any) -> None:
+    f = flight(duration=30.0)
+    f.wait_mode(OFFBOARD, 30)
+    time.sleep(1.0)
+    f.sim.send_signal(signal.SIGSTOP)  # the autopilot goes silent
+    time.sleep(1.5)
+    f.sim.send_signal(signal.SIGCONT)
+    code, res = f.result()
+    assert code == 1
+    assert [x["kind"] for x in res["failsafes"]] == ["telemetry_stale"]
+    f.wait_mode(HOLD, 10)
+    msgs = _tlog_messages(f.out / f"{f.name}.tlog")
+    i_hold = max(
+        i
+        for i, m in enumerate(msgs)
+        if m.get_type() == "COMMAND_LONG" and m.command == 176 and int(m.param2) == 4
+    )
+    assert not [m for m in msgs[i_hold:] if m.get_type() == "SET_ATTITUDE_TARGET"]
+
+
+def test_pilot_mode_change_is_not_fought(flight: Any) -> None:
+    f = flight(duration=30.0)
+    f.wait_mode(OFFBOARD, 30)
+    time.sleep(1.0)
+    f.gcs.mav.command_long_send(1, 1, 176, 0, 1, 3, 0, 0, 0, 0, 0)  # the pilot: POSCTL
+    code, res = f.result()
+    assert code == 1
+    assert [x["kind"] for x in res["failsafes"]] == ["mode_changed"]
+    for _ in range(3):  # the daemon let go: the vehicle stays where the pilot put it
+        assert f.heartbeat().custom_mode == POSCTL
+    msgs = _tlog_messages(f.out / f"{f.name}.tlog")
+    cmds = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 176]
+    assert [int(m.param2) for m in cmds] == [6]  # only its own OFFBOARD request, never a fight
+
+
+def test_sigint_holds_and_exits_zero(flight: Any) -> None:
+    f = flight(duration=30.0)
+    f.wait_mode(OFFBOARD, 30)
+    time.sleep(1.0)
+    f.daemon.send_signal(signal.SIGINT)
+    code, res = f.result(timeout=20)
+    assert code == 0
+    assert res["failsafes"] == [] and res["stop_reason"] == "SIGINT"
+    f.wait_mode(HOLD, 10)
