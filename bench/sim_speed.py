@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.config import SimConfig  # noqa: E402
-from sim.server import SimServer, default_processes  # noqa: E402
+from sim.config import SimConfig
+from sim.server import SimServer, default_processes
 
 FLAT_OUT = 1000.0
 
@@ -66,7 +66,9 @@ def measure(vehicles: int, processes: int, seconds: float, port_offset: int) -> 
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seconds", type=float, default=5.0, help="wall seconds per configuration")
     ap.add_argument("--vehicles", type=int, nargs="+", default=[1, 4])
     ap.add_argument("--port-offset", type=int, default=3000)
@@ -80,9 +82,15 @@ def main() -> int:
         for procs, label in rows:
             factor, mps = measure(n, procs, args.seconds, args.port_offset)
             goal = goals.get(n)
-            verdict = "" if goal is None else f"  goal >= {goal:g}x: {'ok' if factor >= goal else 'MISSED'}"
-            print(f"vehicles={n} {label:>5}: real-time factor {factor:6.1f}x  "
-                  f"({mps:,.0f} MAVLink messages/wall s){verdict}")
+            verdict = (
+                ""
+                if goal is None
+                else f"  goal >= {goal:g}x: {'ok' if factor >= goal else 'MISSED'}"
+            )
+            print(
+                f"vehicles={n} {label:>5}: real-time factor {factor:6.1f}x  "
+                f"({mps:,.0f} MAVLink messages/wall s){verdict}"
+            )
     return 0
 
 

@@ -26,30 +26,64 @@ log = logging.getLogger("sim")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="YAML", help="simulator config (default: built-in "
-                        "PX4 SITL defaults; see configs/sim/quad.yaml)")
-    parser.add_argument("--vehicles", type=int, metavar="N", help="number of vehicles (config: "
-                        "run.vehicles, default 1)")
-    parser.add_argument("--speed", type=float, metavar="F", help="simulated time runs F times "
-                        "faster than wall time (config: run.speed, default 1)")
+    parser.add_argument(
+        "--config",
+        metavar="YAML",
+        help="simulator config (default: built-in PX4 SITL defaults; see configs/sim/quad.yaml)",
+    )
+    parser.add_argument(
+        "--vehicles",
+        type=int,
+        metavar="N",
+        help="number of vehicles (config: run.vehicles, default 1)",
+    )
+    parser.add_argument(
+        "--speed",
+        type=float,
+        metavar="F",
+        help="simulated time runs F times faster than wall time (config: run.speed, default 1)",
+    )
     parser.add_argument("--seed", type=int, metavar="S", help="random seed (noise, wind, faults)")
-    parser.add_argument("--host", metavar="ADDR", help="address to bind and send to (default "
-                        "127.0.0.1)")
-    parser.add_argument("--port-offset", type=int, default=0, metavar="K",
-                        help="add K to all four base ports (tests: free ports)")
-    parser.add_argument("--onboard-bind", type=int, metavar="PORT", help="onboard link bind base "
-                        "port (14580)")
-    parser.add_argument("--onboard-send", type=int, metavar="PORT", help="onboard link send base "
-                        "port (14540)")
-    parser.add_argument("--gcs-bind", type=int, metavar="PORT", help="ground link bind base (18570)")
-    parser.add_argument("--gcs-send", type=int, metavar="PORT", help="ground link send base (14550)")
+    parser.add_argument(
+        "--host", metavar="ADDR", help="address to bind and send to (default 127.0.0.1)"
+    )
+    parser.add_argument(
+        "--port-offset",
+        type=int,
+        default=0,
+        metavar="K",
+        help="add K to all four base ports (tests: free ports)",
+    )
+    parser.add_argument(
+        "--onboard-bind", type=int, metavar="PORT", help="onboard link bind base port (14580)"
+    )
+    parser.add_argument(
+        "--onboard-send", type=int, metavar="PORT", help="onboard link send base port (14540)"
+    )
+    parser.add_argument(
+        "--gcs-bind", type=int, metavar="PORT", help="ground link bind base (18570)"
+    )
+    parser.add_argument(
+        "--gcs-send", type=int, metavar="PORT", help="ground link send base (14550)"
+    )
     parser.add_argument("--no-gcs", action="store_true", help="no ground-station link")
-    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                        help="set a PX4 parameter at boot (repeatable), e.g. COM_DISARM_PRFLT=-1")
-    parser.add_argument("--processes", type=int, metavar="P", help="worker processes for "
-                        "--vehicles N (default: min(N, CPUs)); 1 runs all in this process")
-    parser.add_argument("--log-level", default="INFO",
-                        choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a PX4 parameter at boot (repeatable), e.g. COM_DISARM_PRFLT=-1",
+    )
+    parser.add_argument(
+        "--processes",
+        type=int,
+        metavar="P",
+        help="worker processes for "
+        "--vehicles N (default: min(N, CPUs)); 1 runs all in this process",
+    )
+    parser.add_argument(
+        "--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
+    )
 
 
 def build_config(args: argparse.Namespace) -> SimConfig:
@@ -142,8 +176,12 @@ def run(args: argparse.Namespace) -> int:
             stats = server.run()
         finally:
             server.close()
-        log.info("sim: stopped after %.1f s simulated in %.1f s wall (%.1fx)", stats.sim_s,
-                 stats.wall_s, stats.realtime_factor)
+        log.info(
+            "sim: stopped after %.1f s simulated in %.1f s wall (%.1fx)",
+            stats.sim_s,
+            stats.wall_s,
+            stats.realtime_factor,
+        )
         return 0
     log.info("%s (%d processes)", banner(cfg, cfg.speed), processes)
     rc = run_processes(cfg, cfg.speed, processes, stop)
@@ -153,7 +191,9 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m sim",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     configure(parser)
     args = parser.parse_args(argv)

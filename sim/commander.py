@@ -119,23 +119,37 @@ class Actuator(Protocol):
 
     def command_motors_off(self) -> None: ...
 
-    def command_rates(self, rates_frd_rad_s: Sequence[float], thrust_norm: float) -> None: ...
-
-    def command_attitude(
-        self, quat_wxyz: Sequence[float], thrust_norm: float, yaw_rate_rad_s: float | None = None
+    def command_rates(
+        self, rates_frd_rad_s: tuple[float, float, float], thrust_norm: float
     ) -> None: ...
 
-    def command_position(self, pos_ned_m: Sequence[float], yaw_rad: float | None = None) -> None: ...
+    def command_attitude(
+        self,
+        quat_wxyz: tuple[float, float, float, float],
+        thrust_norm: float,
+        yaw_rate_rad_s: float | None = None,
+    ) -> None: ...
 
-    def command_velocity(self, vel_ned_m_s: Sequence[float], yaw_rad: float | None = None) -> None: ...
+    def command_position(
+        self, pos_ned_m: tuple[float, float, float], yaw_rad: float | None = None
+    ) -> None: ...
+
+    def command_velocity(
+        self, vel_ned_m_s: tuple[float, float, float], yaw_rad: float | None = None
+    ) -> None: ...
 
 
 class StateView(Protocol):
     """The part of :class:`sim.vehicle.VehicleState` the commander reads."""
 
-    pos_ned_m: tuple[float, float, float]
-    quat_wxyz: tuple[float, float, float, float]
-    landed: bool
+    @property
+    def pos_ned_m(self) -> tuple[float, float, float]: ...
+
+    @property
+    def quat_wxyz(self) -> tuple[float, float, float, float]: ...
+
+    @property
+    def landed(self) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -327,7 +341,7 @@ class Commander:
 
     def _arm_disarm(self, p: Sequence[float], now_s: float, state: StateView) -> CommandOutcome:
         p1, p2 = p[0], p[1]
-        force = (not _absent(p2)) and int(round(p2)) == ARM_FORCE_MAGIC
+        force = (not _absent(p2)) and round(p2) == ARM_FORCE_MAGIC
         if _absent(p1) or p1 not in (0.0, 1.0):
             return CommandOutcome(MAV_RESULT_DENIED, "param1 must be 0 or 1")
         if p1 == 1.0:
@@ -428,7 +442,9 @@ class Commander:
         act = self.params.get_int("COM_OBL_RC_ACT")
         if act in (0, 1, 2):  # Position / Altitude / Manual need RC: NAV_RCL_ACT decides
             rcl = self.params.get_int("NAV_RCL_ACT")
-            return {1: Mode.HOLD, 2: Mode.RETURN, 3: Mode.LAND, 5: None, 6: None}.get(rcl, Mode.HOLD)
+            return {1: Mode.HOLD, 2: Mode.RETURN, 3: Mode.LAND, 5: None, 6: None}.get(
+                rcl, Mode.HOLD
+            )
         return {3: Mode.RETURN, 4: Mode.LAND, 5: Mode.HOLD, 6: None, 7: None}.get(act, Mode.HOLD)
 
     # -- the periodic step --------------------------------------------------------------------
@@ -451,14 +467,20 @@ class Commander:
         if self.armed and self.user_mode is Mode.OFFBOARD:
             self._check_offboard(now_s, state)
 
-        if self.armed and self.mode is Mode.TAKEOFF and self._takeoff_target is not None:
-            if abs(state.pos_ned_m[2] - self._takeoff_target[0][2]) < TAKEOFF_REACHED_TOLERANCE_M:
-                self.user_mode = Mode.HOLD
-                self._hold_override = self._takeoff_target  # hold the take-off point itself
-                self._set_mode(Mode.HOLD, now_s, state, "takeoff complete")
+        tko = self._takeoff_target
+        if self.armed and self.mode is Mode.TAKEOFF and tko is not None:
+            self._check_takeoff_reached(now_s, state, tko)
 
         if self.armed:
             self._check_auto_disarm(now_s, state, landed)
+
+    def _check_takeoff_reached(
+        self, now_s: float, state: StateView, tko: tuple[tuple[float, float, float], float]
+    ) -> None:
+        if abs(state.pos_ned_m[2] - tko[0][2]) < TAKEOFF_REACHED_TOLERANCE_M:
+            self.user_mode = Mode.HOLD
+            self._hold_override = tko  # hold the take-off point itself
+            self._set_mode(Mode.HOLD, now_s, state, "takeoff complete")
 
     def _check_offboard(self, now_s: float, state: StateView) -> None:
         if self.signal_valid(now_s):

@@ -209,9 +209,21 @@ def parse_config(r: Reader) -> SimConfig:
     seed = run.int("seed", 0, ge=0)
     r.done()
     cfg = SimConfig(
-        airframe=airframe, physics_hz=physics_hz, rate_loop_ideal=rate_loop_ideal, noise=noise,
-        wind=wind, geo=geo, local_origin=local_origin, host=host, onboard=onboard, gcs=gcs,
-        params=params, spawns=spawns, spawn_spacing_m=spacing, vehicles=vehicles, speed=speed,
+        airframe=airframe,
+        physics_hz=physics_hz,
+        rate_loop_ideal=rate_loop_ideal,
+        noise=noise,
+        wind=wind,
+        geo=geo,
+        local_origin=local_origin,
+        host=host,
+        onboard=onboard,
+        gcs=gcs,
+        params=params,
+        spawns=spawns,
+        spawn_spacing_m=spacing,
+        vehicles=vehicles,
+        speed=speed,
         seed=seed,
     )
     return cfg
@@ -230,11 +242,16 @@ def _airframe(r: Reader) -> Airframe:
     except ValueError as exc:
         raise r.error("", str(exc)) from exc
     if af.thrust_to_weight <= 1.0:
-        raise r.error("max_thrust_per_rotor_n", f"thrust/weight is {af.thrust_to_weight:.2f}: "
-                      "the airframe cannot hover")
+        raise r.error(
+            "max_thrust_per_rotor_n",
+            f"thrust/weight is {af.thrust_to_weight:.2f}: the airframe cannot hover",
+        )
     if af.hover_thrust_norm > 0.8 or af.hover_thrust_norm < 0.1:
-        raise r.error("mass_kg", f"hover thrust {af.hover_thrust_norm:.3f} is outside PX4's "
-                      "MPC_THR_HOVER range [0.1, 0.8]")
+        raise r.error(
+            "mass_kg",
+            f"hover thrust {af.hover_thrust_norm:.3f} is outside PX4's "
+            "MPC_THR_HOVER range [0.1, 0.8]",
+        )
     return af
 
 
@@ -271,7 +288,7 @@ def _link(net: Reader, name: str, default: LinkConfig) -> LinkConfig:
     rates = dict(default.rates_hz)
     if r.has("rates_hz"):
         rr = r.sub("rates_hz")
-        for key in rr.keys():
+        for key in rr.keys():  # noqa: SIM118 (a Reader, not a dict)
             if key not in STREAMABLE:
                 raise rr.error(key, f"not a streamed message (one of {', '.join(STREAMABLE)})")
             rates[key] = rr.float(key, ge=0.0, le=MAX_STREAM_HZ)
@@ -284,10 +301,13 @@ def _link(net: Reader, name: str, default: LinkConfig) -> LinkConfig:
 def _params(r: Reader, airframe: Airframe) -> dict[str, float]:
     out: dict[str, float] = {}
     store = ParamStore()
-    for key in r.keys():
+    for key in r.keys():  # noqa: SIM118 (a Reader, not a dict)
         if key == "MPC_THR_HOVER":
-            raise r.error(key, f"is the airframe's hover thrust ({airframe.hover_thrust_norm:.4f}, "
-                          "m g / (4 T_max)); change the airframe instead")
+            raise r.error(
+                key,
+                f"is the airframe's hover thrust ({airframe.hover_thrust_norm:.4f}, "
+                "m g / (4 T_max)); change the airframe instead",
+            )
         if key == "MAV_SYS_ID":
             raise r.error(key, "is the vehicle instance + 1; it cannot be configured")
         if key not in store:
@@ -311,7 +331,9 @@ def _spawn(r: Reader) -> SpawnConfig:
         vel = r.vector("vel_ned_m_s", 3, (0.0, 0.0, 0.0))
         acc = r.vector("accel_ned_m_s2", 3, (0.0, 0.0, 0.0))
         if not pos[2] < 0.0:
-            raise r.error("pos_ned_m", f"an airborne spawn needs down < 0 (above ground), got {pos[2]}")
+            raise r.error(
+                "pos_ned_m", f"an airborne spawn needs down < 0 (above ground), got {pos[2]}"
+            )
         if math.sqrt(acc[0] ** 2 + acc[1] ** 2 + acc[2] ** 2) > 15.0:
             raise r.error("accel_ned_m_s2", "more than 15 m/s^2 is beyond the airframe")
     else:

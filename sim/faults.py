@@ -38,8 +38,10 @@ class FaultSpec:
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"FaultSpec.{name} must be finite and >= 0, got {v!r}")
         if self.burst_enter > 0.0 and self.burst_exit <= 0.0:
-            raise ValueError("FaultSpec.burst_exit must be > 0 when burst_enter > 0 (else the "
-                             "link dies for good)")
+            raise ValueError(
+                "FaultSpec.burst_exit must be > 0 when burst_enter > 0 (else the "
+                "link dies for good)"
+            )
 
     @property
     def active(self) -> bool:

@@ -46,14 +46,31 @@ def _i(name: str, default: int, lo: int, hi: int, text: str) -> ParamSpec:
 PX4_PARAMS: tuple[ParamSpec, ...] = (
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "offboard signal timeout before the failsafe, s"),
     _f("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "hold delay before a failsafe's action, s"),
-    _i("COM_OBL_RC_ACT", 0, 0, 7, "offboard loss action: 0 Position, 1 Altitude, 2 Manual, "
-       "3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm"),
-    _i("NAV_RCL_ACT", 2, 0, 6, "manual control loss action: 1 Hold, 2 Return, 3 Land, "
-       "5 Terminate, 6 Disarm (used when a fallback needs the absent RC)"),
+    _i(
+        "COM_OBL_RC_ACT",
+        0,
+        0,
+        7,
+        "offboard loss action: 0 Position, 1 Altitude, 2 Manual, "
+        "3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm",
+    ),
+    _i(
+        "NAV_RCL_ACT",
+        2,
+        0,
+        6,
+        "manual control loss action: 1 Hold, 2 Return, 3 Land, "
+        "5 Terminate, 6 Disarm (used when a fallback needs the absent RC)",
+    ),
     _f("MPC_THR_HOVER", 0.5, 0.1, 0.8, "hover thrust (normalised); set from the airframe"),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "auto-disarm this long after landing, s (<=0 off)"),
-    _f("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "auto-disarm if no take-off this long after "
-       "arming, s (<=0 off)"),
+    _f(
+        "COM_DISARM_PRFLT",
+        10.0,
+        -1.0,
+        20.0,
+        "auto-disarm if no take-off this long after arming, s (<=0 off)",
+    ),
     _i("MAV_SYS_ID", 1, 1, 250, "MAVLink system id (takes effect at restart)"),
     _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0, "take-off altitude above home, m"),
     _f("MPC_LAND_SPEED", 0.7, 0.3, 2.0, "landing descent speed, m/s"),
@@ -122,7 +139,9 @@ class ParamStore:
         if spec.is_int and x != int(x):
             raise ParamError(f"{name} is an integer parameter, got {value!r}")
         if not spec.minimum <= x <= spec.maximum:
-            raise ParamError(f"{name} must be in [{spec.minimum:g}, {spec.maximum:g}], got {value!r}")
+            raise ParamError(
+                f"{name} must be in [{spec.minimum:g}, {spec.maximum:g}], got {value!r}"
+            )
         self._values[name] = float(int(x)) if spec.is_int else x
         return self._values[name]
 

@@ -28,7 +28,7 @@ import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 from etmav import clock
 from sim.commander import COMMANDER_TICK_S, Commander, Mode
@@ -65,7 +65,9 @@ class VehicleRuntime:
         yaw = math.radians(spawn.yaw_deg)
         ground = (spawn.pos_ned_m[0], spawn.pos_ned_m[1], 0.0)
         if spawn.airborne:
-            self.vehicle.spawn_airborne(spawn.pos_ned_m, spawn.vel_ned_m_s, spawn.accel_ned_m_s2, yaw)
+            self.vehicle.spawn_airborne(
+                spawn.pos_ned_m, spawn.vel_ned_m_s, spawn.accel_ned_m_s2, yaw
+            )
         else:
             self.vehicle.spawn_on_ground(ground, yaw)
         values = dict(cfg.params)
@@ -136,8 +138,7 @@ class VehicleRuntime:
             t = v.time_s
             ev = self.next_tick_s
             e2 = ep.next_event_s()
-            if e2 < ev:
-                ev = e2
+            ev = min(ev, e2)
             if ev > target_s:
                 n = int((target_s - t) / dt + 1e-9)
                 if n > 0:
@@ -220,7 +221,7 @@ class SimServer:
         self.error: BaseException | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
-    def start(self) -> SimServer:
+    def start(self) -> Self:
         """Run the loop on a daemon thread; returns at once (sockets are already bound)."""
         self._thread = threading.Thread(target=self._run_guarded, name="sim", daemon=True)
         self._thread.start()
@@ -256,7 +257,7 @@ class SimServer:
             except (OSError, RuntimeError):
                 pass
 
-    def __enter__(self) -> SimServer:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -318,8 +319,11 @@ class SimServer:
 
 def banner(config: SimConfig, speed: float) -> str:
     n = config.vehicles
-    parts = [f"sim: {n} vehicle{'s' if n != 1 else ''}, speed {speed:g}x, seed {config.seed}, "
-             f"physics {config.physics_hz:g} Hz"]
+    head = (
+        f"sim: {n} vehicle{'s' if n != 1 else ''}, speed {speed:g}x, seed {config.seed}, "
+        f"physics {config.physics_hz:g} Hz"
+    )
+    parts = [head]
     for lc in (config.onboard, config.gcs):
         if not lc.enabled:
             continue
@@ -349,9 +353,7 @@ def _worker(config: SimConfig, indices: list[int], speed: float, log_level: int)
         server.close()
 
 
-def run_processes(
-    config: SimConfig, speed: float, processes: int, stop: threading.Event
-) -> int:
+def run_processes(config: SimConfig, speed: float, processes: int, stop: threading.Event) -> int:
     """Run the vehicles spread over ``processes`` worker processes until ``stop`` is set."""
     ctx = multiprocessing.get_context("spawn")
     chunks = [list(range(config.vehicles))[k::processes] for k in range(processes)]

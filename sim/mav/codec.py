@@ -109,7 +109,15 @@ class Encoder:
         self.seq = (seq + 1) & 0xFF
         msg_id = codec.msg_id
         header = _HEADER.pack(
-            MAVLINK2_STX, n, 0, 0, seq, self.system_id, self.component_id, msg_id & 0xFFFF, msg_id >> 16
+            MAVLINK2_STX,
+            n,
+            0,
+            0,
+            seq,
+            self.system_id,
+            self.component_id,
+            msg_id & 0xFFFF,
+            msg_id >> 16,
         )
         body = header[1:] + payload + bytes((codec.crc_extra,))
         r = binascii.crc_hqx(body.translate(_BITREV), 0xFFFF)

@@ -68,10 +68,20 @@ SENSOR_AHRS = 2097152
 SENSOR_BATTERY = 33554432
 SENSOR_PREARM_CHECK = 268435456
 SENSORS_PRESENT = (
-    SENSOR_3D_GYRO | SENSOR_3D_ACCEL | SENSOR_3D_MAG | SENSOR_ABSOLUTE_PRESSURE | SENSOR_GPS
-    | SENSOR_ANGULAR_RATE_CONTROL | SENSOR_ATTITUDE_STABILIZATION | SENSOR_YAW_POSITION
-    | SENSOR_Z_ALTITUDE_CONTROL | SENSOR_XY_POSITION_CONTROL | SENSOR_MOTOR_OUTPUTS | SENSOR_AHRS
-    | SENSOR_BATTERY | SENSOR_PREARM_CHECK
+    SENSOR_3D_GYRO
+    | SENSOR_3D_ACCEL
+    | SENSOR_3D_MAG
+    | SENSOR_ABSOLUTE_PRESSURE
+    | SENSOR_GPS
+    | SENSOR_ANGULAR_RATE_CONTROL
+    | SENSOR_ATTITUDE_STABILIZATION
+    | SENSOR_YAW_POSITION
+    | SENSOR_Z_ALTITUDE_CONTROL
+    | SENSOR_XY_POSITION_CONTROL
+    | SENSOR_MOTOR_OUTPUTS
+    | SENSOR_AHRS
+    | SENSOR_BATTERY
+    | SENSOR_PREARM_CHECK
 )
 
 # MAV_PROTOCOL_CAPABILITY: MISSION_FLOAT, PARAM_FLOAT, MISSION_INT, COMMAND_INT,
@@ -106,7 +116,7 @@ def euler_of(q: Sequence[float]) -> tuple[float, float, float]:
     w, x, y, z = q
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = 2.0 * (w * y - z * x)
-    pitch = math.asin(1.0 if s > 1.0 else -1.0 if s < -1.0 else s)
+    pitch = math.asin(1.0 if s > 1.0 else max(s, -1.0))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return roll, pitch, yaw
 
@@ -132,7 +142,7 @@ def ned_to_body(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, f
 
 
 def _i16(x: float) -> int:
-    return max(-32768, min(32767, int(round(x))))
+    return max(-32768, min(32767, round(x)))
 
 
 # PARAM_VALUE with the value as raw bytes (PX4's byte-wise INT32 encoding survives untouched)
@@ -251,11 +261,9 @@ class VehicleEndpoint:
         t = math.inf
         for link in self.links:
             d = link.streams.next_due_s()
-            if d < t:
-                t = d
+            t = min(t, d)
             r = link.next_release_s()
-            if r < t:
-                t = r
+            t = min(t, r)
         return t
 
     def emit_due(self, now_s: float) -> None:
@@ -289,7 +297,11 @@ class VehicleEndpoint:
     def _heartbeat(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
         cm = self.commander
         return C_HEARTBEAT, (
-            cm.custom_mode, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, cm.base_mode, cm.system_status,
+            cm.custom_mode,
+            MAV_TYPE_QUADROTOR,
+            MAV_AUTOPILOT_PX4,
+            cm.base_mode,
+            cm.system_status,
             MAVLINK_VERSION,
         )
 
@@ -298,8 +310,22 @@ class VehicleEndpoint:
         if self.commander.prearm_failure(t) is not None:
             health &= ~SENSOR_PREARM_CHECK
         return C_SYS_STATUS, (
-            SENSORS_PRESENT, SENSORS_PRESENT, health, 250, 16200, 500, 0, 0, 0, 0, 0, 0, 100,
-            0, 0, 0,
+            SENSORS_PRESENT,
+            SENSORS_PRESENT,
+            health,
+            250,
+            16200,
+            500,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            100,
+            0,
+            0,
+            0,
         )
 
     def _system_time(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
@@ -314,7 +340,17 @@ class VehicleEndpoint:
         q = st.quat_wxyz
         w = st.rates_frd_rad_s
         return C_ATTITUDE_QUATERNION, (
-            int(t * 1000) & 0xFFFFFFFF, q[0], q[1], q[2], q[3], w[0], w[1], w[2], 0.0, 0.0, 0.0,
+            int(t * 1000) & 0xFFFFFFFF,
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            w[0],
+            w[1],
+            w[2],
+            0.0,
+            0.0,
+            0.0,
             0.0,
         )
 
@@ -324,8 +360,22 @@ class VehicleEndpoint:
         h = self.geo.alt_amsl_m - st.pos_ned_m[2]
         pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * h) ** 5.25588
         return C_HIGHRES_IMU, (
-            int(t * 1e6), sf[0], sf[1], sf[2], gyro[0], gyro[1], gyro[2], m[0], m[1], m[2],
-            pressure_hpa, 0.0, h, 15.0 - 0.0065 * h, 0x1FFF, 0,
+            int(t * 1e6),
+            sf[0],
+            sf[1],
+            sf[2],
+            gyro[0],
+            gyro[1],
+            gyro[2],
+            m[0],
+            m[1],
+            m[2],
+            pressure_hpa,
+            0.0,
+            h,
+            15.0 - 0.0065 * h,
+            0x1FFF,
+            0,
         )
 
     def _global_position_int(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
@@ -333,9 +383,15 @@ class VehicleEndpoint:
         v = st.vel_ned_m_s
         hdg = math.degrees(euler_of(st.quat_wxyz)[2]) % 360.0
         return C_GLOBAL_POSITION_INT, (
-            int(t * 1000) & 0xFFFFFFFF, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000)), int(round((alt - self.home_global[2]) * 1000)),
-            _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), int(round(hdg * 100)) % 36000,
+            int(t * 1000) & 0xFFFFFFFF,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1000),
+            round((alt - self.home_global[2]) * 1000),
+            _i16(v[0] * 100),
+            _i16(v[1] * 100),
+            _i16(v[2] * 100),
+            round(hdg * 100) % 36000,
         )
 
     def _local_position_ned(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
@@ -343,7 +399,13 @@ class VehicleEndpoint:
         o = self.origin
         v = st.vel_ned_m_s
         return C_LOCAL_POSITION_NED, (
-            int(t * 1000) & 0xFFFFFFFF, p[0] - o[0], p[1] - o[1], p[2] - o[2], v[0], v[1], v[2],
+            int(t * 1000) & 0xFFFFFFFF,
+            p[0] - o[0],
+            p[1] - o[1],
+            p[2] - o[2],
+            v[0],
+            v[1],
+            v[2],
         )
 
     def _odometry(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
@@ -353,16 +415,39 @@ class VehicleEndpoint:
         vb = ned_to_body(q, st.vel_ned_m_s)
         w = st.rates_frd_rad_s
         return C_ODOMETRY, (
-            int(t * 1e6), p[0] - o[0], p[1] - o[1], p[2] - o[2], q[0], q[1], q[2], q[3],
-            vb[0], vb[1], vb[2], w[0], w[1], w[2], *_NAN_COV, *_NAN_COV,
-            MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, 0, 0, 100,
+            int(t * 1e6),
+            p[0] - o[0],
+            p[1] - o[1],
+            p[2] - o[2],
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            vb[0],
+            vb[1],
+            vb[2],
+            w[0],
+            w[1],
+            w[2],
+            *_NAN_COV,
+            *_NAN_COV,
+            MAV_FRAME_LOCAL_NED,
+            MAV_FRAME_BODY_FRD,
+            0,
+            0,
+            100,
         )
 
     def _altitude(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
         d = st.pos_ned_m[2]
         amsl = self.geo.alt_amsl_m - d
         return C_ALTITUDE, (
-            int(t * 1e6), amsl, amsl, -(d - self.origin[2]), self.home_world[2] - d, math.nan,
+            int(t * 1e6),
+            amsl,
+            amsl,
+            -(d - self.origin[2]),
+            self.home_world[2] - d,
+            math.nan,
             -d,
         )
 
@@ -373,21 +458,42 @@ class VehicleEndpoint:
             q = sp.quat_wxyz or st.quat_wxyz
             r = sp.rates_frd_rad_s
             return C_ATTITUDE_TARGET, (
-                int(t * 1000) & 0xFFFFFFFF, q[0], q[1], q[2], q[3], r[0], r[1], r[2],
-                sp.thrust_norm, sp.type_mask & 0xFF,
+                int(t * 1000) & 0xFFFFFFFF,
+                q[0],
+                q[1],
+                q[2],
+                q[3],
+                r[0],
+                r[1],
+                r[2],
+                sp.thrust_norm,
+                sp.type_mask & 0xFF,
             )
         q = st.quat_wxyz
         return C_ATTITUDE_TARGET, (
-            int(t * 1000) & 0xFFFFFFFF, q[0], q[1], q[2], q[3], 0.0, 0.0, 0.0, st.thrust_norm, 0,
+            int(t * 1000) & 0xFFFFFFFF,
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            0.0,
+            0.0,
+            0.0,
+            st.thrust_norm,
+            0,
         )
 
     def _vfr_hud(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
         v = st.vel_ned_m_s
         gs = math.hypot(v[0], v[1])
-        hdg = int(round(math.degrees(euler_of(st.quat_wxyz)[2]) % 360.0)) % 360
+        hdg = round(math.degrees(euler_of(st.quat_wxyz)[2]) % 360.0) % 360
         return C_VFR_HUD, (
-            gs, gs, self.geo.alt_amsl_m - st.pos_ned_m[2], -v[2], hdg,
-            int(round(max(0.0, min(1.0, st.thrust_norm)) * 100)),
+            gs,
+            gs,
+            self.geo.alt_amsl_m - st.pos_ned_m[2],
+            -v[2],
+            hdg,
+            round(max(0.0, min(1.0, st.thrust_norm)) * 100),
         )
 
     def _timesync_request(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
@@ -401,31 +507,89 @@ class VehicleEndpoint:
         h = self.home_world
         o = self.origin
         return C_HOME_POSITION, (
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            h[0] - o[0], h[1] - o[1], h[2] - o[2], 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, int(t * 1e6),
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1000),
+            h[0] - o[0],
+            h[1] - o[1],
+            h[2] - o[2],
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            int(t * 1e6),
         )
 
     def _battery_status(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
         return C_BATTERY_STATUS, (
-            -1, -1, INT16_MAX, 4050, 4050, 4050, 4050, UINT16_MAX, UINT16_MAX, UINT16_MAX,
-            UINT16_MAX, UINT16_MAX, UINT16_MAX, -1, 0, 1, 1, 100, 0, 1, 0, 0, 0, 0, 0, 0,
+            -1,
+            -1,
+            INT16_MAX,
+            4050,
+            4050,
+            4050,
+            4050,
+            UINT16_MAX,
+            UINT16_MAX,
+            UINT16_MAX,
+            UINT16_MAX,
+            UINT16_MAX,
+            UINT16_MAX,
+            -1,
+            0,
+            1,
+            1,
+            100,
+            0,
+            1,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
         )
 
     def _gps_raw_int(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
         lat, lon, alt = self.geo.to_global(st.pos_ned_m)
         v = st.vel_ned_m_s
         gs = math.hypot(v[0], v[1])
-        cog = int(round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100)) % 36000
+        cog = round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000
         return C_GPS_RAW_INT, (
-            int(t * 1e6), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            80, 120, min(UINT16_MAX - 1, int(gs * 100)), cog if gs > 0.2 else UINT16_MAX,
-            3, 12, int(round(alt * 1000)), 500, 800, 200, 0, 0,
+            int(t * 1e6),
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1000),
+            80,
+            120,
+            min(UINT16_MAX - 1, int(gs * 100)),
+            cog if gs > 0.2 else UINT16_MAX,
+            3,
+            12,
+            round(alt * 1000),
+            500,
+            800,
+            200,
+            0,
+            0,
         )
 
     def _autopilot_version(self, st: Any, t: float) -> tuple[Any, tuple[Any, ...]]:
         uid = 0x5349_4D00_0000_0000 | self.system_id
         return C_AUTOPILOT_VERSION, (
-            CAPABILITIES, uid, FLIGHT_SW_VERSION, 0, 0, 0, 0, 0, *([0] * 24), *([0] * 18),
+            CAPABILITIES,
+            uid,
+            FLIGHT_SW_VERSION,
+            0,
+            0,
+            0,
+            0,
+            0,
+            *([0] * 24),
+            *([0] * 18),
         )
 
     # -- receiving ----------------------------------------------------------------------------
@@ -533,7 +697,7 @@ class VehicleEndpoint:
             return MAV_RESULT_DENIED
         if link.streams.known(msg_id):
             iv = link.streams.interval_s(msg_id)
-            interval_us = int(round(iv * 1e6)) if iv > 0 else -1
+            interval_us = round(iv * 1e6) if iv > 0 else -1
         else:
             interval_us = 0  # MAVLink: 0 = not available
         self._send(link, C_MESSAGE_INTERVAL, (interval_us, msg_id), now_s)
@@ -568,8 +732,13 @@ class VehicleEndpoint:
     # -- parameters ---------------------------------------------------------------------------
     def _send_param(self, link: UdpLink, name: str, now_s: float) -> None:
         ps = self.params
-        args = (wire_value(ps, name), len(ps), ps.index(name), encode_param_id(name),
-                ps.spec(name).mav_type)
+        args = (
+            wire_value(ps, name),
+            len(ps),
+            ps.index(name),
+            encode_param_id(name),
+            ps.spec(name).mav_type,
+        )
         link.send(link.encoder.frame(_PARAM_VALUE_RAW, *args), now_s)
 
     def _on_param_request_list(self, link: UdpLink, msg: Any, now_s: float) -> None:
@@ -620,7 +789,9 @@ class VehicleEndpoint:
         if msg.target_system != 0 or msg.target_component != 0:
             return  # a reply to someone's ping, or addressed elsewhere
         self._send(
-            link, C_PING, (msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()),
+            link,
+            C_PING,
+            (msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()),
             now_s,
         )
 
@@ -629,6 +800,8 @@ class VehicleEndpoint:
             return
         mission_type = getattr(msg, "mission_type", 0)
         self._send(
-            link, C_MISSION_COUNT,
-            (0, msg.get_srcSystem(), msg.get_srcComponent(), mission_type), now_s,
+            link,
+            C_MISSION_COUNT,
+            (0, msg.get_srcSystem(), msg.get_srcComponent(), mission_type),
+            now_s,
         )

@@ -137,7 +137,7 @@ class MavClient:
         """The first message satisfying ``pred`` (or of that type) within ``timeout`` wall s."""
         if isinstance(pred, str):
             name = pred
-            pred = lambda m: m.get_type() == name  # noqa: E731
+            pred = lambda m: m.get_type() == name
             what = what or name
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -148,26 +148,33 @@ class MavClient:
         raise AssertionError(f"timed out waiting for {what or pred}\nsimulator log:\n{log}")
 
     def wait_heartbeat(self, timeout: float = 15.0) -> Any:
-        hb = self.wait(
-            lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, timeout
-        )
+        hb = self.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, timeout)
         self.target_system = hb.get_srcSystem()
         return hb
 
     # -- sending ---------------------------------------------------------------------------------
-    def command(self, command: int, *params: float, target_system: int | None = None,
-                target_component: int = 1) -> None:
+    def command(
+        self,
+        command: int,
+        *params: float,
+        target_system: int | None = None,
+        target_component: int = 1,
+    ) -> None:
         p = list(params) + [NAN] * (7 - len(params))
         self.mav.command_long_send(
             self.target_system if target_system is None else target_system,
-            target_component, command, 0, *p,
+            target_component,
+            command,
+            0,
+            *p,
         )
 
     def command_ack(self, command: int, *params: float, timeout: float = 5.0, **kw: Any) -> Any:
         """Send a COMMAND_LONG and return its COMMAND_ACK."""
         self.command(command, *params, **kw)
         return self.wait(
-            lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, timeout,
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
+            timeout,
             what=f"COMMAND_ACK {command}",
         )
 
@@ -180,8 +187,13 @@ class MavClient:
     def disarm(self, force: bool = False) -> Any:
         return self.command_ack(400, 0, 21196 if force else 0)
 
-    def setpoint_rates(self, rates: tuple[float, float, float], thrust: float,
-                       type_mask: int = 128, q: tuple[float, ...] = (1, 0, 0, 0)) -> None:
+    def setpoint_rates(
+        self,
+        rates: tuple[float, float, float],
+        thrust: float,
+        type_mask: int = 128,
+        q: tuple[float, ...] = (1, 0, 0, 0),
+    ) -> None:
         self.mav.set_attitude_target_send(
             0, self.target_system, 1, type_mask, list(q), rates[0], rates[1], rates[2], thrust
         )
@@ -199,9 +211,24 @@ def sim_process(tmp_path: Path) -> Iterator[Callable[..., SimProcess]]:
         env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
         with open(log_path, "wb") as log:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "sim", "--vehicles", str(vehicles), "--speed", str(speed),
-                 "--port-offset", str(offset), "--seed", "1", *(args or [])],
-                stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env,
+                [
+                    sys.executable,
+                    "-m",
+                    "sim",
+                    "--vehicles",
+                    str(vehicles),
+                    "--speed",
+                    str(speed),
+                    "--port-offset",
+                    str(offset),
+                    "--seed",
+                    "1",
+                    *(args or []),
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                cwd=REPO,
+                env=env,
             )
         sp = SimProcess(proc, offset, vehicles, speed, log_path)
         started.append(sp)

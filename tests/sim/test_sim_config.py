@@ -13,13 +13,12 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import REPO, MavClient, SimProcess, free_port_offset
 
 from etmav.errors import ConfigError
 from sim import cli
 from sim.config import SimConfig, load_config, parse_config
 from sim.server import SimServer, VehicleRuntime
-
-from conftest import REPO, MavClient, SimProcess, free_port_offset
 
 QUAD = REPO / "configs" / "sim" / "quad.yaml"
 
@@ -49,11 +48,19 @@ def test_quad_yaml_spells_out_the_defaults() -> None:
         ({"airframe": {"inertia_kg_m2": [1, 2]}}, "airframe.inertia_kg_m2"),
         ({"physics": {"rate_hz": "fast"}}, "physics.rate_hz"),
         ({"physics": {"noise": {"gyro": 1}}}, "physics.noise.gyro"),
-        ({"network": {"onboard": {"rates_hz": {"ATTITUD": 10}}}}, "network.onboard.rates_hz.ATTITUD"),
-        ({"network": {"onboard": {"rates_hz": {"ATTITUDE": -1}}}}, "network.onboard.rates_hz.ATTITUDE"),
+        (
+            {"network": {"onboard": {"rates_hz": {"ATTITUD": 10}}}},
+            "network.onboard.rates_hz.ATTITUD",
+        ),
+        (
+            {"network": {"onboard": {"rates_hz": {"ATTITUDE": -1}}}},
+            "network.onboard.rates_hz.ATTITUDE",
+        ),
         ({"network": {"gcs": {"bind_port": 70000}}}, "network.gcs.bind_port"),
-        ({"network": {"onboard": {"faults": {"uplink": {"loss": 1.5}}}}},
-         "network.onboard.faults.uplink.loss"),
+        (
+            {"network": {"onboard": {"faults": {"uplink": {"loss": 1.5}}}}},
+            "network.onboard.faults.uplink.loss",
+        ),
         ({"network": {"onboard": {"faults": {"sideways": {}}}}}, "network.onboard.faults.sideways"),
         ({"params": {"MPC_THR_HOVER": 0.5}}, "params.MPC_THR_HOVER"),
         ({"params": {"MAV_SYS_ID": 3}}, "params.MAV_SYS_ID"),
@@ -62,8 +69,10 @@ def test_quad_yaml_spells_out_the_defaults() -> None:
         ({"params": {"NOT_A_PARAM": 1}}, "params.NOT_A_PARAM"),
         ({"spawn": {"vehicles": [{}, {"pos_ned_m": [0, 1]}]}}, "spawn.vehicles[1].pos_ned_m"),
         ({"spawn": {"vehicles": [{"vel_ned_m_s": [1, 0, 0]}]}}, "spawn.vehicles[0].vel_ned_m_s"),
-        ({"spawn": {"vehicles": [{"airborne": True, "pos_ned_m": [0, 0, 1]}]}},
-         "spawn.vehicles[0].pos_ned_m"),
+        (
+            {"spawn": {"vehicles": [{"airborne": True, "pos_ned_m": [0, 0, 1]}]}},
+            "spawn.vehicles[0].pos_ned_m",
+        ),
         ({"run": {"speed": 0}}, "run.speed"),
         ({"home": {"local_origin": "moon"}}, "home.local_origin"),
         ({"extra": 1}, "extra"),
@@ -94,9 +103,25 @@ def test_cli_overrides_build_the_config(tmp_path: Path) -> None:
 
     parser = argparse.ArgumentParser()
     cli.configure(parser)
-    args = parser.parse_args(["--config", str(QUAD), "--vehicles", "3", "--speed", "20",
-                              "--seed", "9", "--port-offset", "100", "--onboard-send", "15000",
-                              "--param", "COM_OF_LOSS_T=0.5", "--no-gcs"])
+    args = parser.parse_args(
+        [
+            "--config",
+            str(QUAD),
+            "--vehicles",
+            "3",
+            "--speed",
+            "20",
+            "--seed",
+            "9",
+            "--port-offset",
+            "100",
+            "--onboard-send",
+            "15000",
+            "--param",
+            "COM_OF_LOSS_T=0.5",
+            "--no-gcs",
+        ]
+    )
     cfg = cli.build_config(args)
     assert (cfg.vehicles, cfg.speed, cfg.seed) == (3, 20.0, 9)
     assert cfg.ports(2) == {"onboard": (14682, 15102)}
@@ -136,10 +161,20 @@ def parse_config_dict(data: object) -> SimConfig:
 
 def test_airborne_spawn_is_armed_in_hold_with_consistent_state() -> None:
     server, cfg = _in_process(
-        {"spawn": {"vehicles": [{"airborne": True, "pos_ned_m": [1.0, 2.0, -5.0],
-                                 "vel_ned_m_s": [0.5, 0.0, 0.0],
-                                 "accel_ned_m_s2": [0.0, 0.0, 0.0]}]},
-         "run": {"speed": 2.0}, "home": {"local_origin": "world"}}
+        {
+            "spawn": {
+                "vehicles": [
+                    {
+                        "airborne": True,
+                        "pos_ned_m": [1.0, 2.0, -5.0],
+                        "vel_ned_m_s": [0.5, 0.0, 0.0],
+                        "accel_ned_m_s2": [0.0, 0.0, 0.0],
+                    }
+                ]
+            },
+            "run": {"speed": 2.0},
+            "home": {"local_origin": "world"},
+        }
     )
     try:
         c = MavClient(cfg.onboard.send_port)
@@ -159,8 +194,10 @@ def test_airborne_spawn_is_armed_in_hold_with_consistent_state() -> None:
 
 def test_downlink_loss_and_duplication_are_applied() -> None:
     server, cfg = _in_process(
-        {"network": {"onboard": {"faults": {"downlink": {"loss": 0.5, "duplicate": 0.2}}}},
-         "run": {"speed": 5.0, "seed": 3}}
+        {
+            "network": {"onboard": {"faults": {"downlink": {"loss": 0.5, "duplicate": 0.2}}}},
+            "run": {"speed": 5.0, "seed": 3},
+        }
     )
     try:
         c = MavClient(cfg.onboard.send_port)
@@ -184,10 +221,14 @@ def test_downlink_loss_and_duplication_are_applied() -> None:
 
 
 def test_runs_are_deterministic_for_a_seed() -> None:
-    data = {"physics": {"noise": {"accel_std_m_s2": 0.1, "gyro_std_rad_s": 0.01},
-                        "wind": {"gust_std_m_s": 1.0}},
-            "spawn": {"vehicles": [{"airborne": True, "pos_ned_m": [0.0, 0.0, -10.0]}]},
-            "run": {"seed": 5}}
+    data = {
+        "physics": {
+            "noise": {"accel_std_m_s2": 0.1, "gyro_std_rad_s": 0.01},
+            "wind": {"gust_std_m_s": 1.0},
+        },
+        "spawn": {"vehicles": [{"airborne": True, "pos_ned_m": [0.0, 0.0, -10.0]}]},
+        "run": {"seed": 5},
+    }
     results = []
     for _ in range(2):
         cfg = parse_config_dict(data).with_port_offset(free_port_offset(1))
@@ -202,6 +243,12 @@ def test_runs_are_deterministic_for_a_seed() -> None:
 
 
 def test_python_m_sim_help() -> None:
-    out = subprocess.run([sys.executable, "-m", "sim", "--help"], capture_output=True, text=True,
-                         cwd=REPO, timeout=30)
+    out = subprocess.run(
+        [sys.executable, "-m", "sim", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=30,
+        check=False,
+    )
     assert out.returncode == 0 and "--port-offset" in out.stdout and "14540" in out.stdout

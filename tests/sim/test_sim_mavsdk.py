@@ -16,13 +16,13 @@ from typing import Any
 import pytest
 
 mavsdk = pytest.importorskip("mavsdk")
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.plugins.action import Action  # noqa: E402
-from mavsdk.plugins.offboard import AttitudeRate, Offboard, OffboardError  # noqa: E402
-from mavsdk.plugins.param import Param  # noqa: E402
-from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import AttitudeRate, Offboard, OffboardError
+from mavsdk.plugins.param import Param
+from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
-from sim.airframe import Airframe  # noqa: E402
+from sim.airframe import Airframe
 
 pytestmark = pytest.mark.sitl
 
@@ -76,8 +76,11 @@ def test_mavsdk_flies_offboard_rates_hover_hold_land_disarm(drone: tuple[Any, An
     off.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, min(1.0, hover + 0.12)))
     _until(lambda: tel.position_velocity_ned().position.down_m < -2.0, 10.0, "climb to 2 m")
     off.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, hover))
-    _until(lambda: tel.in_air() and abs(tel.position_velocity_ned().velocity.down_m_s) < 0.02,
-           15.0, "vertical speed to settle")
+    _until(
+        lambda: tel.in_air() and abs(tel.position_velocity_ned().velocity.down_m_s) < 0.02,
+        15.0,
+        "vertical speed to settle",
+    )
 
     start = tel.position_velocity_ned().position.down_m
     worst = 0.0

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
+from conftest import NAN, MavClient, SimProcess, pack
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
@@ -35,8 +36,6 @@ from sim.mav import endpoint as ep
 from sim.mav.codec import Encoder, MessageCodec, codec, split_frames, x25_crc
 from sim.mav.link import StreamTable
 from sim.params import MAV_PARAM_TYPE_INT32, ParamStore, from_wire, wire_value
-
-from conftest import NAN, MavClient, SimProcess, pack
 
 HOLD_CUSTOM = 50593792
 OFFBOARD_CUSTOM = 393216
@@ -102,10 +101,20 @@ def _run(c: Commander, st: FakeState, t0: float, t1: float, dt: float = 0.01) ->
 def test_commander_boots_in_hold_disarmed_with_px4_heartbeat_fields() -> None:
     c = Commander(ParamStore(), FakeActuator())
     assert (c.mode, c.armed, c.custom_mode, c.base_mode, c.system_status) == (
-        Mode.HOLD, False, HOLD_CUSTOM, 29, 3)
-    for mode, custom, base in [(Mode.MANUAL, 65536, 65), (Mode.POSCTL, 196608, 81),
-                               (Mode.TAKEOFF, 33816576, 29), (Mode.LAND, 100925440, 29),
-                               (Mode.RETURN, RETURN_CUSTOM, 29), (Mode.OFFBOARD, OFFBOARD_CUSTOM, 1)]:
+        Mode.HOLD,
+        False,
+        HOLD_CUSTOM,
+        29,
+        3,
+    )
+    for mode, custom, base in [
+        (Mode.MANUAL, 65536, 65),
+        (Mode.POSCTL, 196608, 81),
+        (Mode.TAKEOFF, 33816576, 29),
+        (Mode.LAND, 100925440, 29),
+        (Mode.RETURN, RETURN_CUSTOM, 29),
+        (Mode.OFFBOARD, OFFBOARD_CUSTOM, 1),
+    ]:
         assert (mode.custom_mode, mode.base_flags) == (custom, base)
 
 
@@ -124,7 +133,9 @@ def test_offboard_refused_when_armed_without_signal_and_accepted_with_it() -> No
 
 def test_setpoints_without_thrust_are_no_proof_of_life() -> None:
     assert validate_attitude_target(0.0, 128 | 64, (0, 0, 0, 0), (0, 0, 0), 0.5) == "no_thrust"
-    assert validate_attitude_target(0.0, 128 | 1, (0, 0, 0, 0), (0, 0, 0), 0.5) == "rates_incomplete"
+    assert (
+        validate_attitude_target(0.0, 128 | 1, (0, 0, 0, 0), (0, 0, 0), 0.5) == "rates_incomplete"
+    )
     assert validate_attitude_target(0.0, 128, (0, 0, 0, 0), (NAN, 0, 0), 0.5) == "nonfinite"
     assert validate_attitude_target(0.0, 128, (0, 0, 0, 0), (0, 0, 0), math.inf) == "nonfinite"
     assert validate_attitude_target(0.0, 0, (NAN, 0, 0, 0), (0, 0, 0), 0.5) == "nonfinite"
@@ -188,8 +199,9 @@ def test_offboard_signal_back_during_hold_delay_resumes_offboard_and_user_mode_w
 
 def test_fallback_parameters_are_honoured() -> None:
     for act_param, expect in [(4, Mode.LAND), (5, Mode.HOLD), (3, Mode.RETURN)]:
-        c = Commander(ParamStore(values={"COM_OBL_RC_ACT": act_param, "COM_FAIL_ACT_T": 0.0}),
-                      FakeActuator())
+        c = Commander(
+            ParamStore(values={"COM_OBL_RC_ACT": act_param, "COM_FAIL_ACT_T": 0.0}), FakeActuator()
+        )
         st = FakeState(landed=False, z=-3.0)
         c.on_attitude_target(_sp(0.0), st)
         _cmd(c, 400, 1, t=0.0, st=st)
@@ -265,18 +277,27 @@ def test_takeoff_climbs_to_mis_takeoff_alt_then_holds() -> None:
 
 
 def _random_fields(cls: Any, rng: random.Random) -> dict[str, Any]:
-    ranges = {"uint8_t": (0, 255), "int8_t": (-128, 127), "uint16_t": (0, 65535),
-              "int16_t": (-32768, 32767), "uint32_t": (0, 2**32 - 1), "int32_t": (-2**31, 2**31 - 1),
-              "uint64_t": (0, 2**64 - 1), "int64_t": (-2**63, 2**63 - 1)}
+    ranges = {
+        "uint8_t": (0, 255),
+        "int8_t": (-128, 127),
+        "uint16_t": (0, 65535),
+        "int16_t": (-32768, 32767),
+        "uint32_t": (0, 2**32 - 1),
+        "int32_t": (-(2**31), 2**31 - 1),
+        "uint64_t": (0, 2**64 - 1),
+        "int64_t": (-(2**63), 2**63 - 1),
+    }
     out: dict[str, Any] = {}
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
     for name, typ in zip(cls.fieldnames, cls.fieldtypes):
         n = lengths[name]
-        def one() -> Any:
+
+        def one(typ: str = typ) -> Any:
             if typ in ("float", "double"):
                 return struct.unpack("<f", struct.pack("<f", rng.uniform(-1e3, 1e3)))[0]
             lo, hi = ranges[typ]
             return rng.randint(lo, hi) if rng.random() < 0.8 else 0
+
         if typ == "char":
             out[name] = bytes(rng.choice(b"ABCxyz_") for _ in range(rng.randint(0, n)))
         elif n:
@@ -286,11 +307,32 @@ def _random_fields(cls: Any, rng: random.Random) -> dict[str, Any]:
     return out
 
 
-HOT = ["HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU",
-       "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ODOMETRY", "ALTITUDE", "ATTITUDE_TARGET",
-       "VFR_HUD", "TIMESYNC", "EXTENDED_SYS_STATE", "HOME_POSITION", "BATTERY_STATUS",
-       "GPS_RAW_INT", "COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "AUTOPILOT_VERSION",
-       "MESSAGE_INTERVAL", "PING", "MISSION_COUNT"]
+HOT = [
+    "HEARTBEAT",
+    "SYS_STATUS",
+    "SYSTEM_TIME",
+    "ATTITUDE",
+    "ATTITUDE_QUATERNION",
+    "HIGHRES_IMU",
+    "GLOBAL_POSITION_INT",
+    "LOCAL_POSITION_NED",
+    "ODOMETRY",
+    "ALTITUDE",
+    "ATTITUDE_TARGET",
+    "VFR_HUD",
+    "TIMESYNC",
+    "EXTENDED_SYS_STATE",
+    "HOME_POSITION",
+    "BATTERY_STATUS",
+    "GPS_RAW_INT",
+    "COMMAND_ACK",
+    "STATUSTEXT",
+    "PARAM_VALUE",
+    "AUTOPILOT_VERSION",
+    "MESSAGE_INTERVAL",
+    "PING",
+    "MISSION_COUNT",
+]
 
 
 @pytest.mark.parametrize("name", HOT)
@@ -381,8 +423,9 @@ def test_stream_table_rates_exact_on_vehicle_time() -> None:
 # End to end over loopback (pymavlink client against python -m sim)
 
 
-def _stream_setpoints(c: MavClient, seconds_wall: float, thrust: float = 0.6,
-                      period: float = 0.02) -> None:
+def _stream_setpoints(
+    c: MavClient, seconds_wall: float, thrust: float = 0.6, period: float = 0.02
+) -> None:
     end = time.monotonic() + seconds_wall
     while time.monotonic() < end:
         c.setpoint_rates((0.0, 0.0, 0.0), thrust)
@@ -399,26 +442,44 @@ def test_heartbeat_identity_and_mode_table(sim_process: Callable[..., SimProcess
     assert (hb.custom_mode, hb.base_mode) == (HOLD_CUSTOM, 29)
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
     assert c.conn.WIRE_PROTOCOL_VERSION == "2.0"
-    for main, sub, custom, base in [(3, 0, 196608, 81), (4, 6, 100925440, 29), (1, 0, 65536, 65),
-                                    (6, 0, OFFBOARD_CUSTOM, 1), (4, 3, HOLD_CUSTOM, 29)]:
+    for main, sub, custom, base in [
+        (3, 0, 196608, 81),
+        (4, 6, 100925440, 29),
+        (1, 0, 65536, 65),
+        (6, 0, OFFBOARD_CUSTOM, 1),
+        (4, 3, HOLD_CUSTOM, 29),
+    ]:
         assert c.set_mode(main, sub).result == MAV_RESULT_ACCEPTED  # disarmed: any mode
-        c.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == custom
-               and m.base_mode == base, 5.0, what=f"heartbeat {custom}")
+
+        def shows(m: Any, custom: int = custom, base: int = base) -> bool:
+            return m.get_type() == "HEARTBEAT" and (m.custom_mode, m.base_mode) == (custom, base)
+
+        c.wait(shows, 5.0, what=f"heartbeat {custom}")
     assert c.arm().result == MAV_RESULT_ACCEPTED
     c.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Armed by external command", 5.0)
-    c.wait(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode == 157 and m.system_status == 4,
-           5.0, what="armed HOLD heartbeat")
+    c.wait(
+        lambda m: m.get_type() == "HEARTBEAT" and m.base_mode == 157 and m.system_status == 4,
+        5.0,
+        what="armed HOLD heartbeat",
+    )
 
 
-def test_offboard_refused_while_armed_without_stream(sim_process: Callable[..., SimProcess]) -> None:
+def test_offboard_refused_while_armed_without_stream(
+    sim_process: Callable[..., SimProcess],
+) -> None:
     sim = sim_process(speed=10)
     c = sim.client()
     assert c.arm().result == MAV_RESULT_ACCEPTED
     ack = c.set_mode(6, 0)
     assert ack.result == MAV_RESULT_TEMPORARILY_REJECTED
     assert (ack.target_system, ack.target_component) == (245, 190)  # answered to the sender
-    c.wait(lambda m: m.get_type() == "STATUSTEXT"
-           and m.text == "Switching to Offboard is currently not available", 5.0)
+    c.wait(
+        lambda m: (
+            m.get_type() == "STATUSTEXT"
+            and m.text == "Switching to Offboard is currently not available"
+        ),
+        5.0,
+    )
     c.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD_CUSTOM, 5.0)
 
 
@@ -450,8 +511,11 @@ def test_offboard_loss_failsafe_on_vehicle_time(sim_process: Callable[..., SimPr
     assert 1.0 - 0.02 <= delay <= 1.0 + 0.1 - 0.01, delay
     hb = c.wait(lambda m: m.get_type() == "HEARTBEAT", 5.0)
     assert hb.custom_mode == HOLD_CUSTOM and hb.system_status == 5
-    c.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == RETURN_CUSTOM, 10.0,
-           what="Return after COM_FAIL_ACT_T")
+    c.wait(
+        lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == RETURN_CUSTOM,
+        10.0,
+        what="Return after COM_FAIL_ACT_T",
+    )
 
 
 def test_disarm_refused_in_the_air_unless_forced(sim_process: Callable[..., SimProcess]) -> None:
@@ -460,8 +524,11 @@ def test_disarm_refused_in_the_air_unless_forced(sim_process: Callable[..., SimP
     assert c.command_ack(22).result == MAV_RESULT_ACCEPTED  # NAV_TAKEOFF, all params NaN
     assert c.arm().result == MAV_RESULT_ACCEPTED
     c.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -2.0, 20.0, what="climb")
-    c.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD_CUSTOM, 10.0,
-           what="HOLD after takeoff")
+    c.wait(
+        lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD_CUSTOM,
+        10.0,
+        what="HOLD after takeoff",
+    )
     assert c.disarm().result == MAV_RESULT_TEMPORARILY_REJECTED
     c.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Disarming denied: not landed", 5.0)
     assert c.disarm(force=True).result == MAV_RESULT_ACCEPTED
@@ -514,9 +581,20 @@ def test_malformed_truncated_foreign_packets_are_dropped(
     unknown = bytearray(good)
     unknown[7:10] = (60000).to_bytes(3, "little")
     rng = random.Random(7)
-    junk = [b"", b"\xfd", b"\xfd\xff", bytes(rng.randrange(256) for _ in range(1000)),
-            good[:5], good[:-1], bytes(bad_crc), bytes(unknown), b"\xfe\x09" + bytes(20),
-            bytes(arm_other.pack(c.mav)), b"\xfd" * 300, bytes(60000)]
+    junk = [
+        b"",
+        b"\xfd",
+        b"\xfd\xff",
+        bytes(rng.randrange(256) for _ in range(1000)),
+        good[:5],
+        good[:-1],
+        bytes(bad_crc),
+        bytes(unknown),
+        b"\xfe\x09" + bytes(20),
+        bytes(arm_other.pack(c.mav)),
+        b"\xfd" * 300,
+        bytes(60000),
+    ]
     for _ in range(200):
         frame = bytearray(good)
         frame[rng.randrange(len(frame))] = rng.randrange(256)
@@ -537,7 +615,12 @@ def test_commands_requests_and_small_protocols(sim_process: Callable[..., SimPro
     c = sim.client()
     seen: list[str] = []
     c.command(512, 148)  # REQUEST_MESSAGE AUTOPILOT_VERSION: message, then ACK
-    c.wait(lambda m: (seen.append(m.get_type()) or True) and m.get_type() == "COMMAND_ACK", 5.0)
+
+    def ack_after(m: Any) -> bool:
+        seen.append(m.get_type())
+        return bool(m.get_type() == "COMMAND_ACK")
+
+    c.wait(ack_after, 5.0)
     assert "AUTOPILOT_VERSION" in seen
     c.command(520, 1)
     av = c.wait("AUTOPILOT_VERSION", 5.0)
@@ -571,11 +654,18 @@ def test_parameters_over_the_parameter_protocol(sim_process: Callable[..., SimPr
         values[pv.param_id] = pv
         if len(values) == pv.param_count:
             break
-    for name in ("COM_OF_LOSS_T", "COM_FAIL_ACT_T", "MPC_THR_HOVER", "COM_DISARM_LAND",
-                 "COM_DISARM_PRFLT", "MAV_SYS_ID"):
+    for name in (
+        "COM_OF_LOSS_T",
+        "COM_FAIL_ACT_T",
+        "MPC_THR_HOVER",
+        "COM_DISARM_LAND",
+        "COM_DISARM_PRFLT",
+        "MAV_SYS_ID",
+    ):
         assert name in values
-    assert values["MPC_THR_HOVER"].param_value == pytest.approx(Airframe().hover_thrust_norm,
-                                                                abs=1e-6)
+    assert values["MPC_THR_HOVER"].param_value == pytest.approx(
+        Airframe().hover_thrust_norm, abs=1e-6
+    )
     sysid = values["MAV_SYS_ID"]
     assert sysid.param_type == MAV_PARAM_TYPE_INT32
     assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1  # byte-wise
@@ -618,10 +708,21 @@ def _collect(c: MavClient, wall_s: float) -> tuple[dict[str, list[float]], float
     return stamps, clock - first_sim, time.monotonic() - first_wall
 
 
-ONBOARD_HZ = {"ATTITUDE": 100, "ATTITUDE_QUATERNION": 50, "HIGHRES_IMU": 50,
-              "GLOBAL_POSITION_INT": 50, "LOCAL_POSITION_NED": 30, "ODOMETRY": 30, "ALTITUDE": 10,
-              "ATTITUDE_TARGET": 10, "VFR_HUD": 10, "TIMESYNC": 10, "EXTENDED_SYS_STATE": 5,
-              "SYS_STATUS": 5, "HEARTBEAT": 1}
+ONBOARD_HZ = {
+    "ATTITUDE": 100,
+    "ATTITUDE_QUATERNION": 50,
+    "HIGHRES_IMU": 50,
+    "GLOBAL_POSITION_INT": 50,
+    "LOCAL_POSITION_NED": 30,
+    "ODOMETRY": 30,
+    "ALTITUDE": 10,
+    "ATTITUDE_TARGET": 10,
+    "VFR_HUD": 10,
+    "TIMESYNC": 10,
+    "EXTENDED_SYS_STATE": 5,
+    "SYS_STATUS": 5,
+    "HEARTBEAT": 1,
+}
 
 
 def _rate(ts: list[float], lo: float, hi: float) -> float:
@@ -630,8 +731,9 @@ def _rate(ts: list[float], lo: float, hi: float) -> float:
 
 
 @pytest.mark.parametrize("speed,wall_s", [(1.0, 4.5), (10.0, 2.0)])
-def test_stream_rates_within_5_percent(sim_process: Callable[..., SimProcess], speed: float,
-                                       wall_s: float) -> None:
+def test_stream_rates_within_5_percent(
+    sim_process: Callable[..., SimProcess], speed: float, wall_s: float
+) -> None:
     sim = sim_process(speed=speed)
     c = sim.client()
     stamps, sim_span, wall_span = _collect(c, wall_s)
