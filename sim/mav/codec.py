@@ -218,8 +218,8 @@ class Decoder:
             if "unknown MAVLink message" in text or "Unknown" in text:
                 raise FrameError("unknown_message", text) from exc
             raise FrameError("malformed", text) from exc
-        except (struct.error, ValueError, IndexError, TypeError, UnicodeDecodeError) as exc:
-            raise FrameError("malformed", str(exc)) from exc
+        except Exception as exc:
+            raise FrameError("malformed", f"{type(exc).__name__}: {exc}") from exc
 
 
 def frame_payload(frame: bytes, length: int) -> bytes:

@@ -613,10 +613,10 @@ class VehicleEndpoint:
                 continue
             try:
                 handler(link, msg, now_s)
-            except (ValueError, TypeError, OverflowError, struct.error) as exc:
-                # Defence in depth: a handler bug on odd input must not stop the simulation.
+            except Exception as exc:  # noqa: BLE001
+                # Defence in depth: no input may stop the simulation; count it and say so.
                 self._count("rx_handler_errors")
-                log.warning("%s: dropped %s: %s", self.name, name, exc)
+                log.warning("%s: dropped %s: %s: %s", self.name, name, type(exc).__name__, exc)
         self.flush_statustexts(now_s)
 
     def _addressed_to_us(self, target_system: int, target_component: int) -> bool:

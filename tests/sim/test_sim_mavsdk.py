@@ -16,6 +16,7 @@ from typing import Any
 import pytest
 
 mavsdk = pytest.importorskip("mavsdk")
+from conftest import MavClient
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import AttitudeRate, Offboard, OffboardError
@@ -82,13 +83,18 @@ def test_mavsdk_flies_offboard_rates_hover_hold_land_disarm(drone: tuple[Any, An
         "vertical speed to settle",
     )
 
-    start = tel.position_velocity_ned().position.down_m
-    worst = 0.0
-    end = time.monotonic() + 5.0 / SPEED * 1.2  # a little more than 5 simulated seconds
-    while time.monotonic() < end:
-        worst = max(worst, abs(tel.position_velocity_ned().position.down_m - start))
-        assert tel.flight_mode() == FlightMode.OFFBOARD
-        time.sleep(0.01)
+    # 5 s of vehicle time, read from the simulator's ground-station link (ATTITUDE time_boot_ms)
+    clock = MavClient(sim.gcs_port())
+    try:
+        t0 = clock.wait("ATTITUDE", 5.0).time_boot_ms
+        start = tel.position_velocity_ned().position.down_m
+        worst = 0.0
+        while clock.last_time_boot_ms - t0 < 5000:
+            worst = max(worst, abs(tel.position_velocity_ned().position.down_m - start))
+            assert tel.flight_mode() == FlightMode.OFFBOARD
+            clock.recv(0.01)
+    finally:
+        clock.close()
     assert worst < 0.2, f"altitude moved {worst:.3f} m at hover thrust"
 
     off.stop()

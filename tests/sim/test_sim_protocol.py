@@ -484,7 +484,9 @@ def test_offboard_refused_while_armed_without_stream(
 
 
 def test_offboard_loss_failsafe_on_vehicle_time(sim_process: Callable[..., SimProcess]) -> None:
-    sim = sim_process(speed=10, args=["--param", "COM_DISARM_PRFLT=-1"])
+    # speed 4: the 50 Hz (wall) test stream stays far inside COM_OF_LOSS_T even if this process
+    # stalls for 200 ms under load
+    sim = sim_process(speed=4, args=["--param", "COM_DISARM_PRFLT=-1"])
     c = sim.client()
     _stream_setpoints(c, 0.1)
     assert c.arm().result == MAV_RESULT_ACCEPTED
@@ -536,7 +538,7 @@ def test_disarm_refused_in_the_air_unless_forced(sim_process: Callable[..., SimP
 
 
 def test_nan_command_params_and_nonfinite_setpoints(sim_process: Callable[..., SimProcess]) -> None:
-    sim = sim_process(speed=10, args=["--param", "COM_DISARM_PRFLT=-1"])
+    sim = sim_process(speed=5, args=["--param", "COM_DISARM_PRFLT=-1"])
     c = sim.client()
     assert c.command_ack(400, NAN, NAN).result == MAV_RESULT_DENIED
     assert c.command_ack(176).result == MAV_RESULT_UNSUPPORTED
@@ -821,3 +823,100 @@ def test_raw_udp_reaches_bind_port_directly(sim_process: Callable[..., SimProces
         assert got is not None
     finally:
         s.close()
+
+
+# =================================================================================================
+# Fuzz: valid-CRC frames with random content, fed straight to a vehicle's endpoint
+
+
+def test_fuzzed_frames_never_crash_or_reach_the_motors_non_finite() -> None:
+    from conftest import free_port_offset
+
+    from sim.config import SimConfig
+    from sim.server import VehicleRuntime
+
+    cfg = SimConfig().with_port_offset(free_port_offset(1))
+    rt = VehicleRuntime(cfg, 0, boot_unix_s=0.0)
+    rng = random.Random(11)
+    specials = [math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0, 1.0, -1.0, 21196.0, 400.0, 6.0]
+    names = [
+        "COMMAND_LONG",
+        "COMMAND_INT",
+        "SET_ATTITUDE_TARGET",
+        "PARAM_SET",
+        "PARAM_REQUEST_READ",
+        "PARAM_REQUEST_LIST",
+        "TIMESYNC",
+        "PING",
+        "MISSION_REQUEST_LIST",
+        "HEARTBEAT",
+    ]
+    link = rt.links[0]
+    try:
+        for k in range(20000):
+            t = rt.time_s
+            name = rng.choice(names)
+            cls = getattr(mavlink2, f"MAVLink_{name.lower()}_message")
+            fields = _fuzz_fields(cls, rng, specials)
+            frame = bytearray(Encoder(245, 190).frame_fields(codec(name), **fields))
+            if rng.random() < 0.1:
+                frame = frame[: rng.randrange(1, len(frame))]
+            rt.endpoint.handle_datagram(link, bytes(frame), ("127.0.0.1", 1), t)
+            if k % 50 == 0:
+                rt.advance_to(t + 0.05)
+                st = rt.vehicle.state
+                assert all(math.isfinite(v) for v in (*st.pos_ned_m, *st.quat_wxyz, st.thrust_norm))
+        counters = rt.endpoint.counters
+        assert counters["rx_commands"] > 1000 and counters["rx_setpoints"] > 100
+        assert rt.endpoint.counters.get("rx_handler_errors", 0) == 0
+    finally:
+        rt.close()
+
+
+def _fuzz_fields(cls: Any, rng: random.Random, specials: list[float]) -> dict[str, Any]:
+    ints = {
+        "uint8_t": (0, 255),
+        "int8_t": (-128, 127),
+        "uint16_t": (0, 65535),
+        "int16_t": (-32768, 32767),
+        "uint32_t": (0, 2**32 - 1),
+        "int32_t": (-(2**31), 2**31 - 1),
+        "uint64_t": (0, 2**64 - 1),
+        "int64_t": (-(2**63), 2**63 - 1),
+    }
+    likely = {
+        "target_system": [0, 1, 1, 1, 2],
+        "target_component": [0, 1, 1, 190],
+        "command": [20, 21, 22, 176, 400, 410, 510, 511, 512, 520, 183],
+        "type_mask": [0, 4, 7, 64, 128, 132, 129, 255],
+        "param_type": [6, 9, 9, 1, 10, 0],
+        "param_index": [-1, -1, 0, 3, 400],
+    }
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    out: dict[str, Any] = {}
+    for name, typ in zip(cls.fieldnames, cls.fieldtypes):
+        n = lengths[name]
+
+        def one(typ: str = typ, name: str = name) -> Any:
+            if typ in ("float", "double"):
+                return rng.choice(specials) if rng.random() < 0.4 else rng.uniform(-10.0, 10.0)
+            lo, hi = ints[typ]
+            if name in likely and rng.random() < 0.9:
+                return max(lo, min(hi, rng.choice(likely[name])))
+            return rng.randint(lo, hi)
+
+        if typ == "char":
+            pick = rng.random()
+            if pick < 0.5:
+                out[name] = rng.choice(
+                    [b"COM_OF_LOSS_T", b"MAV_SYS_ID", b"MPC_THR_HOVER", b"COM_DISARM_LAND"]
+                )
+            else:
+                out[name] = bytes(rng.randrange(256) for _ in range(rng.randint(0, n)))
+        elif n:
+            out[name] = [one() for _ in range(n)]
+        else:
+            out[name] = one()
+    if cls.msgname == "SET_ATTITUDE_TARGET" and rng.random() < 0.5:
+        out["thrust"] = rng.uniform(0.3, 0.7)
+    return out
