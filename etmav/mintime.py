@@ -60,7 +60,7 @@ VIOLATION_TOLERANCE = 1e-12
 _INF = math.inf
 _sqrt = math.sqrt
 _cbrt = math.cbrt
-_copysign = math.copysign
+_NDARRAY = np.ndarray
 _cos = math.cos
 _acos = math.acos
 
@@ -165,7 +165,7 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
     Closed form on Python floats (no numpy in the computation): cheap enough to call per control
     event. Raises ValueError for a non-finite or wrongly shaped ``x`` or a bad ``max_jerk``.
     """
-    if x.__class__ is np.ndarray:
+    if x.__class__ is _NDARRAY:
         if x.shape != (3,):  # type: ignore[union-attr]
             raise ValueError(f"x must be a finite 3-vector, got {_show(x)}")
         x = x.tolist()  # type: ignore[union-attr]  # (Python floats: faster from here on)
@@ -176,8 +176,6 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
         x3 = float(x3)
     except (TypeError, ValueError):
         raise ValueError(f"x must be a finite 3-vector, got {_show(x)}") from None
-    if x1 * 0.0 + x2 * 0.0 + x3 * 0.0 != 0.0:  # inf * 0 and nan * 0 are nan
-        raise ValueError(f"x must be a finite 3-vector, got {_show(x)}")
     x0 = (x1, x2, x3)
     if max_jerk == 1.0:
         u = 1.0
@@ -192,6 +190,9 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
     size = aa * aa * aa + x2 * x2 * abs(x2) + x1 * x1  # ~ (time scale)⁶
     scale = 1.0
     if not _SIZE_LOW < size < _SIZE_HIGH:
+        # Non-finite input lands here too (size is then inf or nan).
+        if not (math.isfinite(x0[0]) and math.isfinite(x0[1]) and math.isfinite(x0[2])):
+            raise ValueError(f"x must be a finite 3-vector, got {_show(x)}")
         # The formulas reach the 12th power of the time scale: normalise by a power of two
         # (exact, since the problem is homogeneous: T(λ³p, λ²v, λa) = λ·T(p, v, a)).
         if x1 * 0.0 + x2 * 0.0 + x3 * 0.0 != 0.0:
@@ -304,7 +305,7 @@ def _profile(p: float, v: float, a: float) -> tuple[float, float, float, float]:
     hq = (26.0 / 27.0) * f2 * big_f + p2
     disc = hq * hq - f2 * f2 * f2 * (1.0 / 729.0)
     if disc >= 0.0:  # one real root: Cardano
-        c = _cbrt(hq + _copysign(sqrt(disc), hq))
+        c = _cbrt(hq + sqrt(disc)) if hq >= 0.0 else _cbrt(hq - sqrt(disc))
         if c != 0.0:
             c2 = f2 / (9.0 * c)
             m = c + c2 - (4.0 / 3.0) * big_f
@@ -320,21 +321,26 @@ def _profile(p: float, v: float, a: float) -> tuple[float, float, float, float]:
         cos3 = 1.0 if cos3 > 1.0 else -1.0 if cos3 < -1.0 else cos3  # noqa: FURB136
         m = -(2.0 / 3.0) * big_f * (_cos(_acos(cos3) * (1.0 / 3.0)) + 2.0)
 
-    # Ferrari: the quartic splits into σ² ∓ kσ + ... with k = √(2m); P/k = ±√H/2 (H the
-    # bracket of the resolvent) avoids dividing by a small k.
+    # Ferrari: with k = √(2m) the quartic splits into σ² − kσ + 2F + m + 2P/k and
+    # σ² + kσ + 2F + m − 2P/k. Their discriminants are base ± root_h with root_h = 8|P|/k
+    # (= 4√((m + 2F)² + F²) by the resolvent, the form used when k = 0).
     k = sqrt(2.0 * m)
-    mf = m + 2.0 * big_f
-    root_h = 4.0 * sqrt(mf * mf + f2)
+    if k > 0.0:
+        root_h = 8.0 * abs(big_p) / k
+    else:
+        mf = m + 2.0 * big_f
+        root_h = 4.0 * sqrt(mf * mf + f2)
     base = -2.0 * m - 8.0 * big_f
     tk = k if big_p <= 0.0 else -k
     d = base + root_h
     sigma = 0.5 * (tk + sqrt(d)) if d > 0.0 else 0.5 * tk
-    d_b = base - root_h
-    if d_b > -DISCRIMINANT_SLACK * (abs(base) + root_h):
-        sigma_b = 0.5 * (sqrt(d_b) - tk) if d_b > 0.0 else -0.5 * tk
-        if sigma_b > sigma:
-            sigma = sigma_b
-            d = d_b
+    if big_f < 0.0:  # else the other factor has complex roots (its discriminant is < 0)
+        d_b = base - root_h
+        if d_b > -DISCRIMINANT_SLACK * (abs(base) + root_h):
+            sigma_b = 0.5 * (sqrt(d_b) - tk) if d_b > 0.0 else -0.5 * tk
+            if sigma_b > sigma:
+                sigma = sigma_b
+                d = d_b
 
     if 2.0 * sigma < k or 8.0 * d < root_h:
         # Cancellation in the last step: one guarded Newton step on the quartic
@@ -404,11 +410,10 @@ def _durations_chunk(p: _F64, v: _F64, a: _F64) -> _F64:
     """The computation of ``solve`` on arrays, durations only; the origin gives 0."""
     aa = a * a
     size = aa * aa * aa + v * v * np.abs(v) + p * p
-    odd = np.flatnonzero(
-        ~((size > _SIZE_LOW) & (size < _SIZE_HIGH)) & ((p != 0.0) | (v != 0.0) | (a != 0.0))
-    )
-    scale = None
-    if odd.size:
+    odd = None
+    if not (size.min() > _SIZE_LOW and size.max() < _SIZE_HIGH):
+        odd = np.flatnonzero(~((size > _SIZE_LOW) & (size < _SIZE_HIGH)))
+        odd = odd[(p[odd] != 0.0) | (v[odd] != 0.0) | (a[odd] != 0.0)]
         tau = np.maximum(
             np.abs(a[odd]), np.maximum(np.sqrt(np.abs(v[odd])), np.cbrt(np.abs(p[odd])))
         )
@@ -421,14 +426,14 @@ def _durations_chunk(p: _F64, v: _F64, a: _F64) -> _F64:
         a[odd] = np.ldexp(a[odd], -k)
         aa = a * a
         scale = np.ldexp(1.0, k)
-    pos = v + 0.5 * a * np.abs(a) >= 0.0
-    r = np.where(pos, 1.0, -1.0)
+    r = np.where(v + 0.5 * a * np.abs(a) >= 0.0, 1.0, -1.0)
     g = 0.5 * aa + r * v
-    sg = np.sqrt(g)
-    gap = (
-        np.where(pos, aa * a * (1.0 / 6.0) - g * (a + sg), aa * a * (1.0 / 6.0) + g * (sg - a)) - p
-    )
-    s = np.where(gap > 0.0, 1.0, np.where(gap < 0.0, -1.0, r))
+    # (the same bits as solve's two branches)
+    gap = aa * a * (1.0 / 6.0) - g * (a + r * np.sqrt(g)) - p
+    s = np.sign(gap)
+    on_surface = np.flatnonzero(s == 0.0)
+    if on_surface.size:
+        s[on_surface] = r[on_surface]
     total, bad = _profile_array(s * p, s * v, s * a)
     retry = np.flatnonzero(bad > VIOLATION_TOLERANCE)
     if retry.size:
@@ -436,7 +441,7 @@ def _durations_chunk(p: _F64, v: _F64, a: _F64) -> _F64:
         other_total, other = _profile_array(sr * p[retry], sr * v[retry], sr * a[retry])
         better = other < bad[retry]
         total[retry[better]] = other_total[better]
-    if scale is not None:
+    if odd is not None:
         total[odd] *= scale
     return total
 
@@ -452,12 +457,15 @@ def _profile_array(p: _F64, v: _F64, a: _F64) -> tuple[_F64, _F64]:
     disc = hq * hq - f2 * f2 * f2 * (1.0 / 729.0)
     c = np.cbrt(hq + np.copysign(np.sqrt(disc), hq))
     c2 = f2 / (9.0 * c)
-    m = np.where(c != 0.0, c + c2 - (4.0 / 3.0) * big_f, -(4.0 / 3.0) * big_f)
-    small = np.flatnonzero((m < np.abs(big_f)) & (c != 0.0) & (disc >= 0.0))
+    m = c + c2 - (4.0 / 3.0) * big_f  # nan where c = 0 or disc < 0, fixed below
+    small = np.flatnonzero(m < np.abs(big_f))
     if small.size:
         re = 0.5 * m[small] + 2.0 * big_f[small]
         dc = c[small] - c2[small]
         m[small] = 2.0 * p2[small] / (re * re + 0.75 * dc * dc)
+    zero = np.flatnonzero(c == 0.0)
+    if zero.size:
+        m[zero] = -(4.0 / 3.0) * big_f[zero]
     viete = np.flatnonzero(disc < 0.0)
     if viete.size:
         fv = big_f[viete]
@@ -465,14 +473,17 @@ def _profile_array(p: _F64, v: _F64, a: _F64) -> tuple[_F64, _F64]:
         m[viete] = -(2.0 / 3.0) * fv * (np.cos(np.arccos(cos3) * (1.0 / 3.0)) + 2.0)
 
     k = np.sqrt(2.0 * m)
-    mf = m + 2.0 * big_f
-    root_h = 4.0 * np.sqrt(mf * mf + f2)
+    root_h = 8.0 * np.abs(big_p) / k
+    flat = np.flatnonzero(k == 0.0)
+    if flat.size:
+        mf = m[flat] + 2.0 * big_f[flat]
+        root_h[flat] = 4.0 * np.sqrt(mf * mf + f2[flat])
     base = -2.0 * m - 8.0 * big_f
     tk = np.where(big_p <= 0.0, k, -k)
     d = base + root_h
     sigma = 0.5 * (tk + np.sqrt(np.maximum(d, 0.0)))
     d_b = base - root_h
-    near = np.flatnonzero(d_b > -DISCRIMINANT_SLACK * (np.abs(base) + root_h))
+    near = np.flatnonzero((big_f < 0.0) & (d_b > -DISCRIMINANT_SLACK * (np.abs(base) + root_h)))
     if near.size:
         sigma_b = 0.5 * (np.sqrt(np.maximum(d_b[near], 0.0)) - tk[near])
         use_b = sigma_b > sigma[near]
