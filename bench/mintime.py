@@ -18,6 +18,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import ruckig
@@ -28,26 +29,38 @@ RUCKIG_LIMIT = 1e6
 AGREEMENT = 1e-6
 SOLVE_TARGET = 3.0  # solve may take at most this many times Ruckig's time per call
 DURATIONS_TARGET = 5.0  # durations must be at least this many times faster per state
+BLOCK = 2000  # states per timed block
 
 
 def paired_times(
-    first: Callable[[], object], second: Callable[[], object], repeat: int
+    first: Callable[[Any], object],
+    second: Callable[[Any], object],
+    first_blocks: list[Any],
+    second_blocks: list[Any],
+    repeat: int,
 ) -> tuple[float, float, float]:
-    """Best wall times (s) of ``first`` and ``second`` over ``repeat`` back-to-back rounds, and
-    the median over rounds of time(second) / time(first). Pairing the runs keeps the ratio
-    honest when the machine's load drifts."""
-    best_first = best_second = float("inf")
+    """Time ``first(first_blocks[b])`` and ``second(second_blocks[b])`` back to back for every
+    block b, ``repeat`` times over. Returns the best total time (s) of each over all blocks and
+    the median over blocks and rounds of time(second) / time(first): paired short runs keep the
+    ratio honest when the machine's load drifts or spikes."""
+    best_first = [float("inf")] * len(first_blocks)
+    best_second = [float("inf")] * len(first_blocks)
     ratios = []
     for _ in range(repeat):
-        start = time.perf_counter()
-        first()
-        middle = time.perf_counter()
-        second()
-        end = time.perf_counter()
-        best_first = min(best_first, middle - start)
-        best_second = min(best_second, end - middle)
-        ratios.append((end - middle) / (middle - start))
-    return best_first, best_second, statistics.median(ratios)
+        for b, (one, two) in enumerate(zip(first_blocks, second_blocks, strict=True)):
+            start = time.perf_counter()
+            first(one)
+            middle = time.perf_counter()
+            second(two)
+            end = time.perf_counter()
+            best_first[b] = min(best_first[b], middle - start)
+            best_second[b] = min(best_second[b], end - middle)
+            ratios.append((end - middle) / (middle - start))
+    return sum(best_first), sum(best_second), statistics.median(ratios)
+
+
+def blocks(items: Any, size: int) -> list[Any]:
+    return [items[i : i + size] for i in range(0, len(items), size)]
 
 
 def ruckig_durations(states: list[list[float]], max_jerk: float) -> list[float]:
@@ -108,15 +121,28 @@ def main(argv: list[str] | None = None) -> int:
     print(f"agreement: solve     vs Ruckig, max relative difference {diff_solve:.2e}")
 
     n, k = len(as_lists), len(few)
-    rows = list(states[:k])
+    # durations: one call on all n states per round, against n Ruckig calls.
     t_ruckig_all, t_durations, ratio_durations = paired_times(
-        lambda: ruckig_durations(as_lists, u), lambda: durations(states, u), args.repeat
+        lambda block: ruckig_durations(block, u),
+        lambda block: durations(block, u),
+        [as_lists],
+        [states],
+        args.repeat,
     )
+    # solve: one call per state, in blocks of BLOCK states paired with Ruckig on the same block.
     t_ruckig, t_solve, ratio_solve = paired_times(
-        lambda: ruckig_durations(few, u), lambda: [solve(x, u) for x in few], args.repeat
+        lambda block: ruckig_durations(block, u),
+        lambda block: [solve(x, u) for x in block],
+        blocks(few, BLOCK),
+        blocks(few, BLOCK),
+        args.repeat,
     )
     _, t_solve_rows, ratio_rows = paired_times(
-        lambda: ruckig_durations(few, u), lambda: [solve(x, u) for x in rows], args.repeat
+        lambda block: ruckig_durations(block, u),
+        lambda block: [solve(x, u) for x in block],
+        blocks(few, BLOCK),
+        blocks(list(states[:k]), BLOCK),
+        args.repeat,
     )
 
     us = 1e6
