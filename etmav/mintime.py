@@ -16,10 +16,15 @@ and with σ = t2 = A + w (so that A − w = −F/σ) they reduce to the depresse
     σ⁴ + 4F·σ² + 4P·σ − F² = 0.
 
 Its largest real root is t2 (the quartic is convex to the right of the admissible root, and the
-extremal is unique), then t1 = (σ − F/σ)/2 − a and t3 = (σ + F/σ)/2. The quartic is solved by
-Ferrari's method; its resolvent cubic m·((m + 2F)² + F²) = 2P² is solved by Cardano or
-Viète, and one guarded Newton step on each polishes the roots. The sign s of the first arc comes
-from the switching surface (the states that reach the origin with at most one switch).
+extremal is unique), then t1 = (σ − F/σ)/2 − a, t3 = (σ + F/σ)/2 and T = t1 + t2 + t3 = 2σ − a.
+The quartic is solved by Ferrari's method. Its resolvent cubic m·((m + 2F)² + F²) = 2P² is solved
+by Cardano (a small root is recomputed as 2P² over the squared modulus of the complex pair, free
+of cancellation) or by Viète; where Ferrari's last step cancels, one guarded Newton step on the
+quartic polishes σ. The sign s of the first arc comes from the switching surface (the states that
+reach the origin with at most one switch); should rounding pick the wrong side (the first or last
+arc then comes out clearly negative), the other sign is taken. States whose size would over- or
+underflow the 12th powers in the formulas are first normalised by a power of two (exact: the
+problem is homogeneous, T(λ³p, λ²v, λa) = λ·T(p, v, a)).
 
 Conditioning, which no algorithm can beat: the minimum time is only Hölder continuous where an arc
 vanishes. Within a relative distance δ of the switching surface on the side where the last arc is
