@@ -170,19 +170,20 @@ def solve(x: ArrayLike, max_jerk: float = 1.0) -> MinTimeSolution:
     Closed form on Python floats (no numpy in the computation): cheap enough to call per control
     event. Raises ValueError for a non-finite or wrongly shaped ``x`` or a bad ``max_jerk``.
     """
-    if x.__class__ is _NDARRAY:
-        if x.shape != (3,):  # type: ignore[union-attr]
+    values: Any = x
+    if values.__class__ is _NDARRAY:
+        if values.shape != (3,):
             raise ValueError(f"x must be a finite 3-vector, got {_show(x)}")
-        x = x.tolist()  # type: ignore[union-attr]  # (Python floats: faster from here on)
+        values = values.tolist()  # (Python floats: faster from here on)
     try:
-        x1, x2, x3 = x  # type: ignore[misc]
+        x1, x2, x3 = values
         x1 = float(x1)
         x2 = float(x2)
         x3 = float(x3)
     except (TypeError, ValueError):
         raise ValueError(f"x must be a finite 3-vector, got {_show(x)}") from None
     x0 = (x1, x2, x3)
-    if max_jerk == 1.0:
+    if max_jerk.__class__ is float and max_jerk == 1.0:
         u = 1.0
     else:
         u = _check_max_jerk(max_jerk)
@@ -268,11 +269,12 @@ def _make_solution() -> Any:
     # (~0.7 µs); writing the slots directly builds the same object in half the time.
     new = object.__new__
     cls = MinTimeSolution
-    set_x0 = cls.x0.__set__  # type: ignore[attr-defined]
-    set_u = cls.max_jerk.__set__  # type: ignore[attr-defined]
-    set_t = cls.duration.__set__  # type: ignore[attr-defined]
-    set_sw = cls.switch_times.__set__  # type: ignore[attr-defined]
-    set_j = cls.jerk.__set__  # type: ignore[attr-defined]
+    slots = cls.__dict__
+    set_x0 = slots["x0"].__set__
+    set_u = slots["max_jerk"].__set__
+    set_t = slots["duration"].__set__
+    set_sw = slots["switch_times"].__set__
+    set_j = slots["jerk"].__set__
 
     def make(
         x0: tuple[float, float, float],

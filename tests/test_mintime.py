@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 import pytest
@@ -35,7 +36,7 @@ class RuckigOracle:
         self.inp.max_velocity = [RUCKIG_LIMIT]
         self.inp.max_acceleration = [RUCKIG_LIMIT]
 
-    def __call__(self, x, max_jerk: float) -> ruckig.Trajectory:
+    def __call__(self, x, max_jerk: float) -> Any:
         self.inp.max_jerk = [max_jerk]
         self.inp.current_position = [float(x[0])]
         self.inp.current_velocity = [float(x[1])]
@@ -53,7 +54,8 @@ class RuckigOracle:
         profile = trajectory.profiles[0][0]
         assert profile.brake.duration == 0.0
         tiny = 1e-12 * trajectory.duration
-        times, jerks = [], []
+        times: list[float] = []
+        jerks: list[float] = []
         elapsed = 0.0
         for t, j in zip(profile.t, profile.j, strict=True):
             if t <= tiny:
