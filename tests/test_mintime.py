@@ -274,6 +274,13 @@ def test_durations_equal_solve() -> None:
         # Equal up to the last bit of numpy's cbrt/arccos versus math's.
         np.testing.assert_allclose(durations(states, max_jerk), expected, rtol=1e-13, atol=0.0)
     assert durations(np.empty((0, 3))).shape == (0,)
+    # Rows of very different sizes in one array (some are normalised first, some not).
+    rng = np.random.default_rng(22)
+    lam = 10.0 ** rng.uniform(-40, 40, size=3000)
+    mixed = random_states(23, 3000, 1.0) * np.stack((lam**3, lam**2, lam), axis=1)
+    mixed[::100] = 0.0
+    expected = [solve(x).duration for x in mixed]
+    np.testing.assert_allclose(durations(mixed), expected, rtol=1e-13, atol=0.0)
 
 
 # --- trajectory evaluation ---------------------------------------------------------------------
