@@ -92,6 +92,8 @@ class MinTimeSolution:
         [0, duration]: ``x0`` before the start, the end state (the origin up to rounding) after.
         Exact piecewise-cubic evaluation, vectorised over ``t``.
         """
+        if isinstance(t, (float, int)):  # the per-tick case: plain floats, same bits
+            return np.array(self._state_at(float(t)))
         tt = _times(t)
         starts, states = self._arcs()
         tt = np.minimum(tt, self.duration)
@@ -110,10 +112,36 @@ class MinTimeSolution:
 
         Right-continuous at the switches, 0 from ``duration`` on; ``t < 0`` counts as 0.
         """
+        if isinstance(t, (float, int)):
+            if math.isnan(t):
+                raise ValueError(f"t must not be NaN, got {t!r}")
+            if t >= self.duration:
+                return 0.0
+            for switch, jerk in zip(self.switch_times, self.jerk, strict=False):
+                if t < switch:
+                    return jerk
+            return self.jerk[-1]
         tt = _times(t)
         idx = np.searchsorted(np.asarray(self.switch_times, dtype=float), tt, side="right")
         u = np.where(tt < self.duration, np.asarray(self.jerk)[idx], 0.0)
         return float(u) if u.ndim == 0 else u
+
+    def _state_at(self, t: float) -> tuple[float, float, float]:
+        """``at`` for one float time, with the same operations as the vectorised path."""
+        if math.isnan(t):
+            raise ValueError(f"t must not be NaN, got {t!r}")
+        if t <= 0.0:
+            return self.x0
+        t = min(t, self.duration)
+        state = self.x0
+        start = 0.0
+        last = len(self.jerk) - 1
+        for k, (end, j) in enumerate(zip((*self.switch_times, self.duration), self.jerk)):
+            if t < end or k == last:
+                return _integrate(state[0], state[1], state[2], j, t - start)
+            state = _integrate(state[0], state[1], state[2], j, end - start)
+            start = end
+        return state  # (not reached: the last arc returns)
 
     def _arcs(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Start times (n,) and start states (n, 3) of the n arcs."""

@@ -303,6 +303,28 @@ def test_at_shapes_and_clipping() -> None:
         assert np.array_equal(row, solution.at(t))
 
 
+def test_scalar_and_vector_evaluation_agree_bitwise() -> None:
+    rng = np.random.default_rng(17)
+    for x in random_states(19, 100, 4.0):
+        solution = solve(x, 2.5)
+        special = [*solution.switch_times, solution.duration]
+        times = np.array(
+            [
+                -1.0,
+                0.0,
+                *special,
+                *(math.nextafter(t, -math.inf) for t in special),
+                *(math.nextafter(t, math.inf) for t in special),
+                *rng.uniform(0.0, 1.2 * solution.duration, 10),
+            ]
+        )
+        states = solution.at(times)
+        jerks = solution.jerk_at(times)
+        for t, state, jerk in zip(times, states, jerks, strict=True):
+            assert np.array_equal(solution.at(float(t)), state)
+            assert solution.jerk_at(float(t)) == jerk
+
+
 def test_at_integrates_the_jerk() -> None:
     # Finite differences of at() reproduce velocity, acceleration and jerk_at() inside the arcs.
     solution = solve((1.3, -0.4, 0.9), 2.5)
