@@ -13,7 +13,6 @@ import random
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim.config import GCS_BIND_PORT, GCS_SEND_PORT, ONBOARD_BIND_PORT, ONBOARD_SEND_PORT
+from sim.server import start_subprocess
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 245, 190  # MAVSDK's ground-station identity
@@ -209,27 +209,19 @@ def sim_process(tmp_path: Path) -> Iterator[Callable[..., SimProcess]]:
         log_path = tmp_path / f"sim{len(started)}.log"
         env = dict(os.environ)
         env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+        argv = [
+            "--vehicles",
+            str(vehicles),
+            "--speed",
+            str(speed),
+            "--port-offset",
+            str(offset),
+            "--seed",
+            "1",
+            *(args or []),
+        ]
         with open(log_path, "wb") as log:
-            proc = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "sim",
-                    "--vehicles",
-                    str(vehicles),
-                    "--speed",
-                    str(speed),
-                    "--port-offset",
-                    str(offset),
-                    "--seed",
-                    "1",
-                    *(args or []),
-                ],
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                cwd=REPO,
-                env=env,
-            )
+            proc = start_subprocess(argv, stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
         sp = SimProcess(proc, offset, vehicles, speed, log_path)
         started.append(sp)
         return sp

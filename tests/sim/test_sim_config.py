@@ -220,6 +220,30 @@ def test_downlink_loss_and_duplication_are_applied() -> None:
         server.stop()
 
 
+def test_uplink_delay_and_jitter_are_on_vehicle_time() -> None:
+    server, cfg = _in_process(
+        {
+            "network": {"onboard": {"faults": {"uplink": {"delay_s": 0.5, "jitter_s": 0.05}}}},
+            "run": {"speed": 5.0},
+        }
+    )
+    try:
+        c = MavClient(cfg.onboard.send_port)
+        c.wait_heartbeat()
+        delays = []
+        for k in range(5):
+            c.wait("ATTITUDE", 5.0)
+            sent = c.last_time_boot_ms * 1e-3  # vehicle time now (within 10 ms + latency)
+            c.mav.timesync_send(0, 1000 + k)
+            reply = c.wait(lambda m, k=k: m.get_type() == "TIMESYNC" and m.ts1 == 1000 + k, 5.0)
+            delays.append(reply.tc1 * 1e-9 - sent)
+        assert all(0.44 <= d <= 0.6 for d in delays), delays
+        assert len({round(d, 3) for d in delays}) > 1  # jitter
+        c.close()
+    finally:
+        server.stop()
+
+
 def test_runs_are_deterministic_for_a_seed() -> None:
     data = {
         "physics": {
