@@ -61,11 +61,24 @@ def main() -> int:
     ap.add_argument("--speed", type=float, default=1.0, help="simulator speed factor")
     ap.add_argument("--config", default=str(REPO / "configs" / "docking.yaml"))
     ap.add_argument("--json", help="write the numbers here")
+    ap.add_argument(
+        "--no-pin",
+        action="store_true",
+        help="do not pin the simulator and the daemon to separate CPUs",
+    )
     args = ap.parse_args()
     scenario = load_scenario(args.config)
     one = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
     name = one.vehicles[0].name
     k = free_offset()
+    cpus = sorted(os.sched_getaffinity(0))
+    pin = not args.no_pin and len(cpus) >= 2
+
+    def on_cpu(proc: subprocess.Popen[bytes], cpu: int) -> None:
+        # a companion computer would reserve a core for its control loop; here: one each
+        if pin:
+            os.sched_setaffinity(proc.pid, {cpu})
+
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         (out / "sim.yaml").write_text(
@@ -94,6 +107,7 @@ def main() -> int:
             ],
             cwd=REPO,
         )
+        on_cpu(daemon, cpus[-1])
         sim = subprocess.Popen(
             [
                 sys.executable,
@@ -109,6 +123,7 @@ def main() -> int:
             ],
             cwd=REPO,
         )
+        on_cpu(sim, cpus[0])
         try:
             code = daemon.wait(60 + (args.duration + 10) / args.speed)
         finally:
@@ -123,6 +138,7 @@ def main() -> int:
         "max_ms": float(raw.max()),
         "mean_ms": float(raw.mean()),
         "daemon_exit_code": code,
+        "pinned_cpus": pin,
         "setpoints_sent": res["setpoints_sent"],
         "requirement_p99_ms": 1.0,
         "meets_requirement": pct["p99_ms"] <= 1.0,
@@ -130,7 +146,8 @@ def main() -> int:
     hist, edges = np.histogram(
         raw, bins=[0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5, 2, 5, 1e9]
     )
-    print(f"telemetry-in -> setpoint-out over {raw.size} setpoints (daemon exit {code}):")
+    where = "sim and daemon on separate CPUs" if pin else "unpinned"
+    print(f"telemetry-in -> setpoint-out over {raw.size} setpoints ({where}, daemon exit {code}):")
     for key in ("p50_ms", "p90_ms", "p99_ms", "p99.9_ms", "max_ms"):
         print(f"  {key:9s} {numbers[key]:.3f} ms")
     for n, lo, hi in zip(hist, edges[:-1], edges[1:]):

@@ -53,6 +53,22 @@ TYPE_MASK_RATES_THRUST = 128
 #: MAV_LANDED_STATE_ON_GROUND
 LANDED_ON_GROUND = 1
 END_ACTIONS = ("hold", "land")
+#: A sample sends a setpoint when half a period has passed since the last; the timer sends one
+#: when this many periods passed without a sample.
+TIMER_FALLBACK_PERIODS = 1.25
+#: Datagrams handled per loop iteration before the timers are looked at again.
+MAX_DATAGRAMS_PER_ITERATION = 64
+#: Streams of PX4's onboard profile the daemon does not use: turned off to spare the link and
+#: the parser (message id: name).
+UNUSED_STREAMS = {
+    30: "ATTITUDE",
+    33: "GLOBAL_POSITION_INT",
+    331: "ODOMETRY",
+    141: "ALTITUDE",
+    74: "VFR_HUD",
+    83: "ATTITUDE_TARGET",
+    24: "GPS_RAW_INT",
+}
 #: Telemetry the daemon asks for (message id: name) and PX4's onboard defaults (Hz).
 TELEMETRY = {
     32: "LOCAL_POSITION_NED",
@@ -67,6 +83,9 @@ DEFAULT_RATES_HZ = {
     "EXTENDED_SYS_STATE": 5.0,
 }
 
+
+_ZERO_REFERENCE = [(0.0, 0.0, 0.0, 0.0)] * 3  # hover: before a plan exists
+_IDENTITY_Q = [1.0, 0.0, 0.0, 0.0]  # ignored (type_mask 128), but a valid quaternion
 
 # ----------------------------------------------------------------------------------------------
 # configuration
@@ -98,6 +117,7 @@ class DaemonConfig:
     signal_action: str = "hold"
     takeoff_tolerance_m: float = 0.1
     takeoff_timeout_s: float = 30.0
+    unused_streams_off: bool = True
 
     def __post_init__(self) -> None:
         if not self.setpoint_rate_hz >= PX4_MIN_SETPOINT_RATE_HZ:
@@ -189,6 +209,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
         signal_action=ses.str("signal_action", d.signal_action, choices=END_ACTIONS),
         takeoff_tolerance_m=ses.float("takeoff_tolerance_m", d.takeoff_tolerance_m, gt=0),
         takeoff_timeout_s=ses.float("takeoff_timeout_s", d.takeoff_timeout_s, gt=0),
+        unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
     )
     return cfg
 
@@ -473,6 +494,7 @@ class Daemon:
         self.initial_measured: list[list[float]] | None = None
         self._first_plans: list[Plan | None] = [None, None, None]
         self._evals: list[PlanEvaluator | None] = [None, None, None]
+        self._pending_trace: tuple[Any, ...] | None = None
         self.first_plan_deviation_m = [0.0, 0.0, 0.0]
 
     # -- public ---------------------------------------------------------------------------------
@@ -504,11 +526,14 @@ class Daemon:
         now = self.clock.now()
         wait = min(self._next_setpoint_due() - now, 0.02)
         if self.link.wait(wait):
-            rx_wall = self._wall()
-            msgs = self.link.recv()
-            now = self.clock.now()
-            for m in msgs:
-                self._on_message(m, now, rx_wall)
+            for _ in range(MAX_DATAGRAMS_PER_ITERATION):
+                rx_wall = self._wall()
+                msgs = self.link.recv_one()
+                if msgs is None:
+                    break
+                now = self.clock.now()
+                for m in msgs:
+                    self._on_message(m, now, rx_wall)
         self._tick(self.clock.now())
 
     # -- phases ---------------------------------------------------------------------------------
@@ -546,7 +571,13 @@ class Daemon:
             )
 
     def _next_setpoint_due(self) -> float:
-        return self._last_sp_t + self.period_s if self._streaming else math.inf
+        """The timer's deadline: a fallback for late telemetry (samples normally drive the stream,
+        so that each setpoint answers the newest sample)."""
+        return (
+            self._last_sp_t + TIMER_FALLBACK_PERIODS * self.period_s
+            if self._streaming
+            else math.inf
+        )
 
     def _tick(self, now: float) -> None:
         s = self.session
@@ -589,6 +620,7 @@ class Daemon:
         getattr(self, f"_phase_{self.phase}")(now)
         if self._streaming and now >= self._next_setpoint_due():
             self._send_setpoint(now, None)
+            self._record_trace()
 
     def _phase_connect(self, now: float) -> None:
         s = self.session
@@ -604,6 +636,9 @@ class Daemon:
         for msg_id, name in TELEMETRY.items():
             rate = dict(self.cfg.telemetry_rates_hz)[name]
             s.set_message_interval(now, msg_id, rate)
+        if self.cfg.unused_streams_off:
+            for msg_id in UNUSED_STREAMS:
+                s.set_message_interval(now, msg_id, 0.0)
         self._set_phase("configure", now)
 
     def _phase_configure(self, now: float) -> None:
@@ -841,6 +876,7 @@ class Daemon:
         if now >= self._last_sp_t + 0.5 * self.period_s:
             self._send_setpoint(now, st)
             self.latencies_s.append(self._wall() - rx_wall)
+            self._record_trace()
         if self.phase != "launch":
             for i in range(3):
                 first = self._first_plans[i]
@@ -874,6 +910,8 @@ class Daemon:
 
     # -- setpoints ------------------------------------------------------------------------------
     def _send_setpoint(self, now: float, st: StateSample | None) -> None:
+        """Compute, check and send one SET_ATTITUDE_TARGET (the latency-critical path: plain
+        floats; the bookkeeping is left to :meth:`_record_trace`)."""
         est, tf, v = self.estimator, self.transform, self.session.vehicle
         assert est is not None and tf is not None and v is not None
         if st is None:
@@ -882,37 +920,31 @@ class Daemon:
         if self.phase in CONTROLLED:
             # The thrust direction is compared with the plan now; the rate feed-forward and the
             # thrust magnitude are taken ahead, by the rate loop's and the rotors' lag.
-            ref, jerk = self._reference(now)
-            ref_r, jerk_r = (
-                self._reference(now + self.cfg.rate_lead_s) if self.cfg.rate_lead_s else (ref, jerk)
-            )
-            ref_t, _ = (
-                self._reference(now + self.cfg.thrust_lead_s)
-                if self.cfg.thrust_lead_s
-                else (ref, jerk)
-            )
+            ref = self._reference(now)
+            ref_r = self._reference(now + self.cfg.rate_lead_s) if self.cfg.rate_lead_s else ref
+            ref_t = self._reference(now + self.cfg.thrust_lead_s) if self.cfg.thrust_lead_s else ref
         else:
-            ref = ref_r = ref_t = np.zeros((3, 3))
-            jerk = jerk_r = np.zeros(3)
+            ref = ref_r = ref_t = _ZERO_REFERENCE
         # Drag compensation: the plan's a* is kinematic; the rotors must also beat c v.
         try:
             sp = tf(
-                ref[:, 2] + c * ref[:, 1],
-                jerk_r + c * ref_r[:, 2],
+                [r[2] + c * r[1] for r in ref],
+                [r[3] + c * r[2] for r in ref_r],
                 st.rot_ned_frd,
                 self._yaw_ref,
-                thrust_acc_ned_m_s2=ref_t[:, 2] + c * ref_t[:, 1],
+                thrust_acc_ned_m_s2=[r[2] + c * r[1] for r in ref_t],
             )
         except ValueError as exc:
             self._reject(now, f"transformation failed: {exc}")
             return
         lim = self.cfg.limits
+        rx, ry, rz = sp.rates_frd_rad_s
         ok = (
             sp.is_finite()
             and lim.thrust_norm_min <= sp.thrust_norm <= lim.thrust_norm_max
-            and abs(sp.rates_frd_rad_s[0]) <= lim.max_roll_pitch_rate_rad_s
-            and abs(sp.rates_frd_rad_s[1]) <= lim.max_roll_pitch_rate_rad_s
-            and abs(sp.rates_frd_rad_s[2]) <= lim.max_yaw_rate_rad_s
+            and abs(rx) <= lim.max_roll_pitch_rate_rad_s
+            and abs(ry) <= lim.max_roll_pitch_rate_rad_s
+            and abs(rz) <= lim.max_yaw_rate_rad_s
         )
         if not ok:
             self._reject(now, f"setpoint out of limits or not finite: {sp}")
@@ -925,53 +957,59 @@ class Daemon:
             v.system_id,
             v.component_id,
             TYPE_MASK_RATES_THRUST,
-            [1.0, 0.0, 0.0, 0.0],
-            *sp.rates_frd_rad_s,
+            _IDENTITY_Q,
+            rx,
+            ry,
+            rz,
             sp.thrust_norm,
         )
         self.link.send(msg)
         self._last_sp_t = now
         self.setpoints_sent += 1
         est.on_thrust_command(sp.thrust_norm, now)
-        if self.phase in CONTROLLED:
-            launching = self._launch is not None
-            if self._t0 is not None:
-                t_rel = now - self._t0
-            else:  # before the scenario: negative times (launch: -launch_s .. 0)
-                t_rel = now - self.phase_t - (self.target.launch_s if launching else 1000.0)
-            modes = [0 if launching or ex.plan is None else ex.plan.q for ex in self.axes.executors]
-            self.trace.append(
-                (
-                    t_rel,
-                    *st.pos_ned_m,
-                    *st.vel_ned_m_s,
-                    *st.acc_ned_m_s2,
-                    *(ref[:, 0] + est.target_ned_m),
-                    *ref[:, 1],
-                    *ref[:, 2],
-                    *jerk,
-                    *sp.rates_frd_rad_s,
-                    sp.thrust_norm,
-                    math.degrees(tilt_rad(st.rot_ned_frd)),
-                    *modes,
-                )
-            )
+        self._pending_trace = (now, st, ref, sp) if self.phase in CONTROLLED else None
 
-    def _reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        ref = np.empty((3, 3))
-        jerk = np.empty(3)
+    def _record_trace(self) -> None:
+        """One row of NAME_trace.csv for the setpoint just sent."""
+        if self._pending_trace is None:
+            return
+        now, st, ref, sp = self._pending_trace
+        self._pending_trace = None
+        est = self.estimator
+        assert est is not None
+        launching = self._launch is not None
+        if self._t0 is not None:
+            t_rel = now - self._t0
+        else:  # before the scenario: negative times (launch: -launch_s .. 0)
+            t_rel = now - self.phase_t - (self.target.launch_s if launching else 1000.0)
+        modes = [0 if launching or ex.plan is None else ex.plan.q for ex in self.axes.executors]
+        tgt = est.target_ned_m
+        self.trace.append(
+            (
+                t_rel,
+                *st.pos_ned_m,
+                *st.vel_ned_m_s,
+                *st.acc_ned_m_s2,
+                *(ref[i][0] + float(tgt[i]) for i in range(3)),
+                *(r[1] for r in ref),
+                *(r[2] for r in ref),
+                *(r[3] for r in ref),
+                *sp.rates_frd_rad_s,
+                sp.thrust_norm,
+                math.degrees(tilt_rad(st.rot_ned_frd)),
+                *modes,
+            )
+        )
+
+    def _reference(self, t: float) -> list[tuple[float, float, float, float]]:
+        """(p, v, a, jerk) of each axis' current reference at time t."""
         if self._launch is not None:
-            for i, q in enumerate(self._launch):
+            out = []
+            for q in self._launch:
                 x_ref, u_ref = q.reference(t)
-                ref[i] = x_ref
-                jerk[i] = u_ref
-            return ref, jerk
-        for i, ev in enumerate(self._evals):
-            assert ev is not None
-            p, v, a, u = ev.at(t)
-            ref[i, 0], ref[i, 1], ref[i, 2] = p, v, a
-            jerk[i] = u
-        return ref, jerk
+                out.append((float(x_ref[0]), float(x_ref[1]), float(x_ref[2]), float(u_ref)))
+            return out
+        return [ev.at(t) for ev in self._evals]  # type: ignore[union-attr]
 
     def _reject(self, now: float, why: str) -> None:
         self.setpoints_rejected += 1

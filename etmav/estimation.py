@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from etmav.flatness import GRAVITY_NED_M_S2, STANDARD_GRAVITY_M_S2, THRUST_AXIS_FRD, quat_to_rot
+from etmav.flatness import STANDARD_GRAVITY_M_S2, quat_to_rot
 
 AXES = ("n", "e", "d")
 ACC_SOURCES = ("imu", "thrust_model", "complementary")
@@ -141,12 +141,17 @@ class StateEstimator:
         self.counters = EstimatorCounters()
         self._last_vehicle: dict[str, float] = {}
         self._pos_t: float | None = None  # local time of the newest position sample
-        self._pos = np.zeros(3)
-        self._vel = np.zeros(3)
+        self._pos = [0.0, 0.0, 0.0]
+        self._vel = [0.0, 0.0, 0.0]
         self._att_t: float | None = None
         self._rot = np.eye(3)
-        self._imu_acc: np.ndarray | None = None  # low-passed R f + g
-        self._residual = np.zeros(3)  # low-passed (IMU - model)
+        self._rot_t: tuple[tuple[float, ...], ...] = (
+            (1.0, 0.0, 0.0),
+            (0.0, 1.0, 0.0),
+            (0.0, 0.0, 1.0),
+        )
+        self._imu_acc: list[float] | None = None  # low-passed R f + g
+        self._residual = [0.0, 0.0, 0.0]  # low-passed (IMU - model)
         self._imu_t: float | None = None
         self._thrust_norm: float | None = None  # the newest command
         self._thrust_eff: float | None = None  # the command through the rotors' lag
@@ -179,8 +184,8 @@ class StateEstimator:
         if t is None:
             return False
         self._pos_t = t
-        self._pos = np.asarray(pos_ned_m, dtype=float).copy()
-        self._vel = np.asarray(vel_ned_m_s, dtype=float).copy()
+        self._pos = [float(v) for v in pos_ned_m]
+        self._vel = [float(v) for v in vel_ned_m_s]
         return True
 
     def on_attitude(self, vehicle_s: float, local_rx_s: float, q_wxyz: np.ndarray) -> bool:
@@ -188,7 +193,8 @@ class StateEstimator:
         if t is None:
             return False
         try:
-            self._rot = quat_to_rot(np.asarray(q_wxyz, dtype=float))
+            self._rot = quat_to_rot(q_wxyz)
+            self._rot_t = tuple(tuple(float(v) for v in row) for row in self._rot)
         except ValueError:
             self.counters.non_finite += 1
             return False
@@ -201,18 +207,23 @@ class StateEstimator:
         t = self._accept("imu", vehicle_s, local_rx_s, *specific_force_frd_m_s2)
         if t is None:
             return False
-        acc = self._rot @ np.asarray(specific_force_frd_m_s2, dtype=float) + GRAVITY_NED_M_S2
+        fx, fy, fz = (float(v) for v in specific_force_frd_m_s2)
+        g = STANDARD_GRAVITY_M_S2
+        acc = [r[0] * fx + r[1] * fy + r[2] * fz for r in self._rot_t]
+        acc[2] += g
         self._advance_thrust(t)
         dt = 0.0 if self._imu_t is None else max(0.0, t - self._imu_t)
         alpha = (
             1.0 - math.exp(-dt / self.config.acc_filter_tau_s) if self._imu_t is not None else 1.0
         )
         self._imu_t = t
-        self._imu_acc = (
-            acc if self._imu_acc is None else self._imu_acc + alpha * (acc - self._imu_acc)
-        )
+        prev = self._imu_acc
+        self._imu_acc = acc if prev is None else [p + alpha * (a - p) for p, a in zip(prev, acc)]
         if self._thrust_norm is not None:
-            self._residual = self._residual + alpha * (acc - self._model_acc() - self._residual)
+            model = self._model_acc()
+            self._residual = [
+                r + alpha * (a - m - r) for r, a, m in zip(self._residual, acc, model)
+            ]
         return True
 
     def on_thrust_command(self, thrust_norm: float, t_s: float | None = None) -> None:
@@ -242,22 +253,29 @@ class StateEstimator:
         self.aligner.observe_timesync(local_sent_s, remote_s, local_rx_s)
 
     # -- outputs --------------------------------------------------------------------------------
-    def _model_acc(self) -> np.ndarray:
+    def _model_acc(self) -> list[float]:
+        """R r mu + g - c v, with r = (0, 0, -1) and mu from the (lagged) thrust command."""
         thrust = self.config.hover_thrust if self._thrust_eff is None else self._thrust_eff
         mu = thrust / self.config.hover_thrust * STANDARD_GRAVITY_M_S2
-        return (
-            self._rot @ THRUST_AXIS_FRD * mu
-            + GRAVITY_NED_M_S2
-            - self.config.linear_drag_1_s * self._vel
-        )
+        c = self.config.linear_drag_1_s
+        r = self._rot_t
+        v = self._vel
+        return [
+            -r[0][2] * mu - c * v[0],
+            -r[1][2] * mu - c * v[1],
+            -r[2][2] * mu + STANDARD_GRAVITY_M_S2 - c * v[2],
+        ]
 
-    def acceleration_ned_m_s2(self) -> np.ndarray:
+    def _acc(self) -> list[float]:
         src = self.config.acc_source
         if src == "imu" or (src == "complementary" and self._thrust_norm is None):
-            return self._imu_acc.copy() if self._imu_acc is not None else np.zeros(3)
+            return list(self._imu_acc) if self._imu_acc is not None else [0.0, 0.0, 0.0]
         if src == "thrust_model":
             return self._model_acc()
-        return self._model_acc() + self._residual
+        return [m + r for m, r in zip(self._model_acc(), self._residual)]
+
+    def acceleration_ned_m_s2(self) -> np.ndarray:
+        return np.array(self._acc())
 
     @property
     def ready(self) -> bool:
@@ -295,16 +313,18 @@ class StateEstimator:
             raise ValueError("no position sample yet")
         t = self._newest_t if t_s is None else t_s
         assert t is not None
-        acc = self.acceleration_ned_m_s2()
+        acc = self._acc()
         dt = t - self._pos_t if self.config.extrapolate else 0.0
-        pos = self._pos + self._vel * dt + 0.5 * acc * dt * dt
-        vel = self._vel + acc * dt
-        x = np.column_stack([pos - self.target_ned_m, vel, acc])
+        h = 0.5 * dt * dt
+        pos = [p + v * dt + a * h for p, v, a in zip(self._pos, self._vel, acc)]
+        vel = [v + a * dt for v, a in zip(self._vel, acc)]
+        tgt = self.target_ned_m
+        x = np.array([[pos[i] - float(tgt[i]), vel[i], acc[i]] for i in range(3)])
         return StateSample(
             t_s=t,
             x=x,
-            rot_ned_frd=self._rot.copy(),
-            pos_ned_m=pos,
-            vel_ned_m_s=vel,
-            acc_ned_m_s2=acc,
+            rot_ned_frd=self._rot,  # replaced, never modified in place: no copy needed
+            pos_ned_m=np.array(pos),
+            vel_ned_m_s=np.array(vel),
+            acc_ned_m_s2=np.array(acc),
         )

@@ -181,36 +181,58 @@ class InputTransform:
         """``acc_ned_m_s2`` gives the thrust direction the feedback turns toward and M(mu)^+;
         ``thrust_acc_ned_m_s2`` (default: the same) the thrust magnitude, so that a caller can
         evaluate it ahead of time to cover the rotors' lag."""
+        # Plain floats: this runs for every setpoint, where numpy's per-call cost would dominate.
+        # The closed forms below are (15) with r = (0, 0, -1): with w = R^T u,
+        # mu_dot = r . w = -w_z and omega = (r x w) / mu = (w_y, -w_x, 0) / mu.
         cfg, lim = self.config, self.config.limits
         clipped: list[str] = []
-        rot = np.asarray(rot_ned_frd, dtype=float)
-        mu, b_des = thrust_from_acceleration(acc_ned_m_s2)
-        mu_cmd = (
-            mu if thrust_acc_ned_m_s2 is None else thrust_from_acceleration(thrust_acc_ned_m_s2)[0]
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
+            (float(v) for v in row) for row in rot_ned_frd
         )
-        # Tilt limit on the planned thrust direction: rotate it toward up, keep its heading.
-        cos_tilt = -b_des[2]
-        if cos_tilt < math.cos(lim.max_tilt_rad):
-            horiz = np.array([b_des[0], b_des[1], 0.0])
-            h = float(np.linalg.norm(horiz))
-            horiz = horiz / h if h > 0 else np.array([1.0, 0.0, 0.0])
-            b_des = math.sin(lim.max_tilt_rad) * horiz + np.array(
-                [0.0, 0.0, -math.cos(lim.max_tilt_rad)]
+        g = STANDARD_GRAVITY_M_S2
+        fx, fy, fz = (float(acc_ned_m_s2[0]), float(acc_ned_m_s2[1]), float(acc_ned_m_s2[2]) - g)
+        mu = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if not mu >= MIN_SPECIFIC_THRUST_M_S2:
+            raise ValueError(
+                f"planned acceleration {acc_ned_m_s2!r} needs (near) zero thrust: free fall"
             )
+        bx, by, bz = fx / mu, fy / mu, fz / mu
+        if thrust_acc_ned_m_s2 is None:
+            mu_cmd = mu
+        else:
+            tx, ty, tz = (float(v) for v in thrust_acc_ned_m_s2)
+            tz -= g
+            mu_cmd = math.sqrt(tx * tx + ty * ty + tz * tz)
+        # Tilt limit on the planned thrust direction: rotate it toward up, keep its heading.
+        if -bz < math.cos(lim.max_tilt_rad):
+            h = math.hypot(bx, by)
+            hx, hy = (bx / h, by / h) if h > 0 else (1.0, 0.0)
+            st, ct = math.sin(lim.max_tilt_rad), math.cos(lim.max_tilt_rad)
+            bx, by, bz = st * hx, st * hy, -ct
             clipped.append("tilt")
-        mu_dot, omega = jerk_to_rates(jerk_ned_m_s3, rot, mu)
-        if cfg.attitude_gain_1_s > 0:
+        ux, uy, uz = (float(v) for v in jerk_ned_m_s3)
+        wx = r00 * ux + r10 * uy + r20 * uz
+        wy = r01 * ux + r11 * uy + r21 * uz
+        wz = r02 * ux + r12 * uy + r22 * uz
+        mu_dot = -wz
+        om_x, om_y, om_z = wy / mu, -wx / mu, 0.0
+        k = cfg.attitude_gain_1_s
+        if k > 0:
             # d/dt (R r) = R (omega x r): omega = k r x (R^T b_des) turns r toward b_des.
-            omega = omega + cfg.attitude_gain_1_s * np.cross(THRUST_AXIS_FRD, rot.T @ b_des)
+            cx = r00 * bx + r10 * by + r20 * bz
+            cy = r01 * bx + r11 * by + r21 * bz
+            om_x += k * cy
+            om_y -= k * cx
         # Yaw: omega along r does not move the thrust; pick it so the heading holds.
         if yaw_ref_rad is not None:
-            yaw = yaw_rad(rot)
+            yaw = math.atan2(r10, r00)
             err = math.remainder(yaw_ref_rad - yaw, 2 * math.pi)
             yaw_rate = cfg.yaw_gain_1_s * err
-            roll = math.atan2(float(rot[2, 1]), float(rot[2, 2]))
-            pitch = -math.asin(max(-1.0, min(1.0, float(rot[2, 0]))))
+            roll = math.atan2(r21, r22)
+            pitch = -math.asin(max(-1.0, min(1.0, r20)))
             # ZYX kinematics: yaw_dot = (sin(roll) q + cos(roll) r_z) / cos(pitch).
-            omega[2] = (yaw_rate * math.cos(pitch) - math.sin(roll) * omega[1]) / math.cos(roll)
+            om_z = (yaw_rate * math.cos(pitch) - math.sin(roll) * om_y) / math.cos(roll)
+        omega = (om_x, om_y, om_z)
         rates = [float(v) for v in omega]
         for i, (name, bound) in enumerate(
             (

@@ -15,6 +15,7 @@ This daemon targets PX4: SET_ATTITUDE_TARGET's thrust is a normalised collective
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import signal
@@ -111,6 +112,10 @@ def fly(daemon: Daemon) -> int:
         daemon.request_stop(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # Everything allocated so far (modules, config) is permanent: keep the collector's passes
+    # over it out of the control loop's latency.
+    gc.collect()
+    gc.freeze()
     try:
         code = daemon.run()
     finally:

@@ -174,41 +174,48 @@ class Link:
         """Encode and send one message (a pymavlink MAVLink_message)."""
         self.mav.send(msg)
 
-    def _read_chunks(self) -> list[bytes]:
-        chunks: list[bytes] = []
+    def _read_chunk(self) -> bytes | None:
+        """One datagram (or what the serial port has), None when there is nothing to read."""
         if self._sock is not None:
-            while True:
-                try:
-                    data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:  # ICMP port unreachable on Linux surfaces here
-                    break
-                if self.endpoint.kind == "udpin":
-                    self._peer = addr
-                chunks.append(data)
-        else:
-            data = self._serial.recv(4096)
-            if data:
-                chunks.append(bytes(data))
-        return chunks
+            try:
+                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return None
+            except OSError:  # ICMP port unreachable on Linux surfaces here
+                return None
+            if self.endpoint.kind == "udpin":
+                self._peer = addr
+            return data
+        data = self._serial.recv(4096)
+        return bytes(data) if data else None
+
+    def recv_one(self) -> list[Any] | None:
+        """The messages of the next datagram (non-blocking); None when nothing is waiting.
+
+        One datagram at a time, so that a caller can answer the first sample of a burst before
+        the rest is even parsed.
+        """
+        chunk = self._read_chunk()
+        if chunk is None:
+            return None
+        self.counters.bytes_in += len(chunk)
+        msgs = self.mav.parse_buffer(chunk)
+        out: list[Any] = []
+        for m in msgs or ():
+            if m.get_type() == "BAD_DATA":
+                self.counters.bad_in += 1
+                continue
+            self.counters.packets_in += 1
+            if self.tlog is not None:
+                self.tlog.write(m.get_msgbuf())
+            out.append(m)
+        return out
 
     def recv(self) -> list[Any]:
         """Every complete message that has arrived (non-blocking); bad frames are counted."""
         out: list[Any] = []
-        for chunk in self._read_chunks():
-            self.counters.bytes_in += len(chunk)
-            msgs = self.mav.parse_buffer(chunk)
-            if not msgs:
-                continue
-            for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    self.counters.bad_in += 1
-                    continue
-                self.counters.packets_in += 1
-                if self.tlog is not None:
-                    self.tlog.write(m.get_msgbuf())
-                out.append(m)
+        while (msgs := self.recv_one()) is not None:
+            out.extend(msgs)
         return out
 
     def close(self) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -150,6 +151,7 @@ class Px4Session:
         self.tries = tries
         self.vehicle: VehicleState | None = None
         self.commands: dict[int, Command] = {}
+        self._queued: dict[int, deque[Command]] = {}
         self.statustexts: list[tuple[float, int, str]] = []
         self.on_mode_change = on_mode_change
         self.params: dict[str, float] = {}
@@ -172,6 +174,7 @@ class Px4Session:
                 cmd.done_t = now
                 if not cmd.accepted:
                     log.warning("%s", cmd.describe())
+                self._next_queued(cmd.command, now)
         elif kind == "STATUSTEXT":
             text = (
                 msg.text
@@ -233,22 +236,37 @@ class Px4Session:
         confirmation = min(cmd.tries - 1, 255)
         self._send(self.mav.command_long_encode(sysid, compid, cmd.command, confirmation, *p))
 
-    def command(self, now: float, command: int, *params: float) -> Command:
-        """Send COMMAND_LONG now (replacing any pending command with the same id)."""
+    def command(self, now: float, command: int, *params: float, queue: bool = False) -> Command:
+        """Send COMMAND_LONG now, replacing any pending command with the same id; with ``queue``
+        it waits until that one is answered instead (a COMMAND_ACK names only the command id, so
+        two of the same id in flight could not be told apart)."""
         cmd = Command(int(command), tuple(float(v) for v in params), now)
+        busy = self.commands.get(cmd.command)
+        if queue and busy is not None and busy.pending:
+            self._queued.setdefault(cmd.command, deque()).append(cmd)
+            return cmd
         self.commands[cmd.command] = cmd
         self._send_command(cmd)
         return cmd
 
+    def _next_queued(self, command: int, now: float) -> None:
+        q = self._queued.get(command)
+        if q:
+            cmd = q.popleft()
+            cmd.sent_t = now
+            self.commands[command] = cmd
+            self._send_command(cmd)
+
     def poll(self, now: float) -> None:
         """Retry pending commands every ``retry_s``; after ``tries`` they time out."""
-        for cmd in self.commands.values():
+        for cmd in list(self.commands.values()):
             if not cmd.pending or now - cmd.sent_t < self.retry_s:
                 continue
             if cmd.tries >= self.tries:
                 cmd.result = "TIMEOUT"
                 cmd.done_t = now
                 log.warning("%s", cmd.describe())
+                self._next_queued(cmd.command, now)
                 continue
             cmd.tries += 1
             cmd.sent_t = now
@@ -262,8 +280,10 @@ class Px4Session:
         return self.command(now, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
     def set_message_interval(self, now: float, msg_id: int, rate_hz: float) -> Command:
-        interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
-        return self.command(now, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), interval_us)
+        interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz  # -1: stop the stream
+        return self.command(
+            now, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), interval_us, queue=True
+        )
 
     def request_param(self, name: str) -> None:
         sysid, compid = self._target()
