@@ -192,7 +192,7 @@ def test_trajectories_end_at_origin(scale: float, max_jerk: float) -> None:
         check_structure(solve(x, max_jerk))
 
 
-@settings(max_examples=300, derandomize=True, deadline=None)
+@settings(max_examples=300, derandomize=True, deadline=None, database=None)
 @given(
     x=st.tuples(*[st.floats(-20.0, 20.0, allow_subnormal=False)] * 3),
     max_jerk=st.sampled_from([1.0, 2.5, 0.3]),
