@@ -23,7 +23,10 @@ def imports(path: Path) -> set[str]:
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.add(node.module)
+            if node.module == "etmav":  # from etmav import clock -> etmav.clock
+                out.update(f"etmav.{a.name}" for a in node.names)
+            else:
+                out.add(node.module)
     return out
 
 
