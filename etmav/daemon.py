@@ -920,9 +920,11 @@ class Daemon:
         if self.phase in CONTROLLED:
             # The thrust direction is compared with the plan now; the rate feed-forward and the
             # thrust magnitude are taken ahead, by the rate loop's and the rotors' lag.
+            # A setpoint holds for one period: aim the feed-forward at the middle of it.
+            hold = 0.5 * self.period_s
             ref = self._reference(now)
-            ref_r = self._reference(now + self.cfg.rate_lead_s) if self.cfg.rate_lead_s else ref
-            ref_t = self._reference(now + self.cfg.thrust_lead_s) if self.cfg.thrust_lead_s else ref
+            ref_r = self._reference(now + hold + self.cfg.rate_lead_s)
+            ref_t = self._reference(now + hold + self.cfg.thrust_lead_s)
         else:
             ref = ref_r = ref_t = _ZERO_REFERENCE
         # Drag compensation: the plan's a* is kinematic; the rotors must also beat c v.

@@ -15,6 +15,7 @@ This daemon targets PX4: SET_ATTITUDE_TARGET's thrust is a normalised collective
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import json
 import logging
@@ -63,6 +64,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="F",
         help="the autopilot's clock runs F times real time (a sped-up simulator only)",
     )
+    parser.add_argument(
+        "--no-lag-compensation",
+        action="store_true",
+        help="zero setpoint.rate_lead_s, thrust_lead_s and estimation.thrust_time_constant_s "
+        "(an autopilot whose rate loop and rotors have no lag: the simulator's ideal rate loop)",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
 
 
@@ -77,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.config)
     if args.seed is not None:
         scenario = scenario.with_seed(args.seed)
+    if args.no_lag_compensation:
+        daemon_cfg = dataclasses.replace(
+            scenario.daemon, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
+        )
+        scenario = dataclasses.replace(scenario, daemon=daemon_cfg)
     spec = scenario.vehicle(args.vehicle)
     duration = scenario.duration_s if args.duration is None else args.duration
     if not duration > 0:

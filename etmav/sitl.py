@@ -202,6 +202,8 @@ def fly_scenario(
             ]
             if verbose:
                 cmd.append("--verbose")
+            if ideal_rates:
+                cmd.append("--no-lag-compensation")
             log = open(out / f"{v.name}.log", "wb")  # noqa: SIM115 - closed below
             daemons.append(
                 (v.name, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log)

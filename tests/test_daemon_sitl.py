@@ -164,6 +164,7 @@ class Flight:
                 "--duration",
                 str(duration),
                 "--verbose",
+                *(["--no-lag-compensation"] if ideal else []),
             ),
             cwd=REPO,
             stdout=self._log("daemon.out"),
@@ -289,6 +290,7 @@ def test_pilot_mode_change_is_not_fought(flight: Any) -> None:
     code, res = f.result()
     assert code == 1
     assert [x["kind"] for x in res["failsafes"]] == ["mode_changed"]
+    f.wait_mode(POSCTL, 10)
     for _ in range(3):  # the daemon let go: the vehicle stays where the pilot put it
         assert f.heartbeat().custom_mode == POSCTL
     msgs = _tlog_messages(f.out / f"{f.name}.tlog")
