@@ -43,6 +43,7 @@ log = logging.getLogger("sim")
 MAX_CHUNK_S = 0.02  # simulated seconds advanced between socket polls
 MAX_LAG_S = 0.5  # behind by more than this (simulated s): drop the backlog instead of bursting
 MAX_SLEEP_S = 0.05  # wall seconds; bounds the reaction time to stop()
+_RX_OK = {"rx_messages", "rx_commands", "rx_setpoints", "rx_heartbeats"}
 
 
 class VehicleRuntime:
@@ -305,6 +306,17 @@ class SimServer:
         self.stats.wall_s = mono() - wall0
         self.stats.sim_s = min((rt.time_s for rt in rts), default=0.0)
         self.stats.per_vehicle = [rt.summary() for rt in rts]
+        for v in self.stats.per_vehicle:
+            dropped = {k: n for k, n in v["counters"].items() if k not in _RX_OK}
+            log.info(
+                "vehicle %d: stopped at t=%.2f s in %s (%s); received %d messages, dropped or ignored %s",
+                v["system_id"],
+                v["time_s"],
+                v["mode"],
+                "armed" if v["armed"] else "disarmed",
+                v["counters"].get("rx_messages", 0),
+                dropped or "none",
+            )
         return self.stats
 
     def _log_mode_changes(self) -> None:
