@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any, Self
 
 from etmav import clock
-from sim.commander import COMMANDER_TICK_S, Commander, Mode
+from sim.commander import COMMANDER_TICK_S, Commander
 from sim.config import SimConfig
 from sim.mav.endpoint import VehicleEndpoint
 from sim.mav.link import UdpLink
@@ -217,7 +217,6 @@ class SimServer:
                 self._selector.register(link.sock, selectors.EVENT_READ, (rt, link))
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._last_modes: dict[int, tuple[Mode, bool]] = {}
         self.stats = RunStats()
         self.error: BaseException | None = None
 
@@ -291,7 +290,6 @@ class SimServer:
                 rt.advance_to(goal)
                 if goal < target:
                     behind = True
-            self._log_mode_changes()
             if behind:
                 timeout = 0.0
             else:
@@ -318,11 +316,6 @@ class SimServer:
                 dropped or "none",
             )
         return self.stats
-
-    def _log_mode_changes(self) -> None:
-        # The commander logs its own transitions; this only keeps a summary for stats.
-        for rt in self.runtimes:
-            self._last_modes[rt.system_id] = (rt.commander.mode, rt.commander.armed)
 
 
 # ------------------------------------------------------------------------------------------------

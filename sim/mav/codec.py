@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import binascii
 import struct
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -139,15 +138,6 @@ def codec(name: str) -> MessageCodec:
     return c
 
 
-def msg_id_of(name: str) -> int:
-    return codec(name).msg_id
-
-
-def name_of(msg_id: int) -> str | None:
-    cls = mavlink2.mavlink_map.get(msg_id)
-    return None if cls is None else cls.msgname
-
-
 # ---------------------------------------------------------------------------------------------
 # Receiving: split a datagram into whole frames, reject what does not verify.
 
@@ -227,7 +217,3 @@ def frame_payload(frame: bytes, length: int) -> bytes:
     header = MAVLINK2_HEADER_LEN if frame[0] == MAVLINK2_STX else MAVLINK1_HEADER_LEN
     payload = bytes(frame[header : header + frame[1]])
     return payload + bytes(max(0, length - len(payload)))
-
-
-def flatten(seq: Sequence[Any]) -> list[Any]:
-    return list(seq)

@@ -243,9 +243,6 @@ class VehicleEndpoint:
             "HEARTBEAT": self._on_heartbeat,
         }
 
-    def streamable(self, msg_id: int) -> bool:
-        return msg_id in self._builders and msg_id != C_AUTOPILOT_VERSION.msg_id
-
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
