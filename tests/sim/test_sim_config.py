@@ -235,7 +235,8 @@ def test_uplink_delay_and_jitter_are_on_vehicle_time() -> None:
             c.wait("ATTITUDE", 5.0)
             sent = c.last_time_boot_ms * 1e-3  # vehicle time now (within 10 ms + latency)
             c.mav.timesync_send(0, 1000 + k)
-            reply = c.wait(lambda m, k=k: m.get_type() == "TIMESYNC" and m.ts1 == 1000 + k, 5.0)
+            tag = 1000 + k
+            reply = c.wait(lambda m: m.get_type() == "TIMESYNC" and m.ts1 == tag, 5.0)  # noqa: B023
             delays.append(reply.tc1 * 1e-9 - sent)
         assert all(0.44 <= d <= 0.6 for d in delays), delays
         assert len({round(d, 3) for d in delays}) > 1  # jitter
