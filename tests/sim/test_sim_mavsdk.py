@@ -118,3 +118,23 @@ def test_mavsdk_offboard_start_refused_without_setpoints(drone: tuple[Any, Any])
     assert tel.flight_mode() == FlightMode.HOLD
     act.disarm()
     _until(lambda: not tel.armed(), 5.0, "disarmed")
+
+
+def test_mavsdk_takeoff_return_and_params(drone: tuple[Any, Any]) -> None:
+    """Action's takeoff (MIS_TAKEOFF_ALT, then HOLD) and return (flown as land-in-place)."""
+    _, system = drone
+    tel, act, par = Telemetry(system), Action(system), Param(system)
+    _until(tel.health_all_ok, 15.0, "health_all_ok")
+    assert act.get_takeoff_altitude() == pytest.approx(2.5)
+    par.set_param_float("COM_OF_LOSS_T", 0.8)
+    assert par.get_param_float("COM_OF_LOSS_T") == pytest.approx(0.8)
+    assert par.get_param_int("MAV_SYS_ID") == 1
+    act.arm()
+    act.takeoff()
+    _until(lambda: tel.position_velocity_ned().position.down_m < -2.3, 20.0, "take-off altitude")
+    _until(lambda: tel.flight_mode() == FlightMode.HOLD, 10.0, "HOLD after take-off")
+    assert tel.in_air()
+    act.return_to_launch()
+    _until(lambda: tel.flight_mode() == FlightMode.RETURN_TO_LAUNCH, 5.0, "RETURN")
+    _until(lambda: not tel.armed(), 30.0, "landed and disarmed")
+    assert tel.landed_state() == LandedState.ON_GROUND
