@@ -53,6 +53,20 @@ def free_offset() -> int:
     raise RuntimeError("no free ports")
 
 
+def _rt_allowed() -> bool:
+    """Whether this machine lets a process take SCHED_FIFO (tried on a throw-away child)."""
+    probe = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))",
+        ],
+        check=False,
+        capture_output=True,
+    )
+    return probe.returncode == 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -61,6 +75,7 @@ def main() -> int:
     ap.add_argument("--speed", type=float, default=1.0, help="simulator speed factor")
     ap.add_argument("--config", default=str(REPO / "configs" / "docking.yaml"))
     ap.add_argument("--json", help="write the numbers here")
+    ap.add_argument("--no-rt", action="store_true", help="no real-time priority for the daemon")
     ap.add_argument(
         "--no-pin",
         action="store_true",
@@ -78,6 +93,11 @@ def main() -> int:
         # a companion computer would reserve a core for its control loop; here: one each
         if pin:
             os.sched_setaffinity(proc.pid, {cpu})
+
+    rt = not args.no_rt and _rt_allowed()
+    extra = (["--cpu", str(cpus[-1])] if pin else []) + (
+        ["--realtime-priority", "10"] if rt else []
+    )
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
@@ -104,10 +124,10 @@ def main() -> int:
                 str(args.duration),
                 "--seed",
                 str(scenario.seed),
+                *extra,
             ],
             cwd=REPO,
         )
-        on_cpu(daemon, cpus[-1])
         sim = subprocess.Popen(
             [
                 sys.executable,
@@ -139,6 +159,7 @@ def main() -> int:
         "mean_ms": float(raw.mean()),
         "daemon_exit_code": code,
         "pinned_cpus": pin,
+        "realtime_priority": rt,
         "setpoints_sent": res["setpoints_sent"],
         "requirement_p99_ms": 1.0,
         "meets_requirement": pct["p99_ms"] <= 1.0,
@@ -147,6 +168,8 @@ def main() -> int:
         raw, bins=[0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5, 2, 5, 1e9]
     )
     where = "sim and daemon on separate CPUs" if pin else "unpinned"
+    if rt:
+        where += ", daemon SCHED_FIFO"
     print(f"telemetry-in -> setpoint-out over {raw.size} setpoints ({where}, daemon exit {code}):")
     for key in ("p50_ms", "p90_ms", "p99_ms", "p99.9_ms", "max_ms"):
         print(f"  {key:9s} {numbers[key]:.3f} ms")

@@ -19,6 +19,7 @@ import dataclasses
 import gc
 import json
 import logging
+import os
 import signal
 import sys
 from pathlib import Path
@@ -70,6 +71,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="zero setpoint.rate_lead_s, thrust_lead_s and estimation.thrust_time_constant_s "
         "(an autopilot whose rate loop and rotors have no lag: the simulator's ideal rate loop)",
     )
+    parser.add_argument(
+        "--cpu",
+        type=int,
+        action="append",
+        metavar="N",
+        help="run on this CPU only (repeatable): keep the control loop off busy cores",
+    )
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        metavar="P",
+        help="SCHED_FIFO priority 1..99 for the loop (Linux; needs CAP_SYS_NICE), as PX4's own "
+        "control tasks run: nothing of lower priority can delay a setpoint",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
 
 
@@ -81,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if not args.speed > 0:
         raise ConfigError("--speed", f"must be > 0, got {args.speed}")
+    _schedule(args.cpu, args.realtime_priority)
     scenario = load_scenario(args.config)
     if args.seed is not None:
         scenario = scenario.with_seed(args.seed)
@@ -115,6 +131,22 @@ def run(args: argparse.Namespace) -> int:
         out_dir=out,
     )
     return fly(daemon)
+
+
+def _schedule(cpus: list[int] | None, priority: int | None) -> None:
+    """Pin the process and raise it to real-time priority, as asked (errors are config errors)."""
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+        except (OSError, ValueError) as exc:
+            raise ConfigError("--cpu", f"cannot run on CPUs {cpus}: {exc}") from exc
+    if priority is not None:
+        if not 1 <= priority <= 99:
+            raise ConfigError("--realtime-priority", f"must be in 1..99, got {priority}")
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            raise ConfigError("--realtime-priority", f"not permitted here: {exc}") from exc
 
 
 def fly(daemon: Daemon) -> int:
