@@ -43,7 +43,7 @@ ONBOARD_RATES_HZ: dict[str, float] = {
     "TIMESYNC": 10.0,
     "EXTENDED_SYS_STATE": 5.0,
     "SYS_STATUS": 5.0,
-    "GPS_RAW_INT": 5.0,
+    "GPS_RAW_INT": 5.0,  # PX4: "unlimited", i.e. every GNSS fix; the simulated GNSS fixes at 5 Hz
     "SYSTEM_TIME": 1.0,
     "HOME_POSITION": 0.5,
     "BATTERY_STATUS": 0.5,
