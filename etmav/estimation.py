@@ -154,8 +154,9 @@ class StateEstimator:
         self._residual = [0.0, 0.0, 0.0]  # low-passed (IMU - model)
         self._imu_t: float | None = None
         self._thrust_norm: float | None = None  # the newest command
-        self._thrust_eff: float | None = None  # the command through the rotors' lag
-        self._thrust_t: float | None = None
+        # (local send time, command, lagged thrust just before it): the thrust in force at any
+        # recent time, so that a sample is compared with the command that acted on it
+        self._thrust_hist: deque[tuple[float, float, float]] = deque(maxlen=32)
         self._newest_t: float | None = None
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -211,7 +212,6 @@ class StateEstimator:
         g = STANDARD_GRAVITY_M_S2
         acc = [r[0] * fx + r[1] * fy + r[2] * fz for r in self._rot_t]
         acc[2] += g
-        self._advance_thrust(t)
         dt = 0.0 if self._imu_t is None else max(0.0, t - self._imu_t)
         alpha = (
             1.0 - math.exp(-dt / self.config.acc_filter_tau_s) if self._imu_t is not None else 1.0
@@ -220,42 +220,48 @@ class StateEstimator:
         prev = self._imu_acc
         self._imu_acc = acc if prev is None else [p + alpha * (a - p) for p, a in zip(prev, acc)]
         if self._thrust_norm is not None:
-            model = self._model_acc()
+            model = self._model_acc(t)
             self._residual = [
                 r + alpha * (a - m - r) for r, a, m in zip(self._residual, acc, model)
             ]
         return True
 
     def on_thrust_command(self, thrust_norm: float, t_s: float | None = None) -> None:
-        """The normalised thrust sent at local time ``t_s``: the thrust model's input."""
+        """The normalised thrust sent at local time ``t_s`` (default: the newest sample's time):
+        the thrust model's input."""
         if not math.isfinite(thrust_norm):
             return
-        if t_s is not None:
-            self._advance_thrust(t_s)
-        if self._thrust_eff is None:
-            self._thrust_eff = float(thrust_norm)
+        t = t_s if t_s is not None else (self._newest_t if self._newest_t is not None else 0.0)
+        if self._thrust_hist and t < self._thrust_hist[-1][0]:
+            t = self._thrust_hist[-1][0]
+        before = self.thrust_at(t) if self._thrust_hist else float(thrust_norm)
+        self._thrust_hist.append((t, float(thrust_norm), before))
         self._thrust_norm = float(thrust_norm)
 
-    def _advance_thrust(self, t: float) -> None:
-        """Move the lagged thrust to time t (exact first-order step for a held command)."""
-        if self._thrust_norm is None or self._thrust_eff is None:
-            return
+    def thrust_at(self, t: float) -> float:
+        """The rotors' normalised thrust at local time t: the command then in force, through the
+        first-order lag ``thrust_time_constant_s`` (exact for piecewise-constant commands)."""
+        hist = self._thrust_hist
+        if not hist:
+            return self.config.hover_thrust
+        k = len(hist) - 1
+        while k > 0 and hist[k][0] > t:
+            k -= 1
+        ts, cmd, before = hist[k]
         tau = self.config.thrust_time_constant_s
-        if self._thrust_t is not None and tau > 0 and t > self._thrust_t:
-            k = 1.0 - math.exp(-(t - self._thrust_t) / tau)
-            self._thrust_eff += k * (self._thrust_norm - self._thrust_eff)
-        elif tau == 0:
-            self._thrust_eff = self._thrust_norm
-        if self._thrust_t is None or t > self._thrust_t:
-            self._thrust_t = t
+        if t < ts:  # older than the whole history: the first command's predecessor
+            return before
+        if tau <= 0:
+            return cmd
+        return cmd + (before - cmd) * math.exp(-(t - ts) / tau)
 
     def on_timesync(self, local_sent_s: float, remote_s: float, local_rx_s: float) -> None:
         self.aligner.observe_timesync(local_sent_s, remote_s, local_rx_s)
 
     # -- outputs --------------------------------------------------------------------------------
-    def _model_acc(self) -> list[float]:
-        """R r mu + g - c v, with r = (0, 0, -1) and mu from the (lagged) thrust command."""
-        thrust = self.config.hover_thrust if self._thrust_eff is None else self._thrust_eff
+    def _model_acc(self, t: float) -> list[float]:
+        """R r mu + g - c v at local time t, with r = (0, 0, -1) and mu from the thrust then."""
+        thrust = self.thrust_at(t)
         mu = thrust / self.config.hover_thrust * STANDARD_GRAVITY_M_S2
         c = self.config.linear_drag_1_s
         r = self._rot_t
@@ -266,16 +272,18 @@ class StateEstimator:
             -r[2][2] * mu + STANDARD_GRAVITY_M_S2 - c * v[2],
         ]
 
-    def _acc(self) -> list[float]:
+    def _acc(self, t: float | None = None) -> list[float]:
         src = self.config.acc_source
         if src == "imu" or (src == "complementary" and self._thrust_norm is None):
             return list(self._imu_acc) if self._imu_acc is not None else [0.0, 0.0, 0.0]
+        if t is None:
+            t = self._newest_t if self._newest_t is not None else 0.0
         if src == "thrust_model":
-            return self._model_acc()
-        return [m + r for m, r in zip(self._model_acc(), self._residual)]
+            return self._model_acc(t)
+        return [m + r for m, r in zip(self._model_acc(t), self._residual)]
 
-    def acceleration_ned_m_s2(self) -> np.ndarray:
-        return np.array(self._acc())
+    def acceleration_ned_m_s2(self, t_s: float | None = None) -> np.ndarray:
+        return np.array(self._acc(t_s))
 
     @property
     def ready(self) -> bool:
@@ -313,7 +321,7 @@ class StateEstimator:
             raise ValueError("no position sample yet")
         t = self._newest_t if t_s is None else t_s
         assert t is not None
-        acc = self._acc()
+        acc = self._acc(t)
         dt = t - self._pos_t if self.config.extrapolate else 0.0
         h = 0.5 * dt * dt
         pos = [p + v * dt + a * h for p, v, a in zip(self._pos, self._vel, acc)]

@@ -307,3 +307,38 @@ def test_sigint_holds_and_exits_zero(flight: Any) -> None:
     assert code == 0
     assert res["failsafes"] == [] and res["stop_reason"] == "SIGINT"
     f.wait_mode(HOLD, 10)
+
+
+def test_takeoff_from_the_ground(tmp_path: Path) -> None:
+    """A vehicle on the ground: arm, OFFBOARD, climb to the start point, then the scenario."""
+    data = yaml.safe_load(DOCKING.read_text())
+    data["vehicles"] = [
+        {
+            "name": "solo",
+            "spawn": {"ground_ne_m": [0.0, 0.0], "start_ned_m": [0.0, 0.0, -3.0]},
+            "target_ned_m": [0.5, 0.3, -3.0],
+        }
+    ]
+    cfg = tmp_path / "ground.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    cmd = _etmav(
+        "sitl",
+        "--config",
+        str(cfg),
+        "--out",
+        str(tmp_path),
+        "--speed",
+        str(SPEED),
+        "--port-offset",
+        str(_free_offset(1)),
+        "--duration",
+        "8",
+        "--no-plots",
+    )
+    proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (v,) = json.loads((tmp_path / "summary.json").read_text())["vehicles"]
+    assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03
+    msgs = _tlog_messages(tmp_path / "solo.tlog")
+    arm = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
+    assert arm and arm[0].param1 == 1

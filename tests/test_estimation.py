@@ -110,3 +110,20 @@ def test_config_validation() -> None:
         EstimatorConfig(acc_source="gps")
     with pytest.raises(ValueError, match="stale_after_s"):
         EstimatorConfig(stale_after_s=0)
+
+
+def test_thrust_in_force_follows_the_command_history() -> None:
+    est = StateEstimator(EstimatorConfig(thrust_time_constant_s=0.05), np.zeros(3))
+    est.on_thrust_command(0.5, 1.0)
+    est.on_thrust_command(0.7, 2.0)
+    assert est.thrust_at(1.5) == pytest.approx(0.5)
+    assert est.thrust_at(2.0) == pytest.approx(0.5)
+    assert est.thrust_at(2.05) == pytest.approx(0.7 - 0.2 * math.exp(-1.0))
+    est.on_thrust_command(0.6, 2.1)  # lagged value carried over at the switch
+    before = 0.7 - 0.2 * math.exp(-2.0)
+    assert est.thrust_at(2.1) == pytest.approx(before)
+    assert est.thrust_at(2.2) == pytest.approx(0.6 + (before - 0.6) * math.exp(-2.0))
+    ideal = StateEstimator(EstimatorConfig(), np.zeros(3))
+    ideal.on_thrust_command(0.4, 1.0)
+    ideal.on_thrust_command(0.6, 2.0)
+    assert ideal.thrust_at(1.99) == 0.4 and ideal.thrust_at(2.0) == 0.6
