@@ -806,8 +806,8 @@ class Daemon:
     def _phase_ending(self, now: float) -> None:
         cmd = self._end_cmd
         v = self.session.vehicle
-        left = v is not None and v.mode != "OFFBOARD"
-        if cmd.accepted or left or not v.armed:
+        left = v is None or v.mode != "OFFBOARD" or not v.armed
+        if cmd.accepted or left:
             self._streaming = False
             self._set_phase("done", now)
         elif not cmd.pending:

@@ -11,7 +11,7 @@ Pure mathematics: no I/O, no clock. Frames: inertial NED, body FRD; SI units and
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -172,11 +172,11 @@ class InputTransform:
 
     def __call__(
         self,
-        acc_ned_m_s2: np.ndarray,
-        jerk_ned_m_s3: np.ndarray,
-        rot_ned_frd: np.ndarray,
+        acc_ned_m_s2: Sequence[float] | np.ndarray,
+        jerk_ned_m_s3: Sequence[float] | np.ndarray,
+        rot_ned_frd: Sequence[Sequence[float]] | np.ndarray,
         yaw_ref_rad: float | None = None,
-        thrust_acc_ned_m_s2: np.ndarray | None = None,
+        thrust_acc_ned_m_s2: Sequence[float] | np.ndarray | None = None,
     ) -> RateSetpoint:
         """``acc_ned_m_s2`` gives the thrust direction the feedback turns toward and M(mu)^+;
         ``thrust_acc_ned_m_s2`` (default: the same) the thrust magnitude, so that a caller can

@@ -52,13 +52,13 @@ def plot_run(
     run_dir = Path(run_dir)
     out = Path(out_dir) if out_dir is not None else run_dir
     out.mkdir(parents=True, exist_ok=True)
-    traces = {}
+    traces: dict[str, dict[str, np.ndarray]] = {}
     for v in vehicles:
         p = run_dir / f"{v['name']}_trace.csv"
         if p.exists():
-            tr = read_trace(p)
-            keep = tr["t_s"] >= 0  # the scenario only (take-off rows have negative times)
-            traces[v["name"]] = {k: a[keep] for k, a in tr.items()}
+            full = read_trace(p)
+            keep = full["t_s"] >= 0  # the scenario only (launch/take-off rows: negative times)
+            traces[v["name"]] = {k: a[keep] for k, a in full.items()}
     paths: list[Path] = []
 
     # -- 3-D trajectories (north, east, up), modules every module_every_s ----------------------
@@ -82,6 +82,10 @@ def plot_run(
     ax.set_xlabel("north [m]")
     ax.set_ylabel("east [m]")
     ax.set_zlabel("up [m]")
+    # one scale on all three axes, so that the modules and the tilt look as they are
+    lims = np.array([ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d()])
+    spans = np.maximum(lims[:, 1] - lims[:, 0], 0.3)
+    ax.set_box_aspect(tuple(spans / spans.max()))
     ax.set_title(f"docking: trajectories, modules (0.1 m) every {module_every_s:.1f} s, targets x")
     ax.legend(loc="upper left")
     p = out / "trajectories_3d.png"

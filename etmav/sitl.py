@@ -84,7 +84,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def sim_config(scenario: Scenario, *, speed: float, ideal_rates: bool) -> dict[str, Any]:
     """The simulator's YAML for the scenario: one spawn per vehicle, one world-fixed NED frame."""
-    spawns = []
+    spawns: list[dict[str, Any]] = []
     for v in scenario.vehicles:
         s = v.spawn
         if s.kind == "ground":
