@@ -147,3 +147,84 @@ def test_bad_config_names_its_path(path: tuple, value: object, where: str) -> No
     with pytest.raises(ConfigError) as info:
         read_scenario(Reader(data, "", "docking.yaml"))
     assert info.value.path == where
+
+
+class _Autopilot:
+    """Encodes what a PX4 would send, decoded as the session would receive it."""
+
+    def __init__(self, sysid: int = 1) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.rx = mavlink.MAVLink(None)
+
+    def msg(self, m: object) -> object:
+        return self.rx.parse_buffer(m.pack(self.mav))[0]  # type: ignore[attr-defined]
+
+
+def _session() -> tuple[object, list[object], _Autopilot]:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from etmav.mav.session import Px4Session
+
+    sent: list[object] = []
+    s = Px4Session(mavlink.MAVLink(None, srcSystem=245, srcComponent=191), sent.append)
+    ap = _Autopilot()
+    s.on_message(ap.msg(ap.mav.heartbeat_encode(2, 12, 29, custom_mode_of("HOLD"), 3)), 0.0)
+    return s, sent, ap
+
+
+def test_session_finds_px4_and_tracks_modes() -> None:
+    s, _, ap = _session()
+    changes: list[tuple[str, str]] = []
+    s.on_mode_change = lambda t, a, b: changes.append((a, b))  # type: ignore[attr-defined]
+    assert s.vehicle.system_id == 1 and s.vehicle.mode == "HOLD"  # type: ignore[attr-defined]
+    s.on_message(ap.msg(ap.mav.heartbeat_encode(2, 12, 129, custom_mode_of("OFFBOARD"), 4)), 1.0)  # type: ignore[attr-defined]
+    assert s.vehicle.armed and changes == [("HOLD", "OFFBOARD")]  # type: ignore[attr-defined]
+
+
+def test_command_retries_then_times_out_and_refusal_carries_statustext() -> None:
+    s, sent, ap = _session()
+    cmd = s.set_mode(0.0, "OFFBOARD")  # type: ignore[attr-defined]
+    for t in (0.5, 1.0, 1.5):
+        s.poll(t)  # type: ignore[attr-defined]
+    assert len(sent) == 4 and [m.confirmation for m in sent] == [0, 1, 2, 3]  # type: ignore[attr-defined]
+    s.poll(2.0)  # type: ignore[attr-defined]
+    assert cmd.result == "TIMEOUT"
+    cmd = s.set_mode(3.0, "OFFBOARD")  # type: ignore[attr-defined]
+    s.on_message(
+        ap.msg(ap.mav.statustext_encode(4, b"Switching to Offboard is currently not available")),
+        3.01,
+    )  # type: ignore[attr-defined]
+    s.on_message(ap.msg(ap.mav.command_ack_encode(176, 1)), 3.02)  # type: ignore[attr-defined]
+    assert cmd.result == 1 and not cmd.accepted
+    assert "not available" in cmd.describe() and "TEMPORARILY_REJECTED" in cmd.describe()
+
+
+def test_interval_commands_queue_behind_each_other() -> None:
+    s, sent, ap = _session()
+    a = s.set_message_interval(0.0, 32, 50.0)  # type: ignore[attr-defined]
+    b = s.set_message_interval(0.0, 31, 50.0)  # type: ignore[attr-defined]
+    assert len(sent) == 1 and sent[0].param1 == 32  # type: ignore[attr-defined]
+    s.on_message(ap.msg(ap.mav.command_ack_encode(511, 0)), 0.01)  # type: ignore[attr-defined]
+    assert a.accepted and b.pending and len(sent) == 2 and sent[1].param1 == 31  # type: ignore[attr-defined]
+    s.on_message(ap.msg(ap.mav.command_ack_encode(511, 0)), 0.02)  # type: ignore[attr-defined]
+    assert b.accepted
+
+
+def test_cli_config_error_exits_2(tmp_path: Path) -> None:
+    from etmav.cli import main
+
+    data = yaml.safe_load(DOCKING.read_text())
+    data["setpoint"]["rate_hz"] = 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    assert (
+        main(
+            ["fly", "--connect", "udpin:127.0.0.1:0", "--config", str(bad), "--out", str(tmp_path)]
+        )
+        == 2
+    )
+    assert (
+        main(["fly", "--connect", "tcp:x:1", "--config", str(DOCKING), "--out", str(tmp_path)]) == 2
+    )
