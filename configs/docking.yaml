@@ -16,9 +16,9 @@ vehicle:
 setpoint:
   rate_hz: 50                   # SET_ATTITUDE_TARGET stream (PX4 needs >= 2 Hz)
   hover_thrust: autopilot       # MPC_THR_HOVER read from the autopilot, or a number in (0, 1)
-  attitude_gain_1_s: 8.0        # turns the thrust axis toward the planned one (0: feed-forward only)
+  attitude_gain_1_s: 12.0       # turns the thrust axis toward the planned one (0: feed-forward only)
   yaw_gain_1_s: 2.0             # holds the heading
-  rate_lead_s: 0.06             # rate feed-forward taken this far ahead (the rate loop's lag)
+  rate_lead_s: 0.07             # rate feed-forward taken this far ahead (the rate loop's lag)
   thrust_lead_s: 0.04           # thrust magnitude taken this far ahead (the rotors' lag)
                                 # (both on top of half a setpoint period: a setpoint is held)
   linear_drag_1_s: 1.0          # airframe drag / mass (PX4 SIH: 1 N/(m/s), 1 kg), compensated

@@ -53,6 +53,10 @@ TYPE_MASK_RATES_THRUST = 128
 #: MAV_LANDED_STATE_ON_GROUND
 LANDED_ON_GROUND = 1
 END_ACTIONS = ("hold", "land")
+#: ``per_axis``: three independent event-triggered controllers (the paper); ``full``: the 9-state
+#: vehicle, one trigger on |x - x*|_W over all nine components (and the first timer of the three),
+#: so that every event re-plans the three axes together and one plan message carries them all.
+VEHICLE_MODELS = ("per_axis", "full")
 #: A sample sends a setpoint when half a period has passed since the last; the timer sends one
 #: when this many periods passed without a sample.
 TIMER_FALLBACK_PERIODS = 1.25
@@ -96,6 +100,7 @@ class DaemonConfig:
     """Everything the daemon needs besides the vehicle's target and spawn."""
 
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    vehicle_model: str = "per_axis"
     max_jerk_m_s3: tuple[float, float, float] = (1.0, 1.0, 1.0)
     setpoint_rate_hz: float = 50.0
     hover_thrust: float | None = None  # None: read MPC_THR_HOVER from the autopilot
@@ -148,8 +153,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
     d = DaemonConfig()
     controller = read_controller(r.sub("controller", optional=True))
     veh = r.sub("vehicle", optional=True)
-    model = veh.str("model", "per_axis", choices=("per_axis",))
-    del model  # the full 9-state vehicle model is not available yet
+    model = veh.str("model", d.vehicle_model, choices=VEHICLE_MODELS)
     jerk = veh.vector("max_jerk_m_s3", 3, list(d.max_jerk_m_s3), gt=0)
     sp = r.sub("setpoint", optional=True)
     rate = sp.float("rate_hz", d.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
@@ -188,6 +192,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
     ses = r.sub("session", optional=True)
     cfg = DaemonConfig(
         controller=controller,
+        vehicle_model=model,
         max_jerk_m_s3=(jerk[0], jerk[1], jerk[2]),
         setpoint_rate_hz=rate,
         hover_thrust=hover,
@@ -759,6 +764,32 @@ class Daemon:
             return None
         return EventReport(ev.plan.seq, float(t), (float(x[0]), float(x[1]), float(x[2])), reason)
 
+    def _check_full(self, st: StateSample) -> None:
+        """The 9-state trigger: the weighted error over all axes, the earliest timer."""
+        reason = None
+        err2 = 0.0
+        trigger = self.axes.executors[0].trigger
+        w = trigger.weights or (1.0, 1.0, 1.0)
+        for i in range(3):
+            ev = self._evals[i]
+            assert ev is not None
+            if st.t_s - ev.t0 >= ev.eta:
+                reason = "timer"
+            ref = ev.at(st.t_s)
+            err2 += sum(w[k] * (float(st.x[i, k]) - ref[k]) ** 2 for k in range(3))
+        if reason is None and math.sqrt(err2) >= trigger.delta:
+            reason = "delta"
+        if reason is None:
+            return
+        for i in range(3):
+            ev = self._evals[i]
+            assert ev is not None
+            x = st.x[i]
+            report = EventReport(
+                ev.plan.seq, float(st.t_s), (float(x[0]), float(x[1]), float(x[2])), reason
+            )
+            self.plan_link.send_report(i, report)
+
     def _start_scenario(self, now: float) -> None:
         self._t0 = now
         self._start_plans(now, self.target.target_ned_m)
@@ -884,9 +915,12 @@ class Daemon:
                 if first is not None and ev is not None and ev.plan is first:
                     dev = abs(float(st.x[i, 0]) - ev.at(st.t_s)[0])
                     self.first_plan_deviation_m[i] = max(self.first_plan_deviation_m[i], dev)
-                report = self._check(i, st.t_s, st.x[i])
-                if report is not None:
-                    self.plan_link.send_report(i, report)
+                if self.cfg.vehicle_model == "per_axis":
+                    report = self._check(i, st.t_s, st.x[i])
+                    if report is not None:
+                        self.plan_link.send_report(i, report)
+            if self.cfg.vehicle_model == "full":
+                self._check_full(st)
         for i, report in self.plan_link.reports_for_planner():
             self._plan_event(i, report)
         self._accept_plans()
