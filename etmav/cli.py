@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from etmav import __version__
-from etmav.errors import ConfigError
+from etmav.errors import ConfigError, EtmavError
 
 # name -> (module, one-line help, description)
 _COMMANDS: dict[str, tuple[str, str]] = {
@@ -64,6 +64,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"etmav {args.command}: config error: {exc}", file=sys.stderr)
         return 2
+    except EtmavError as exc:
+        print(f"etmav {args.command}: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
 

@@ -46,26 +46,27 @@ class Sinusoid:
     def error_response(self, t0: float, ts: np.ndarray) -> np.ndarray:
         """∫_{t0}^{t} e^{A(t−s)} B d(s) ds for the triple integrator, exactly; shape (len(ts), 3)."""
         out = np.zeros((ts.size, N))
-        if self.rho == 0.0:
-            return out
-        w, r = self.omega, self.rho
-        dt = ts - t0
-        if w == 0.0:
-            return out  # sin(0) = 0
+        if self.rho == 0.0 or self.omega == 0.0:
+            return out  # no disturbance (sin(0 t) = 0)
+        w, k = self.omega, self.rho / self.omega
         c0, s0 = math.cos(w * t0), math.sin(w * t0)
-        c, s = np.cos(w * ts), np.sin(w * ts)
-        out[:, 2] = (r / w) * (c0 - c)
-        out[:, 1] = (r / w) * (c0 * dt - (s - s0) / w)
-        out[:, 0] = (r / w) * (c0 * dt**2 / 2 + (c - c0) / w**2 + s0 * dt / w)
+        dt = ts - t0
+        wt = w * ts
+        c, s = np.cos(wt), np.sin(wt)
+        out[:, 2] = k * (c0 - c)
+        out[:, 1] = k * (c0 * dt - (s - s0) / w)
+        out[:, 0] = k * (c0 * dt * dt / 2 + (c - c0) / (w * w) + s0 * dt / w)
         return out
 
 
 def free_error(e0: np.ndarray, dt: np.ndarray) -> np.ndarray:
     """e^{AΔ} e0 for the triple integrator; shape (len(dt), 3)."""
-    return np.stack(
-        [e0[0] + e0[1] * dt + e0[2] * dt**2 / 2, e0[1] + e0[2] * dt, np.full_like(dt, e0[2])],
-        axis=1,
-    )
+    out = np.empty((dt.size, N))
+    e1, e2, e3 = float(e0[0]), float(e0[1]), float(e0[2])
+    out[:, 0] = e1 + dt * (e2 + dt * (e3 / 2))
+    out[:, 1] = e2 + e3 * dt
+    out[:, 2] = e3
+    return out
 
 
 class ClosedLoop:
@@ -117,19 +118,20 @@ class ClosedLoop:
 
     def _jump_functions(self, ts: np.ndarray, xis: np.ndarray) -> np.ndarray:
         out = np.empty((ts.size, 2))
-        # within one call all samples share (x̂, q, p) except right at jumps; group by plan
-        keys = [self._key(x) for x in xis] if ts.size < 4 else None
-        if keys is None or len(set(keys)) == 1:
-            plan = self.plan_of(xis[0])
-            xstar = np.atleast_2d(plan.trajectory.state_at(xis[:, I_TAU]))
-            out[:, 0] = np.atleast_1d(self.trigger.error(xis[:, I_X], xstar)) - self.trigger.delta
-            out[:, 1] = xis[:, I_TAU] - plan.eta
-            return out
-        for k, x in enumerate(xis):
-            plan = self.plan_of(x)
-            xstar = plan.trajectory.state_at(float(x[I_TAU]))
-            out[k, 0] = float(self.trigger.error(x[I_X], xstar)) - self.trigger.delta
-            out[k, 1] = x[I_TAU] - plan.eta
+        # rows that share (x̂, q, p) share a plan: evaluate each group vectorised
+        ident = xis[:, I_XHAT.start : I_P + 1]
+        if np.all(ident == ident[0]):
+            groups = [np.arange(ts.size)]
+        else:
+            _, inverse = np.unique(ident, axis=0, return_inverse=True)
+            groups = [np.flatnonzero(inverse.ravel() == g) for g in range(int(inverse.max()) + 1)]
+        for sel in groups:
+            plan = self.plan_of(xis[sel[0]])
+            taus = xis[sel, I_TAU]
+            xstar = np.atleast_2d(plan.trajectory.state_at(taus))
+            err = np.atleast_1d(self.trigger.error(xis[sel][:, I_X], xstar))
+            out[sel, 0] = err - self.trigger.delta
+            out[sel, 1] = taus - plan.eta
         return out
 
     def _exact_flow(self, t0: float, xi0: np.ndarray, ts: np.ndarray) -> np.ndarray:

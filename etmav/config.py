@@ -27,47 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from etmav.configio import Reader
+from etmav.controller import JUMP_RULES, ControllerConfig, dual_mode_triple_integrator
+from etmav.errors import AssumptionError
 
-PAPER_Q = ((1.0, 0.0, 0.0), (0.0, 1e-2, 0.0), (0.0, 0.0, 1e-4))
-JUMP_RULES = ("deterministic", "random")
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    Q: tuple[tuple[float, ...], ...] = PAPER_Q
-    R: float = 1.0
-    eps_bar: float = 0.1
-    eps: float = 0.05
-    delta: float = 0.05
-    tau_bar: float = 1.0
-    timer_margin_s: float = 1e-4
-    jump_rule: str = "deterministic"
-    seed: int = 0
-    trigger_weights: tuple[float, float, float] | None = None
-
-    def __post_init__(self) -> None:
-        q = np.asarray(self.Q, dtype=float)
-        if q.shape != (3, 3) or not np.all(np.isfinite(q)):
-            raise ValueError(f"Q must be a finite 3x3 matrix, got {self.Q!r}")
-        if not np.allclose(q, q.T) or np.min(np.linalg.eigvalsh((q + q.T) / 2)) < 0:
-            raise ValueError(f"Q must be symmetric positive semidefinite, got {self.Q!r}")
-        for name in ("R", "eps_bar", "eps", "delta", "tau_bar"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if not self.eps < self.eps_bar:
-            raise ValueError(
-                f"eps must be < eps_bar so that U1 ∪ U2 covers the space, got eps={self.eps!r}, "
-                f"eps_bar={self.eps_bar!r}"
-            )
-        if not (math.isfinite(self.timer_margin_s) and self.timer_margin_s >= 0):
-            raise ValueError(f"timer_margin_s must be >= 0, got {self.timer_margin_s!r}")
-        if self.jump_rule not in JUMP_RULES:
-            raise ValueError(f"jump_rule must be one of {JUMP_RULES}, got {self.jump_rule!r}")
-
-    @property
-    def Q_matrix(self) -> np.ndarray:
-        return np.asarray(self.Q, dtype=float)
+__all__ = ["ControllerConfig", "PaperConfig", "load_paper", "read_controller", "read_paper"]
 
 
 def read_controller(r: Reader) -> ControllerConfig:
@@ -100,6 +63,19 @@ def read_controller(r: Reader) -> ControllerConfig:
     )
 
 
+def check_controller(
+    cfg: ControllerConfig, max_jerk: float, controller: Reader, jerk_reader: Reader, jerk_key: str
+) -> None:
+    """Build the controller once so that a parameter breaking the paper's conditions is a
+    ConfigError at its YAML path (``controller.delta``, ``plant.max_jerk``) rather than later."""
+    try:
+        dual_mode_triple_integrator(cfg, max_jerk)
+    except AssumptionError as exc:
+        if exc.param == "max_jerk":
+            raise jerk_reader.error(jerk_key, str(exc)) from None
+        raise controller.error(exc.param or "", str(exc)) from None
+
+
 @dataclass(frozen=True)
 class PaperConfig:
     """The figure-1 scenario: triple integrator, dual-mode MPC, input-matched sinusoid."""
@@ -126,7 +102,9 @@ def read_paper(r: Reader) -> PaperConfig:
     if not np.array_equal(B, np.asarray(_TI_B)):
         raise plant.error("B", f"must be the triple integrator's {_TI_B} (the minimum-time mode)")
     max_jerk = plant.float("max_jerk", d.max_jerk, gt=0)
-    controller = read_controller(r.sub("controller", optional=True))
+    ctl_reader = r.sub("controller", optional=True)
+    controller = read_controller(ctl_reader)
+    check_controller(controller, max_jerk, ctl_reader, plant, "max_jerk")
     sc = r.sub("scenario", optional=True)
     x0 = sc.vector("x0", 3, list(d.x0))
     rhos = sc.floats("rho", list(d.rhos), ge=0)

@@ -13,11 +13,11 @@ u = u*(τ; x̂, q, p). An event happens when ξ ∈ D = D_δ ∪ D_τ; the jump 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.config import ControllerConfig
 from etmav.errors import AssumptionError
 from etmav.lqr import lqr
 from etmav.modes import DualModeSets, Mode, ModeGraph
@@ -28,6 +28,46 @@ TRIPLE_INTEGRATOR_A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0
 TRIPLE_INTEGRATOR_B = np.array([[0.0], [0.0], [1.0]])
 MODE_MINTIME = 1
 MODE_LQR = 2
+PAPER_Q = ((1.0, 0.0, 0.0), (0.0, 1e-2, 0.0), (0.0, 0.0, 1e-4))
+JUMP_RULES = ("deterministic", "random")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    Q: tuple[tuple[float, ...], ...] = PAPER_Q
+    R: float = 1.0
+    eps_bar: float = 0.1
+    eps: float = 0.05
+    delta: float = 0.05
+    tau_bar: float = 1.0
+    timer_margin_s: float = 1e-4
+    jump_rule: str = "deterministic"
+    seed: int = 0
+    trigger_weights: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        q = np.asarray(self.Q, dtype=float)
+        if q.shape != (3, 3) or not np.all(np.isfinite(q)):
+            raise ValueError(f"Q must be a finite 3x3 matrix, got {self.Q!r}")
+        if not np.allclose(q, q.T) or np.min(np.linalg.eigvalsh((q + q.T) / 2)) < 0:
+            raise ValueError(f"Q must be symmetric positive semidefinite, got {self.Q!r}")
+        for name in ("R", "eps_bar", "eps", "delta", "tau_bar"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not self.eps < self.eps_bar:
+            raise ValueError(
+                f"eps must be < eps_bar so that U1 ∪ U2 covers the space, got eps={self.eps!r}, "
+                f"eps_bar={self.eps_bar!r}"
+            )
+        if not (math.isfinite(self.timer_margin_s) and self.timer_margin_s >= 0):
+            raise ValueError(f"timer_margin_s must be >= 0, got {self.timer_margin_s!r}")
+        if self.jump_rule not in JUMP_RULES:
+            raise ValueError(f"jump_rule must be one of {JUMP_RULES}, got {self.jump_rule!r}")
+
+    @property
+    def Q_matrix(self) -> np.ndarray:
+        return np.asarray(self.Q, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -216,20 +256,33 @@ class EventTriggeredController:
 def dual_mode_triple_integrator(
     cfg: ControllerConfig, max_jerk: float = 1.0
 ) -> tuple[ModeGraph, Trigger]:
-    """Mode graph and trigger of section IV-A, with the paper's conditions checked.
+    """Mode graph and trigger of section IV-A.
 
-    Checks: the LQR input stays within max_jerk over U2 (input constraint), and the δ-tube around
-    the end of a minimum-time arc lies in M2 = {xᵀPx <= eps} (Assumption 2's margin δ).
+    Checked (AssumptionError with ``param``): the LQR gain stabilises (``Q``); the LQR input stays
+    within max_jerk over U2 (the input constraint of IV-A, ``max_jerk``); the δ-ball around the end
+    of a minimum-time arc lies in M2 = {xᵀPx <= eps} (Assumption 2's margin, ``delta``).
+
+    Not enforced: the paper's sufficient timer rule τ̄ > λ⁻¹ log(eps_bar/eps) with
+    λ = λmin(Q)/λmax(P) and Theorem 1's δ-tube condition. Both are conservative, and the paper's own
+    figure-1 parameters break them (the rule asks τ̄ > 4e4 s for τ̄ = 1 s); see
+    :func:`sufficient_conditions` for their values.
     """
-    gain = lqr(TRIPLE_INTEGRATOR_A, TRIPLE_INTEGRATOR_B, cfg.Q_matrix, [[cfg.R]])
+    try:
+        gain = lqr(TRIPLE_INTEGRATOR_A, TRIPLE_INTEGRATOR_B, cfg.Q_matrix, [[cfg.R]])
+    except ValueError as exc:
+        raise AssumptionError(str(exc), param="Q") from None
     sets = DualModeSets(gain.P, cfg.eps, cfg.eps_bar)
-    gain.check_input_constraint(cfg.eps_bar, max_jerk)
+    try:
+        gain.check_input_constraint(cfg.eps_bar, max_jerk)
+    except AssumptionError as exc:
+        raise AssumptionError(str(exc), param="max_jerk") from None
     trigger = Trigger(cfg.delta, cfg.trigger_weights)
     reach = cfg.delta**2 * trigger.unit_ball_P_bound(gain.P)
     if reach > cfg.eps:
         raise AssumptionError(
             f"delta = {cfg.delta:g} too large: the δ-ball reaches xᵀPx = {reach:.4g} > eps = "
-            f"{cfg.eps:g}, so a minimum-time arc could end outside M2 (Assumption 2)"
+            f"{cfg.eps:g}, so a minimum-time arc could end outside M2 (Assumption 2)",
+            param="delta",
         )
     modes = [
         Mode(MODE_MINTIME, sets.u1, "minimum time"),
@@ -240,3 +293,20 @@ def dual_mode_triple_integrator(
         (MODE_LQR, MODE_LQR): LqrSolver(gain, cfg.tau_bar),
     }
     return ModeGraph(modes, edges, [MODE_LQR], dim=3), trigger
+
+
+def sufficient_conditions(cfg: ControllerConfig) -> dict[str, float]:
+    """The paper's conservative conditions for the dual-mode controller, as numbers.
+
+    ``tau_bar_min``: λ⁻¹ log(eps_bar/eps) with λ = λmin(Q)/λmax(P) (section IV-A);
+    ``theorem1_delta_max``: the largest δ with x*(τ) + δB ⊂ U2 for x̂ ∈ M2 (√eps_bar − √eps over
+    √λmax(P)). Values, not checks: the paper's figure 1 runs outside both.
+    """
+    gain = lqr(TRIPLE_INTEGRATOR_A, TRIPLE_INTEGRATOR_B, cfg.Q_matrix, [[cfg.R]])
+    lam_p = np.linalg.eigvalsh(gain.P)
+    lam = float(np.min(np.linalg.eigvalsh(cfg.Q_matrix)) / np.max(lam_p))
+    tau_min = math.inf if lam <= 0 else math.log(cfg.eps_bar / cfg.eps) / lam
+    return {
+        "tau_bar_min": tau_min,
+        "theorem1_delta_max": (math.sqrt(cfg.eps_bar) - math.sqrt(cfg.eps)) / math.sqrt(float(np.max(lam_p))),
+    }

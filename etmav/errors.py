@@ -19,7 +19,14 @@ class ConfigError(EtmavError, ValueError):
 
 
 class AssumptionError(EtmavError, ValueError):
-    """A mode graph or its sets break Assumption 1 of the paper."""
+    """A mode graph, its sets or the controller's parameters break an assumption of the paper.
+
+    ``param`` names the parameter at fault where there is one (``delta``, ``max_jerk``, ``Q``).
+    """
+
+    def __init__(self, message: str, *, param: str | None = None) -> None:
+        self.param = param
+        super().__init__(message)
 
 
 class ProtocolError(EtmavError):

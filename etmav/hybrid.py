@@ -15,8 +15,10 @@ One signature convention, used everywhere:
 Events are located as roots of the jump-set functions, not at step granularity: the flow is
 sampled every ``max_step`` seconds, and the first sample where some g_i became positive brackets
 a root that Brent's method pins down to ``event_xtol`` (exact flows) or that ``solve_ivp``'s
-event location finds (numerical flows). A function that rises above zero and falls back within
-one ``max_step`` is not seen: choose ``max_step`` below the fastest such excursion.
+event location finds (numerical flows). With exact flows, a g_i that rises above zero and falls
+back between two samples is found too where its sampled local maximum comes near 0 (a bounded
+search for the maximum, then the root before it); the numerical path sees only sign changes at
+the integrator's steps, so choose ``max_step`` below the fastest excursion there.
 
 Hybrid time: every sample carries (t, j). Priority: ``jump`` (default; HyEQ rule 1) jumps as soon
 as ξ ∈ D; ``flow`` (rule 2) flows while it can and jumps only where the flow would leave C.
@@ -29,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
 JumpFunctions = Callable[[np.ndarray, np.ndarray], np.ndarray]
 JumpMap = Callable[[float, np.ndarray], np.ndarray]
@@ -38,6 +40,8 @@ FlowMap = Callable[[float, np.ndarray], np.ndarray]
 
 # Samples per vectorised evaluation of an exact flow.
 _CHUNK = 128
+# Relative tolerance of Brent's method on event times.
+_RTOL = 4 * np.finfo(float).eps
 
 STATUS_HORIZON = "horizon"
 STATUS_MAX_JUMPS = "max_jumps"
@@ -170,57 +174,101 @@ def _flow_exact(
     """Flow from (t0, ξ0) until the first root of a jump-set function or tf."""
     assert system.exact_flow is not None
     flow = system.exact_flow
+
+    def g_at(s: float, i: int) -> float:
+        return float(system.jump_functions(np.array([s]), np.asarray(flow(t0, xi0, np.array([s]))))[0, i])
+
     k0 = 0
     out_t: list[np.ndarray] = []
     out_x: list[np.ndarray] = []
-    prev_t, prev_g = t0, system.g(t0, xi0)
+    # the last samples before this chunk (at most two), to see local maxima across chunk borders
+    back_t: list[float] = [t0]
+    back_g: list[np.ndarray] = [system.g(t0, xi0)]
     while True:
         grid = t0 + max_step * np.arange(k0 + 1, k0 + _CHUNK + 1)
         grid = grid[grid < tf]
         grid = np.append(grid, tf) if grid.size < _CHUNK else grid
         xis = np.asarray(flow(t0, xi0, grid))
         gs = np.asarray(system.jump_functions(grid, xis))
-        above = np.flatnonzero(np.any(gs > 0, axis=1))
-        if above.size:
-            k = int(above[0])
-            lo_t = prev_t if k == 0 else float(grid[k - 1])
-            lo_g = prev_g if k == 0 else gs[k - 1]
-            hi_t = float(grid[k])
-            # the earliest root among the functions that crossed in (lo_t, hi_t]
-            best_t, best_i = hi_t, [int(i) for i in np.flatnonzero(gs[k] > 0)]
-            for i in np.flatnonzero(gs[k] > 0):
-                if lo_g[i] > 0:
-                    # already positive at the start of this bracket (only at the segment start)
-                    root = lo_t
-                else:
-                    root = brentq(
-                        lambda s, i=i: system.jump_functions(
-                            np.array([s]), np.asarray(flow(t0, xi0, np.array([s])))
-                        )[0, i],
-                        lo_t,
-                        hi_t,
-                        xtol=xtol,
-                        rtol=4 * np.finfo(float).eps,
-                    )
-                if root < best_t - xtol:
-                    best_t, best_i = root, [int(i)]
-                elif abs(root - best_t) <= xtol:
-                    best_i = sorted(set(best_i + [int(i)]))
-                    best_t = min(best_t, root)
-            if best_t <= t0:
-                return (np.empty(0), np.empty((0, xi0.size)), tuple(best_i))
-            keep = grid[:k] < best_t
-            out_t.append(grid[:k][keep])
-            out_x.append(xis[:k][keep])
-            out_t.append(np.array([best_t]))
-            out_x.append(np.asarray(flow(t0, xi0, np.array([best_t]))))
-            return np.concatenate(out_t), np.concatenate(out_x), tuple(best_i)
+        all_t = np.concatenate([back_t, grid])
+        all_g = np.vstack([np.asarray(back_g), gs])
+        nb = len(back_t)
+        hit = _first_event(all_t, all_g, nb, g_at, xtol)
+        if hit is not None:
+            t_event, active = hit
+            if t_event <= t0:
+                return (np.empty(0), np.empty((0, xi0.size)), active)
+            keep = grid < t_event
+            out_t.append(grid[keep])
+            out_x.append(xis[keep])
+            out_t.append(np.array([t_event]))
+            out_x.append(np.asarray(flow(t0, xi0, np.array([t_event]))))
+            return np.concatenate(out_t), np.concatenate(out_x), active
         out_t.append(grid)
         out_x.append(xis)
         if grid[-1] >= tf:
             return np.concatenate(out_t), np.concatenate(out_x), ()
-        prev_t, prev_g = float(grid[-1]), gs[-1]
+        back_t = [float(v) for v in all_t[-2:]]
+        back_g = [all_g[-2], all_g[-1]]
         k0 += _CHUNK
+
+
+def _first_event(
+    ts: np.ndarray,
+    gs: np.ndarray,
+    first_new: int,
+    g_at: Callable[[float, int], float],
+    xtol: float,
+) -> tuple[float, tuple[int, ...]] | None:
+    """The earliest root of any g_i in the sampled interval, and which functions have it there.
+
+    Two ways a g_i enters D between samples: a sample where it is positive after one where it is
+    not (a bracket for Brent's method), or a sampled local maximum whose parabola through the three
+    samples comes within its own curvature of 0: there the maximum is found by a bounded scalar
+    search and, if it reaches 0, the root lies before it. ``first_new`` is the index of the first
+    sample not examined by a previous call.
+    """
+    candidates: list[tuple[float, int]] = []
+    pos = np.flatnonzero(np.any(gs[first_new:] > 0, axis=1))
+    limit = first_new + int(pos[0]) if pos.size else gs.shape[0] - 1
+    if pos.size:
+        k = limit
+        for i in np.flatnonzero(gs[k] > 0):
+            lo, hi = float(ts[k - 1]), float(ts[k])
+            if gs[k - 1, i] > 0:
+                candidates.append((lo, int(i)))  # positive already at the start: jump now
+            else:
+                root = brentq(lambda s, i=i: g_at(s, i), lo, hi, xtol=xtol, rtol=_RTOL)
+                candidates.append((float(root), int(i)))
+    # sampled local maxima strictly before the first positive sample
+    k_lo = max(1, first_new - 1)
+    k_hi = min(limit, gs.shape[0] - 1)
+    if k_hi > k_lo:
+        a, b, c = gs[k_lo - 1 : k_hi - 1], gs[k_lo:k_hi], gs[k_lo + 1 : k_hi + 1]
+        curv = a - 2 * b + c
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vertex = b - (c - a) ** 2 / (8 * curv)
+        # a parabola that stays more than its own curvature below 0 has no excursion into D
+        near = (b > a) & (b >= c) & (b <= 0) & (curv < 0) & (vertex >= curv)
+        for kk, i in zip(*np.nonzero(near)):
+            k = k_lo + int(kk)
+            lo, hi = float(ts[k - 1]), float(ts[k + 1])
+            best = minimize_scalar(
+                lambda s, i=i: -g_at(s, i), bounds=(lo, hi), method="bounded",
+                options={"xatol": xtol},
+            )
+            if -best.fun >= 0:
+                if g_at(lo, i) >= 0:
+                    candidates.append((lo, int(i)))
+                else:
+                    root = brentq(lambda s, i=i: g_at(s, i), lo, float(best.x), xtol=xtol, rtol=_RTOL)
+                    candidates.append((float(root), int(i)))
+                break
+    if not candidates:
+        return None
+    t_first = min(t for t, _ in candidates)
+    active = tuple(sorted({i for t, i in candidates if t - t_first <= xtol}))
+    return t_first, active
 
 
 def _flow_numeric(

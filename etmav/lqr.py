@@ -109,9 +109,17 @@ def lqr(A: object, B: object, Q: object, R: object) -> LqrGain:
         raise ValueError(f"LQR has no stabilising solution for these A, B, Q, R: {exc}") from exc
     K = np.asarray(K, dtype=float)
     P = np.asarray(P, dtype=float)
+    E = np.asarray(E)
+    if not np.all(np.real(E) < 0):
+        raise ValueError(
+            f"LQR gain does not stabilise: closed-loop poles {np.round(E, 6).tolist()} "
+            "(Q must make every mode of A observable in the cost)"
+        )
+    if np.min(np.linalg.eigvalsh((P + P.T) / 2)) <= 0:
+        raise ValueError("LQR Riccati solution P is not positive definite: weight every state in Q")
     acl = A_ - B_ @ K
     lams, vecs = np.linalg.eig(acl)
     eig = None
     if np.linalg.cond(vecs) < _MAX_EIGVEC_CONDITION:
         eig = (vecs, lams, np.linalg.inv(vecs))
-    return LqrGain(A_, B_, Q_, R_, K, P, np.asarray(E), eig)
+    return LqrGain(A_, B_, Q_, R_, K, P, E, eig)

@@ -3,10 +3,12 @@
 Assumption 1 of the paper is checked when a :class:`ModeGraph` is built:
 
 1. the graph (without the self-loops of the target modes) is acyclic;
-2. from every node there is a directed walk to a target mode in Q0;
+2. from every node there is a directed walk to a target mode in Q0 (the paper asks for a walk to
+   *each* target; one suffices for the jump map below, which always follows a shortest walk);
 3. U_q is bounded for every target mode q (for an ellipsoid {xᵀPx < c}: P positive definite);
 4. the sets cover the state space.
 
+Target modes are end nodes: their only edge is their self-loop (the set S of eq. (4)).
 Violations raise :class:`etmav.errors.AssumptionError` with what is wrong and where.
 
 The jump map (documented rule, ``rule="deterministic"``): among the modes whose set contains x,
@@ -178,6 +180,13 @@ class ModeGraph:
     def _validate(self) -> None:
         if not self.modes:
             raise AssumptionError("the mode graph has no modes")
+        for q, mode in self.modes.items():
+            P = getattr(mode.region, "P", None)
+            if P is not None and P.shape != (self.dim, self.dim):
+                raise AssumptionError(
+                    f"U_{q} is given by a {P.shape[0]}x{P.shape[1]} matrix; the state has "
+                    f"dimension {self.dim}"
+                )
         if not self.targets:
             raise AssumptionError("Q0 (the target modes) is empty")
         for q in self.targets:

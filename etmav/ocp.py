@@ -67,8 +67,12 @@ class MinTimeSolver:
     """Minimum time to the origin for the triple integrator with |u| <= max_jerk.
 
     ``timer_margin_s``: the timer fires this long before the arc ends (the reference code uses
-    1e-4 s), so that the re-plan happens on the arc, never after it.
+    1e-4 s), so that the re-plan happens on the arc, never after it. The margin is capped at
+    ``MAX_MARGIN_FRACTION`` of the arc: with a high max_jerk an arc may be shorter than the
+    margin, and a timer at 0 would jump again at once (a Zeno loop).
     """
+
+    MAX_MARGIN_FRACTION = 1e-3
 
     max_jerk: float = 1.0
     timer_margin_s: float = 1e-4
@@ -81,7 +85,8 @@ class MinTimeSolver:
 
     def solve(self, x_hat: np.ndarray) -> MinTimeTrajectory:
         sol = mintime.solve(x_hat, self.max_jerk)
-        return MinTimeTrajectory(sol, max(sol.duration - self.timer_margin_s, 0.0))
+        margin = min(self.timer_margin_s, self.MAX_MARGIN_FRACTION * sol.duration)
+        return MinTimeTrajectory(sol, sol.duration - margin)
 
 
 # --------------------------------------------------------------------------------------------

@@ -27,14 +27,14 @@ from etmav.errors import ConfigError
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
 
 
-def run_paper(cfg: PaperConfig) -> list[tuple[float, ClosedLoopResult]]:
+def run_paper(cfg: PaperConfig, max_jumps: int = 10_000) -> list[tuple[float, ClosedLoopResult]]:
     """One closed-loop run per ρ; a fresh planner each (the random jump rule restarts its seed)."""
     graph, trigger = dual_mode_triple_integrator(cfg.controller, cfg.max_jerk)
     out = []
     for rho in cfg.rhos:
         planner = Planner(graph, rule=cfg.controller.jump_rule, seed=cfg.controller.seed)
         loop = ClosedLoop(planner, trigger, Sinusoid(rho, cfg.disturbance_rad_s))
-        out.append((rho, loop.run(cfg.x0, cfg.horizon_s)))
+        out.append((rho, loop.run(cfg.x0, cfg.horizon_s, max_jumps=max_jumps)))
     return out
 
 
@@ -104,13 +104,18 @@ def plot_figure(
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
-                        help="scenario YAML (default: configs/paper.yaml)")
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, metavar="FILE",
+                        help="scenario YAML (default: the repository's configs/paper.yaml; the "
+                        "built-in paper values where that file is absent)")
     parser.add_argument("--x0", type=float, nargs=3, metavar=("X1", "X2", "X3"),
-                        help="initial state (position, velocity, acceleration)")
+                        help="initial state (position, velocity, acceleration); default from the "
+                        "config. Write negative numbers in decimal notation (-0.001, not -1e-3)")
     parser.add_argument("--rho", type=float, nargs="+", metavar="R",
-                        help="disturbance amplitudes, one run each")
-    parser.add_argument("--horizon", type=float, metavar="S", help="simulated time [s]")
+                        help="disturbance amplitudes, one run each (default from the config)")
+    parser.add_argument("--horizon", type=float, metavar="S",
+                        help="simulated time [s] (default from the config)")
+    parser.add_argument("--max-jumps", type=int, default=10_000, metavar="N",
+                        help="stop a run after N events (default 10000)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the runs as JSON")
     parser.add_argument("--out", type=Path, default=Path("out/paper"), metavar="DIR",
                         help="directory for figure1.png (default: out/paper)")
@@ -134,10 +139,13 @@ def run(args: argparse.Namespace) -> int:
         if not (np.isfinite(args.horizon) and args.horizon > 0):
             raise ConfigError("--horizon", f"must be > 0, got {args.horizon}")
         cfg = replace(cfg, horizon_s=args.horizon)
+    if args.max_jumps < 1:
+        raise ConfigError("--max-jumps", f"must be >= 1, got {args.max_jumps}")
     graph, _ = dual_mode_triple_integrator(cfg.controller, cfg.max_jerk)
     P = graph.modes[2].region.P  # type: ignore[attr-defined]
-    runs = run_paper(cfg)
+    runs = run_paper(cfg, args.max_jumps)
     summaries = [summarise(cfg, rho, res, P) for rho, res in runs]
+    failed = False
     for s, (_, res) in zip(summaries, runs):
         kinds = {"timer": 0, "delta": 0}
         for e in s["events"]:
@@ -149,6 +157,20 @@ def run(args: argparse.Namespace) -> int:
             f"max |x - x*| = {s['max_tracking_error']:.3g}; final V = {s['final_V']:.3g} "
             f"[{res.solution.status}]"
         )
+        if res.solution.status != "horizon":
+            print(f"etmav paper: rho = {s['rho']:g}: the run ended early: {res.solution.message}",
+                  file=sys.stderr)
+            failed = True
+    if args.json is not None:
+        try:
+            text = json.dumps({"runs": summaries}, indent=2, allow_nan=False)
+        except ValueError:
+            print("etmav paper: a run produced non-finite numbers (the state overflowed); "
+                  "no JSON written", file=sys.stderr)
+            return 1
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+        print(f"json: {args.json}")
     if not args.no_plot:
         png = args.out / "figure1.png"
         try:
@@ -158,8 +180,4 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 1
         print(f"figure: {png}")
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"runs": summaries}, indent=2) + "\n")
-        print(f"json: {args.json}")
-    return 0
+    return 1 if failed else 0

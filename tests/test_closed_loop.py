@@ -130,3 +130,31 @@ def test_controller_conditions_are_checked() -> None:
         EventTriggeredController.triple_integrator(ControllerConfig(delta=0.2))
     with pytest.raises(ValueError, match="x must be a finite 3-vector"):
         EventTriggeredController.triple_integrator().start(0.0, [np.nan, 0, 0])
+
+
+def test_no_zeno_loop_with_a_high_jerk_limit() -> None:
+    """A short min-time arc must not leave a zero timer (the margin is capped by the arc)."""
+    ctl_cfg = ControllerConfig()
+    graph, trigger = dual_mode_triple_integrator(ctl_cfg, 5000.0)
+    res = ClosedLoop(Planner(graph), trigger).run([0.5, 0.0, 0.0], 2.0, max_jumps=50)
+    assert res.solution.status == "horizon"
+    first_lqr = next(e for e in res.events if e.mode_after == 2)
+    assert first_lqr.t < 0.3  # min time from (0.5, 0, 0) at jerk 5000 is ~0.147 s
+    assert len(res.events) < 10
+    assert all(b.t - a.t > 1e-5 for a, b in zip(res.events, res.events[1:]))
+
+
+def test_jump_functions_on_a_whole_solution() -> None:
+    """Evaluated over samples that span many plans, g_δ stays <= 0 and g_τ <= 0 (flow in C)."""
+    res = dict(run_paper(PaperConfig()))[0.1]
+    g = res.loop.system.jump_functions(res.solution.t, res.solution.xi)
+    assert g.shape == (res.solution.t.size, 2)
+    assert np.max(g) <= 1e-12
+
+
+def test_paper_conditions_are_reported() -> None:
+    from etmav.controller import sufficient_conditions
+
+    c = sufficient_conditions(ControllerConfig())
+    assert c["tau_bar_min"] > 4e4  # the paper's τ̄ = 1 runs outside the conservative rule
+    assert 0.038 < c["theorem1_delta_max"] < 0.039

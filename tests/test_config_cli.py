@@ -71,11 +71,15 @@ def test_cli_exits_2_with_the_config_message(tmp_path: Path, capsys: pytest.Capt
 def test_cli_paper_end_to_end(tmp_path: Path) -> None:
     out = tmp_path / "out"
     js = tmp_path / "runs.json"
+    # the installed console script, as a user runs it
+    script = Path(sys.executable).parent / "etmav"
+    assert script.exists(), f"console script not installed beside {sys.executable}"
     proc = subprocess.run(
-        [sys.executable, "-m", "etmav.cli", "paper", "--out", str(out), "--json", str(js)],
+        [str(script), "paper", "--out", str(out), "--json", str(js)],
         capture_output=True,
         text=True,
         timeout=120,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     assert (out / "figure1.png").stat().st_size > 20_000
@@ -102,3 +106,22 @@ def test_cli_overrides(tmp_path: Path) -> None:
     run = json.loads(js.read_text())["runs"][0]
     assert run["rho"] == 0.05 and run["x0"] == [1.0, 0.0, 0.0] and run["horizon"] == 4.0
     assert main(["paper", "--no-plot", "--horizon", "-1"]) == 2
+
+
+@pytest.mark.parametrize(
+    ("text", "path"),
+    [
+        ("plant: {max_jerk: 0.2}", "plant.max_jerk"),
+        ("controller: {delta: 0.2}", "controller.delta"),
+        ("controller: {Q: [[0, 0, 0], [0, 0, 0], [0, 0, 0]]}", "controller.Q"),
+    ],
+)
+def test_parameters_breaking_the_paper_are_config_errors(tmp_path: Path, text: str, path: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_paper(write(tmp_path, text))
+    assert info.value.path == path
+
+
+def test_early_stop_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["paper", "--no-plot", "--rho", "0", "--horizon", "30", "--max-jumps", "5"]) == 1
+    assert "ended early" in capsys.readouterr().err

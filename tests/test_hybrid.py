@@ -101,3 +101,21 @@ def test_bad_arguments() -> None:
         simulate(ball(True), [np.nan, 0.0], (0.0, 1.0))
     with pytest.raises(ValueError, match="exactly one"):
         HybridSystem(lambda t, x: x, lambda t, x: x)
+
+
+@pytest.mark.parametrize("width", [1e-3, 1e-5])
+def test_excursion_between_two_samples_is_found(width: float) -> None:
+    """g rises above 0 and falls back inside one sample step: still a jump, at the true root."""
+    peak_t, height = 0.505, 1e-6
+    curv = height / width**2
+
+    def g(ts: np.ndarray, xis: np.ndarray) -> np.ndarray:
+        return np.where(xis[:, 0] == 0, height - curv * (ts - peak_t) ** 2, -1.0)[:, None]
+
+    def flow(t0: float, xi0: np.ndarray, ts: np.ndarray) -> np.ndarray:
+        return np.repeat(xi0[None, :], ts.size, axis=0)
+
+    sys_ = HybridSystem(g, lambda t, xi: xi + 1, exact_flow=flow)
+    sol = simulate(sys_, [0.0], (0.0, 1.0), max_step=0.01)
+    assert len(sol.jumps) == 1
+    assert sol.jumps[0].t == pytest.approx(peak_t - width, abs=1e-9)

@@ -175,3 +175,20 @@ def test_three_mode_chain_follows_the_graph() -> None:
     chain = ModeGraph(modes, {(1, 2): SOLVER, (2, 3): SOLVER, (3, 3): SOLVER}, [3], dim=3)
     assert (chain.choose(far).q, chain.choose(far).p) == (2, 3)
     assert chain.choose_successor(1) == 2
+
+
+def test_lqr_rejects_a_gain_that_does_not_stabilise() -> None:
+    with pytest.raises(ValueError, match="does not stabilise"):
+        lqr(A, B, np.zeros((3, 3)), 1.0)
+    with pytest.raises(ValueError, match="does not stabilise"):
+        lqr(A, B, np.diag([0.0, 0.0, 1.0]), 1.0)
+
+
+def test_region_dimension_must_match_the_graph() -> None:
+    with pytest.raises(AssumptionError, match="2x2"):
+        ModeGraph(
+            [Mode(1, Superlevel(np.eye(2), 0.05)), Mode(2, Sublevel(np.eye(2), 0.1))],
+            {(1, 2): SOLVER, (2, 2): SOLVER},
+            [2],
+            dim=3,
+        )

@@ -9,13 +9,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+import ruckig  # the test extra installs it: a missing oracle fails, never skips
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from etmav import mintime
 from etmav.mintime import MinTimeSolution, durations, solve
-
-ruckig = pytest.importorskip("ruckig")
 
 # Ruckig with velocity and acceleration limits this large solves the pure jerk-limited problem.
 RUCKIG_LIMIT = 1e6
