@@ -50,3 +50,19 @@ def test_the_simulator_does_not_share_the_controller() -> None:
         for mod in imports(path):
             if mod == "etmav" or mod.startswith("etmav."):
                 assert mod in SIM_MAY_USE, f"{path.relative_to(ROOT)} imports {mod}"
+
+
+def test_pure_layer_pulls_in_no_plumbing_transitively() -> None:
+    """Importing the whole pure layer loads no YAML, MAVLink, clock or config module."""
+    import subprocess
+    import sys
+
+    mods = ", ".join(f"etmav.{m}" for m in PURE if (ROOT / "etmav" / f"{m}.py").exists())
+    code = (
+        f"import sys, {mods}\n"
+        "bad = [m for m in ('yaml', 'pymavlink', 'asyncio', 'etmav.clock', 'etmav.configio',\n"
+        "       'etmav.config', 'etmav.mav', 'sim') if m in sys.modules]\n"
+        "print(','.join(bad))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"the pure layer imports {out.stdout.strip()}"
