@@ -14,6 +14,9 @@ Behaviour follows PX4's commander and failsafe framework as described in ``PX4.m
 - Auto-disarm: COM_DISARM_LAND after landing (any mode), COM_DISARM_PRFLT after arming without
   take-off. PX4's land detector only reports "landed" about a second after arming
   (:data:`LAND_DETECTOR_ARMING_DELAY_S`), which is why PX4.md measures 11 s for the 10 s default.
+- STATUSTEXTs are PX4's own words, tab-terminated as PX4 sends every text that is also an event
+  ("Arming denied: Resolve system health failures first", "Failsafe activated, entering Hold for
+  5 seconds", ...). PX4 sends none for a mode change as such; the log here records every one.
 - RETURN is flown as land-in-place (documented simplification: no climb, no flight home).
 - POSCTL and MANUAL have no sticks to follow and hold position like HOLD.
 """
@@ -75,6 +78,22 @@ ATT_IGNORE_YAW_RATE = 4
 ATT_IGNORE_THRUST = 64
 ATT_IGNORE_ATTITUDE = 128
 
+# PX4 ends every mavlink_log text that also goes out as an event with a tab (GCSs that speak the
+# events protocol hide those STATUSTEXTs); the tab is part of the STATUSTEXT on the wire.
+PX4_EVENT_MARK = "\t"
+# PX4's navigation-state names (mode_util::nav_state_names), as printRejectMode words them
+PX4_MODE_NAMES = {
+    (2, 0): "Altitude",
+    (4, 0): "Mission",
+    (4, 4): "Mission",
+    (4, 8): "Follow Target",
+    (4, 9): "Precision Land",
+    (5, 0): "Acro",
+    (7, 0): "Stabilized",
+}
+# AUTO sub modes PX4 knows (0 is Mission); any other gets "Unsupported auto mode"
+PX4_AUTO_SUB_MODES = frozenset({0, 2, 3, 4, 5, 6, 8, 9, *range(11, 19)})
+FAILSAFE_MIN_DELAY_S = 0.1  # PX4: COM_FAIL_ACT_T at or below this means no Hold before the action
 LAND_DETECTOR_ARMING_DELAY_S = 1.0  # PX4's land detector reports "landed" ~1 s after arming
 TAKEOFF_REACHED_TOLERANCE_M = 0.2  # take-off is complete this close to the target altitude
 MAX_BODY_RATE_RAD_S = 20.0  # beyond any rate controller's limits: clamp, never pass further
@@ -226,6 +245,11 @@ def _absent(x: float) -> bool:
     return not math.isfinite(x)
 
 
+def _lround(x: float) -> int:
+    """C's lround: to the nearest integer, halves away from zero (Python's round() is to even)."""
+    return int(math.copysign(math.floor(abs(x) + 0.5), x))
+
+
 @dataclass
 class _Failsafe:
     started_s: float
@@ -270,7 +294,8 @@ class Commander:
 
     # -- small helpers ------------------------------------------------------------------------
     def _say(self, severity: int, text: str) -> None:
-        self.outbox.append(StatusText(severity, text))
+        """Queue a STATUSTEXT in PX4's words (with PX4's event mark)."""
+        self.outbox.append(StatusText(severity, text + PX4_EVENT_MARK))
 
     def _count(self, key: str) -> None:
         self.counters[key] = self.counters.get(key, 0) + 1
@@ -334,22 +359,36 @@ class Commander:
             )
             return self._user_mode_change(Mode.TAKEOFF, now_s, state)
         if command == MAV_CMD_NAV_LAND:
-            return self._user_mode_change(Mode.LAND, now_s, state)
+            outcome = self._user_mode_change(Mode.LAND, now_s, state)
+            if outcome.result == MAV_RESULT_ACCEPTED:
+                self._say(MAV_SEVERITY_INFO, "Landing at current position")
+            return outcome
         if command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return self._user_mode_change(Mode.RETURN, now_s, state)
+            outcome = self._user_mode_change(Mode.RETURN, now_s, state)
+            if outcome.result == MAV_RESULT_ACCEPTED:
+                self._say(MAV_SEVERITY_INFO, "Returning to launch")
+            return outcome
         return CommandOutcome(MAV_RESULT_UNSUPPORTED, "unsupported command")
 
     def _arm_disarm(self, p: Sequence[float], now_s: float, state: StateView) -> CommandOutcome:
         p1, p2 = p[0], p[1]
-        force = (not _absent(p2)) and round(p2) == ARM_FORCE_MAGIC
-        if _absent(p1) or p1 not in (0.0, 1.0):
-            return CommandOutcome(MAV_RESULT_DENIED, "param1 must be 0 or 1")
-        if p1 == 1.0:
+        # PX4 rounds both (lroundf): 0.6 arms, 21195.6 forces
+        force = (not _absent(p2)) and _lround(p2) == ARM_FORCE_MAGIC
+        action = None if _absent(p1) else _lround(p1)
+        if action not in (0, 1):
+            # PX4 says so and computes UNSUPPORTED (and then sends no ACK at all; we answer, so
+            # that clients do not wait for their retries to run out)
+            self._say(MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p1:.3f}")
+            return CommandOutcome(MAV_RESULT_UNSUPPORTED, "param1 must be 0 or 1")
+        if action == 1:
             if self.armed:
                 return CommandOutcome(MAV_RESULT_ACCEPTED)
             failure = self.prearm_failure(now_s)
             if failure is not None:
-                self._say(MAV_SEVERITY_CRITICAL, f"Arming denied: {failure}")
+                # PX4 names no check in the STATUSTEXT (the reasons go out as events)
+                self._say(
+                    MAV_SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first"
+                )
                 self.log.info("%s: arming denied: %s", self.name, failure)
                 return CommandOutcome(MAV_RESULT_TEMPORARILY_REJECTED, failure)
             self.arm(now_s, state, "Armed by external command")
@@ -369,11 +408,20 @@ class Commander:
             return CommandOutcome(MAV_RESULT_UNSUPPORTED, "only custom modes are supported")
         if _absent(main):
             return CommandOutcome(MAV_RESULT_TEMPORARILY_REJECTED, "no main mode")
-        sub_i = 0 if _absent(sub) else int(sub)
-        mode = Mode.from_main_sub(int(main), sub_i)
+        main_i = int(main) & 0xFF  # PX4 casts both to uint8_t
+        sub_i = 0 if _absent(sub) else int(sub) & 0xFF
+        mode = Mode.from_main_sub(main_i, sub_i)
         if mode is None:
-            self._say(MAV_SEVERITY_CRITICAL, "Switching to this mode is currently not possible")
-            return CommandOutcome(MAV_RESULT_TEMPORARILY_REJECTED, f"unknown mode {main}/{sub_i}")
+            why = f"mode {main_i}/{sub_i} is not simulated"
+            if main_i == 4 and sub_i not in PX4_AUTO_SUB_MODES:
+                self._say(MAV_SEVERITY_CRITICAL, "Unsupported auto mode")
+            elif (main_i, sub_i if main_i == 4 else 0) in PX4_MODE_NAMES:
+                name = PX4_MODE_NAMES[(main_i, sub_i if main_i == 4 else 0)]
+                self._say(MAV_SEVERITY_CRITICAL, f"Switching to {name} is currently not available")
+            else:
+                why = f"unknown mode {main_i}/{sub_i}"  # PX4 ignores it (and ACKs ACCEPTED)
+            self.log.info("%s: DO_SET_MODE refused: %s", self.name, why)
+            return CommandOutcome(MAV_RESULT_TEMPORARILY_REJECTED, why)
         return self._user_mode_change(mode, now_s, state)
 
     def _user_mode_change(self, mode: Mode, now_s: float, state: StateView) -> CommandOutcome:
@@ -413,8 +461,8 @@ class Commander:
         self.mode = mode
         self._enter(mode, state)
         if old is not mode:
+            # PX4 sends no STATUSTEXT of its own for a mode change (the heartbeat shows it)
             self.log.info("%s: mode %s -> %s (%s)", self.name, old.name, mode.name, why)
-            self._say(MAV_SEVERITY_INFO, f"Flight mode: {mode.label}")
         self._apply(state, force=True)
 
     def _enter(self, mode: Mode, state: StateView) -> None:
@@ -483,32 +531,40 @@ class Commander:
             self._set_mode(Mode.HOLD, now_s, state, "takeoff complete")
 
     def _check_offboard(self, now_s: float, state: StateView) -> None:
+        """PX4's failsafe for an OFFBOARD user mode without signal, worded as PX4's STATUSTEXTs:
+        "Failsafe activated, entering Hold for N seconds", then at the action "Failsafe
+        activated". Disarm/Terminate, and COM_FAIL_ACT_T <= 0.1 s, act at once (no Hold)."""
         if self.signal_valid(now_s):
             if self.failsafe is not None:
                 self._clear_failsafe(now_s, state, "offboard signal regained")
             return
+        fallback = self._offboard_fallback()
+        what = fallback.name if fallback is not None else "DISARM"
         if self.failsafe is None:
             delay = self.params["COM_FAIL_ACT_T"]
+            if fallback is None or delay <= FAILSAFE_MIN_DELAY_S:
+                delay = 0.0
             self.failsafe = _Failsafe(now_s, now_s + delay)
-            self._say(MAV_SEVERITY_CRITICAL, "No offboard signal")
-            fallback = self._offboard_fallback()
-            what = fallback.label if fallback is not None else "Disarm"
-            self._say(
-                MAV_SEVERITY_CRITICAL,
-                f"Failsafe activated: Hold, then {what} in {delay:g} seconds",
-            )
-            self.log.info(
-                "%s: failsafe: no offboard signal -> HOLD, then %s in %g s", self.name, what, delay
-            )
-            self._set_mode(Mode.HOLD, now_s, state, "offboard loss failsafe")
+            if delay > 0.0:
+                self._say(
+                    MAV_SEVERITY_CRITICAL,
+                    f"Failsafe activated, entering Hold for {int(delay + 0.5)} seconds",
+                )
+                self.log.info(
+                    "%s: failsafe: no offboard signal -> HOLD, then %s in %g s",
+                    self.name,
+                    what,
+                    delay,
+                )
+                self._set_mode(Mode.HOLD, now_s, state, "offboard loss failsafe")
+            else:
+                self.log.info("%s: failsafe: no offboard signal -> %s", self.name, what)
         if now_s >= self.failsafe.action_at_s:
-            fallback = self._offboard_fallback()
             self.failsafe = None
+            self._say(MAV_SEVERITY_CRITICAL, "Failsafe activated")
             if fallback is None:
-                self._say(MAV_SEVERITY_CRITICAL, "Failsafe activated, triggering Disarm")
                 self.disarm(now_s, state, "Disarmed by failsafe")
                 return
-            self._say(MAV_SEVERITY_CRITICAL, f"Failsafe activated, triggering {fallback.label}")
             self.log.info("%s: failsafe action: %s", self.name, fallback.name)
             self.user_mode = fallback
             self._set_mode(fallback, now_s, state, "offboard loss failsafe action")

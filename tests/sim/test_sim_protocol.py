@@ -124,7 +124,7 @@ def test_offboard_refused_when_armed_without_signal_and_accepted_with_it() -> No
     st = FakeState()
     assert _cmd(c, 400, 1, 0, t=0.0, st=st) == MAV_RESULT_ACCEPTED
     assert _cmd(c, 176, 1, 6, 0, t=0.1, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
-    assert [s.text for s in c.outbox][-1] == "Switching to Offboard is currently not available"
+    assert [s.text for s in c.outbox][-1] == "Switching to Offboard is currently not available\t"
     assert c.mode is Mode.HOLD
     c.on_attitude_target(_sp(0.2), st)
     assert _cmd(c, 176, 1, 6, 0, t=0.25, st=st) == MAV_RESULT_ACCEPTED
@@ -167,13 +167,14 @@ def test_offboard_loss_holds_within_loss_time_then_fallback(loss_t: float) -> No
     assert loss_t <= t - last <= loss_t + 0.011
     assert c.mode is Mode.HOLD and c.system_status == 5 and act.last == "position"
     texts = [s.text for s in c.outbox]
-    assert "No offboard signal" in texts
+    assert texts[-1] == "Failsafe activated, entering Hold for 5 seconds\t"
     # after COM_FAIL_ACT_T: NAV_RCL_ACT (Return), since the Position fallback needs RC
     fs = t
     while c.mode is Mode.HOLD:
         t = _run(c, st, t, t + 0.01)
     assert t - fs == pytest.approx(5.0, abs=0.011)
     assert c.mode is Mode.RETURN and c.user_mode is Mode.RETURN and c.system_status == 4
+    assert c.outbox[-1].text == "Failsafe activated\t"
     # the stream coming back does not undo a failsafe action that has run
     c.on_attitude_target(_sp(t), st)
     _run(c, st, t, t + 0.1)
@@ -208,13 +209,16 @@ def test_fallback_parameters_are_honoured() -> None:
         _cmd(c, 176, 1, 6, t=0.0, st=st)
         _run(c, st, 0.0, 1.1)
         assert c.mode is expect and c.user_mode is expect
-    c = Commander(ParamStore(values={"COM_OBL_RC_ACT": 7}), FakeActuator())
-    st = FakeState(landed=False, z=-3.0)
-    c.on_attitude_target(_sp(0.0), st)
-    _cmd(c, 400, 1, t=0.0, st=st)
-    _cmd(c, 176, 1, 6, t=0.0, st=st)
-    _run(c, st, 0.0, 6.2)
-    assert not c.armed
+    # Disarm (7) and Terminate (6) are never delayed by a Hold (PX4's failsafe framework)
+    for act_param in (7, 6):
+        c = Commander(ParamStore(values={"COM_OBL_RC_ACT": act_param}), FakeActuator())
+        st = FakeState(landed=False, z=-3.0)
+        c.on_attitude_target(_sp(0.0), st)
+        _cmd(c, 400, 1, t=0.0, st=st)
+        _cmd(c, 176, 1, 6, t=0.0, st=st)
+        _run(c, st, 0.0, 1.011)
+        assert not c.armed and c.mode is Mode.OFFBOARD  # the mode stays: PX4 disarms in it
+        assert [s.text for s in c.outbox][-2:] == ["Failsafe activated\t", "Disarmed by failsafe\t"]
 
 
 def test_auto_disarm_preflight_and_after_landing() -> None:
@@ -226,7 +230,7 @@ def test_auto_disarm_preflight_and_after_landing() -> None:
     while c.armed:
         t = _run(c, st, t, t + 0.01)
     assert t == pytest.approx(11.0, abs=0.011)  # COM_DISARM_PRFLT 10 s + land detector 1 s
-    assert c.outbox[-1].text == "Disarmed by auto preflight disarming" and act.last == "off"
+    assert c.outbox[-1].text == "Disarmed by auto preflight disarming\t" and act.last == "off"
 
     _cmd(c, 400, 1, t=t, st=st)
     st.landed = False
@@ -234,7 +238,7 @@ def test_auto_disarm_preflight_and_after_landing() -> None:
     assert c.takeoff_detected
     # disarm in the air: refused unless forced
     assert _cmd(c, 400, 0, t=t, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
-    assert c.outbox[-1].text == "Disarming denied: not landed" and c.armed
+    assert c.outbox[-1].text == "Disarming denied: not landed\t" and c.armed
     assert _cmd(c, 21, t=t, st=st) == MAV_RESULT_ACCEPTED and act.last == "velocity"
     t = _run(c, st, t, t + 2.0)
     st.landed = True
@@ -242,14 +246,17 @@ def test_auto_disarm_preflight_and_after_landing() -> None:
     while c.armed:
         t = _run(c, st, t, t + 0.01)
     assert t - landed_at == pytest.approx(2.0, abs=0.021)
-    assert c.outbox[-1].text == "Disarmed by landing"
+    assert c.outbox[-1].text == "Disarmed by landing\t"
 
 
 def test_forced_disarm_in_air_and_nan_params_never_crash() -> None:
     c = Commander(ParamStore(), FakeActuator())
     st = FakeState(landed=False, z=-5.0)
-    assert _cmd(c, 400, NAN, t=0.0, st=st) == MAV_RESULT_DENIED
-    assert _cmd(c, 400, 0.5, t=0.0, st=st) == MAV_RESULT_DENIED
+    # PX4: lroundf(param1) must be 0 or 1, else "Unsupported ARM_DISARM param" (UNSUPPORTED)
+    assert _cmd(c, 400, NAN, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED
+    assert _cmd(c, 400, 1.5, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED and not c.armed
+    assert c.outbox[-1].text == "Unsupported ARM_DISARM param: 1.500\t"
+    assert _cmd(c, 400, 0.4, t=0.0, st=st) == MAV_RESULT_ACCEPTED and not c.armed  # 0: disarm
     assert _cmd(c, 176, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED  # all NaN
     assert _cmd(c, 176, 1, NAN, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
     assert _cmd(c, 176, 1, 9, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # unknown main
@@ -258,6 +265,58 @@ def test_forced_disarm_in_air_and_nan_params_never_crash() -> None:
     assert _cmd(c, 183, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED
     c.arm(0.0, st, "Armed", in_air=True)
     assert _cmd(c, 400, 0, 21196, t=0.1, st=st) == MAV_RESULT_ACCEPTED and not c.armed
+
+
+def test_statustexts_and_acks_in_px4s_words() -> None:
+    """The texts of PX4's Commander / failsafe framework (tab-terminated: they are also events),
+    and its COMMAND_ACK results for the same requests."""
+    c = Commander(ParamStore(), FakeActuator())
+    st = FakeState()
+    texts = lambda: [s.text for s in c.outbox]
+    # arming in OFFBOARD without a signal: a failing check; PX4 names none in the STATUSTEXT
+    assert _cmd(c, 176, 1, 6, t=0.0, st=st) == MAV_RESULT_ACCEPTED  # disarmed: any mode
+    assert _cmd(c, 400, 1, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert texts()[-1] == "Arming denied: Resolve system health failures first\t"
+    # modes PX4 has but the simulator does not fly, and unknown AUTO sub modes
+    for (main, sub), text in [
+        ((2, 0), "Switching to Altitude is currently not available\t"),
+        ((4, 4), "Switching to Mission is currently not available\t"),
+        ((7, 0), "Switching to Stabilized is currently not available\t"),
+        ((4, 1), "Unsupported auto mode\t"),
+        ((4, 10), "Unsupported auto mode\t"),
+    ]:
+        assert _cmd(c, 176, 1, main, sub, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
+        assert texts()[-1] == text
+    n = len(c.outbox)
+    assert _cmd(c, 176, 1, 99, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # (PX4.md)
+    assert len(c.outbox) == n  # no words for it in PX4
+    assert _cmd(c, 176, 1, 4, 3, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+    assert len(c.outbox) == n  # PX4 says nothing about a mode change itself
+    assert _cmd(c, 400, 0.6, t=0.0, st=st) == MAV_RESULT_ACCEPTED and c.armed  # lroundf
+    assert texts()[-1] == "Armed by external command\t"
+    st.landed = False
+    _run(c, st, 0.0, 0.1)
+    assert texts()[-1] == "Takeoff detected\t"
+    assert _cmd(c, 21, t=0.1, st=st) == MAV_RESULT_ACCEPTED
+    assert texts()[-1] == "Landing at current position\t"
+    assert _cmd(c, 20, t=0.1, st=st) == MAV_RESULT_ACCEPTED
+    assert texts()[-1] == "Returning to launch\t"
+    assert _cmd(c, 400, 0, 21195.6, t=0.1, st=st) == MAV_RESULT_ACCEPTED and not c.armed
+    assert texts()[-1] == "Disarmed by external command\t"
+
+
+def test_failsafe_without_hold_when_com_fail_act_t_is_zero() -> None:
+    c = Commander(ParamStore(values={"COM_FAIL_ACT_T": 0.0}), FakeActuator())
+    st = FakeState(landed=False, z=-3.0)
+    c.on_attitude_target(_sp(0.0), st)
+    _cmd(c, 400, 1, t=0.0, st=st)
+    _cmd(c, 176, 1, 6, t=0.0, st=st)
+    t = 0.0
+    while c.mode is Mode.OFFBOARD:
+        t = _run(c, st, t, t + 0.01)
+    assert c.mode is Mode.RETURN and t == pytest.approx(1.0, abs=0.011)  # straight to the action
+    assert [s.text for s in c.outbox][-1] == "Failsafe activated\t"
+    assert not any("entering Hold" in s.text for s in c.outbox)
 
 
 def test_takeoff_climbs_to_mis_takeoff_alt_then_holds() -> None:
@@ -404,6 +463,84 @@ def test_fault_channel_loss_burst_delay_duplicate_are_seeded() -> None:
     assert ch.due(1.061) == ["a"]
 
 
+def test_telemetry_is_the_true_state_at_vehicle_time() -> None:
+    """Every streamed message, decoded by pymavlink, carries the vehicle's true state (noise-free
+    config) stamped with its simulated time, in PX4's units and frames."""
+    from conftest import free_port_offset
+
+    from sim.config import SimConfig, SpawnConfig
+    from sim.mav.endpoint import euler_of
+    from sim.server import VehicleRuntime
+
+    spawn = SpawnConfig(
+        pos_ned_m=(3.0, -2.0, -6.0),
+        yaw_deg=40.0,
+        airborne=True,
+        vel_ned_m_s=(1.0, 0.5, -0.3),
+        accel_ned_m_s2=(0.8, -0.4, 0.2),
+    )
+    cfg = SimConfig(spawns=(spawn,), local_origin="world").with_port_offset(free_port_offset(1))
+    rt = VehicleRuntime(cfg, 0, boot_unix_s=1.7e9)
+    try:
+        rt.vehicle.command_rates((0.3, -0.2, 0.1), 0.55)  # a tumbling state, not a rest state
+        rt.advance_to(1.234)
+        t = rt.time_s
+        st = rt.vehicle.state
+        link = rt.links[0]
+        mav = mavlink2.MAVLink(None)
+        msgs = {}
+        for build in rt.endpoint._builders.values():
+            c, args = build(rt.endpoint.state(), t)
+            m = mav.decode(bytearray(link.encoder.frame(c, *args)))
+            msgs[m.get_type()] = m
+        p, v, q, w = st.pos_ned_m, st.vel_ned_m_s, st.quat_wxyz, st.rates_frd_rad_s
+        r, pi, y = euler_of(q)
+        tol = 1e-5
+        att = msgs["ATTITUDE"]
+        assert att.time_boot_ms == int(t * 1000)
+        assert (att.roll, att.pitch, att.yaw) == pytest.approx((r, pi, y), abs=tol)
+        assert (att.rollspeed, att.pitchspeed, att.yawspeed) == pytest.approx(w, abs=tol)
+        aq = msgs["ATTITUDE_QUATERNION"]
+        assert (aq.q1, aq.q2, aq.q3, aq.q4) == pytest.approx(q, abs=tol)
+        lp = msgs["LOCAL_POSITION_NED"]
+        assert (lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz) == pytest.approx((*p, *v), abs=tol)
+        od = msgs["ODOMETRY"]
+        assert od.time_usec == int(t * 1e6) and (od.x, od.y, od.z) == pytest.approx(p, abs=tol)
+        assert list(od.q) == pytest.approx(q, abs=tol)
+        vb = ep.ned_to_body(q, v)  # body-frame velocity (FRD), as PX4 sends it
+        assert (od.vx, od.vy, od.vz) == pytest.approx(vb, abs=tol)
+        assert (od.frame_id, od.child_frame_id) == (1, 12)
+        imu = msgs["HIGHRES_IMU"]
+        sf = st.specific_force_frd_m_s2
+        assert (imu.xacc, imu.yacc, imu.zacc) == pytest.approx(sf, abs=1e-4)
+        assert (imu.xgyro, imu.ygyro, imu.zgyro) == pytest.approx(w, abs=tol)
+        gp = msgs["GLOBAL_POSITION_INT"]
+        lat, lon, alt = cfg.geo.to_global(p)
+        assert (gp.lat, gp.lon) == (round(lat * 1e7), round(lon * 1e7))
+        assert gp.alt == round(alt * 1000) and gp.relative_alt == round(-p[2] * 1000)
+        assert (gp.vx, gp.vy, gp.vz) == tuple(round(x * 100) for x in v)
+        assert gp.hdg == round(math.degrees(y) % 360 * 100) % 36000
+        al = msgs["ALTITUDE"]
+        assert al.altitude_amsl == pytest.approx(cfg.geo.alt_amsl_m - p[2], abs=1e-3)
+        assert al.altitude_relative == pytest.approx(-p[2], abs=1e-4)
+        hud = msgs["VFR_HUD"]
+        assert hud.climb == pytest.approx(-v[2], abs=tol)
+        assert hud.groundspeed == pytest.approx(math.hypot(v[0], v[1]), abs=tol)
+        assert hud.throttle == round(st.thrust_norm * 100)
+        assert msgs["SYSTEM_TIME"].time_unix_usec == int((1.7e9 + t) * 1e6)
+        assert msgs["TIMESYNC"].ts1 == int(t * 1e9) and msgs["TIMESYNC"].tc1 == 0
+        assert msgs["EXTENDED_SYS_STATE"].landed_state == 2  # in air
+        hb = msgs["HEARTBEAT"]
+        assert (hb.base_mode, hb.custom_mode, hb.system_status) == (157, HOLD_CUSTOM, 4)
+        home = msgs["HOME_POSITION"]
+        assert (home.x, home.y, home.z) == pytest.approx((3.0, -2.0, 0.0))  # ground below spawn
+        gps = msgs["GPS_RAW_INT"]
+        assert gps.fix_type == 3 and gps.vel == int(math.hypot(v[0], v[1]) * 100)
+        assert set(msgs) >= set(ONBOARD_HZ) | {"AUTOPILOT_VERSION"}
+    finally:
+        rt.close()
+
+
 def test_stream_table_rates_exact_on_vehicle_time() -> None:
     st = StreamTable({30: 100.0, 32: 30.0, 1: 5.0, 242: 0.5})
     counts = {30: 0, 32: 0, 1: 0, 242: 0}
@@ -456,7 +593,7 @@ def test_heartbeat_identity_and_mode_table(sim_process: Callable[..., SimProcess
 
         c.wait(shows, 5.0, what=f"heartbeat {custom}")
     assert c.arm().result == MAV_RESULT_ACCEPTED
-    c.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Armed by external command", 5.0)
+    c.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Armed by external command\t", 5.0)
     c.wait(
         lambda m: m.get_type() == "HEARTBEAT" and m.base_mode == 157 and m.system_status == 4,
         5.0,
@@ -476,23 +613,37 @@ def test_offboard_refused_while_armed_without_stream(
     c.wait(
         lambda m: (
             m.get_type() == "STATUSTEXT"
-            and m.text == "Switching to Offboard is currently not available"
+            and m.text == "Switching to Offboard is currently not available\t"
         ),
         5.0,
     )
     c.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD_CUSTOM, 5.0)
 
 
+def _read_param(c: MavClient, name: str) -> float:
+    c.mav.param_request_read_send(c.target_system, 1, name.encode(), -1)
+    pv = c.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 5.0, what=name)
+    return float(pv.param_value)
+
+
 def test_offboard_loss_failsafe_on_vehicle_time(sim_process: Callable[..., SimProcess]) -> None:
+    """HOLD within COM_OF_LOSS_T + 0.1 s of the last setpoint, then the fallback (Return) after
+    COM_FAIL_ACT_T, both measured on the vehicle's clock against the values the vehicle reports;
+    PX4's STATUSTEXTs, and the mode changes in the simulator's log."""
     # speed 4: the 50 Hz (wall) test stream stays far inside COM_OF_LOSS_T even if this process
     # stalls for 200 ms under load
-    sim = sim_process(speed=4, args=["--param", "COM_DISARM_PRFLT=-1"])
+    sim = sim_process(
+        speed=4, args=["--param", "COM_DISARM_PRFLT=-1", "--param", "COM_FAIL_ACT_T=2"]
+    )
     c = sim.client()
+    loss_t = _read_param(c, "COM_OF_LOSS_T")
+    act_t = _read_param(c, "COM_FAIL_ACT_T")
+    assert (loss_t, act_t) == (1.0, 2.0)
     _stream_setpoints(c, 0.1)
     assert c.arm().result == MAV_RESULT_ACCEPTED
     _stream_setpoints(c, 0.05)
     assert c.set_mode(6, 0).result == MAV_RESULT_ACCEPTED
-    _stream_setpoints(c, 0.3)  # ~3 simulated seconds of climbing
+    _stream_setpoints(c, 0.3)  # ~1 simulated second of climbing
     # the last setpoint and a TIMESYNC request in one datagram: tc1 is its arrival on vehicle time
     sp = c.mav.set_attitude_target_encode(0, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.5)
     ts = c.mav.timesync_encode(0, 4242)
@@ -501,23 +652,36 @@ def test_offboard_loss_failsafe_on_vehicle_time(sim_process: Callable[..., SimPr
     t_last = reply.tc1 * 1e-9
     last_att = [0.0]
 
-    def failsafe_text(m: Any) -> bool:
-        if m.get_type() == "ATTITUDE":
-            last_att[0] = m.time_boot_ms * 1e-3
-        return m.get_type() == "STATUSTEXT" and m.text == "No offboard signal"
+    def text_after_attitude(text: str) -> Callable[[Any], bool]:
+        def pred(m: Any) -> bool:
+            if m.get_type() == "ATTITUDE":
+                last_att[0] = m.time_boot_ms * 1e-3
+            return bool(m.get_type() == "STATUSTEXT" and m.text == text)
 
-    c.wait(failsafe_text, 10.0)
+        return pred
+
+    c.wait(text_after_attitude("Failsafe activated, entering Hold for 2 seconds\t"), 10.0)
     # ATTITUDE goes out at 100 Hz right after the commander tick: the failsafe fired within
     # [last_att, last_att + 0.01] of vehicle time
-    delay = last_att[0] - t_last
-    assert 1.0 - 0.02 <= delay <= 1.0 + 0.1 - 0.01, delay
+    hold_at = last_att[0]
+    delay = hold_at - t_last
+    assert loss_t - 0.02 <= delay <= loss_t + 0.1 - 0.01, delay
     hb = c.wait(lambda m: m.get_type() == "HEARTBEAT", 5.0)
-    assert hb.custom_mode == HOLD_CUSTOM and hb.system_status == 5
+    assert hb.custom_mode == HOLD_CUSTOM and hb.system_status == 5  # CRITICAL: in failsafe
+    c.wait(text_after_attitude("Failsafe activated\t"), 10.0, what="the failsafe action")
+    assert act_t - 0.02 <= last_att[0] - hold_at <= act_t + 0.01, last_att[0] - hold_at
     c.wait(
         lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == RETURN_CUSTOM,
-        10.0,
+        5.0,
         what="Return after COM_FAIL_ACT_T",
     )
+    log = sim.log_text()
+    for line in (
+        "mode HOLD -> OFFBOARD (user)",
+        "mode OFFBOARD -> HOLD (offboard loss failsafe)",
+        "mode HOLD -> RETURN (offboard loss failsafe action)",
+    ):
+        assert line in log, (line, log[-2000:])
 
 
 def test_disarm_refused_in_the_air_unless_forced(sim_process: Callable[..., SimProcess]) -> None:
@@ -532,7 +696,9 @@ def test_disarm_refused_in_the_air_unless_forced(sim_process: Callable[..., SimP
         what="HOLD after takeoff",
     )
     assert c.disarm().result == MAV_RESULT_TEMPORARILY_REJECTED
-    c.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Disarming denied: not landed", 5.0)
+    c.wait(
+        lambda m: m.get_type() == "STATUSTEXT" and m.text == "Disarming denied: not landed\t", 5.0
+    )
     assert c.disarm(force=True).result == MAV_RESULT_ACCEPTED
     c.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & 128, 5.0)
 
@@ -540,7 +706,7 @@ def test_disarm_refused_in_the_air_unless_forced(sim_process: Callable[..., SimP
 def test_nan_command_params_and_nonfinite_setpoints(sim_process: Callable[..., SimProcess]) -> None:
     sim = sim_process(speed=5, args=["--param", "COM_DISARM_PRFLT=-1"])
     c = sim.client()
-    assert c.command_ack(400, NAN, NAN).result == MAV_RESULT_DENIED
+    assert c.command_ack(400, NAN, NAN).result == MAV_RESULT_UNSUPPORTED
     assert c.command_ack(176).result == MAV_RESULT_UNSUPPORTED
     assert c.command_ack(511, NAN, NAN).result == MAV_RESULT_DENIED
     assert c.command_ack(511, 30, math.inf).result == MAV_RESULT_DENIED
@@ -566,7 +732,11 @@ def test_nan_command_params_and_nonfinite_setpoints(sim_process: Callable[..., S
         m = c.recv(0.01)
         if m is not None and m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
             assert all(math.isfinite(v) for v in m.to_dict().values() if isinstance(v, float))
-        failsafe = m is not None and m.get_type() == "STATUSTEXT" and m.text == "No offboard signal"
+        failsafe = (
+            m is not None
+            and m.get_type() == "STATUSTEXT"
+            and m.text.startswith("Failsafe activated, entering Hold")
+        )
     assert failsafe
     assert sim.proc.poll() is None
 
@@ -695,7 +865,7 @@ def _collect(c: MavClient, wall_s: float) -> tuple[dict[str, list[float]], float
         name = m.get_type()
         if hasattr(m, "time_boot_ms"):
             t = m.time_boot_ms * 1e-3
-        elif name in ("HIGHRES_IMU", "ODOMETRY", "ALTITUDE", "GPS_RAW_INT"):
+        elif name in ("HIGHRES_IMU", "ODOMETRY", "ALTITUDE", "GPS_RAW_INT", "HOME_POSITION"):
             t = m.time_usec * 1e-6
         elif name == "TIMESYNC" and m.tc1 == 0:
             t = m.ts1 * 1e-9
@@ -710,6 +880,7 @@ def _collect(c: MavClient, wall_s: float) -> tuple[dict[str, list[float]], float
     return stamps, clock - first_sim, time.monotonic() - first_wall
 
 
+# PX4's "onboard" profile (PX4.md), plus the simulated GNSS at 5 Hz and the fixed 1 Hz heartbeat
 ONBOARD_HZ = {
     "ATTITUDE": 100,
     "ATTITUDE_QUATERNION": 50,
@@ -723,6 +894,10 @@ ONBOARD_HZ = {
     "TIMESYNC": 10,
     "EXTENDED_SYS_STATE": 5,
     "SYS_STATUS": 5,
+    "GPS_RAW_INT": 5,
+    "SYSTEM_TIME": 1,
+    "HOME_POSITION": 0.5,
+    "BATTERY_STATUS": 0.5,
     "HEARTBEAT": 1,
 }
 
@@ -732,25 +907,30 @@ def _rate(ts: list[float], lo: float, hi: float) -> float:
     return n / (hi - lo)
 
 
-@pytest.mark.parametrize("speed,wall_s", [(1.0, 4.5), (10.0, 2.0)])
+def _mean_rate(ts: list[float]) -> float:
+    """Messages per vehicle second from the mean spacing of consecutive stamps (a dropped or
+    extra message shows as a rate error of 1/(n-1))."""
+    return (len(ts) - 1) / (ts[-1] - ts[0])
+
+
+@pytest.mark.parametrize("speed,wall_s", [(1.0, 5.0), (10.0, 2.0)])
 def test_stream_rates_within_5_percent(
     sim_process: Callable[..., SimProcess], speed: float, wall_s: float
 ) -> None:
+    """Every configured onboard stream within 5 % of its rate on vehicle time, and vehicle time
+    within 5 % of ``speed`` x wall time: together, wall rates within 5 % of ``speed`` x the
+    configured ones."""
     sim = sim_process(speed=speed)
     c = sim.client()
     stamps, sim_span, wall_span = _collect(c, wall_s)
-    att = stamps["ATTITUDE"]
-    lo, hi = att[0] + 0.3, att[-1] - 0.3  # whole seconds are not needed: rates over a window
-    span = hi - lo
     for name, hz in ONBOARD_HZ.items():
-        if hz * span < 20:  # too few in the window to resolve 5 % (the heartbeat at 1x)
-            n = sum(1 for t in stamps.get(name, []) if lo <= t < hi)
-            assert abs(n - hz * span) <= 1.0, (name, n, hz * span)
-            continue
-        r = _rate(stamps.get(name, []), lo, hi)
-        assert abs(r - hz) <= 0.05 * hz, (name, r, hz)
-    # and the vehicle clock runs at ``speed`` x wall time, so the wall rates are speed x these
-    assert abs(sim_span / wall_span - speed) <= 0.05 * speed
+        ts = stamps.get(name, [])
+        assert len(ts) >= 2, (name, ts)
+        r = _mean_rate(ts)
+        assert abs(r - hz) <= 0.05 * hz, (name, r, hz, len(ts))
+        # and nothing lost or extra: the count over the span agrees with the rate (+-1)
+        assert abs(len(ts) - 1 - hz * (ts[-1] - ts[0])) <= 1.0, (name, len(ts))
+    assert abs(sim_span / wall_span - speed) <= 0.05 * speed, (sim_span, wall_span)
 
 
 def test_set_message_interval_is_per_link(sim_process: Callable[..., SimProcess]) -> None:
