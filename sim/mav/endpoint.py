@@ -92,6 +92,7 @@ FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # "v1.15.0", offici
 EARTH_RADIUS_M = 6371000.0
 EARTH_MAG_NED_GAUSS = (0.21, 0.01, 0.43)  # roughly Zurich, PX4 SITL's default home
 
+STATUSTEXT_CHUNK = 50  # bytes of text per STATUSTEXT
 UINT16_MAX = 65535
 INT16_MAX = 32767
 
@@ -210,6 +211,7 @@ class VehicleEndpoint:
         self._state: Any = None
         self._state_time = -1.0
         self._frame = b""
+        self._statustext_ids: dict[str, int] = {}
         self._builders: dict[int, Callable[[Any, float], tuple[Any, tuple[Any, ...]]]] = {
             C_HEARTBEAT.msg_id: self._heartbeat,
             C_SYS_STATUS.msg_id: self._sys_status,
@@ -282,9 +284,20 @@ class VehicleEndpoint:
         if not out:
             return
         for st in out:
-            text = st.text.encode("utf-8")[:50]
+            text = st.text.encode("utf-8")
             for link in self.links:
-                link.send(link.encoder.frame(C_STATUSTEXT, st.severity, text, 0, 0), now_s)
+                # PX4's STATUSTEXT stream: a new id per text and link, 50-byte chunks numbered
+                # from 0 (a chunk shorter than 50 bytes, NUL-padded, ends the text)
+                sid = self._statustext_ids.get(link.name, 0) % 65535 + 1
+                self._statustext_ids[link.name] = sid
+                rest, seq = text, 0
+                while True:
+                    chunk = rest[:STATUSTEXT_CHUNK]
+                    link.send(link.encoder.frame(C_STATUSTEXT, st.severity, chunk, sid, seq), now_s)
+                    rest = rest[STATUSTEXT_CHUNK:]
+                    seq += 1
+                    if not rest or seq > 255:
+                        break
         out.clear()
 
     def _send(self, link: UdpLink, c: Any, args: Sequence[Any], now_s: float) -> None:

@@ -541,6 +541,72 @@ def test_telemetry_is_the_true_state_at_vehicle_time() -> None:
         rt.close()
 
 
+def _recording_runtime() -> tuple[Any, list[bytes]]:
+    from conftest import free_port_offset
+
+    from sim.config import SimConfig
+    from sim.server import VehicleRuntime
+
+    rt = VehicleRuntime(SimConfig().with_port_offset(free_port_offset(1)), 0, boot_unix_s=0.0)
+    sent: list[bytes] = []
+    for link in rt.links:
+        link.send = lambda frame, now_s: sent.append(frame)  # type: ignore[method-assign]
+    return rt, sent
+
+
+def _decode_all(frames: list[bytes]) -> list[Any]:
+    mav = mavlink2.MAVLink(None)
+    return [m for f in frames for m in (mav.parse_buffer(f) or [])]
+
+
+def test_request_message_answers_every_streamed_message_then_acks() -> None:
+    rt, sent = _recording_runtime()
+    try:
+        link = rt.links[0]
+        for msg_id in sorted(link.streams._streams):
+            sent.clear()
+            cmd = mavlink2.MAVLink_command_long_message(1, 1, 512, 0, msg_id, 0, 0, 0, 0, 0, 0)
+            rt.endpoint.handle_datagram(link, pack(cmd), ("127.0.0.1", 1), rt.time_s)
+            names = [m.get_type() for m in _decode_all(sent)]
+            assert names[-1] == "COMMAND_ACK" and len(names) == 2, (msg_id, names)
+            assert mavlink2.mavlink_map[msg_id].msgname == names[0]
+    finally:
+        rt.close()
+
+
+def test_long_statustexts_are_chunked_like_px4() -> None:
+    """PX4's STATUSTEXT stream: one id per text, 50-byte chunks; MAVSDK joins them by id."""
+    rt, sent = _recording_runtime()
+    try:
+        link = rt.links[0]
+        for cmd in (
+            mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0),
+            mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+        ):
+            rt.endpoint.handle_datagram(link, pack(cmd), ("127.0.0.1", 1), rt.time_s)
+        texts = [m for m in _decode_all(sent) if m.get_type() == "STATUSTEXT"]
+        assert len(texts) == 4  # two chunks on each of the two links
+        for link_texts in (texts[:2], texts[2:]):
+            assert [m.chunk_seq for m in link_texts] == [0, 1]
+            assert link_texts[0].id == link_texts[1].id != 0
+            assert "".join(m.text for m in link_texts) == (
+                "Arming denied: Resolve system health failures first\t"
+            )
+    finally:
+        rt.close()
+
+
+def test_posctl_and_manual_hold_position_like_hold() -> None:
+    act = FakeActuator()
+    c = Commander(ParamStore(), act)
+    st = FakeState(landed=False, z=-4.0)
+    c.arm(0.0, st, "Armed", in_air=True)
+    for main in (3, 1):
+        st.pos_ned_m = (1.0 * main, 2.0, -4.0)
+        assert _cmd(c, 176, 1, main, 0, t=0.1, st=st) == MAV_RESULT_ACCEPTED
+        assert act.calls[-1] == ("position", ((1.0 * main, 2.0, -4.0), 0.0))
+
+
 def test_stream_table_rates_exact_on_vehicle_time() -> None:
     st = StreamTable({30: 100.0, 32: 30.0, 1: 5.0, 242: 0.5})
     counts = {30: 0, 32: 0, 1: 0, 242: 0}
@@ -682,6 +748,28 @@ def test_offboard_loss_failsafe_on_vehicle_time(sim_process: Callable[..., SimPr
         "mode HOLD -> RETURN (offboard loss failsafe action)",
     ):
         assert line in log, (line, log[-2000:])
+
+
+def test_auto_disarm_preflight_runs_on_vehicle_time_at_10x(
+    sim_process: Callable[..., SimProcess],
+) -> None:
+    """COM_DISARM_PRFLT (10 s) + the land detector's 1 s, on the vehicle's clock at 10x."""
+    sim = sim_process(speed=10)
+    c = sim.client()
+    limit = _read_param(c, "COM_DISARM_PRFLT")
+    arm = c.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    ts = c.mav.timesync_encode(0, 777)
+    c.conn.write(bytes(arm.pack(c.mav)) + bytes(ts.pack(c.mav)))  # tc1: the arming instant
+    armed_at = c.wait(lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 777, 5.0).tc1 * 1e-9
+    last_att = [0.0]
+
+    def disarmed(m: Any) -> bool:
+        if m.get_type() == "ATTITUDE":
+            last_att[0] = m.time_boot_ms * 1e-3
+        return bool(m.get_type() == "STATUSTEXT" and m.text.startswith("Disarmed by auto"))
+
+    c.wait(disarmed, 5.0, what="auto preflight disarm")
+    assert limit + 1.0 - 0.02 <= last_att[0] - armed_at <= limit + 1.0 + 0.01
 
 
 def test_disarm_refused_in_the_air_unless_forced(sim_process: Callable[..., SimProcess]) -> None:
