@@ -20,7 +20,7 @@ from typing import Any
 from sim.commander import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
-    MAV_RESULT_UNSUPPORTED,
+    MAV_RESULT_FAILED,
     Commander,
     Mode,
     validate_attitude_target,
@@ -684,18 +684,25 @@ class VehicleEndpoint:
 
     @staticmethod
     def _msg_id_param(x: float) -> int | None:
-        if not math.isfinite(x) or x < 0 or x > 16777215 or x != int(x):
+        """A message id from a command's float param, rounded as PX4 does ((int)(x + 0.5f))."""
+        if not math.isfinite(x):
             return None
-        return int(x)
+        v = int(x + 0.5)
+        return v if 0 <= v <= 16777215 else None
 
     def _set_message_interval(self, link: UdpLink, p: Sequence[float], now_s: float) -> int:
+        """PX4's rules: HEARTBEAT fixed, unknown streams and a non-zero param 3, 4 or 7 (response
+        target, which PX4 does not support) FAILED; interval < 0 (or -inf) off, 0 or NaN the
+        default, > 0 (+inf: off) that interval in microseconds."""
         msg_id = self._msg_id_param(p[0])
         interval = p[1]
-        if msg_id is None or not math.isfinite(interval) or msg_id == HEARTBEAT_ID:
-            return MAV_RESULT_DENIED
-        if not link.streams.known(msg_id):
-            return MAV_RESULT_DENIED
-        if interval < 0:
+        if msg_id is None or msg_id == HEARTBEAT_ID or not link.streams.known(msg_id):
+            return MAV_RESULT_FAILED
+        if any(math.isfinite(p[i]) and int(p[i] + 0.5) != 0 for i in (2, 3, 6)):
+            return MAV_RESULT_FAILED
+        if math.isnan(interval) or abs(interval) <= 1e-5:
+            interval = 0.0
+        elif interval < 0 or math.isinf(interval):
             interval = -1.0
         link.streams.set_interval(msg_id, interval, now_s)
         log.debug("%s: %s interval of %d -> %g us", self.name, link.name, msg_id, interval)
@@ -719,7 +726,7 @@ class VehicleEndpoint:
             return MAV_RESULT_DENIED
         builder = self._builders.get(msg_id)
         if builder is None:
-            return MAV_RESULT_UNSUPPORTED
+            return MAV_RESULT_DENIED  # PX4: no stream of that message
         self._send(link, *builder(self.state(), now_s), now_s)
         return MAV_RESULT_ACCEPTED
 

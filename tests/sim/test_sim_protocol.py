@@ -25,6 +25,7 @@ from sim.airframe import Airframe
 from sim.commander import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
     MAV_RESULT_TEMPORARILY_REJECTED,
     MAV_RESULT_UNSUPPORTED,
     Commander,
@@ -574,6 +575,37 @@ def test_request_message_answers_every_streamed_message_then_acks() -> None:
         rt.close()
 
 
+def test_message_interval_commands_follow_px4s_mavlink_receiver() -> None:
+    rt, sent = _recording_runtime()
+    try:
+        link = rt.links[0]
+
+        def ack(command: int, *p: float) -> int:
+            sent.clear()
+            params = list(p) + [NAN] * (7 - len(p))
+            msg = mavlink2.MAVLink_command_long_message(1, 1, command, 0, *params)
+            rt.endpoint.handle_datagram(link, pack(msg), ("127.0.0.1", 1), rt.time_s)
+            (a,) = [m for m in _decode_all(sent) if m.get_type() == "COMMAND_ACK"]
+            return int(a.result)
+
+        streams = link.streams
+        assert ack(511, 30.4, 20000) == MAV_RESULT_ACCEPTED and streams.interval_s(30) == 0.02
+        assert ack(511, 30, NAN) == MAV_RESULT_ACCEPTED and streams.interval_s(30) == 0.01
+        assert ack(511, 30, math.inf) == MAV_RESULT_ACCEPTED and streams.interval_s(30) == 0.0
+        assert ack(511, 30, 0) == MAV_RESULT_ACCEPTED and streams.interval_s(30) == 0.01
+        assert ack(511, 30, 5000, 1) == MAV_RESULT_FAILED  # response target: not supported
+        assert ack(511, 30, 5000, 0, 0, 0, 0, 1) == MAV_RESULT_FAILED
+        assert streams.interval_s(30) == 0.01
+        for bad_id in (0, 9999, NAN, -3):
+            assert ack(511, bad_id, 1000) == MAV_RESULT_FAILED
+        assert ack(512, 9999) == MAV_RESULT_DENIED  # nothing streams that message
+        assert ack(512, NAN) == MAV_RESULT_DENIED
+        assert ack(410) == MAV_RESULT_ACCEPTED
+        assert [m.get_type() for m in _decode_all(sent)] == ["HOME_POSITION", "COMMAND_ACK"]
+    finally:
+        rt.close()
+
+
 def test_long_statustexts_are_chunked_like_px4() -> None:
     """PX4's STATUSTEXT stream: one id per text, 50-byte chunks; MAVSDK joins them by id."""
     rt, sent = _recording_runtime()
@@ -796,8 +828,8 @@ def test_nan_command_params_and_nonfinite_setpoints(sim_process: Callable[..., S
     c = sim.client()
     assert c.command_ack(400, NAN, NAN).result == MAV_RESULT_UNSUPPORTED
     assert c.command_ack(176).result == MAV_RESULT_UNSUPPORTED
-    assert c.command_ack(511, NAN, NAN).result == MAV_RESULT_DENIED
-    assert c.command_ack(511, 30, math.inf).result == MAV_RESULT_DENIED
+    assert c.command_ack(511, NAN, NAN).result == MAV_RESULT_FAILED
+    assert c.command_ack(511, 74, math.inf).result == MAV_RESULT_ACCEPTED  # PX4: rate 0, off
     assert c.command_ack(512, NAN).result == MAV_RESULT_DENIED
     assert c.command_ack(183, NAN, NAN).result == MAV_RESULT_UNSUPPORTED
     c.mav.command_int_send(1, 1, 0, 176, 0, 0, NAN, NAN, NAN, NAN, 0, 0, NAN)
@@ -892,7 +924,7 @@ def test_commands_requests_and_small_protocols(sim_process: Callable[..., SimPro
     c.command(510, 30)
     mi = c.wait("MESSAGE_INTERVAL", 5.0)
     assert (mi.message_id, mi.interval_us) == (30, 10000)
-    assert c.command_ack(511, 0, 100000).result == MAV_RESULT_DENIED  # HEARTBEAT is fixed
+    assert c.command_ack(511, 0, 100000).result == MAV_RESULT_FAILED  # HEARTBEAT is fixed
     c.mav.timesync_send(0, 123456789)
     ts = c.wait(lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 123456789, 5.0)
     assert ts.tc1 > 0
