@@ -55,7 +55,7 @@ LANDED_ON_GROUND = 1
 END_ACTIONS = ("hold", "land")
 #: ``per_axis``: three independent event-triggered controllers (the paper); ``full``: the 9-state
 #: vehicle, one trigger on |x - x*|_W over all nine components (and the first timer of the three),
-#: so that every event re-plans the three axes together and one plan message carries them all.
+#: so that every event re-plans the three axes together (three plan messages, one per axis).
 VEHICLE_MODELS = ("per_axis", "full")
 #: A sample sends a setpoint when half a period has passed since the last; the timer sends one
 #: when this many periods passed without a sample.
@@ -548,7 +548,7 @@ class Daemon:
         self.phase_t = now
 
     def _fail(self, now: float, kind: str, detail: str, *, hold: bool) -> None:
-        t = now - self._t0 if self._t0 is not None else None
+        t = self._vt(now) - self._t0 if self._t0 is not None else None
         self.failsafes.append({"t": t, "kind": kind, "detail": detail, "phase": self.phase})
         log.error("%s: failsafe %s: %s", self.target.name, kind, detail)
         self._streaming = False
@@ -574,6 +574,13 @@ class Daemon:
                 f"mode changed to {new} by someone else: control relinquished",
                 hold=False,
             )
+
+    def _vt(self, now: float) -> float:
+        """The vehicle's clock at local time ``now``: the controller's time base."""
+        est = self.estimator
+        if est is None or est.newest_sample_t_s is None:
+            return now
+        return est.vehicle_now(now)
 
     def _next_setpoint_due(self) -> float:
         """The timer's deadline: a fallback for late telemetry (samples normally drive the stream,
@@ -726,13 +733,15 @@ class Daemon:
         start = np.vstack([st.pos_ned_m, st.vel_ned_m_s, st.acc_ned_m_s2])
         end = np.asarray(self.target.initial_state, dtype=float)
         self._launch = [
-            QuinticReference(now, self.target.launch_s, start[:, i], end[:, i]) for i in range(3)
+            QuinticReference(self._vt(now), self.target.launch_s, start[:, i], end[:, i])
+            for i in range(3)
         ]
         est.target_ned_m = np.zeros(3)
         self._set_phase("launch", now)
 
     def _phase_launch(self, now: float) -> None:
-        if now - self.phase_t >= self.target.launch_s:
+        assert self._launch is not None
+        if self._vt(now) - self._launch[0].t0 >= self.target.launch_s:
             self._launch = None
             self._start_scenario(now)
 
@@ -740,9 +749,10 @@ class Daemon:
         est = self.estimator
         assert est is not None
         est.target_ned_m = np.asarray(target, dtype=float)
-        st = est.state(now)
+        vt = self._vt(now)
+        st = est.state(vt)
         for i, ex in enumerate(self.axes.executors):
-            plan = self.axes.plan(i, now, st.x[i])
+            plan = self.axes.plan(i, vt, st.x[i])
             self.plan_link.send_plan(i, plan)
             self.axes.mode_before[i] = plan.q
         self._accept_plans()
@@ -791,11 +801,11 @@ class Daemon:
             self.plan_link.send_report(i, report)
 
     def _start_scenario(self, now: float) -> None:
-        self._t0 = now
+        self._t0 = self._vt(now)
         self._start_plans(now, self.target.target_ned_m)
         est = self.estimator
         assert est is not None
-        st = est.state(now)
+        st = est.state(self._t0)
         self.initial_measured = [list(st.pos_ned_m), list(st.vel_ned_m_s), list(st.acc_ned_m_s2)]
         self._first_plans = [ex.plan for ex in self.axes.executors]
         self._set_phase("flying", now)
@@ -820,7 +830,7 @@ class Daemon:
 
     def _phase_flying(self, now: float) -> None:
         assert self._t0 is not None
-        if now - self._t0 >= self.target.duration_s:
+        if self._vt(now) - self._t0 >= self.target.duration_s:
             self._end(now, self.cfg.end_action, "end of scenario")
 
     def _end(self, now: float, action: str, why: str) -> None:
@@ -952,13 +962,16 @@ class Daemon:
             st = est.state()
         c = self.cfg.linear_drag_1_s
         if self.phase in CONTROLLED:
-            # The thrust direction is compared with the plan now; the rate feed-forward and the
-            # thrust magnitude are taken ahead, by the rate loop's and the rotors' lag.
+            # The rate feed-forward and the thrust magnitude are taken ahead, by the rate loop's
+            # and the rotors' lag.
             # A setpoint holds for one period: aim the feed-forward at the middle of it.
             hold = 0.5 * self.period_s
-            ref = self._reference(now)
-            ref_r = self._reference(now + hold + self.cfg.rate_lead_s)
-            ref_t = self._reference(now + hold + self.cfg.thrust_lead_s)
+            vt = self._vt(now)
+            # the feedback compares the measured thrust axis with the plan at the instant the
+            # attitude was measured; what is sent acts from now on
+            ref = self._reference(st.rot_t_s if math.isfinite(st.rot_t_s) else st.t_s)
+            ref_r = self._reference(vt + hold + self.cfg.rate_lead_s)
+            ref_t = self._reference(vt + hold + self.cfg.thrust_lead_s)
         else:
             ref = ref_r = ref_t = _ZERO_REFERENCE
         # Drag compensation: the plan's a* is kinematic; the rotors must also beat c v.
@@ -986,8 +999,7 @@ class Daemon:
             self._reject(now, f"setpoint out of limits or not finite: {sp}")
             return
         self._rejected_in_row = 0
-        off = est.aligner.offset_s or 0.0
-        boot_ms = max(0, int((now - off) * 1000)) & 0xFFFFFFFF
+        boot_ms = max(0, int(self._vt(now) * 1000)) & 0xFFFFFFFF
         msg = self.link.mav.set_attitude_target_encode(
             boot_ms,
             v.system_id,
@@ -1002,7 +1014,7 @@ class Daemon:
         self.link.send(msg)
         self._last_sp_t = now
         self.setpoints_sent += 1
-        est.on_thrust_command(sp.thrust_norm, now)
+        est.on_thrust_command(sp.thrust_norm, est.vehicle_now(now))
         self._pending_trace = (now, st, ref, sp) if self.phase in CONTROLLED else None
 
     def _record_trace(self) -> None:
@@ -1015,9 +1027,11 @@ class Daemon:
         assert est is not None
         launching = self._launch is not None
         if self._t0 is not None:
-            t_rel = now - self._t0
-        else:  # before the scenario: negative times (launch: -launch_s .. 0)
-            t_rel = now - self.phase_t - (self.target.launch_s if launching else 1000.0)
+            t_rel = self._vt(now) - self._t0
+        elif self._launch is not None:  # before the scenario: negative times (-launch_s .. 0)
+            t_rel = self._vt(now) - self._launch[0].t0 - self.target.launch_s
+        else:
+            t_rel = now - self.phase_t - 1000.0
         modes = [0 if launching or ex.plan is None else ex.plan.q for ex in self.axes.executors]
         tgt = est.target_ned_m
         self.trace.append(
@@ -1062,7 +1076,7 @@ class Daemon:
         st = est.state()
         target = np.asarray(self.target.target_ned_m)
         self.final = {
-            "t": (now - self._t0) if self._t0 is not None else math.nan,
+            "t": (self._vt(now) - self._t0) if self._t0 is not None else math.nan,
             "position_error_m": float(np.linalg.norm(st.pos_ned_m - target)),
             "speed_m_s": float(np.linalg.norm(st.vel_ned_m_s)),
         }

@@ -6,10 +6,12 @@ attitude from ATTITUDE_QUATERNION, the acceleration from a thrust model correcte
 (a complementary filter: the model has no lag and no noise, the IMU removes its bias slowly), so
 that sensor noise alone does not fire the send-on-delta trigger.
 
-Vehicle time (time_boot_ms / time_usec) is mapped onto the local clock by :class:`TimeAligner`
-(TIMESYNC round trips when there are any, else the least-latency offset). Samples that are older
-than the newest of their kind are rejected and counted; the state is *stale* when the newest
-position sample is older than ``stale_after_s``.
+Sample times stay on the vehicle's clock (time_boot_ms / time_usec): the controller runs on it
+(:meth:`StateEstimator.vehicle_now`), so the autopilot's timers and the plans agree whatever the
+companion's clock does. :class:`TimeAligner` maps vehicle time onto the local clock (TIMESYNC
+round trips when there are any, else the least-latency offset) for time stamps sent back.
+Samples that are older than the newest of their kind are rejected and counted; the state is
+*stale* when the newest position sample arrived longer ago than ``stale_after_s`` (local time).
 """
 
 from __future__ import annotations
@@ -66,28 +68,28 @@ class EstimatorConfig:
 class TimeAligner:
     """Vehicle time (s since boot) to local time (s): ``local = vehicle + offset``.
 
-    Without TIMESYNC the offset is the least ``local_rx - vehicle`` seen (the least-latency
-    sample), allowed to creep up by ``drift_per_s`` so that clock drift and a vehicle reboot are
-    followed. A TIMESYNC round trip gives ``offset = (sent + received) / 2 - remote``; the one with
-    the shortest round trip among the last few wins over the latency estimate.
+    The offset is the least ``local_rx - vehicle`` among the samples of the last ``window_s``
+    (the least-latency sample: a smooth clock that ignores delivery jitter, and that follows a
+    drifting, rebooted or stalled vehicle clock within one window). TIMESYNC round trips give an
+    independent estimate, ``(sent + received) / 2 - remote`` at the shortest round trip of the
+    last few, kept as :attr:`timesync_offset_s` for the record.
     """
 
-    def __init__(self, drift_per_s: float = 1e-3, window: int = 8) -> None:
-        self.drift_per_s = drift_per_s
-        self._latency_offset: float | None = None
-        self._last_local: float | None = None
-        self._syncs: deque[tuple[float, float]] = deque(maxlen=window)  # (rtt, offset)
+    def __init__(self, window_s: float = 1.0, syncs: int = 8) -> None:
+        if not window_s > 0:
+            raise ValueError(f"window_s must be > 0, got {window_s!r}")
+        self.window_s = window_s
+        self._minima: deque[tuple[float, float]] = deque()  # (local_rx, candidate), ascending
+        self._syncs: deque[tuple[float, float]] = deque(maxlen=syncs)  # (rtt, offset)
 
     def observe_sample(self, vehicle_s: float, local_rx_s: float) -> None:
         candidate = local_rx_s - vehicle_s
-        if self._latency_offset is None or self._last_local is None:
-            self._latency_offset = candidate
-        else:
-            crept = self._latency_offset + self.drift_per_s * max(
-                0.0, local_rx_s - self._last_local
-            )
-            self._latency_offset = min(crept, candidate)
-        self._last_local = local_rx_s
+        q = self._minima
+        while q and q[-1][1] >= candidate:
+            q.pop()
+        q.append((local_rx_s, candidate))
+        while q[0][0] < local_rx_s - self.window_s:
+            q.popleft()
 
     def observe_timesync(self, local_sent_s: float, remote_s: float, local_rx_s: float) -> None:
         rtt = local_rx_s - local_sent_s
@@ -97,9 +99,11 @@ class TimeAligner:
 
     @property
     def offset_s(self) -> float | None:
-        if self._syncs:
-            return min(self._syncs)[1]
-        return self._latency_offset
+        return self._minima[0][1] if self._minima else None
+
+    @property
+    def timesync_offset_s(self) -> float | None:
+        return min(self._syncs)[1] if self._syncs else None
 
     def to_local(self, vehicle_s: float) -> float:
         off = self.offset_s
@@ -110,7 +114,7 @@ class TimeAligner:
 
 @dataclass(frozen=True)
 class StateSample:
-    """The controller's view at local time ``t_s``: ``x[i] = (p, v, a)`` of axis i (n, e, d)."""
+    """The controller's view at vehicle time ``t_s``: ``x[i] = (p, v, a)`` of axis i (n, e, d)."""
 
     t_s: float
     x: np.ndarray  # shape (3 axes, 3): position error (m), velocity (m/s), acceleration (m/s^2)
@@ -118,6 +122,7 @@ class StateSample:
     pos_ned_m: np.ndarray
     vel_ned_m_s: np.ndarray
     acc_ned_m_s2: np.ndarray
+    rot_t_s: float = math.nan  # vehicle time of the attitude sample behind rot_ned_frd
 
 
 @dataclass
@@ -130,7 +135,8 @@ class EstimatorCounters:
 
 
 class StateEstimator:
-    """Telemetry samples in, :class:`StateSample` out. Times: vehicle seconds in, local out."""
+    """Telemetry samples in, :class:`StateSample` out. Sample times are vehicle seconds; receive
+    times (for staleness) local seconds."""
 
     def __init__(
         self, config: EstimatorConfig, target_ned_m: np.ndarray, aligner: TimeAligner | None = None
@@ -140,7 +146,12 @@ class StateEstimator:
         self.aligner = aligner or TimeAligner()
         self.counters = EstimatorCounters()
         self._last_vehicle: dict[str, float] = {}
-        self._pos_t: float | None = None  # local time of the newest position sample
+        # sample times on the vehicle's clock (the controller's time base) and local receive
+        # times (for staleness)
+        self._pos_t: float | None = None
+        self._pos_rx: float | None = None
+        self._att_rx: float | None = None
+        self._newest_rx: float | None = None
         self._pos = [0.0, 0.0, 0.0]
         self._vel = [0.0, 0.0, 0.0]
         self._att_t: float | None = None
@@ -173,10 +184,10 @@ class StateEstimator:
         self._last_vehicle[kind] = vehicle_s
         self.counters.samples[kind] += 1
         self.aligner.observe_sample(vehicle_s, local_rx_s)
-        t = self.aligner.to_local(vehicle_s)
-        if self._newest_t is None or t > self._newest_t:
-            self._newest_t = t
-        return t
+        if self._newest_t is None or vehicle_s > self._newest_t:
+            self._newest_t = vehicle_s
+            self._newest_rx = local_rx_s
+        return vehicle_s
 
     def on_position(
         self, vehicle_s: float, local_rx_s: float, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray
@@ -185,6 +196,7 @@ class StateEstimator:
         if t is None:
             return False
         self._pos_t = t
+        self._pos_rx = local_rx_s
         self._pos = [float(v) for v in pos_ned_m]
         self._vel = [float(v) for v in vel_ned_m_s]
         return True
@@ -200,6 +212,7 @@ class StateEstimator:
             self.counters.non_finite += 1
             return False
         self._att_t = t
+        self._att_rx = local_rx_s
         return True
 
     def on_imu(
@@ -227,7 +240,7 @@ class StateEstimator:
         return True
 
     def on_thrust_command(self, thrust_norm: float, t_s: float | None = None) -> None:
-        """The normalised thrust sent at local time ``t_s`` (default: the newest sample's time):
+        """The normalised thrust sent at vehicle time ``t_s`` (default: the newest sample's time):
         the thrust model's input."""
         if not math.isfinite(thrust_norm):
             return
@@ -239,7 +252,7 @@ class StateEstimator:
         self._thrust_norm = float(thrust_norm)
 
     def thrust_at(self, t: float) -> float:
-        """The rotors' normalised thrust at local time t: the command then in force, through the
+        """The rotors' normalised thrust at vehicle time t: the command then in force, through the
         first-order lag ``thrust_time_constant_s`` (exact for piecewise-constant commands)."""
         hist = self._thrust_hist
         if not hist:
@@ -260,7 +273,7 @@ class StateEstimator:
 
     # -- outputs --------------------------------------------------------------------------------
     def _model_acc(self, t: float) -> list[float]:
-        """R r mu + g - c v at local time t, with r = (0, 0, -1) and mu from the thrust then."""
+        """R r mu + g - c v at vehicle time t, with r = (0, 0, -1) and mu from the thrust then."""
         thrust = self.thrust_at(t)
         mu = thrust / self.config.hover_thrust * STANDARD_GRAVITY_M_S2
         c = self.config.linear_drag_1_s
@@ -294,14 +307,23 @@ class StateEstimator:
         return self._newest_t
 
     def position_age_s(self, now_local_s: float) -> float:
-        return math.inf if self._pos_t is None else now_local_s - self._pos_t
+        return math.inf if self._pos_rx is None else now_local_s - self._pos_rx
 
     def is_stale(self, now_local_s: float) -> bool:
         """True when the newest position or attitude sample is older than ``stale_after_s``."""
         limit = self.config.stale_after_s
-        if self._pos_t is None or self._att_t is None:
+        if self._pos_rx is None or self._att_rx is None:
             return True
-        return now_local_s - self._pos_t > limit or now_local_s - self._att_t > limit
+        return now_local_s - self._pos_rx > limit or now_local_s - self._att_rx > limit
+
+    def vehicle_now(self, now_local_s: float) -> float:
+        """The vehicle's clock now, through the aligner's least-latency offset (never before the
+        newest sample). The controller runs on this clock, so that a drifting or sped-up
+        autopilot clock stretches nothing."""
+        off = self.aligner.offset_s
+        if self._newest_t is None or off is None:
+            raise ValueError("no sample yet: the vehicle's clock is unknown")
+        return max(self._newest_t, now_local_s - off)
 
     @property
     def rot_ned_frd(self) -> np.ndarray:
@@ -312,7 +334,7 @@ class StateEstimator:
         return math.atan2(float(self._rot[1, 0]), float(self._rot[0, 0]))
 
     def state(self, t_s: float | None = None) -> StateSample:
-        """The state at local time ``t_s`` (default: the newest sample's time).
+        """The state at vehicle time ``t_s`` (default: the newest sample's time).
 
         Position and velocity are carried from their sample time with the current acceleration
         (constant-acceleration extrapolation), so every telemetry sample gives a consistent x.
@@ -335,4 +357,5 @@ class StateEstimator:
             pos_ned_m=np.array(pos),
             vel_ned_m_s=np.array(vel),
             acc_ned_m_s2=np.array(acc),
+            rot_t_s=self._att_t if self._att_t is not None else math.nan,
         )

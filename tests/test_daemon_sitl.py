@@ -342,3 +342,34 @@ def test_takeoff_from_the_ground(tmp_path: Path) -> None:
     msgs = _tlog_messages(tmp_path / "solo.tlog")
     arm = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
     assert arm and arm[0].param1 == 1
+
+
+def test_full_vehicle_model_flies(tmp_path: Path) -> None:
+    """vehicle.model: full: one trigger on the 9-state error; every event re-plans all axes."""
+    data = yaml.safe_load(DOCKING.read_text())
+    data["vehicle"]["model"] = "full"
+    data["vehicles"] = data["vehicles"][:1]
+    cfg = tmp_path / "full.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    cmd = _etmav(
+        "sitl",
+        "--config",
+        str(cfg),
+        "--out",
+        str(tmp_path),
+        "--speed",
+        str(SPEED),
+        "--port-offset",
+        str(_free_offset(1)),
+        "--seed",
+        "4",
+        "--no-plots",
+    )
+    proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (v,) = json.loads((tmp_path / "summary.json").read_text())["vehicles"]
+    assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03
+    by_time: dict[float, set[str]] = {}
+    for e in v["events"]:
+        by_time.setdefault(e["t"], set()).add(e["axis"])
+    assert by_time and all(axes == {"n", "e", "d"} for axes in by_time.values())

@@ -16,7 +16,7 @@ LEVEL_Q = np.array([1.0, 0.0, 0.0, 0.0])
 
 def test_aligner_takes_least_latency_offset() -> None:
     rng = np.random.default_rng(0)
-    al = TimeAligner(drift_per_s=0.0)
+    al = TimeAligner(window_s=10.0)
     true_offset = 100.0
     for k in range(200):
         vehicle = 0.01 * k
@@ -25,12 +25,23 @@ def test_aligner_takes_least_latency_offset() -> None:
     assert al.to_local(1.0) == pytest.approx(101.002, abs=2e-4)
 
 
-def test_aligner_prefers_timesync() -> None:
+def test_aligner_follows_a_stalled_vehicle_clock_within_its_window() -> None:
+    al = TimeAligner(window_s=1.0)
+    for k in range(100):  # vehicle and local in step, 10 ms latency
+        al.observe_sample(0.01 * k, 0.01 * k + 0.01)
+    assert al.offset_s == pytest.approx(0.01)
+    for k in range(100, 300):  # the vehicle lost 0.5 s (a stalled simulator)
+        al.observe_sample(0.01 * k - 0.5, 0.01 * k + 0.01)
+    assert al.offset_s == pytest.approx(0.51)
+
+
+def test_timesync_is_kept_for_the_record() -> None:
     al = TimeAligner()
     al.observe_sample(0.0, 50.3)
     al.observe_timesync(local_sent_s=50.0, remote_s=-0.2, local_rx_s=50.02)  # rtt 20 ms
     al.observe_timesync(local_sent_s=51.0, remote_s=0.8005, local_rx_s=51.001)  # rtt 1 ms wins
-    assert al.offset_s == pytest.approx(51.0005 - 0.8005)
+    assert al.timesync_offset_s == pytest.approx(51.0005 - 0.8005)
+    assert al.offset_s == pytest.approx(50.3)
     with pytest.raises(ValueError):
         TimeAligner().to_local(0.0)
 
