@@ -16,9 +16,16 @@ MPC_THR_HOVER, first telemetry) -> ``prestream`` (setpoints for ``session.prestr
 to the start point) -> ``flying`` (the scenario) -> ``ending`` (HOLD or LAND) -> ``done``; any
 failsafe ends in ``failed``.
 
-Failsafes: stale telemetry -> stop streaming, command HOLD; the mode changed away from OFFBOARD by
-someone else -> relinquish (stop streaming, log, no commands); a non-finite or out-of-limit
-setpoint is never sent; :meth:`Daemon.request_stop` (SIGINT/SIGTERM) -> HOLD or LAND, exit 0.
+Failsafes: stale telemetry -> stop streaming, command HOLD (retried until answered), exit 1; no
+heartbeat -> the same; the mode changed away from OFFBOARD by someone else -> relinquish (stop
+streaming, log, no commands), exit 1; a non-finite or out-of-limit setpoint is never sent (three in
+a row -> HOLD); :meth:`Daemon.request_stop` (SIGINT/SIGTERM) -> HOLD or LAND, exit 0.
+
+Time: the local clock paces the stream and measures staleness; the controller (plans, trigger,
+scenario length) runs on the vehicle's clock, read from the telemetry's time stamps through the
+least-latency offset (:meth:`etmav.estimation.StateEstimator.vehicle_now`), so a sped-up or
+drifting autopilot clock stretches nothing. A random initial state is flown into along a
+quintic (``launch``) because PX4 holds a vehicle still until OFFBOARD engages.
 """
 
 from __future__ import annotations
