@@ -1033,18 +1033,45 @@ def _mean_rate(ts: list[float]) -> float:
     return (len(ts) - 1) / (ts[-1] - ts[0])
 
 
-@pytest.mark.parametrize("speed,wall_s", [(1.0, 5.0), (10.0, 2.0)])
+# PX4's "normal" profile on the ground-station link (0: not streamed there)
+GCS_HZ = {
+    "ATTITUDE": 15,
+    "GLOBAL_POSITION_INT": 5,
+    "VFR_HUD": 4,
+    "ATTITUDE_TARGET": 2,
+    "LOCAL_POSITION_NED": 1,
+    "ALTITUDE": 1,
+    "TIMESYNC": 10,
+    "EXTENDED_SYS_STATE": 1,
+    "SYS_STATUS": 1,
+    "GPS_RAW_INT": 1,
+    "SYSTEM_TIME": 1,
+    "HOME_POSITION": 0.5,
+    "BATTERY_STATUS": 0.5,
+    "HEARTBEAT": 1,
+    "ATTITUDE_QUATERNION": 0,
+    "HIGHRES_IMU": 0,
+    "ODOMETRY": 0,
+}
+
+
+@pytest.mark.parametrize(
+    "link,speed,wall_s", [("onboard", 1.0, 5.0), ("onboard", 10.0, 2.0), ("gcs", 10.0, 2.0)]
+)
 def test_stream_rates_within_5_percent(
-    sim_process: Callable[..., SimProcess], speed: float, wall_s: float
+    sim_process: Callable[..., SimProcess], link: str, speed: float, wall_s: float
 ) -> None:
-    """Every configured onboard stream within 5 % of its rate on vehicle time, and vehicle time
-    within 5 % of ``speed`` x wall time: together, wall rates within 5 % of ``speed`` x the
-    configured ones."""
+    """Every configured stream within 5 % of its rate on vehicle time, and vehicle time within
+    5 % of ``speed`` x wall time: together, wall rates within 5 % of ``speed`` x the configured
+    ones."""
     sim = sim_process(speed=speed)
-    c = sim.client()
+    c = sim.client(sim.onboard_port() if link == "onboard" else sim.gcs_port())
     stamps, sim_span, wall_span = _collect(c, wall_s)
-    for name, hz in ONBOARD_HZ.items():
+    for name, hz in (ONBOARD_HZ if link == "onboard" else GCS_HZ).items():
         ts = stamps.get(name, [])
+        if hz == 0:
+            assert not ts, name
+            continue
         assert len(ts) >= 2, (name, ts)
         r = _mean_rate(ts)
         assert abs(r - hz) <= 0.05 * hz, (name, r, hz, len(ts))
