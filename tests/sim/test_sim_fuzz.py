@@ -273,9 +273,16 @@ def _reframe(frame: bytes, payload: bytes) -> bytes:
 
 def _mutated(rng: random.Random, frame: bytes) -> tuple[bytes, str]:
     """A damaged copy of a valid frame and the kind of damage."""
-    kind = rng.choice(("truncate", "bitflip", "payload", "length", "stx"))
+    kind = rng.choice(("truncate", "bitflip", "payload", "length", "stx", "signed"))
     b = bytearray(frame)
     header_len = 10 if b[0] == 0xFD else 6
+    if kind == "signed" and b[0] == 0xFD:  # a signed frame (nobody checks the signature)
+        b[2] |= 0x01
+        payload = bytes(b[header_len : header_len + b[1]])
+        signature = bytes(rng.randrange(256) for _ in range(rng.choice((13, 13, 5))))
+        return _reframe(bytes(b[:header_len]) + bytes(2), payload) + signature, kind
+    if kind == "signed":
+        kind = "bitflip"
     if kind == "truncate":
         return bytes(b[: rng.randrange(0, len(b))]), kind
     if kind == "bitflip":
@@ -409,7 +416,7 @@ def test_random_bytes_and_damaged_frames_are_dropped_and_counted(
         assert c.get(counter, 0) > 100, (counter, c)
     assert c.get("rx_malformed", 0) + c.get("rx_ignored", 0) > 0, c  # re-checksummed garbage
     assert c.get("rx_messages", 0) > 500, c  # the intact frames among them were still read
-    assert min(kinds.values()) > 900, kinds
+    assert min(kinds.values()) > 300, kinds
     _check_rules(harness)
     _still_answers(harness)
 
