@@ -329,10 +329,16 @@ class Commander:
         return MAV_LANDED_STATE_IN_AIR
 
     def prearm_failure(self, now_s: float, mode: Mode | None = None) -> str | None:
-        """The first failing pre-arm check, in PX4's words, or None when arming would pass."""
+        """The first failing pre-arm check, in PX4's words, or None when arming would pass.
+
+        PX4's mode requirements: OFFBOARD needs the offboard signal; Land and Return (like Descend
+        and Termination) prevent arming.
+        """
         mode = mode or self.user_mode
         if mode is Mode.OFFBOARD and not self.signal_valid(now_s):
             return "No offboard signal"
+        if mode in (Mode.LAND, Mode.RETURN):
+            return "Mode not suitable for arming"
         return None
 
     # -- inputs -------------------------------------------------------------------------------

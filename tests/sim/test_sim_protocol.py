@@ -278,6 +278,10 @@ def test_statustexts_and_acks_in_px4s_words() -> None:
     assert _cmd(c, 176, 1, 6, t=0.0, st=st) == MAV_RESULT_ACCEPTED  # disarmed: any mode
     assert _cmd(c, 400, 1, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
     assert texts()[-1] == "Arming denied: Resolve system health failures first\t"
+    for main, sub in ((4, 6), (4, 5)):  # Land and Return prevent arming
+        assert _cmd(c, 176, 1, main, sub, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+        assert _cmd(c, 400, 1, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED and not c.armed
+        assert c.prearm_failure(0.0) == "Mode not suitable for arming"
     # modes PX4 has but the simulator does not fly, and unknown AUTO sub modes
     for (main, sub), text in [
         ((2, 0), "Switching to Altitude is currently not available\t"),
