@@ -6,7 +6,8 @@ profiles on every vehicle's two links, nobody reading (sink sockets bound so sen
 Each configuration runs flat out (speed 1000x requested) for ``--seconds`` of wall time and prints
 simulated seconds / wall seconds of its slowest vehicle. ``--vehicles N`` uses the CLI's default
 process split (min(N, CPUs) worker processes); ``1proc`` rows keep all vehicles in one process.
-Goals (issue 3): 1 vehicle >= 50x, 4 vehicles >= 20x.
+Goals (issue 3): 1 vehicle >= 50x, 4 vehicles >= 20x (with the default process split); the exit
+status is 1 if one is missed.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ def main() -> int:
     args = ap.parse_args()
     print(f"sim_speed: 400 Hz physics, onboard + normal telemetry profiles, {os.cpu_count()} CPUs")
     goals = {1: 50.0, 4: 20.0}
+    missed = 0
     for n in args.vehicles:
         rows = [(default_processes(n), f"{default_processes(n)}proc")]
         if default_processes(n) != 1:
@@ -82,6 +84,8 @@ def main() -> int:
         for procs, label in rows:
             factor, mps = measure(n, procs, args.seconds, args.port_offset)
             goal = goals.get(n)
+            if goal is not None and procs == default_processes(n) and factor < goal:
+                missed += 1  # the goal is for the default process split
             verdict = (
                 ""
                 if goal is None
@@ -91,7 +95,7 @@ def main() -> int:
                 f"vehicles={n} {label:>5}: real-time factor {factor:6.1f}x  "
                 f"({mps:,.0f} MAVLink messages/wall s){verdict}"
             )
-    return 0
+    return 1 if missed else 0
 
 
 if __name__ == "__main__":
