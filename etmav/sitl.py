@@ -44,12 +44,16 @@ SUMMARY_KEYS = (
 )
 
 
+# The repository's scenario, found wherever etmav is run from (an editable install).
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "docking.yaml"
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config",
-        default="configs/docking.yaml",
+        default=str(DEFAULT_CONFIG),
         metavar="FILE",
-        help="scenario (default configs/docking.yaml)",
+        help="scenario (default: the repository's configs/docking.yaml)",
     )
     parser.add_argument(
         "--out", default="out/sitl", metavar="DIR", help="output directory (out/sitl)"
