@@ -5,12 +5,14 @@ injected :class:`Actuator`, and everything said to the ground is queued as :clas
 Behaviour follows PX4's commander and failsafe framework as described in ``PX4.md``:
 
 - Boot mode HOLD. Disarmed: every supported mode is accepted. Armed: OFFBOARD only with a live
-  setpoint signal (a SET_ATTITUDE_TARGET with thrust younger than COM_OF_LOSS_T).
+  setpoint signal (a SET_ATTITUDE_TARGET with thrust younger than COM_OF_LOSS_T). Arming needs
+  that signal in OFFBOARD and is refused in LAND and RETURN (PX4's mode requirements).
 - Offboard loss while OFFBOARD is the intended mode: HOLD at once (system status CRITICAL), then
   after COM_FAIL_ACT_T the fallback of COM_OBL_RC_ACT. Position/Altitude/Manual fallbacks need RC,
   which the simulator never has (COM_RC_IN_MODE 4), so they resolve to NAV_RCL_ACT (default Return),
   as PX4's ``checkModeFallback`` does. If the signal returns during the hold delay the failsafe
-  clears and OFFBOARD resumes. A user mode change always wins.
+  clears and OFFBOARD resumes. A user mode change always wins. Disarm/Terminate fallbacks, and
+  COM_FAIL_ACT_T <= 0.1 s, act at once without the Hold (as PX4's failsafe framework does).
 - Auto-disarm: COM_DISARM_LAND after landing (any mode), COM_DISARM_PRFLT after arming without
   take-off. PX4's land detector only reports "landed" about a second after arming
   (:data:`LAND_DETECTOR_ARMING_DELAY_S`), which is why PX4.md measures 11 s for the 10 s default.
