@@ -88,6 +88,7 @@ class ClosedLoop:
         self.trigger = trigger
         self.disturbance = disturbance
         self._plans: dict[tuple[bytes, int, int], Plan] = {}
+        self._segment: tuple[tuple[float, bytes], Plan, np.ndarray] | None = None
         self.system = HybridSystem(
             jump_functions=self._jump_functions,
             jump_map=self._jump_map,
@@ -138,9 +139,14 @@ class ClosedLoop:
         assert isinstance(self.disturbance, Sinusoid)
         dt = ts - t0
         taus = xi0[I_TAU] + dt
-        plan = self.plan_of(xi0)
-        xstar0 = plan.trajectory.state_at(float(xi0[I_TAU]))
-        e0 = xi0[I_X] - xstar0
+        # a flow segment evaluates its start many times (sampling, then Brent): remember it
+        seg = (t0, xi0.tobytes())
+        if self._segment is not None and self._segment[0] == seg:
+            plan, e0 = self._segment[1], self._segment[2]
+        else:
+            plan = self.plan_of(xi0)
+            e0 = xi0[I_X] - plan.trajectory.state_at(float(xi0[I_TAU]))
+            self._segment = (seg, plan, e0)
         xstar = np.atleast_2d(plan.trajectory.state_at(taus))
         e = free_error(e0, dt) + self.disturbance.error_response(t0, ts)
         out = np.empty((ts.size, xi0.size))
