@@ -138,3 +138,23 @@ def test_mavsdk_takeoff_return_and_params(drone: tuple[Any, Any]) -> None:
     _until(lambda: tel.flight_mode() == FlightMode.RETURN_TO_LAUNCH, 5.0, "RETURN")
     _until(lambda: not tel.armed(), 30.0, "landed and disarmed")
     assert tel.landed_state() == LandedState.ON_GROUND
+
+
+def test_mavsdk_finds_each_vehicle_on_its_shifted_port(sim_process: Callable[..., Any]) -> None:
+    """PX4 multi-vehicle SITL: instance i is system i+1 on port 14540 + i."""
+    sim = sim_process(vehicles=2, speed=SPEED)
+    mavsdk.log_subscribe(_quiet)
+    instances = []
+    try:
+        for i in range(2):
+            m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+            instances.append(m)
+            m.add_any_connection(f"udpin://127.0.0.1:{sim.onboard_port(i)}")
+            system = m.first_autopilot(20.0)
+            assert system is not None, f"vehicle {i + 1} not discovered\n" + sim.log_text()
+            tel, par = Telemetry(system), Param(system)
+            _until(tel.health_all_ok, 15.0, f"health_all_ok of vehicle {i + 1}")
+            assert par.get_param_int("MAV_SYS_ID") == i + 1
+    finally:
+        for m in instances:
+            m.destroy()
