@@ -13,6 +13,7 @@ Errors are :class:`etmav.errors.ConfigError` with the full YAML path (``controll
 
 from __future__ import annotations
 
+import builtins
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -42,13 +43,15 @@ def load_yaml(path: str | Path) -> Any:
 class Reader:
     """A view on a YAML mapping that remembers which keys were read."""
 
-    def __init__(self, data: Any, path: str = "", source: str | None = None) -> None:
+    def __init__(
+        self, data: Any, path: builtins.str = "", source: builtins.str | None = None
+    ) -> None:
         if data is None:
             data = {}
         if not isinstance(data, Mapping):
             raise ConfigError(path, f"must be a mapping, got {type(data).__name__}", source=source)
         for key in data:
-            if not isinstance(key, str):
+            if not isinstance(key, builtins.str):
                 raise ConfigError(path, f"keys must be strings, got {key!r}", source=source)
         self._data: Mapping[str, Any] = data
         self.path = path
@@ -57,23 +60,23 @@ class Reader:
         self._children: list[Reader] = []
 
     @classmethod
-    def from_file(cls, path: str | Path) -> Reader:
+    def from_file(cls, path: builtins.str | Path) -> Reader:
         return cls(load_yaml(path), "", str(path))
 
     # -- helpers -----------------------------------------------------------------------------
-    def _join(self, key: str) -> str:
+    def _join(self, key: builtins.str) -> builtins.str:
         return f"{self.path}.{key}" if self.path else key
 
-    def error(self, key: str, message: str) -> ConfigError:
+    def error(self, key: builtins.str, message: builtins.str) -> ConfigError:
         return ConfigError(self._join(key) if key else self.path, message, source=self.source)
 
-    def has(self, key: str) -> bool:
+    def has(self, key: builtins.str) -> builtins.bool:
         return key in self._data
 
     def keys(self) -> list[str]:
         return list(self._data)
 
-    def raw(self, key: str, default: Any = _MISSING) -> Any:
+    def raw(self, key: builtins.str, default: Any = _MISSING) -> Any:
         if key in self._data:
             self._seen.add(key)
             return self._data[key]
@@ -82,16 +85,16 @@ class Reader:
         return default
 
     # -- typed accessors -----------------------------------------------------------------------
-    def sub(self, key: str, *, optional: bool = False) -> Reader:
+    def sub(self, key: builtins.str, *, optional: builtins.bool = False) -> Reader:
         value = self.raw(key, {} if optional else _MISSING)
         child = Reader(value, self._join(key), self.source)
         self._children.append(child)
         return child
 
-    def subs(self, key: str) -> list[Reader]:
+    def subs(self, key: builtins.str) -> list[Reader]:
         """A list of mappings, each as its own Reader (``vehicles[0]``...)."""
         value = self.raw(key)
-        if not isinstance(value, Sequence) or isinstance(value, str | bytes):
+        if not isinstance(value, Sequence) or isinstance(value, builtins.str | bytes):
             raise self.error(key, f"must be a list, got {type(value).__name__}")
         out = []
         for i, item in enumerate(value):
@@ -102,27 +105,32 @@ class Reader:
 
     def float(
         self,
-        key: str,
+        key: builtins.str,
         default: Any = _MISSING,
         *,
-        gt: float | None = None,
-        ge: float | None = None,
-        lt: float | None = None,
-        le: float | None = None,
-    ) -> float:
+        gt: builtins.float | None = None,
+        ge: builtins.float | None = None,
+        lt: builtins.float | None = None,
+        le: builtins.float | None = None,
+    ) -> builtins.float:
         value = self.raw(key, default)
         return _check_number(value, self._join(key), self.source, gt=gt, ge=ge, lt=lt, le=le)
 
-    def optional_float(self, key: str, **bounds: float) -> float | None:
+    def optional_float(self, key: builtins.str, **bounds: builtins.float) -> builtins.float | None:
         if self.raw(key, None) is None:
             return None
         return self.float(key, **bounds)
 
     def int(
-        self, key: str, default: Any = _MISSING, *, ge: int | None = None, le: int | None = None
-    ) -> int:
+        self,
+        key: builtins.str,
+        default: Any = _MISSING,
+        *,
+        ge: builtins.int | None = None,
+        le: builtins.int | None = None,
+    ) -> builtins.int:
         value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, builtins.bool) or not isinstance(value, builtins.int):
             raise self.error(key, f"must be an integer, got {value!r}")
         if ge is not None and value < ge:
             raise self.error(key, f"must be >= {ge}, got {value}")
@@ -130,58 +138,90 @@ class Reader:
             raise self.error(key, f"must be <= {le}, got {value}")
         return int(value)
 
-    def bool(self, key: str, default: Any = _MISSING) -> bool:
+    def bool(self, key: builtins.str, default: Any = _MISSING) -> builtins.bool:
         value = self.raw(key, default)
-        if not isinstance(value, bool):
+        if not isinstance(value, builtins.bool):
             raise self.error(key, f"must be true or false, got {value!r}")
         return value
 
-    def str(self, key: str, default: Any = _MISSING, *, choices: Sequence[str] | None = None) -> str:
+    def str(
+        self,
+        key: builtins.str,
+        default: Any = _MISSING,
+        *,
+        choices: Sequence[builtins.str] | None = None,
+    ) -> builtins.str:
         value = self.raw(key, default)
-        if not isinstance(value, str):
+        if not isinstance(value, builtins.str):
             raise self.error(key, f"must be a string, got {value!r}")
         if choices is not None and value not in choices:
             raise self.error(key, f"must be one of {', '.join(choices)}; got {value!r}")
         return value
 
     def vector(
-        self, key: str, n: int | None = None, default: Any = _MISSING, **bounds: float
-    ) -> tuple[float, ...]:
+        self,
+        key: builtins.str,
+        n: builtins.int | None = None,
+        default: Any = _MISSING,
+        **bounds: builtins.float,
+    ) -> tuple[builtins.float, ...]:
         value = self.raw(key, default)
         where = self._join(key)
-        if isinstance(value, int | float) and not isinstance(value, bool) and n is not None:
-            raise ConfigError(where, f"must be a list of {n} numbers, got {value!r}", source=self.source)
-        if not isinstance(value, Sequence) or isinstance(value, str | bytes):
-            raise ConfigError(where, f"must be a list of numbers, got {value!r}", source=self.source)
-        if n is not None and len(value) != n:
+        if (
+            isinstance(value, builtins.int | builtins.float)
+            and not isinstance(value, builtins.bool)
+            and n is not None
+        ):
             raise ConfigError(
-                where, f"must have {n} entries, got {len(value)}", source=self.source
+                where, f"must be a list of {n} numbers, got {value!r}", source=self.source
             )
+        if not isinstance(value, Sequence) or isinstance(value, builtins.str | bytes):
+            raise ConfigError(
+                where, f"must be a list of numbers, got {value!r}", source=self.source
+            )
+        if n is not None and len(value) != n:
+            raise ConfigError(where, f"must have {n} entries, got {len(value)}", source=self.source)
         return tuple(
             _check_number(v, f"{where}[{i}]", self.source, **bounds) for i, v in enumerate(value)
         )
 
-    def floats(self, key: str, default: Any = _MISSING, **bounds: float) -> tuple[float, ...]:
+    def floats(
+        self, key: builtins.str, default: Any = _MISSING, **bounds: builtins.float
+    ) -> tuple[builtins.float, ...]:
         """A list of numbers of any length (a single number is taken as a list of one)."""
         value = self.raw(key, default)
-        if isinstance(value, int | float) and not isinstance(value, bool):
+        if isinstance(value, builtins.int | builtins.float) and not isinstance(
+            value, builtins.bool
+        ):
             value = [value]
         self._data = {**self._data, key: value}
         return self.vector(key, None, **bounds)
 
-    def matrix(self, key: str, shape: tuple[int, int], default: Any = _MISSING) -> np.ndarray:
+    def matrix(
+        self, key: builtins.str, shape: tuple[builtins.int, builtins.int], default: Any = _MISSING
+    ) -> np.ndarray:
         value = self.raw(key, default)
         where = self._join(key)
         rows, cols = shape
-        if not isinstance(value, Sequence) or isinstance(value, str | bytes) or len(value) != rows:
+        if (
+            not isinstance(value, Sequence)
+            or isinstance(value, builtins.str | bytes)
+            or len(value) != rows
+        ):
             raise ConfigError(
                 where, f"must be a {rows}x{cols} matrix (a list of {rows} rows)", source=self.source
             )
         out = np.empty(shape)
         for i, row in enumerate(value):
-            if not isinstance(row, Sequence) or isinstance(row, str | bytes) or len(row) != cols:
+            if (
+                not isinstance(row, Sequence)
+                or isinstance(row, builtins.str | bytes)
+                or len(row) != cols
+            ):
                 raise ConfigError(
-                    f"{where}[{i}]", f"must be a row of {cols} numbers, got {row!r}", source=self.source
+                    f"{where}[{i}]",
+                    f"must be a row of {cols} numbers, got {row!r}",
+                    source=self.source,
                 )
             for j, v in enumerate(row):
                 out[i, j] = _check_number(v, f"{where}[{i}][{j}]", self.source)

@@ -21,7 +21,7 @@ import numpy as np
 from etmav.errors import AssumptionError
 from etmav.lqr import lqr
 from etmav.modes import DualModeSets, Mode, ModeGraph
-from etmav.ocp import LqrSolver, MinTimeSolver, Trajectory
+from etmav.ocp import LqrSolver, MinTimeSolver, OcpSolver, Trajectory
 from etmav.trigger import Trigger
 
 TRIPLE_INTEGRATOR_A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
@@ -176,7 +176,7 @@ class Executor:
             raise RuntimeError("the executor has no plan yet: call accept() (or start()) first")
         return self.plan
 
-    def reference(self, t: float) -> tuple[np.ndarray, float]:
+    def reference(self, t: float) -> tuple[np.ndarray, float | np.ndarray]:
         """(x*(τ), u*(τ)) of the current plan at time t; u* as a float for a single input."""
         plan = self._require_plan()
         u = plan.input_at(t)
@@ -249,7 +249,7 @@ class EventTriggeredController:
         self.events.append(event)
         return event
 
-    def reference(self, t: float) -> tuple[np.ndarray, float]:
+    def reference(self, t: float) -> tuple[np.ndarray, float | np.ndarray]:
         return self.executor.reference(t)
 
 
@@ -288,7 +288,7 @@ def dual_mode_triple_integrator(
         Mode(MODE_MINTIME, sets.u1, "minimum time"),
         Mode(MODE_LQR, sets.u2, "LQR"),
     ]
-    edges = {
+    edges: dict[tuple[int, int], OcpSolver] = {
         (MODE_MINTIME, MODE_LQR): MinTimeSolver(max_jerk, cfg.timer_margin_s),
         (MODE_LQR, MODE_LQR): LqrSolver(gain, cfg.tau_bar),
     }

@@ -21,9 +21,14 @@ from etmav.lqr import LqrGain
 class Trajectory(Protocol):
     """An optimal state/input pair from x̂ and its timer bound η."""
 
-    kind: str
-    x_hat: tuple[float, ...]
-    eta: float
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def x_hat(self) -> tuple[float, ...]: ...
+
+    @property
+    def eta(self) -> float: ...
 
     def state_at(self, tau: float | np.ndarray) -> np.ndarray: ...
 
