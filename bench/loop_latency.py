@@ -1,13 +1,23 @@
 """Telemetry-in to setpoint-out latency of the companion daemon, against the in-repo simulator.
 
     python bench/loop_latency.py [--duration 20] [--speed 1] [--json out/bench/loop_latency.json]
+                                 [--no-pin] [--no-rt]
 
 Starts the simulator (one vehicle) and `etmav fly` on free loopback ports, flies the docking
 scenario's first vehicle for DURATION simulated seconds, and reads the daemon's own measurement:
-for every setpoint sent in answer to a telemetry sample, the real time from the moment the
-telemetry datagram was readable (select returned) to the return of the setpoint's sendto. That
-covers MAVLink parsing, the state estimate, the trigger and the input transformation; the planner
-runs after the send by design. Prints the distribution; the requirement is p99 <= 1 ms.
+for every setpoint sent in answer to a telemetry sample, the real time from the kernel's arrival
+stamp of that telemetry datagram (SO_TIMESTAMPNS on Linux: time spent queued in the socket and
+waking the daemon counts) to the return of the setpoint's sendto. That covers the wake-up, the
+read, MAVLink parsing, the state estimate and the input transformation; the trigger, the trace
+and the planner run after the send by design (the planner only once no datagram is waiting).
+Where the kernel gives no arrival stamps (not Linux) the daemon falls back to the moment select
+returned, and this bench says so.
+
+By default the simulator and the daemon run on separate CPUs and the daemon at SCHED_FIFO
+priority 10 when the machine allows it, as a companion computer would reserve a core for its
+control loop. The output names the configuration measured; the requirement is p99 <= 1 ms.
+Measured here (2 vCPUs, KVM): p99 about 0.6 ms pinned with SCHED_FIFO, about 0.95 ms unpinned
+(`--no-pin --no-rt`): the requirement holds unpinned with little margin only.
 """
 
 from __future__ import annotations
@@ -160,6 +170,9 @@ def main() -> int:
         "daemon_exit_code": code,
         "pinned_cpus": pin,
         "realtime_priority": rt,
+        "origin": "kernel arrival (SO_TIMESTAMPNS)"
+        if sys.platform.startswith("linux")
+        else "select() returned (no kernel stamps on this system)",
         "setpoints_sent": res["setpoints_sent"],
         "requirement_p99_ms": 1.0,
         "meets_requirement": pct["p99_ms"] <= 1.0,
@@ -170,11 +183,21 @@ def main() -> int:
     where = "sim and daemon on separate CPUs" if pin else "unpinned"
     if rt:
         where += ", daemon SCHED_FIFO"
-    print(f"telemetry-in -> setpoint-out over {raw.size} setpoints ({where}, daemon exit {code}):")
+    print(
+        f"telemetry-in (from {numbers['origin']}) -> setpoint-out over {raw.size} setpoints "
+        f"({where}, daemon exit {code}):"
+    )
     for key in ("p50_ms", "p90_ms", "p99_ms", "p99.9_ms", "max_ms"):
         print(f"  {key:9s} {numbers[key]:.3f} ms")
     for n, lo, hi in zip(hist, edges[:-1], edges[1:]):
         print(f"  [{lo:5.2f}, {hi:5.2f}) ms: {n}")
+    verdict = "meets" if numbers["meets_requirement"] else "MISSES"
+    print(f"  {verdict} p99 <= 1 ms in this configuration ({where})")
+    if not (pin and rt):
+        print(
+            "  note: not the reference configuration (pinned CPUs and SCHED_FIFO); "
+            "without them the scheduler's wake-up and the simulator's load share the budget"
+        )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(numbers, indent=1) + "\n")

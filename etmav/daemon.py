@@ -42,11 +42,13 @@ from typing import Any
 
 import numpy as np
 
+from etmav.clock import wall_time
 from etmav.config import ControllerConfig, read_controller
 from etmav.configio import Reader
 from etmav.controller import EventReport, EventTriggeredController, Plan
 from etmav.estimation import ACC_SOURCES, AXES, EstimatorConfig, StateEstimator, StateSample
 from etmav.flatness import InputTransform, SetpointLimits, TransformConfig, tilt_rad
+from etmav.mav import fast
 from etmav.mav.link import Link
 from etmav.mav.session import Px4Session
 
@@ -64,9 +66,13 @@ END_ACTIONS = ("hold", "land")
 #: vehicle, one trigger on |x - x*|_W over all nine components (and the first timer of the three),
 #: so that every event re-plans the three axes together (three plan messages, one per axis).
 VEHICLE_MODELS = ("per_axis", "full")
-#: A sample sends a setpoint when half a period has passed since the last; the timer sends one
-#: when this many periods passed without a sample.
+#: A sample sends a setpoint when this fraction of a period has passed since the last (so that
+#: the stream keeps the configured rate, each setpoint answering the newest sample); the timer
+#: sends one when TIMER_FALLBACK_PERIODS passed without a sample.
+SAMPLE_SEND_PERIODS = 0.9
 TIMER_FALLBACK_PERIODS = 1.25
+#: The tlog is written through a buffer and flushed this often (s, local clock).
+TLOG_FLUSH_S = 1.0
 #: Datagrams handled per loop iteration before the timers are looked at again.
 MAX_DATAGRAMS_PER_ITERATION = 64
 #: Streams of PX4's onboard profile the daemon does not use: turned off to spare the link and
@@ -87,6 +93,11 @@ TELEMETRY = {
     105: "HIGHRES_IMU",
     245: "EXTENDED_SYS_STATE",
 }
+#: Decoded by the lean codec (:mod:`etmav.mav.fast`): the samples behind every setpoint.
+FAST_IDS = frozenset({31, 32, 105})
+#: Decoded by pymavlink: what the session and the daemon read besides (HEARTBEAT, PARAM_VALUE,
+#: COMMAND_ACK, TIMESYNC, EXTENDED_SYS_STATE, STATUSTEXT). Everything else is logged, not parsed.
+WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
 DEFAULT_RATES_HZ = {
     "LOCAL_POSITION_NED": 50.0,
     "ATTITUDE_QUATERNION": 50.0,
@@ -95,6 +106,7 @@ DEFAULT_RATES_HZ = {
 }
 
 
+_SAMPLES = frozenset({"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU"})
 _ZERO_REFERENCE = [(0.0, 0.0, 0.0, 0.0)] * 3  # hover: before a plan exists
 _IDENTITY_Q = [1.0, 0.0, 0.0, 0.0]  # ignored (type_mask 128), but a valid quaternion
 
@@ -485,7 +497,10 @@ class Daemon:
         self.setpoints_sent = 0
         self.setpoints_rejected = 0
         self._rejected_in_row = 0
-        self.max_tilt_deg = 0.0
+        self.max_tilt_deg = 0.0  # over the whole controlled flight (take-off, launch, scenario)
+        self.max_tilt_flying_deg = 0.0  # over the scenario only
+        self._awaiting_plan: set[int] = set()  # axes whose event report the planner has not served
+        self._next_flush = -math.inf
         self.landed_state = 0
         self.final: dict[str, float] = {}
         self._last_sp_t = -math.inf
@@ -535,17 +550,31 @@ class Daemon:
         return self.exit_code
 
     def iterate(self) -> None:
+        """Wait for telemetry (or the setpoint timer), answer every datagram waiting, then serve
+        the planner (only once the socket is empty: a solve never delays a pending sample), then
+        the timers.
+
+        Latency origin (``latencies_s``): the kernel's arrival stamp of the datagram
+        (SO_TIMESTAMPNS, Linux UDP), so that time spent queued in the socket counts; where the
+        link has no arrival stamps (other systems, serial), the clock read just before the read.
+        """
         now = self.clock.now()
         wait = min(self._next_setpoint_due() - now, 0.02)
-        if self.link.wait(wait):
+        link = self.link
+        if link.wait(wait):
             for _ in range(MAX_DATAGRAMS_PER_ITERATION):
                 rx_wall = self._wall()
-                msgs = self.link.recv_one()
+                msgs = link.recv_one()
                 if msgs is None:
                     break
+                stamp = getattr(link, "rx_stamp_s", None)
+                if stamp is not None:
+                    # the arrival on the same time base as _wall(): minus the time queued
+                    rx_wall = self._wall() - max(0.0, wall_time() - stamp)
                 now = self.clock.now()
                 for m in msgs:
                     self._on_message(m, now, rx_wall)
+        self._serve_planner()
         self._tick(self.clock.now())
 
     # -- phases ---------------------------------------------------------------------------------
@@ -637,9 +666,17 @@ class Daemon:
             self._fail(now, "telemetry_stale", f"newest position sample {age:.2f} s old", hold=True)
             return
         getattr(self, f"_phase_{self.phase}")(now)
-        if self._streaming and now >= self._next_setpoint_due():
-            self._send_setpoint(now, None)
-            self._record_trace()
+        if (
+            self._streaming
+            and now >= self._next_setpoint_due()
+            and self._send_setpoint(now)
+            and self._pending_trace is not None
+        ):
+            self._record_trace(self.estimator.state())  # type: ignore[union-attr]
+        tlog = getattr(self.link, "tlog", None)
+        if tlog is not None and now >= self._next_flush:
+            self._next_flush = now + TLOG_FLUSH_S
+            tlog.flush()
 
     def _phase_connect(self, now: float) -> None:
         s = self.session
@@ -805,6 +842,7 @@ class Daemon:
             report = EventReport(
                 ev.plan.seq, float(st.t_s), (float(x[0]), float(x[1]), float(x[2])), reason
             )
+            self._awaiting_plan.add(i)
             self.plan_link.send_report(i, report)
 
     def _start_scenario(self, now: float) -> None:
@@ -876,11 +914,12 @@ class Daemon:
         self.transform = InputTransform(self.cfg.transform_config(self.hover_thrust))
 
     def _on_message(self, m: Any, now: float, rx_wall: float) -> None:
-        self.session.on_message(m, now)
+        kind = m.get_type()
+        if kind not in _SAMPLES:  # the session reads none of the samples
+            self.session.on_message(m, now)
         v = self.session.vehicle
         if v is None or m.get_srcSystem() != v.system_id:
             return
-        kind = m.get_type()
         est = self.estimator
         if kind == "TIMESYNC":
             if m.tc1 == 0:
@@ -901,30 +940,36 @@ class Daemon:
         if est is None:
             return
         if kind == "LOCAL_POSITION_NED":
-            ok = est.on_position(
-                m.time_boot_ms * 1e-3, now, np.array([m.x, m.y, m.z]), np.array([m.vx, m.vy, m.vz])
-            )
+            ok = est.on_position(m.time_boot_ms * 1e-3, now, (m.x, m.y, m.z), (m.vx, m.vy, m.vz))
         elif kind == "ATTITUDE_QUATERNION":
-            ok = est.on_attitude(m.time_boot_ms * 1e-3, now, np.array([m.q1, m.q2, m.q3, m.q4]))
+            ok = est.on_attitude(m.time_boot_ms * 1e-3, now, (m.q1, m.q2, m.q3, m.q4))
         elif kind == "HIGHRES_IMU":
-            ok = est.on_imu(m.time_usec * 1e-6, now, np.array([m.xacc, m.yacc, m.zacc]))
+            ok = est.on_imu(m.time_usec * 1e-6, now, (m.xacc, m.yacc, m.zacc))
         else:
             return
-        if ok and est.ready and self.phase in CONTROLLED:
-            self._on_sample(now, rx_wall)
+        if ok and est.ready:
+            if self.phase in CONTROLLED:
+                self._on_sample(now, rx_wall)
+            if kind == "ATTITUDE_QUATERNION" and self.phase in STREAMING:
+                # after the setpoint: the tilt of the whole flight, and of the scenario alone
+                r22 = est.rot_rows[2][2]
+                tilt = math.degrees(math.acos(max(-1.0, min(1.0, r22))))
+                self.max_tilt_deg = max(self.max_tilt_deg, tilt)
+                if self.phase == "flying":
+                    self.max_tilt_flying_deg = max(self.max_tilt_flying_deg, tilt)
 
     def _on_sample(self, now: float, rx_wall: float) -> None:
         est = self.estimator
         assert est is not None
-        st = est.state()
-        if self.phase == "flying":
-            self.max_tilt_deg = max(self.max_tilt_deg, math.degrees(tilt_rad(st.rot_ned_frd)))
-        # The setpoint goes out first (from the current plan); the trigger is evaluated next and
-        # the planner works last: the stream never waits for either.
-        if now >= self._last_sp_t + 0.5 * self.period_s:
-            self._send_setpoint(now, st)
+        # The setpoint goes out first (from the current plan, straight from the estimator's
+        # newest samples); the state sample, the trace and the trigger come next and the planner
+        # works last, once no datagram is waiting (:meth:`iterate`): the stream never waits.
+        due = now >= self._last_sp_t + SAMPLE_SEND_PERIODS * self.period_s
+        if due and self._send_setpoint(now):
             self.latencies_s.append(self._wall() - rx_wall)
-            self._record_trace()
+        st = est.state()
+        if self._pending_trace is not None:
+            self._record_trace(st)
         if self.phase != "launch":
             for i in range(3):
                 first = self._first_plans[i]
@@ -932,15 +977,22 @@ class Daemon:
                 if first is not None and ev is not None and ev.plan is first:
                     dev = abs(float(st.x[i, 0]) - ev.at(st.t_s)[0])
                     self.first_plan_deviation_m[i] = max(self.first_plan_deviation_m[i], dev)
-                if self.cfg.vehicle_model == "per_axis":
+                if self.cfg.vehicle_model == "per_axis" and i not in self._awaiting_plan:
                     report = self._check(i, st.t_s, st.x[i])
                     if report is not None:
+                        self._awaiting_plan.add(i)
                         self.plan_link.send_report(i, report)
-            if self.cfg.vehicle_model == "full":
+            if self.cfg.vehicle_model == "full" and not self._awaiting_plan:
                 self._check_full(st)
-        for i, report in self.plan_link.reports_for_planner():
+
+    def _serve_planner(self) -> None:
+        """The planner's turn: solve for every event report, hand the plans to the executors."""
+        reports = self.plan_link.reports_for_planner()
+        for i, report in reports:
             self._plan_event(i, report)
-        self._accept_plans()
+        if reports:
+            self._accept_plans()
+        self._awaiting_plan.clear()
 
     def _plan_event(self, axis: int, report: EventReport) -> None:
         before = self.axes.mode_before[axis]
@@ -960,13 +1012,12 @@ class Daemon:
             )
 
     # -- setpoints ------------------------------------------------------------------------------
-    def _send_setpoint(self, now: float, st: StateSample | None) -> None:
+    def _send_setpoint(self, now: float) -> bool:
         """Compute, check and send one SET_ATTITUDE_TARGET (the latency-critical path: plain
-        floats; the bookkeeping is left to :meth:`_record_trace`)."""
+        floats; the bookkeeping is left to :meth:`_record_trace`). False if nothing was sent
+        (a non-finite or out-of-limit setpoint is never sent: counted, see :meth:`_reject`)."""
         est, tf, v = self.estimator, self.transform, self.session.vehicle
         assert est is not None and tf is not None and v is not None
-        if st is None:
-            st = est.state()
         c = self.cfg.linear_drag_1_s
         if self.phase in CONTROLLED:
             # The rate feed-forward and the thrust magnitude are taken ahead, by the rate loop's
@@ -976,7 +1027,8 @@ class Daemon:
             vt = self._vt(now)
             # the feedback compares the measured thrust axis with the plan at the instant the
             # attitude was measured; what is sent acts from now on
-            ref = self._reference(st.rot_t_s if math.isfinite(st.rot_t_s) else st.t_s)
+            att_t = est.attitude_t_s
+            ref = self._reference(att_t if att_t is not None else vt)
             ref_r = self._reference(vt + hold + self.cfg.rate_lead_s)
             ref_t = self._reference(vt + hold + self.cfg.thrust_lead_s)
         else:
@@ -986,13 +1038,13 @@ class Daemon:
             sp = tf(
                 [r[2] + c * r[1] for r in ref],
                 [r[3] + c * r[2] for r in ref_r],
-                st.rot_ned_frd,
+                est.rot_rows,
                 self._yaw_ref,
                 thrust_acc_ned_m_s2=[r[2] + c * r[1] for r in ref_t],
             )
         except ValueError as exc:
             self._reject(now, f"transformation failed: {exc}")
-            return
+            return False
         lim = self.cfg.limits
         rx, ry, rz = sp.rates_frd_rad_s
         ok = (
@@ -1004,31 +1056,53 @@ class Daemon:
         )
         if not ok:
             self._reject(now, f"setpoint out of limits or not finite: {sp}")
-            return
+            return False
+        vt = self._vt(now)
+        boot_ms = max(0, int(vt * 1000)) & 0xFFFFFFFF
+        link = self.link
+        mav = link.mav
+        if hasattr(link, "send_frame") and not mav.signing.sign_outgoing:
+            link.send_frame(
+                fast.set_attitude_target_frame(
+                    mav,
+                    boot_ms,
+                    v.system_id,
+                    v.component_id,
+                    TYPE_MASK_RATES_THRUST,
+                    _IDENTITY_Q,
+                    rx,
+                    ry,
+                    rz,
+                    sp.thrust_norm,
+                )
+            )
+        else:
+            link.send(
+                mav.set_attitude_target_encode(
+                    boot_ms,
+                    v.system_id,
+                    v.component_id,
+                    TYPE_MASK_RATES_THRUST,
+                    _IDENTITY_Q,
+                    rx,
+                    ry,
+                    rz,
+                    sp.thrust_norm,
+                )
+            )
+        # bookkeeping after the send
         self._rejected_in_row = 0
-        boot_ms = max(0, int(self._vt(now) * 1000)) & 0xFFFFFFFF
-        msg = self.link.mav.set_attitude_target_encode(
-            boot_ms,
-            v.system_id,
-            v.component_id,
-            TYPE_MASK_RATES_THRUST,
-            _IDENTITY_Q,
-            rx,
-            ry,
-            rz,
-            sp.thrust_norm,
-        )
-        self.link.send(msg)
         self._last_sp_t = now
         self.setpoints_sent += 1
-        est.on_thrust_command(sp.thrust_norm, est.vehicle_now(now))
-        self._pending_trace = (now, st, ref, sp) if self.phase in CONTROLLED else None
+        est.on_thrust_command(sp.thrust_norm, vt)
+        self._pending_trace = (now, ref, sp) if self.phase in CONTROLLED else None
+        return True
 
-    def _record_trace(self) -> None:
+    def _record_trace(self, st: StateSample) -> None:
         """One row of NAME_trace.csv for the setpoint just sent."""
         if self._pending_trace is None:
             return
-        now, st, ref, sp = self._pending_trace
+        now, ref, sp = self._pending_trace
         self._pending_trace = None
         est = self.estimator
         assert est is not None
@@ -1108,6 +1182,7 @@ class Daemon:
             "final_speed_m_s": self.final.get("speed_m_s", math.nan),
             "final_t_s": self.final.get("t", math.nan),
             "max_tilt_deg": self.max_tilt_deg,
+            "max_tilt_flying_deg": self.max_tilt_flying_deg,
             "initial_state_planned": (
                 [list(r) for r in self.target.initial_state] if self.target.initial_state else None
             ),

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from etmav.flatness import STANDARD_GRAVITY_M_S2, quat_to_rot
+from etmav.flatness import STANDARD_GRAVITY_M_S2
 
 AXES = ("n", "e", "d")
 ACC_SOURCES = ("imu", "thrust_model", "complementary")
@@ -190,7 +191,11 @@ class StateEstimator:
         return vehicle_s
 
     def on_position(
-        self, vehicle_s: float, local_rx_s: float, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray
+        self,
+        vehicle_s: float,
+        local_rx_s: float,
+        pos_ned_m: Sequence[float],
+        vel_ned_m_s: Sequence[float],
     ) -> bool:
         t = self._accept("position", vehicle_s, local_rx_s, *pos_ned_m, *vel_ned_m_s)
         if t is None:
@@ -201,22 +206,32 @@ class StateEstimator:
         self._vel = [float(v) for v in vel_ned_m_s]
         return True
 
-    def on_attitude(self, vehicle_s: float, local_rx_s: float, q_wxyz: np.ndarray) -> bool:
+    def on_attitude(self, vehicle_s: float, local_rx_s: float, q_wxyz: Sequence[float]) -> bool:
         t = self._accept("attitude", vehicle_s, local_rx_s, *q_wxyz)
         if t is None:
             return False
-        try:
-            self._rot = quat_to_rot(q_wxyz)
-            self._rot_t = tuple(tuple(float(v) for v in row) for row in self._rot)
-        except ValueError:
+        w, x, y, z = (float(c) for c in q_wxyz)
+        n2 = w * w + x * x + y * y + z * z
+        if not n2 > 0 or not math.isfinite(n2):
             self.counters.non_finite += 1
             return False
+        if abs(n2 - 1.0) > 1e-12:
+            inv = 1.0 / math.sqrt(n2)
+            w, x, y, z = w * inv, x * inv, y * inv, z * inv
+        # quat_to_rot in plain floats (the hot path: numpy's per-call cost would dominate)
+        rows = (
+            (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+        )
+        self._rot_t = rows
+        self._rot = np.array(rows)
         self._att_t = t
         self._att_rx = local_rx_s
         return True
 
     def on_imu(
-        self, vehicle_s: float, local_rx_s: float, specific_force_frd_m_s2: np.ndarray
+        self, vehicle_s: float, local_rx_s: float, specific_force_frd_m_s2: Sequence[float]
     ) -> bool:
         t = self._accept("imu", vehicle_s, local_rx_s, *specific_force_frd_m_s2)
         if t is None:
@@ -303,6 +318,11 @@ class StateEstimator:
         return self._pos_t is not None and self._att_t is not None
 
     @property
+    def attitude_t_s(self) -> float | None:
+        """Vehicle time of the newest attitude sample."""
+        return self._att_t
+
+    @property
     def newest_sample_t_s(self) -> float | None:
         return self._newest_t
 
@@ -328,6 +348,11 @@ class StateEstimator:
     @property
     def rot_ned_frd(self) -> np.ndarray:
         return self._rot
+
+    @property
+    def rot_rows(self) -> tuple[tuple[float, ...], ...]:
+        """R as plain floats, row by row."""
+        return self._rot_t
 
     @property
     def yaw_rad(self) -> float:

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from etmav.clock import MonotonicClock
-from etmav.daemon import Daemon, DaemonTarget
+from etmav.daemon import FAST_IDS, WANTED_IDS, Daemon, DaemonTarget
 from etmav.docking import load_scenario
 from etmav.errors import ConfigError, ProtocolError
 from etmav.mav.link import Link
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     tlog = TlogWriter(out / f"{spec.name}.tlog")
     try:
-        link = Link(args.connect, tlog=tlog)
+        link = Link(args.connect, tlog=tlog, fast_ids=FAST_IDS, wanted_ids=WANTED_IDS)
     except ProtocolError as exc:
         tlog.close()
         print(f"etmav fly: {exc}", file=sys.stderr)

@@ -11,18 +11,27 @@ URLs, as pymavlink and PX4's docs write them:
 
 Non-blocking: :meth:`Link.wait` selects on the transport with a timeout, :meth:`Link.recv` drains
 what is there. The link never reads a clock.
+
+Arrival time stamps: on Linux a UDP link asks the kernel to stamp every datagram on arrival
+(``SO_TIMESTAMPNS``, read from ``recvmsg``'s ancillary data, CLOCK_REALTIME); after
+:meth:`Link.recv_one` :attr:`Link.rx_stamp_s` holds that stamp (seconds since the epoch), so that
+a caller can count the time a datagram waited in the socket's queue. Elsewhere (other systems,
+serial links) it is None and callers fall back to a clock read just before the read.
 """
 
 from __future__ import annotations
 
 import select
 import socket
+import struct
+import sys
 from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from etmav.errors import ConfigError, ProtocolError
+from etmav.mav import fast
 from etmav.mav.tlog import TlogWriter
 
 #: MAV_COMP_ID_ONBOARD_COMPUTER: the component id MAVLink reserves for a companion computer.
@@ -31,6 +40,11 @@ COMPANION_COMPONENT_ID = 191
 #: vehicle's id, but a distinct one keeps the tlog readable.
 COMPANION_SYSTEM_ID = 245
 _MAX_DATAGRAM = 65535
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; Python's socket module does not name it); a
+#: struct timespec of two native longs follows in the control message.
+SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@ll")
+_ANCBUF = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 
 
 @dataclass(frozen=True)
@@ -80,6 +94,7 @@ class LinkCounters:
     bytes_in: int = 0
     bytes_out: int = 0
     bad_in: int = 0
+    skipped_in: int = 0  # well-formed frames of messages nobody reads: logged, not decoded
     dropped_out: int = 0  # nobody to send to yet (udpin before the first packet)
 
 
@@ -103,8 +118,15 @@ class Link:
         system_id: int = COMPANION_SYSTEM_ID,
         component_id: int = COMPANION_COMPONENT_ID,
         tlog: TlogWriter | None = None,
+        fast_ids: set[int] | frozenset[int] = frozenset(),
+        wanted_ids: set[int] | frozenset[int] | None = None,
     ) -> None:
+        """``fast_ids``: messages decoded by :mod:`etmav.mav.fast` (the control loop's hot ones);
+        ``wanted_ids``: with it, every other message id is logged and counted but not decoded
+        (UDP only: a datagram holds whole frames). None: pymavlink decodes everything."""
         self.url = url
+        self._fast = fast.decoders(fast_ids)
+        self._wanted = None if wanted_ids is None else frozenset(wanted_ids) | frozenset(fast_ids)
         self.endpoint = parse_url(url)
         self.tlog = tlog
         self.counters = LinkCounters()
@@ -130,8 +152,22 @@ class Link:
             raise ProtocolError(f"cannot open {url!r}: {exc.strerror or exc}") from exc
         except ImportError as exc:
             raise ConfigError("--connect", f"serial links need pyserial ({exc})") from exc
+        #: kernel arrival time (s since the epoch) of the newest datagram, None if unknown
+        self.rx_stamp_s: float | None = None
+        self._kernel_stamps = False
         if self._sock is not None:
             self._sock.setblocking(False)
+            if sys.platform.startswith("linux") and _ANCBUF:
+                try:
+                    self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                    self._kernel_stamps = True
+                except OSError:
+                    self._kernel_stamps = False
+
+    @property
+    def kernel_stamps(self) -> bool:
+        """Whether :attr:`rx_stamp_s` comes from the kernel (Linux UDP)."""
+        return self._kernel_stamps
 
     # -- transport ------------------------------------------------------------------------------
     def fileno(self) -> int:
@@ -177,8 +213,16 @@ class Link:
     def _read_chunk(self) -> bytes | None:
         """One datagram (or what the serial port has), None when there is nothing to read."""
         if self._sock is not None:
+            self.rx_stamp_s = None
             try:
-                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+                if self._kernel_stamps:
+                    data, anc, _flags, addr = self._sock.recvmsg(_MAX_DATAGRAM, _ANCBUF)
+                    for level, kind, cdata in anc:
+                        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                            sec, nsec = _TIMESPEC.unpack_from(cdata)
+                            self.rx_stamp_s = sec + nsec * 1e-9
+                else:
+                    data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
                 return None
             except OSError:  # ICMP port unreachable on Linux surfaces here
@@ -199,6 +243,55 @@ class Link:
         if chunk is None:
             return None
         self.counters.bytes_in += len(chunk)
+        if self._sock is not None and (self._fast or self._wanted is not None):
+            return self._split(chunk)
+        return self._slow(chunk)
+
+    def _split(self, chunk: bytes) -> list[Any]:
+        """A datagram frame by frame from the headers: hot messages decoded here, unwanted ones
+        only logged, the rest (and anything odd) through pymavlink."""
+        out: list[Any] = []
+        n = len(chunk)
+        i = 0
+        tlog = self.tlog
+        while i < n:
+            if chunk[i] != fast.STX_V2 or i + 10 > n:
+                out.extend(self._slow(chunk[i:]))
+                return out
+            plen = chunk[i + 1]
+            inc = chunk[i + 2]
+            end = i + 12 + plen
+            if inc & fast.IFLAG_SIGNED:
+                end += fast.SIGNATURE_LEN
+            if end > n:  # a datagram holds whole frames: a truncated one is dropped
+                self.counters.bad_in += 1
+                return out
+            msg_id = chunk[i + 7] | chunk[i + 8] << 8 | chunk[i + 9] << 16
+            dec = self._fast.get(msg_id)
+            frame = chunk[i:end]
+            if dec is not None and not inc & fast.IFLAG_SIGNED:
+                crc = fast.x25_crc(frame[1 : 10 + plen] + dec.extra_byte)
+                if crc != frame[10 + plen] | frame[11 + plen] << 8:
+                    self.counters.bad_in += 1
+                else:
+                    self.counters.packets_in += 1
+                    if tlog is not None:
+                        tlog.write(frame)
+                    out.append(dec.decode(frame[10 : 10 + plen], frame[5], frame[6], msg_id, frame))
+            elif self._wanted is not None and msg_id not in self._wanted:
+                self.counters.skipped_in += 1
+                if tlog is not None:
+                    tlog.write(frame)
+            else:
+                out.extend(self._slow(frame))
+            i = end
+        return out
+
+    def send_frame(self, frame: bytes) -> None:
+        """Send one frame already packed (by :mod:`etmav.mav.fast`)."""
+        self._write(frame)
+
+    def _slow(self, chunk: bytes) -> list[Any]:
         msgs = self.mav.parse_buffer(chunk)
         out: list[Any] = []
         for m in msgs or ():

@@ -1,0 +1,132 @@
+"""The daemon's link: the lean codec against pymavlink byte for byte, datagram splitting (hot
+messages decoded, unwanted ones only logged, bad checksums counted), kernel arrival stamps."""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from etmav.daemon import FAST_IDS, WANTED_IDS
+from etmav.mav import fast
+from etmav.mav.link import Link
+from etmav.mav.tlog import TlogWriter
+
+
+def test_crc_matches_pymavlink() -> None:
+    for n in (0, 1, 7, 40, 255):
+        data = os.urandom(n)
+        assert fast.x25_crc(data) == mavlink.x25crc(data).crc
+
+
+def test_setpoint_frame_is_pymavlink_s() -> None:
+    ref = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
+    ours = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
+    for i, (rate, thrust) in enumerate([(0.1, 0.5), (-1.5, 0.73), (0.0, 0.0)]):
+        want = ref.set_attitude_target_encode(
+            1000 + i, 1, 1, 128, [1.0, 0.0, 0.0, 0.0], rate, -rate, 0.25, thrust
+        ).pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        got = fast.set_attitude_target_frame(
+            ours, 1000 + i, 1, 1, 128, [1.0, 0.0, 0.0, 0.0], rate, -rate, 0.25, thrust
+        )
+        assert got == want
+    assert ours.seq == 3
+    decoded = mavlink.MAVLink(None).parse_buffer(got)[0]
+    assert decoded.get_type() == "SET_ATTITUDE_TARGET" and decoded.body_roll_rate == 0.0
+
+
+def _pair(tmp_path: Path) -> tuple[Link, socket.socket, mavlink.MAVLink]:
+    link = Link(
+        "udpin:127.0.0.1:0",
+        tlog=TlogWriter(tmp_path / "x.tlog"),
+        fast_ids=FAST_IDS,
+        wanted_ids=WANTED_IDS,
+    )
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.connect(("127.0.0.1", link.local_port))
+    return link, tx, mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+
+def _recv(link: Link) -> list[object]:
+    assert link.wait(2.0)
+    msgs = link.recv_one()
+    assert msgs is not None
+    return msgs
+
+
+def test_datagram_split_decodes_hot_skips_unused_and_logs_all(tmp_path: Path) -> None:
+    link, tx, ap = _pair(tmp_path)
+    frames = [
+        ap.local_position_ned_encode(1234, 1.0, -2.0, -3.5, 0.1, 0.0, -0.2).pack(ap),
+        ap.vfr_hud_encode(1.0, 2.0, 90, 50, -3.0, 0.1).pack(ap),  # unused: logged only
+        ap.attitude_quaternion_encode(1235, 0.9, 0.1, -0.2, 0.3, 0.0, 0.0, 0.0).pack(ap),
+        ap.highres_imu_encode(1236000, 0.1, 0.2, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(ap),
+        ap.heartbeat_encode(2, 12, 29, 50593792, 3).pack(ap),  # wanted: pymavlink
+    ]
+    before = time.time()
+    tx.send(b"".join(frames))
+    msgs = _recv(link)
+    after = time.time()
+    assert [m.get_type() for m in msgs] == [
+        "LOCAL_POSITION_NED",
+        "ATTITUDE_QUATERNION",
+        "HIGHRES_IMU",
+        "HEARTBEAT",
+    ]
+    pos, att, imu, hb = msgs
+    ref = mavlink.MAVLink(None)
+    for m, f in zip((pos, att, imu), (frames[0], frames[2], frames[3]), strict=True):
+        r = ref.parse_buffer(f)[0]
+        for name in r.get_fieldnames():
+            assert getattr(m, name) == getattr(r, name), name
+        assert m.get_srcSystem() == 1 and m.get_srcComponent() == 1 and m.get_msgbuf() == f
+    assert hb.custom_mode == 50593792
+    assert link.counters.packets_in == 4 and link.counters.skipped_in == 1
+    if sys.platform.startswith("linux"):
+        assert link.kernel_stamps and link.rx_stamp_s is not None
+        assert before - 0.01 <= link.rx_stamp_s <= after + 0.01
+    link.close()
+    conn = mavutil.mavlink_connection(str(tmp_path / "x.tlog"), dialect="common")
+    logged = []
+    while (m := conn.recv_match()) is not None:
+        logged.append(m.get_type())
+    assert logged == [
+        "LOCAL_POSITION_NED",
+        "VFR_HUD",
+        "ATTITUDE_QUATERNION",
+        "HIGHRES_IMU",
+        "HEARTBEAT",
+    ]
+
+
+def test_bad_checksum_and_truncated_frames_are_counted(tmp_path: Path) -> None:
+    link, tx, ap = _pair(tmp_path)
+    good = ap.local_position_ned_encode(1, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0).pack(ap)
+    bad = bytearray(good)
+    bad[-1] ^= 0xFF
+    tx.send(bytes(bad))
+    assert _recv(link) == []
+    assert link.counters.bad_in == 1
+    tx.send(good[:-5])  # truncated: dropped (a datagram holds whole frames)
+    assert _recv(link) == []
+    assert link.counters.bad_in == 2
+    tx.send(good)
+    assert [m.get_type() for m in _recv(link)] == ["LOCAL_POSITION_NED"]
+    link.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_TIMESTAMPNS is Linux's")
+def test_kernel_stamp_counts_the_time_queued(tmp_path: Path) -> None:
+    link, tx, ap = _pair(tmp_path)
+    tx.send(ap.heartbeat_encode(2, 12, 29, 0, 3).pack(ap))
+    time.sleep(0.05)  # the datagram waits in the socket
+    _recv(link)
+    assert link.rx_stamp_s is not None and time.time() - link.rx_stamp_s >= 0.045
+    link.close()
