@@ -19,7 +19,9 @@ failsafe ends in ``failed``.
 Failsafes: stale telemetry -> stop streaming, command HOLD (retried until answered), exit 1; no
 heartbeat -> the same; the mode changed away from OFFBOARD by someone else -> relinquish (stop
 streaming, log, no commands), exit 1; a non-finite or out-of-limit setpoint is never sent (three in
-a row -> HOLD); :meth:`Daemon.request_stop` (SIGINT/SIGTERM) -> HOLD or LAND, exit 0.
+a row -> HOLD); :meth:`Daemon.request_stop` (SIGINT/SIGTERM) -> HOLD or LAND, exit 0. Every
+mode command that ends the flight (HOLD, LAND, a failsafe's HOLD) stops the setpoint stream
+first: no SET_ATTITUDE_TARGET follows it.
 
 Time: the local clock paces the stream and measures staleness; the controller (plans, trigger,
 scenario length) runs on the vehicle's clock, read from the telemetry's time stamps through the
@@ -621,11 +623,11 @@ class Daemon:
     def _next_setpoint_due(self) -> float:
         """The timer's deadline: a fallback for late telemetry (samples normally drive the stream,
         so that each setpoint answers the newest sample)."""
-        return (
-            self._last_sp_t + TIMER_FALLBACK_PERIODS * self.period_s
-            if self._streaming
-            else math.inf
-        )
+        if not self._streaming:
+            return math.inf
+        # before the controller runs (prestream, arming, engaging) the timer is the stream
+        periods = TIMER_FALLBACK_PERIODS if self.phase in CONTROLLED else 1.0
+        return self._last_sp_t + periods * self.period_s
 
     def _tick(self, now: float) -> None:
         s = self.session
@@ -666,13 +668,12 @@ class Daemon:
             self._fail(now, "telemetry_stale", f"newest position sample {age:.2f} s old", hold=True)
             return
         getattr(self, f"_phase_{self.phase}")(now)
-        if (
-            self._streaming
-            and now >= self._next_setpoint_due()
-            and self._send_setpoint(now)
-            and self._pending_trace is not None
-        ):
-            self._record_trace(self.estimator.state())  # type: ignore[union-attr]
+        due = self._next_setpoint_due()
+        if self._streaming and now >= due and self._send_setpoint(now):
+            if now - due < self.period_s:
+                self._last_sp_t = due  # keep the timer's grid: a late wake-up is not carried on
+            if self._pending_trace is not None:
+                self._record_trace(self.estimator.state())  # type: ignore[union-attr]
         tlog = getattr(self.link, "tlog", None)
         if tlog is not None and now >= self._next_flush:
             self._next_flush = now + TLOG_FLUSH_S
@@ -685,7 +686,9 @@ class Daemon:
                 self._fail(
                     now,
                     "no_autopilot",
-                    f"no PX4 heartbeat within {self.cfg.connect_timeout_s:g} s",
+                    f"no PX4 heartbeat on {getattr(self.link, 'url', 'the link')} within "
+                    f"{self.cfg.connect_timeout_s:g} s (is the autopilot running, is this its "
+                    "port, does --system-id match?)",
                     hold=False,
                 )
             return
@@ -885,7 +888,10 @@ class Daemon:
             self._streaming = False
             self._set_phase("done", now)
             return
+        # The stream stops with the mode command: no setpoint follows a HOLD or LAND (should the
+        # autopilot refuse it, PX4's offboard-loss failsafe takes over within COM_OF_LOSS_T).
         self._leaving = True
+        self._streaming = False
         self._end_cmd = self.session.set_mode(now, "HOLD" if action == "hold" else "LAND")
         self._set_phase("ending", now)
 
@@ -1221,7 +1227,7 @@ class Daemon:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         name = self.target.name
         (self.out_dir / f"{name}.json").write_text(
-            json.dumps(_finite(self.result()), indent=1) + "\n"
+            json.dumps(finite_json(self.result()), indent=1) + "\n"
         )
         with open(self.out_dir / f"{name}_events.csv", "w", newline="") as f:
             w = csv.writer(f)
@@ -1265,12 +1271,12 @@ TRACE_COLUMNS = (
 )
 
 
-def _finite(obj: Any) -> Any:
+def finite_json(obj: Any) -> Any:
     """JSON without NaN/inf (they become null)."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
+        return {k: finite_json(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
+        return [finite_json(v) for v in obj]
     return obj

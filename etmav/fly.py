@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from etmav.clock import MonotonicClock
-from etmav.daemon import FAST_IDS, WANTED_IDS, Daemon, DaemonTarget
+from etmav.daemon import FAST_IDS, WANTED_IDS, Daemon, DaemonTarget, finite_json
 from etmav.docking import load_scenario
 from etmav.errors import ConfigError, ProtocolError
 from etmav.mav.link import Link
@@ -181,5 +181,7 @@ def fly(daemon: Daemon) -> int:
     }
     brief["events"] = len(res["events"])
     brief["failsafes"] = [f["kind"] for f in res["failsafes"]]
-    print(json.dumps(brief))
+    if code != 0 and daemon.message:
+        print(f"etmav fly: {daemon.message}", file=sys.stderr)
+    print(json.dumps(finite_json(brief)))  # NaN (no final state) becomes null: valid JSON
     return code

@@ -38,10 +38,15 @@ SUMMARY_KEYS = (
     "final_position_error_m",
     "final_speed_m_s",
     "max_tilt_deg",
+    "max_tilt_flying_deg",
     "events",
     "failsafes",
     "setpoints_sent",
 )
+
+
+def _num(x: float | None) -> float:
+    return math.nan if x is None else float(x)
 
 
 # The repository's scenario, found wherever etmav is run from (an editable install).
@@ -152,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{v['name']}: error {v['final_position_error_m'] * 100 if v['final_position_error_m'] is not None else math.nan:.2f} cm, "
             f"speed {v['final_speed_m_s'] * 100 if v['final_speed_m_s'] is not None else math.nan:.2f} cm/s "
-            f"at t = {duration:g} s, max tilt {v['max_tilt_deg']:.1f} deg, "
+            f"at t = {duration:g} s, max tilt {_num(v['max_tilt_deg']):.1f} deg, "
             f"{len(v['events'])} events, failsafes {[f['kind'] for f in v['failsafes']]}"
         )
     print(f"wall {summary['wall_s']:.1f} s; wrote {out / 'summary.json'}")
@@ -266,7 +271,8 @@ def fly_scenario(
                 "target_ned_m": list(v.target_ned_m),
                 "final_position_error_m": None,
                 "final_speed_m_s": None,
-                "max_tilt_deg": math.nan,
+                "max_tilt_deg": None,
+                "max_tilt_flying_deg": None,
                 "events": [],
                 "failsafes": [
                     {"t": None, "kind": "daemon_died", "detail": (out / f"{v.name}.log").name}

@@ -35,6 +35,7 @@ SPEED = 2.0
 OFFBOARD = 6 << 16
 HOLD = 4 << 16 | 3 << 24
 POSCTL = 3 << 16
+LAND = 4 << 16 | 6 << 24
 
 
 def _free_offset(n: int = 2) -> int:
@@ -130,20 +131,47 @@ def test_tlog_holds_every_setpoint(docking_run: tuple[Path, dict[str, Any]]) -> 
         assert stamps == sorted(stamps)
 
 
+def test_setpoint_rate_is_the_configured_rate(docking_run: tuple[Path, dict[str, Any]]) -> None:
+    """Within 10 % of setpoint.rate_hz, overall and in every second (the vehicle's clock)."""
+    out, summary = docking_run
+    rate = load_scenario(DOCKING).daemon.setpoint_rate_hz
+    for v in summary["vehicles"]:
+        t = [
+            m.time_boot_ms * 1e-3
+            for m in _tlog_messages(out / v["tlog"])
+            if m.get_type() == "SET_ATTITUDE_TARGET"
+        ]
+        assert abs((len(t) - 1) / (t[-1] - t[0]) - rate) <= 0.1 * rate, v["name"]
+        start = t[0]
+        while start + 1.0 <= t[-1]:
+            n = sum(1 for x in t if start <= x < start + 1.0)
+            assert abs(n - rate) <= 0.1 * rate, (v["name"], start - t[0], n)
+            start += 1.0
+
+
 # ----------------------------------------------------------------------------------------------
 # one vehicle, one daemon, a ground-station client watching (and meddling)
 
 
 class Flight:
     def __init__(
-        self, tmp: Path, *, ideal: bool = False, duration: float = 12.0, seed: int = 5
+        self,
+        tmp: Path,
+        *,
+        ideal: bool = False,
+        duration: float = 12.0,
+        seed: int = 5,
+        config: Path = DOCKING,
+        noise: dict[str, float] | None = None,
     ) -> None:
         self.out = tmp
         self._logs: list[Any] = []
         self.offset = _free_offset(1)
-        scenario = load_scenario(DOCKING).with_seed(seed)
+        scenario = load_scenario(config).with_seed(seed)
         scenario = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
         cfg = sim_config(scenario, speed=SPEED, ideal_rates=ideal)
+        if noise is not None:
+            cfg.setdefault("physics", {})["noise"] = dict(noise)
         (tmp / "sim.yaml").write_text(yaml.safe_dump(cfg))
         port = 14540 + self.offset
         self.daemon = subprocess.Popen(
@@ -152,7 +180,7 @@ class Flight:
                 "--connect",
                 f"udpin:127.0.0.1:{port}",
                 "--config",
-                str(DOCKING),
+                str(config),
                 "--vehicle",
                 scenario.vehicles[0].name,
                 "--out",
@@ -298,15 +326,42 @@ def test_pilot_mode_change_is_not_fought(flight: Any) -> None:
     assert [int(m.param2) for m in cmds] == [6]  # only its own OFFBOARD request, never a fight
 
 
-def test_sigint_holds_and_exits_zero(flight: Any) -> None:
-    f = flight(duration=30.0)
+@pytest.mark.parametrize("action", ["hold", "land"])
+def test_sigint_commands_the_signal_action_and_stops_the_stream(
+    flight: Any, tmp_path: Path, action: str
+) -> None:
+    """The daemon itself ends the flight (the simulator would fall back to HOLD on its own once
+    setpoints stop, so the tlog is the witness): a DO_SET_MODE HOLD (or LAND, with
+    ``session.signal_action: land``) after the signal, and no setpoint after it."""
+    config = DOCKING
+    if action == "land":
+        data = yaml.safe_load(DOCKING.read_text())
+        data.setdefault("session", {})["signal_action"] = "land"
+        config = tmp_path / "land.yaml"
+        config.write_text(yaml.safe_dump(data))
+    f = flight(duration=30.0, config=config)
     f.wait_mode(OFFBOARD, 30)
     time.sleep(1.0)
+    t_signal = time.time()
     f.daemon.send_signal(signal.SIGINT)
     code, res = f.result(timeout=20)
     assert code == 0
     assert res["failsafes"] == [] and res["stop_reason"] == "SIGINT"
-    f.wait_mode(HOLD, 10)
+    f.wait_mode(HOLD if action == "hold" else LAND, 10)
+    msgs = _tlog_messages(f.out / f"{f.name}.tlog")
+    sub = 3 if action == "hold" else 6
+    ends = [
+        i
+        for i, m in enumerate(msgs)
+        if m.get_type() == "COMMAND_LONG"
+        and m.command == 176
+        and (int(m.param2), int(m.param3)) == (4, sub)
+    ]
+    assert ends, f"no DO_SET_MODE {action.upper()} in the tlog"
+    assert msgs[ends[0]]._timestamp >= t_signal  # sent in answer to the signal
+    sps = [i for i, m in enumerate(msgs) if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert sps and sps[-1] < ends[0], "a setpoint followed the mode command"
+    assert msgs[sps[-1]]._timestamp >= t_signal - 0.2  # the stream ran up to the signal
 
 
 def test_takeoff_from_the_ground(tmp_path: Path) -> None:
