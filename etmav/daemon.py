@@ -68,10 +68,13 @@ END_ACTIONS = ("hold", "land")
 #: vehicle, one trigger on |x - x*|_W over all nine components (and the first timer of the three),
 #: so that every event re-plans the three axes together (three plan messages, one per axis).
 VEHICLE_MODELS = ("per_axis", "full")
-#: A sample sends a setpoint when this fraction of a period has passed since the last (so that
-#: the stream keeps the configured rate, each setpoint answering the newest sample); the timer
-#: sends one when TIMER_FALLBACK_PERIODS passed without a sample.
+#: A sample sends a setpoint when it is this many periods newer (on the vehicle's clock, where
+#: the telemetry streams are periodic whatever the delivery jitter) than the sample behind the
+#: last setpoint, and at least SAMPLE_MIN_GAP_PERIODS passed locally (a burst of late samples
+#: cannot double the rate): the stream keeps the configured rate, each setpoint answering the
+#: newest sample. The timer sends one when TIMER_FALLBACK_PERIODS passed without a sample.
 SAMPLE_SEND_PERIODS = 0.9
+SAMPLE_MIN_GAP_PERIODS = 0.5
 TIMER_FALLBACK_PERIODS = 1.25
 #: The tlog is written through a buffer and flushed this often (s, local clock).
 TLOG_FLUSH_S = 1.0
@@ -506,6 +509,7 @@ class Daemon:
         self.landed_state = 0
         self.final: dict[str, float] = {}
         self._last_sp_t = -math.inf
+        self._last_sp_sample_t = -math.inf  # vehicle time of the newest sample at the last send
         self._streaming = False
         self._t0: float | None = None  # start of the scenario (flying phase)
         self._yaw_ref: float | None = None
@@ -970,7 +974,13 @@ class Daemon:
         # The setpoint goes out first (from the current plan, straight from the estimator's
         # newest samples); the state sample, the trace and the trigger come next and the planner
         # works last, once no datagram is waiting (:meth:`iterate`): the stream never waits.
-        due = now >= self._last_sp_t + SAMPLE_SEND_PERIODS * self.period_s
+        period = self.period_s
+        t_sample = est.newest_sample_t_s
+        due = (
+            t_sample is not None
+            and t_sample >= self._last_sp_sample_t + SAMPLE_SEND_PERIODS * period
+            and now >= self._last_sp_t + SAMPLE_MIN_GAP_PERIODS * period
+        )
         if due and self._send_setpoint(now):
             self.latencies_s.append(self._wall() - rx_wall)
         st = est.state()
@@ -1099,6 +1109,8 @@ class Daemon:
         # bookkeeping after the send
         self._rejected_in_row = 0
         self._last_sp_t = now
+        newest = est.newest_sample_t_s
+        self._last_sp_sample_t = newest if newest is not None else -math.inf
         self.setpoints_sent += 1
         est.on_thrust_command(sp.thrust_norm, vt)
         self._pending_trace = (now, ref, sp) if self.phase in CONTROLLED else None

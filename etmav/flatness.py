@@ -3,7 +3,13 @@ axis (NED) into body-rate and normalised-thrust setpoints (FRD) for the autopilo
 
 With a := R r mu + g (13), the multirotor (12) becomes three triple integrators with jerk
 u = R M(mu) [mu_dot; omega_B], M(mu) = [r, -S(r mu)] (15). The minimum-norm inverse is
-[mu_dot; omega_B] = M(mu)^+ R^T u with M(mu)^+ = [r, -S(r / mu)^T]^T for mu != 0.
+[mu_dot; omega_B] = M(mu)^+ R^T u with, for mu != 0 and |r| = 1, the 4x3 matrix
+
+    M(mu)^+ = [ r^T ; -S(r / mu)^T ]   (the row r^T stacked on the 3x3 block -S(r / mu)^T).
+
+The paper prints it as [r, -S(r/mu)^T]^T, which does not typecheck as written (r is a column):
+that is a typo for the stacking above, which is what :func:`input_matrix_pinv` computes and
+what the closed form in :class:`InputTransform` uses.
 
 Pure mathematics: no I/O, no clock. Frames: inertial NED, body FRD; SI units and radians.
 """
@@ -39,7 +45,8 @@ def input_matrix(mu: float, r: np.ndarray = THRUST_AXIS_FRD) -> np.ndarray:
 
 
 def input_matrix_pinv(mu: float, r: np.ndarray = THRUST_AXIS_FRD) -> np.ndarray:
-    """M(mu)^+ = [r, -S(r / mu)^T]^T, shape (4, 3): the right inverse of M(mu) for mu != 0, |r| = 1."""
+    """M(mu)^+ = [r^T; -S(r / mu)^T] (r^T on top of -S(r / mu)^T), shape (4, 3): the right inverse
+    of M(mu) for mu != 0, |r| = 1 (the paper's "[r, -S(r/mu)^T]^T" is a typo for this)."""
     if not abs(mu) >= MIN_SPECIFIC_THRUST_M_S2:
         raise ValueError(
             f"specific thrust mu must satisfy |mu| >= {MIN_SPECIFIC_THRUST_M_S2}, got {mu!r}"
@@ -160,7 +167,21 @@ class RateSetpoint:
         return all(math.isfinite(v) for v in (*self.rates_frd_rad_s, self.thrust_norm))
 
 
-CLIP_NAMES = ("tilt", "roll_rate", "pitch_rate", "yaw_rate", "thrust")
+#: ``tilt``: the planned thrust direction beyond max_tilt (turned back to it); ``tilt_feedforward``:
+#: the jerk feed-forward dropped because it would tilt the vehicle further while the vehicle is
+#: at or beyond max_tilt; ``yaw_hold``: no heading hold (the body z axis near horizontal, where
+#: a yaw rate cannot be had from body rates); the rest are the setpoint's bounds.
+CLIP_NAMES = (
+    "tilt",
+    "tilt_feedforward",
+    "roll_rate",
+    "pitch_rate",
+    "yaw_rate",
+    "yaw_hold",
+    "thrust",
+)
+#: Below this |cos(roll)| the heading hold is skipped (its rate would divide by ~0).
+MIN_COS_ROLL_FOR_YAW = 1e-3
 
 
 class InputTransform:
@@ -204,7 +225,9 @@ class InputTransform:
             tz -= g
             mu_cmd = math.sqrt(tx * tx + ty * ty + tz * tz)
         # Tilt limit on the planned thrust direction: rotate it toward up, keep its heading.
-        if -bz < math.cos(lim.max_tilt_rad):
+        cos_max = math.cos(lim.max_tilt_rad)
+        at_tilt_limit = r22 <= cos_max  # the vehicle itself (cos tilt = R_22) at or beyond it
+        if -bz < cos_max:
             h = math.hypot(bx, by)
             hx, hy = (bx / h, by / h) if h > 0 else (1.0, 0.0)
             st, ct = math.sin(lim.max_tilt_rad), math.cos(lim.max_tilt_rad)
@@ -216,6 +239,11 @@ class InputTransform:
         wz = r02 * ux + r12 * uy + r22 * uz
         mu_dot = -wz
         om_x, om_y, om_z = wy / mu, -wx / mu, 0.0
+        # The feed-forward's tilt: d(cos tilt)/dt = d(-(R r)_z)/dt = r20 om_y - r21 om_x. At the
+        # limit it may only tilt the vehicle back up.
+        if at_tilt_limit and r20 * om_y - r21 * om_x < 0:
+            om_x = om_y = 0.0
+            clipped.append("tilt_feedforward")
         k = cfg.attitude_gain_1_s
         if k > 0:
             # d/dt (R r) = R (omega x r): omega = k r x (R^T b_des) turns r toward b_des.
@@ -224,7 +252,11 @@ class InputTransform:
             om_x += k * cy
             om_y -= k * cx
         # Yaw: omega along r does not move the thrust; pick it so the heading holds.
-        if yaw_ref_rad is not None:
+        if yaw_ref_rad is not None and abs(r22) / max(math.hypot(r21, r22), 1e-300) < (
+            MIN_COS_ROLL_FOR_YAW
+        ):
+            clipped.append("yaw_hold")  # rolled ~90 deg: no heading hold, no division by ~0
+        elif yaw_ref_rad is not None:
             yaw = math.atan2(r10, r00)
             err = math.remainder(yaw_ref_rad - yaw, 2 * math.pi)
             yaw_rate = cfg.yaw_gain_1_s * err

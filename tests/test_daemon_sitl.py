@@ -290,6 +290,26 @@ def test_ideal_rate_loop_follows_the_triple_integrator(flight: Any) -> None:
     assert full >= 2, first
 
 
+#: White sensor noise of the simulator (sim config ``physics.noise``): an EKF-like position and
+#: velocity, a noisy accelerometer and gyro.
+NOISE = {"pos_std_m": 0.002, "vel_std_m_s": 0.004, "accel_std_m_s2": 0.05, "gyro_std_rad_s": 0.002}
+
+
+def test_docking_with_sensor_noise(flight: Any) -> None:
+    """Noise on every sensor: the targets are still met, and the send-on-delta trigger fires a
+    bounded number of times (the acceleration is filtered; the noise alone, some 0.5 % of the
+    threshold per component, does not fire it: noise-free runs have 3-5 delta events)."""
+    f = flight(seed=7, noise=NOISE)
+    code, res = f.result(timeout=90)
+    assert code == 0, (f.out / "daemon.out").read_text()
+    assert res["failsafes"] == [] and res["final_t_s"] >= 12.0 - 1e-6
+    assert res["final_position_error_m"] < 0.03 and res["final_speed_m_s"] < 0.03
+    assert res["max_tilt_deg"] <= 20.0
+    delta = [e for e in res["events"] if e["reason"] == "delta"]
+    assert len(delta) <= 24, len(delta)  # at most 2 a second over the 12 s scenario
+    assert len(res["events"]) <= 60
+
+
 def test_telemetry_loss_stops_streaming_and_holds(flight: Any) -> None:
     f = flight(duration=30.0)
     f.wait_mode(OFFBOARD, 30)

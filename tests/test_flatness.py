@@ -172,3 +172,78 @@ def test_limits_clip_and_count() -> None:
     assert all(tf.clip_counts[name] == 1 for name in sp.clipped)
     with pytest.raises(ValueError, match="max_tilt_rad"):
         SetpointLimits(max_tilt_rad=2.0)
+
+
+_WIDE = SetpointLimits(
+    max_tilt_rad=math.radians(89.0),
+    max_roll_pitch_rate_rad_s=1e6,
+    max_yaw_rate_rad_s=1e6,
+    thrust_norm_min=0.0,
+    thrust_norm_max=1.0,
+)
+
+
+def _fly(rot0: np.ndarray, omega: np.ndarray, t: float) -> np.ndarray:
+    return rot0 @ expm(skew(omega) * t)
+
+
+def test_transform_closed_form_matches_rigid_body_finite_differences() -> None:
+    """The daemon's path (InputTransform.__call__, plain floats): flying the rigid body (12) with
+    its (mu_dot, omega) for +-h reproduces the planned jerk; with a heading reference the yaw
+    rate added along r moves the heading at yaw_gain * error and leaves the jerk unchanged."""
+    rng = np.random.default_rng(11)
+    h = 1e-5
+    for yaw_ref in (None, 0.4):
+        tf = InputTransform(TransformConfig(attitude_gain_1_s=0.0, yaw_gain_1_s=2.0, limits=_WIDE))
+        for _ in range(100):
+            rot0 = Rotation.from_euler(
+                "ZYX", [rng.uniform(-3, 3), rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)]
+            ).as_matrix()
+            acc = rng.normal(scale=2.0, size=3)
+            jerk = rng.normal(scale=3.0, size=3)
+            sp = tf(list(acc), list(jerk), [list(r) for r in rot0], yaw_ref_rad=yaw_ref)
+            assert sp.clipped == ()
+            omega = np.array(sp.rates_frd_rad_s)
+            mu0, mu_dot = sp.mu_m_s2, sp.mu_dot_m_s3
+
+            def a_at(t: float, rot0=rot0, omega=omega, mu0=mu0, mu_dot=mu_dot) -> np.ndarray:
+                return _accel(_fly(rot0, omega, t), mu0 + mu_dot * t)
+
+            np.testing.assert_allclose((a_at(h) - a_at(-h)) / (2 * h), jerk, atol=1e-5)
+            if yaw_ref is not None:
+                yaw_dot = math.remainder(
+                    yaw_rad(_fly(rot0, omega, h)) - yaw_rad(_fly(rot0, omega, -h)), 2 * math.pi
+                ) / (2 * h)
+                err = math.remainder(yaw_ref - yaw_rad(rot0), 2 * math.pi)
+                assert yaw_dot == pytest.approx(2.0 * err, abs=1e-5)
+
+
+def test_ninety_degree_roll_skips_the_heading_hold_instead_of_dividing_by_zero() -> None:
+    tf = InputTransform(TransformConfig(limits=_WIDE))
+    for roll in (math.pi / 2, -math.pi / 2):
+        rot = Rotation.from_euler("ZYX", [0.3, 0.0, roll]).as_matrix()
+        sp = tf([0.0, 0.0, 0.0], [0.5, -0.2, 0.1], rot, yaw_ref_rad=0.0)
+        assert sp.is_finite() and "yaw_hold" in sp.clipped
+        assert sp.rates_frd_rad_s[2] == 0.0
+    pitched = Rotation.from_euler("ZYX", [0.3, math.pi / 2, 0.0]).as_matrix()  # gimbal lock
+    assert tf([0.0, 0.0, 0.0], [0.5, 0.0, 0.0], pitched, yaw_ref_rad=0.0).is_finite()
+    assert tf.clip_counts["yaw_hold"] >= 2
+
+
+def test_feedforward_may_not_tilt_beyond_the_limit() -> None:
+    lim = SetpointLimits(max_tilt_rad=math.radians(30.0))
+    tf = InputTransform(TransformConfig(attitude_gain_1_s=0.0, limits=lim))
+    rot = Rotation.from_euler("ZYX", [0.0, 0.0, math.radians(32.0)]).as_matrix()  # rolled right
+    # a jerk toward +E (thrust leaning further right): tilts further, dropped and counted
+    sp = tf([0.0, 0.0, 0.0], [0.0, 3.0, 0.0], rot)
+    assert "tilt_feedforward" in sp.clipped and sp.rates_frd_rad_s[:2] == (0.0, 0.0)
+    # toward -E: tilts the vehicle back up, kept
+    sp = tf([0.0, 0.0, 0.0], [0.0, -3.0, 0.0], rot)
+    assert "tilt_feedforward" not in sp.clipped and sp.rates_frd_rad_s[0] < 0
+    # a plan beyond the limit too: its direction is clipped, the feed-forward further out dropped
+    sp = tf([0.0, 8.0, 0.0], [0.0, 3.0, 0.0], rot)
+    assert {"tilt", "tilt_feedforward"} <= set(sp.clipped)
+    assert tf.clip_counts["tilt_feedforward"] == 2
+    # below the limit the feed-forward is the plan's, whatever its direction
+    upright = tf([0.0, 0.0, 0.0], [0.0, 3.0, 0.0], np.eye(3))
+    assert "tilt_feedforward" not in upright.clipped and upright.rates_frd_rad_s[0] != 0.0
