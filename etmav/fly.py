@@ -39,7 +39,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         required=True,
         metavar="URL",
         help="udpin:HOST:PORT (PX4 SITL: udpin:127.0.0.1:14540), udpout:HOST:PORT, "
-        "or a serial device /dev/ttyACM0[:BAUD]",
+        "or a serial device /dev/ttyACM0[:BAUD]; any may end in ?sysid=N (the autopilot's "
+        "system id, as --system-id)",
     )
     parser.add_argument(
         "--config", required=True, metavar="FILE", help="scenario YAML (configs/docking.yaml)"
@@ -51,7 +52,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--system-id",
         type=int,
         metavar="ID",
-        help="the autopilot's MAVLink system id (default: the first PX4 heard)",
+        help="the autopilot's MAVLink system id (default: ?sysid=N of --connect, else the first "
+        "PX4 heard); only heartbeats of its component 1 count",
     )
     parser.add_argument(
         "--out", default="out/fly", metavar="DIR", help="tlog, events and result (default out/fly)"
@@ -122,12 +124,19 @@ def run(args: argparse.Namespace) -> int:
         tlog.close()
         print(f"etmav fly: {exc}", file=sys.stderr)
         return 1
+    sysid = args.system_id
+    url_sysid = link.endpoint.system_id
+    if url_sysid is not None:
+        if sysid is not None and sysid != url_sysid:
+            link.close()
+            raise ConfigError("--system-id", f"{sysid} contradicts ?sysid={url_sysid} of --connect")
+        sysid = url_sysid
     daemon = Daemon(
         scenario.daemon,
         target,
         link,
         MonotonicClock(args.speed),
-        target_system=args.system_id,
+        target_system=sysid,
         out_dir=out,
     )
     return fly(daemon)

@@ -130,3 +130,56 @@ def test_kernel_stamp_counts_the_time_queued(tmp_path: Path) -> None:
     _recv(link)
     assert link.rx_stamp_s is not None and time.time() - link.rx_stamp_s >= 0.045
     link.close()
+
+
+def test_url_carries_the_system_id() -> None:
+    from etmav.errors import ConfigError
+    from etmav.mav.link import parse_url
+
+    ep = parse_url("udpin:127.0.0.1:14541?sysid=2")
+    assert (ep.kind, ep.host, ep.port, ep.system_id) == ("udpin", "127.0.0.1", 14541, 2)
+    assert parse_url("/dev/ttyACM0:921600?sysid=1").system_id == 1
+    assert parse_url("udpin:127.0.0.1:14540").system_id is None
+    for bad in ("udpin:127.0.0.1:14540?sysid=x", "udpin:h:1?sysid=0", "udpin:h:1?foo=1"):
+        with pytest.raises(ConfigError):
+            parse_url(bad)
+
+
+def test_a_missing_serial_device_is_named(tmp_path: Path) -> None:
+    from etmav.errors import ProtocolError
+
+    with pytest.raises(ProtocolError, match=r"serial device /dev/ttyETMAV_NONE is missing"):
+        Link("/dev/ttyETMAV_NONE:57600")
+
+
+def test_cli_missing_serial_device_exits_1_and_says_so(tmp_path: Path) -> None:
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(
+        [sys.executable, "-m", "etmav.cli", "fly", "--connect", "/dev/ttyETMAV_NONE"]
+        + ["--config", str(repo / "configs" / "docking.yaml"), "--out", str(tmp_path)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=repo,
+    )
+    assert proc.returncode == 1 and "/dev/ttyETMAV_NONE is missing" in proc.stderr
+
+
+def test_session_heeds_only_the_autopilot_component() -> None:
+    from etmav.mav.session import Px4Session, custom_mode_of
+
+    sent: list[object] = []
+    s = Px4Session(mavlink.MAVLink(None, srcSystem=245, srcComponent=191), sent.append)
+    rx = mavlink.MAVLink(None)
+    other = mavlink.MAVLink(None, srcSystem=1, srcComponent=100)  # e.g. a second flight stack
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    hold, posctl = custom_mode_of("HOLD"), custom_mode_of("POSCTL")
+    s.on_message(rx.parse_buffer(other.heartbeat_encode(2, 12, 29, posctl, 3).pack(other))[0], 0.0)
+    assert s.vehicle is None
+    s.on_message(rx.parse_buffer(ap.heartbeat_encode(2, 12, 29, hold, 3).pack(ap))[0], 0.1)
+    assert s.vehicle is not None and s.vehicle.component_id == 1 and s.vehicle.mode == "HOLD"
+    s.on_message(rx.parse_buffer(other.heartbeat_encode(2, 12, 29, posctl, 3).pack(other))[0], 0.2)
+    assert s.vehicle.mode == "HOLD" and s.vehicle.heartbeat_t == 0.1

@@ -7,7 +7,11 @@ URLs, as pymavlink and PX4's docs write them:
   ``udpin:127.0.0.1:14540``);
 - ``udpout:HOST:PORT`` (or ``udp:``): send to HOST:PORT from an ephemeral port;
 - ``serial:/dev/ttyACM0:921600`` or a bare device path ``/dev/ttyUSB0[:BAUD]``: a serial port
-  (through pymavlink's serial support, which needs pyserial).
+  (through pymavlink's serial support, which needs pyserial); a device that does not exist is
+  reported as missing.
+
+Any of them may end in ``?sysid=N``: the autopilot's MAVLink system id on that link (e.g.
+``udpin:127.0.0.1:14541?sysid=2``, PX4 SITL instance 1), the same as ``etmav fly --system-id``.
 
 Non-blocking: :meth:`Link.wait` selects on the transport with a timeout, :meth:`Link.recv` drains
 what is there. The link never reads a clock.
@@ -21,6 +25,8 @@ serial links) it is None and callers fall back to a clock read just before the r
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import select
 import socket
 import struct
@@ -54,10 +60,27 @@ class Endpoint:
     port: int
     device: str = ""
     baud: int = 57600
+    system_id: int | None = None  # ``?sysid=N``: the autopilot's system id
 
 
 def parse_url(url: str) -> Endpoint:
     """Split a connection URL; a bad one is a ConfigError naming the rule."""
+    url, _, query = url.partition("?")
+    sysid: int | None = None
+    if query:
+        key, _, value = query.partition("=")
+        if key not in ("sysid", "system_id"):
+            raise ConfigError("--connect", f"the only URL option is ?sysid=N, got ?{query!r}")
+        try:
+            sysid = int(value)
+        except ValueError as exc:
+            raise ConfigError("--connect", f"sysid must be an integer, got {value!r}") from exc
+        if not 1 <= sysid <= 255:
+            raise ConfigError("--connect", f"sysid must be in 1..255, got {sysid}")
+    return dataclasses.replace(_parse_url(url), system_id=sysid)
+
+
+def _parse_url(url: str) -> Endpoint:
     if url.startswith(("/dev/", "serial:")) or url.upper().startswith("COM"):
         rest = url.removeprefix("serial:")
         dev, _, baud = rest.partition(":")
@@ -145,6 +168,14 @@ class Link:
                 self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 self._peer = (ep.host, ep.port)
             else:
+                if ep.device.startswith("/") and not os.path.exists(ep.device):
+                    raise ProtocolError(
+                        f"serial device {ep.device} is missing (not plugged in? see ls /dev/tty*)"
+                    )
+                try:
+                    import serial  # noqa: F401 - pymavlink's serial support needs pyserial
+                except ImportError as exc:
+                    raise ConfigError("--connect", f"serial links need pyserial ({exc})") from exc
                 from pymavlink import mavutil
 
                 self._serial = mavutil.mavserial(ep.device, baud=ep.baud, autoreconnect=True)

@@ -20,6 +20,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 log = logging.getLogger("etmav.session")
 
+#: MAV_COMP_ID_AUTOPILOT1: the only component whose heartbeat is the vehicle's
+AUTOPILOT_COMPONENT_ID = 1
 #: MAV_AUTOPILOT_PX4
 AUTOPILOT_PX4 = 12
 #: MAV_TYPE_ONBOARD_CONTROLLER: what our own heartbeat says we are.
@@ -130,7 +132,9 @@ class VehicleState:
 class Px4Session:
     """Heartbeat tracking, mode and arming state, commands with ACK, retries and STATUSTEXT.
 
-    ``target_system``: the vehicle to talk to (None: the first PX4 autopilot heard).
+    ``target_system``: the vehicle to talk to (None: the first PX4 autopilot heard);
+    ``target_component``: the autopilot's component id (heartbeats of other components of the
+    same system, a camera or a second flight stack, are ignored).
     ``send``: a callable taking a pymavlink message (normally ``Link.send``).
     """
 
@@ -140,6 +144,7 @@ class Px4Session:
         send: Callable[[Any], None],
         *,
         target_system: int | None = None,
+        target_component: int = AUTOPILOT_COMPONENT_ID,
         retry_s: float = COMMAND_RETRY_S,
         tries: int = COMMAND_TRIES,
         on_mode_change: Callable[[float, str, str], None] | None = None,
@@ -147,6 +152,7 @@ class Px4Session:
         self.mav = mav
         self._send = send
         self.target_system = target_system
+        self.target_component = target_component
         self.retry_s = retry_s
         self.tries = tries
         self.vehicle: VehicleState | None = None
@@ -194,6 +200,8 @@ class Px4Session:
     def _on_heartbeat(self, msg: Any, now: float) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if msg.type in _NOT_A_VEHICLE or msg.autopilot == AUTOPILOT_INVALID:
+            return
+        if compid != self.target_component:  # the autopilot is component 1; others can mislead
             return
         if self.vehicle is None:
             if self.target_system is not None and sysid != self.target_system:
