@@ -76,6 +76,9 @@ VEHICLE_MODELS = ("per_axis", "full")
 SAMPLE_SEND_PERIODS = 0.9
 SAMPLE_MIN_GAP_PERIODS = 0.5
 TIMER_FALLBACK_PERIODS = 1.25
+#: TIMESYNC's offset and the telemetry's least-latency offset may differ by this much (local s)
+#: before an alarm (see :meth:`Daemon._on_timesync_reply`).
+TIMESYNC_ALARM_S = 0.05
 #: The tlog is written through a buffer and flushed this often (s, local clock).
 TLOG_FLUSH_S = 1.0
 #: Datagrams handled per loop iteration before the timers are looked at again.
@@ -520,6 +523,9 @@ class Daemon:
         self._end_cmd: Any = None
         self._cmd: Any = None
         self._timesync_sent: dict[int, float] = {}
+        self.timesync_disagreement_s: float | None = None
+        self.time_alarms: list[dict[str, Any]] = []
+        self._time_alarm = False
         self._next_timesync = -math.inf
         self._telemetry_requested = False
         self._param_next = -math.inf
@@ -937,12 +943,7 @@ class Daemon:
             else:
                 sent = self._timesync_sent.pop(int(m.ts1), None)
                 if sent is not None and est is not None:
-                    remote = m.tc1 * 1e-9
-                    newest = est.newest_sample_t_s
-                    off = est.aligner.offset_s
-                    # Only a reply on the vehicle's boot clock is usable (PX4: hrt time in ns).
-                    if newest is not None and off is not None and abs(remote + off - now) < 1.0:
-                        est.on_timesync(sent, remote, now)
+                    self._on_timesync_reply(sent, m.tc1 * 1e-9, now)
             return
         if kind == "EXTENDED_SYS_STATE":
             self.landed_state = int(m.landed_state)
@@ -967,6 +968,46 @@ class Daemon:
                 self.max_tilt_deg = max(self.max_tilt_deg, tilt)
                 if self.phase == "flying":
                     self.max_tilt_flying_deg = max(self.max_tilt_flying_deg, tilt)
+
+    def _on_timesync_reply(self, sent: float, remote: float, now: float) -> None:
+        """TIMESYNC as a cross-check of the time base, not as the time base.
+
+        The controller needs the vehicle's clock as the samples carry it (time_boot_ms,
+        time_usec): plans, the trigger's timer and the scenario's length are all on it, and
+        "vehicle now" is the newest sample's clock carried forward by the least-latency offset.
+        A TIMESYNC round trip measures the same offset another way (PX4 answers with its boot
+        clock in ns); when the two disagree by more than TIMESYNC_ALARM_S (with a round trip
+        short enough to tell), the vehicle's clock or the link is not what the controller
+        assumes (a reply on another clock, a delay building up in a queue): an alarm, logged
+        and reported (``timesync`` in the result), not a failsafe (stale telemetry is one).
+        """
+        est = self.estimator
+        assert est is not None
+        off = est.aligner.offset_s
+        rtt = now - sent
+        if off is None or rtt < 0:
+            return
+        implied = 0.5 * (sent + now) - remote
+        d = off - implied
+        self.timesync_disagreement_s = d
+        if abs(d) < 1.0:  # a reply on the vehicle's boot clock: kept for the record
+            est.on_timesync(sent, remote, now)
+        if rtt > TIMESYNC_ALARM_S:
+            return  # too slow a round trip to judge
+        if abs(d) > TIMESYNC_ALARM_S and not self._time_alarm:
+            self._time_alarm = True
+            t = self._vt(now) - self._t0 if self._t0 is not None else None
+            self.time_alarms.append({"t": t, "disagreement_s": d, "rtt_s": rtt})
+            log.warning(
+                "%s: TIMESYNC disagrees with the telemetry's time stamps by %.3f s "
+                "(round trip %.3f s): check the autopilot's clock and the link",
+                self.target.name,
+                d,
+                rtt,
+            )
+        elif abs(d) < 0.5 * TIMESYNC_ALARM_S and self._time_alarm:
+            self._time_alarm = False
+            log.info("%s: TIMESYNC agrees again (%.4f s)", self.target.name, d)
 
     def _on_sample(self, now: float, rx_wall: float) -> None:
         est = self.estimator
@@ -1228,6 +1269,10 @@ class Daemon:
             },
             "clips": dict(self.transform.clip_counts) if self.transform is not None else {},
             "latency": self.latency_stats(),
+            "timesync": {
+                "disagreement_s": self.timesync_disagreement_s,
+                "alarms": self.time_alarms,
+            },
             "estimator": asdict(est.counters) if est is not None else {},
             "link": asdict(self.link.counters),
             "statustext": [t for _, _, t in self.session.statustexts],

@@ -8,8 +8,9 @@ that sensor noise alone does not fire the send-on-delta trigger.
 
 Sample times stay on the vehicle's clock (time_boot_ms / time_usec): the controller runs on it
 (:meth:`StateEstimator.vehicle_now`), so the autopilot's timers and the plans agree whatever the
-companion's clock does. :class:`TimeAligner` maps vehicle time onto the local clock (TIMESYNC
-round trips when there are any, else the least-latency offset) for time stamps sent back.
+companion's clock does. :class:`TimeAligner` maps vehicle time onto the local clock through the
+least-latency offset of the samples; TIMESYNC round trips are measured too, as a cross-check
+(the daemon raises an alarm when they disagree), not as the time base.
 Samples that are older than the newest of their kind are rejected and counted; the state is
 *stale* when the newest position sample arrived longer ago than ``stale_after_s`` (local time).
 """
@@ -73,7 +74,9 @@ class TimeAligner:
     (the least-latency sample: a smooth clock that ignores delivery jitter, and that follows a
     drifting, rebooted or stalled vehicle clock within one window). TIMESYNC round trips give an
     independent estimate, ``(sent + received) / 2 - remote`` at the shortest round trip of the
-    last few, kept as :attr:`timesync_offset_s` for the record.
+    last few, kept as :attr:`timesync_offset_s`: a cross-check, not the time base (the
+    controller runs on the samples' own stamps, so the offset it needs is the one between those
+    stamps and their arrival; the daemon raises an alarm when the two disagree).
     """
 
     def __init__(self, window_s: float = 1.0, syncs: int = 8) -> None:
@@ -105,6 +108,12 @@ class TimeAligner:
     @property
     def timesync_offset_s(self) -> float | None:
         return min(self._syncs)[1] if self._syncs else None
+
+    @property
+    def disagreement_s(self) -> float | None:
+        """Least-latency offset minus TIMESYNC's (about the telemetry's least one-way delay)."""
+        off, ts = self.offset_s, self.timesync_offset_s
+        return None if off is None or ts is None else off - ts
 
     def to_local(self, vehicle_s: float) -> float:
         off = self.offset_s

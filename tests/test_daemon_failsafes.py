@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import pytest
 import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -197,3 +198,31 @@ def test_cli_without_an_autopilot_exits_1_and_says_so(tmp_path: Path) -> None:
     brief = json.loads(proc.stdout.strip().splitlines()[-1])
     assert brief["failsafes"] == ["no_autopilot"]
     assert brief["final_position_error_m"] is None  # valid JSON: null, never NaN
+
+
+class _Timesync:
+    def __init__(self, tc1_s: float, ts1: int) -> None:
+        self.tc1 = round(tc1_s * 1e9)
+        self.ts1 = ts1
+
+    def get_type(self) -> str:
+        return "TIMESYNC"
+
+    def get_srcSystem(self) -> int:
+        return 1
+
+
+def test_timesync_disagreeing_with_the_time_stamps_raises_an_alarm() -> None:
+    d, _link, clock = _flying_daemon()  # samples: vehicle 1.0 s received at local 10.0 s
+    for shift, alarms in ((0.0, 0), (0.5, 1), (0.6, 1), (0.0, 1), (0.4, 2)):
+        sent = clock.now()
+        ts1 = int(sent * 1e9)
+        d._timesync_sent[ts1] = sent
+        clock.advance(0.002)  # a 2 ms round trip
+        # the samples say vehicle = local - 9 s; TIMESYNC's clock is off by ``shift``
+        remote = 0.5 * (sent + clock.now()) - 9.0 - shift
+        d._on_message(_Timesync(remote, ts1), clock.now(), 0.0)
+        assert len(d.time_alarms) == alarms, shift
+    assert d.time_alarms[0]["disagreement_s"] == pytest.approx(-0.5, abs=1e-6)
+    assert d.result()["timesync"]["alarms"] == d.time_alarms
+    assert d.phase == "flying"  # an alarm, not a failsafe

@@ -138,3 +138,12 @@ def test_thrust_in_force_follows_the_command_history() -> None:
     ideal.on_thrust_command(0.4, 1.0)
     ideal.on_thrust_command(0.6, 2.0)
     assert ideal.thrust_at(1.99) == 0.4 and ideal.thrust_at(2.0) == 0.6
+
+
+def test_timesync_disagreement_is_the_least_latency() -> None:
+    al = TimeAligner()
+    assert al.disagreement_s is None
+    for k in range(50):  # local = vehicle + 100 s, 3 ms least latency
+        al.observe_sample(0.01 * k, 100.0 + 0.01 * k + 0.003 + 0.001 * (k % 3))
+    al.observe_timesync(local_sent_s=100.6, remote_s=0.6005, local_rx_s=100.601)
+    assert al.disagreement_s == pytest.approx(0.003, abs=1e-9)
