@@ -16,8 +16,13 @@ returned, and this bench says so.
 By default the simulator and the daemon run on separate CPUs and the daemon at SCHED_FIFO
 priority 10 when the machine allows it, as a companion computer would reserve a core for its
 control loop. The output names the configuration measured; the requirement is p99 <= 1 ms.
-Measured here (2 vCPUs, KVM): p99 about 0.6 ms pinned with SCHED_FIFO, about 0.95 ms unpinned
-(`--no-pin --no-rt`): the requirement holds unpinned with little margin only.
+Measured here (2 vCPUs, KVM guest; 20 s, three runs each): pinned with SCHED_FIFO p50 0.42-0.52,
+p99 0.57-1.0, max 1.2-3.0 ms; unpinned (`--no-pin --no-rt`) p50 0.45-0.66, p99 0.79-0.90 (one
+earlier run 1.32), max 1.4-3.3 ms. The requirement holds in both, with little margin; while the
+host is busy (steal time) runs of either configuration, and of the code before this
+measurement was honest, reach p99 3-4 ms: those are the host's, not the loop's. About half the
+budget is the guest's wake-up from select and cold caches after the idle wait (the same 5 us
+of Python takes 40-90 us after a 6 ms sleep here).
 """
 
 from __future__ import annotations

@@ -2,9 +2,12 @@
 setpoints (SET_ATTITUDE_TARGET) out, for one PX4 vehicle.
 
 One loop, one thread. Every telemetry sample feeds the estimator and the executors' trigger; the
-setpoint stream runs at ``setpoint.rate_hz`` from the newest sample (or from a timer when samples
-are late) and never waits for the planner: when a trigger fires, the setpoint of that sample is
-sent from the old plan first, then the planner solves and the executor accepts the new plan.
+setpoint stream runs at ``setpoint.rate_hz`` from the newest sample (a sample 0.9 period newer on
+the vehicle's clock than the last one answered; a timer when samples are late) and never waits
+for the planner: when a trigger fires, the setpoint of that sample is sent from the old plan
+first, and the planner solves once no datagram is waiting, then the executor accepts the new
+plan. The hot path (datagram in, setpoint out) decodes only the three sample messages, with
+:mod:`etmav.mav.fast`; messages nobody reads are logged to the tlog, not parsed.
 
 Planner and executor are separate objects that talk only through :class:`PlanLink`, an in-process
 channel that counts every plan and event-report message, so that a scheduler can account for them
