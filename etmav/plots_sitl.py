@@ -77,7 +77,7 @@ def plot_run(
             sq = _module_outline(np.array([n[j], e[j], up[j]]), MODULE_SIDE_M)
             ax.plot(sq[:, 0], sq[:, 1], sq[:, 2], color=c, lw=1.0)
         ax.scatter([n[0]], [e[0]], [up[0]], color=c, marker="o", s=20)
-        tgt = v["target_ned_m"]
+        tgt = v["target_ned"]
         ax.scatter([tgt[0]], [tgt[1]], [-tgt[2]], color=c, marker="x", s=40)
     ax.set_xlabel("north [m]")
     ax.set_ylabel("east [m]")
@@ -122,7 +122,7 @@ def plot_run(
             continue
         c = COLOURS[k % len(COLOURS)]
         for i, a in enumerate(AXES):
-            err = tr[f"pos_{a}_m"] - v["target_ned_m"][i]
+            err = tr[f"pos_{a}_m"] - v["target_ned"][i]
             axes[i].plot(tr["t_s"], err, color=c, lw=1.0, label=v["name"] if i == 0 else None)
             evs = [e for e in v.get("events", []) if e["axis"] == a]
             for e in evs:

@@ -34,7 +34,7 @@ from etmav.errors import ConfigError
 ONBOARD_SEND_PORT = 14540
 SUMMARY_KEYS = (
     "name",
-    "target_ned_m",
+    "target_ned",
     "final_position_error_m",
     "final_speed_m_s",
     "max_tilt_deg",
@@ -279,9 +279,12 @@ def fly_scenario(
                 ],
                 "setpoints_sent": 0,
             }
-        entry = {k: res.get(k) for k in SUMMARY_KEYS}
+        # the per-vehicle result names units (target_ned_m); summary.json keeps the keys
+        entry = {k: res.get("target_ned_m" if k == "target_ned" else k) for k in SUMMARY_KEYS}
         entry["exit_code"] = codes.get(v.name)
-        entry["details"] = {k: res[k] for k in res if k not in SUMMARY_KEYS}
+        entry["details"] = {
+            k: res[k] for k in res if k not in SUMMARY_KEYS and k != "target_ned_m"
+        }
         entry["tlog"] = f"{v.name}.tlog"
         ok = ok and codes.get(v.name) == 0 and not entry["failsafes"]
         vehicles.append(entry)

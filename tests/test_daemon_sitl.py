@@ -100,8 +100,14 @@ def docking_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[st
 def test_docking_reaches_targets(docking_run: tuple[Path, dict[str, Any]]) -> None:
     out, summary = docking_run
     assert summary["duration_s"] == 12.0 and summary["ok"]
+    assert isinstance(summary["wall_s"], float) and summary["wall_s"] > 0
     assert len(summary["vehicles"]) == 2
+    issue_keys = {"name", "target_ned", "final_position_error_m", "final_speed_m_s",
+                  "max_tilt_deg", "events", "failsafes", "setpoints_sent"}
     for v in summary["vehicles"]:
+        assert issue_keys <= set(v), issue_keys - set(v)
+        assert len(v["target_ned"]) == 3
+        assert all(set(e) >= {"t", "axis", "reason", "mode"} for e in v["events"])
         assert v["final_position_error_m"] < 0.03, v["name"]
         assert v["final_speed_m_s"] < 0.03, v["name"]
         assert v["max_tilt_deg"] <= 20.0
