@@ -61,6 +61,18 @@ def _etmav(*args: str) -> list[str]:
     return [sys.executable, "-m", "etmav.cli", *args]
 
 
+def _fly_one(cfg: Path, out: Path, *extra: str) -> dict[str, Any]:
+    """`etmav sitl` on a one-vehicle scenario at the test speed; its summary entry."""
+    cmd = _etmav(
+        "sitl", "--config", str(cfg), "--out", str(out), "--speed", str(SPEED),
+        "--port-offset", str(_free_offset(1)), "--no-plots", *extra,
+    )
+    proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (v,) = json.loads((out / "summary.json").read_text())["vehicles"]
+    return v
+
+
 def _tlog_messages(path: Path) -> list[Any]:
     conn = mavutil.mavlink_connection(str(path), dialect="common")
     out = []
@@ -402,23 +414,7 @@ def test_takeoff_from_the_ground(tmp_path: Path) -> None:
     ]
     cfg = tmp_path / "ground.yaml"
     cfg.write_text(yaml.safe_dump(data))
-    cmd = _etmav(
-        "sitl",
-        "--config",
-        str(cfg),
-        "--out",
-        str(tmp_path),
-        "--speed",
-        str(SPEED),
-        "--port-offset",
-        str(_free_offset(1)),
-        "--duration",
-        "8",
-        "--no-plots",
-    )
-    proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    (v,) = json.loads((tmp_path / "summary.json").read_text())["vehicles"]
+    v = _fly_one(cfg, tmp_path, "--duration", "8")
     assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03
     msgs = _tlog_messages(tmp_path / "solo.tlog")
     arm = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
@@ -432,23 +428,7 @@ def test_full_vehicle_model_flies(tmp_path: Path) -> None:
     data["vehicles"] = data["vehicles"][:1]
     cfg = tmp_path / "full.yaml"
     cfg.write_text(yaml.safe_dump(data))
-    cmd = _etmav(
-        "sitl",
-        "--config",
-        str(cfg),
-        "--out",
-        str(tmp_path),
-        "--speed",
-        str(SPEED),
-        "--port-offset",
-        str(_free_offset(1)),
-        "--seed",
-        "4",
-        "--no-plots",
-    )
-    proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    (v,) = json.loads((tmp_path / "summary.json").read_text())["vehicles"]
+    v = _fly_one(cfg, tmp_path, "--seed", "4")
     assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03
     by_time: dict[float, set[str]] = {}
     for e in v["events"]:
