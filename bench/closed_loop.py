@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import time
 
-from etmav.closed_loop import ClosedLoop, Sinusoid
-from etmav.config import PaperConfig
-from etmav.controller import Planner, dual_mode_triple_integrator
+from etmav.control.controller import Planner, dual_mode_triple_integrator
+from etmav.core.controller_config import PaperConfig
+from etmav.hybrid.closed_loop import ClosedLoop, Sinusoid
 
 
 def main() -> None:

@@ -45,8 +45,8 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from etmav.docking import load_scenario
-from etmav.sitl import sim_config
+from etmav.core.scenario import load_scenario
+from etmav.tools.sitl import sim_config
 
 
 def free_offset() -> int:
@@ -123,7 +123,7 @@ def main() -> int:
             [
                 sys.executable,
                 "-m",
-                "etmav.cli",
+                "etmav",
                 "fly",
                 "--connect",
                 f"udpin:127.0.0.1:{14540 + k}",

@@ -1,4 +1,4 @@
-"""Benchmark etmav.mintime against Ruckig on the same seeded random states.
+"""Benchmark etmav.control.mintime against Ruckig on the same seeded random states.
 
     python bench/mintime.py [--states 100000] [--solve-states 20000] [--repeat 5]
 
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import ruckig
 
-from etmav.mintime import durations, solve
+from etmav.control.mintime import durations, solve
 
 RUCKIG_LIMIT = 1e6
 AGREEMENT = 1e-6

@@ -19,7 +19,7 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from etmav.errors import ConfigError
+from etmav.core.errors import ConfigError
 from sim.config import SimConfig, load_config, parse_param_override
 
 log = logging.getLogger("sim")

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from etmav.configio import Reader
-from etmav.errors import ConfigError
+from etmav.core.config_reader import Reader
+from etmav.core.errors import ConfigError
 from sim.airframe import Airframe
 from sim.faults import PERFECT, FaultSpec
 from sim.mav.codec import codec

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Self
 
-from etmav import clock
+from etmav.core import clock
 from sim.commander import COMMANDER_TICK_S, Commander
 from sim.config import SimConfig
 from sim.mav.endpoint import VehicleEndpoint

@@ -466,7 +466,7 @@ class SimVehicle:
 
 def benchmark_steps(n: int = 20000, *, mode: str = "rates", physics_hz: float = 400.0) -> float:
     """Seconds of wall time per ``step()`` in hover (``mode``: rates, attitude or position)."""
-    from etmav.clock import MonotonicClock
+    from etmav.core.clock import MonotonicClock
 
     v = SimVehicle(physics_hz=physics_hz)
     v.spawn_airborne((0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from etmav.closed_loop import I_TAU, I_X, ClosedLoop, Sinusoid, free_error
-from etmav.config import ControllerConfig, PaperConfig
-from etmav.controller import EventTriggeredController, Planner, dual_mode_triple_integrator
-from etmav.errors import AssumptionError
-from etmav.paper import run_paper
+from etmav.control.controller import EventTriggeredController, Planner, dual_mode_triple_integrator
+from etmav.core.controller_config import ControllerConfig, PaperConfig
+from etmav.core.errors import AssumptionError
+from etmav.hybrid.closed_loop import I_TAU, I_X, ClosedLoop, Sinusoid, free_error
+from etmav.tools.paper import run_paper
 
 X0 = (-0.2949, 0.1868, 0.1704)
 T_MIN = 1.619474  # Ruckig, REFERENCE.md
@@ -117,7 +117,9 @@ def test_sampled_controller_fires_delta_on_a_kick() -> None:
 
 def test_random_jump_rule_is_seeded() -> None:
     def events(seed: int) -> list:
-        cfg = replace(PaperConfig(), controller=ControllerConfig(jump_rule="random", seed=seed), rhos=(0.1,))
+        cfg = replace(
+            PaperConfig(), controller=ControllerConfig(jump_rule="random", seed=seed), rhos=(0.1,)
+        )
         return [(e.t, e.mode_after) for e in run_paper(cfg)[0][1].events]
 
     assert events(3) == events(3)
@@ -153,7 +155,7 @@ def test_jump_functions_on_a_whole_solution() -> None:
 
 
 def test_paper_conditions_are_reported() -> None:
-    from etmav.controller import sufficient_conditions
+    from etmav.control.controller import sufficient_conditions
 
     c = sufficient_conditions(ControllerConfig())
     assert c["tau_bar_min"] > 4e4  # the paper's τ̄ = 1 runs outside the conservative rule

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from etmav.cli import main
-from etmav.config import load_paper
-from etmav.errors import ConfigError
+from etmav.core.controller_config import load_paper
+from etmav.core.errors import ConfigError
+from etmav.tools.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -26,7 +26,11 @@ def test_shipped_config_is_the_paper() -> None:
     cfg = load_paper(ROOT / "configs" / "paper.yaml")
     assert cfg.x0 == (-0.2949, 0.1868, 0.1704)
     assert cfg.rhos == (0.0, 0.01, 0.1)
-    assert cfg.controller.delta == 0.05 and cfg.controller.eps == 0.05 and cfg.controller.eps_bar == 0.1
+    assert (
+        cfg.controller.delta == 0.05
+        and cfg.controller.eps == 0.05
+        and cfg.controller.eps_bar == 0.1
+    )
 
 
 @pytest.mark.parametrize(
@@ -47,7 +51,9 @@ def test_shipped_config_is_the_paper() -> None:
         ("controller: [1, 2]", "controller", "must be a mapping"),
     ],
 )
-def test_config_errors_name_the_path_and_the_rule(tmp_path: Path, text: str, path: str, rule: str) -> None:
+def test_config_errors_name_the_path_and_the_rule(
+    tmp_path: Path, text: str, path: str, rule: str
+) -> None:
     with pytest.raises(ConfigError) as info:
         load_paper(write(tmp_path, text))
     assert info.value.path == path
@@ -100,8 +106,22 @@ def test_cli_paper_end_to_end(tmp_path: Path) -> None:
 
 def test_cli_overrides(tmp_path: Path) -> None:
     js = tmp_path / "r.json"
-    rc = main(["paper", "--no-plot", "--x0", "1", "0", "0", "--rho", "0.05", "--horizon", "4",
-               "--json", str(js)])
+    rc = main(
+        [
+            "paper",
+            "--no-plot",
+            "--x0",
+            "1",
+            "0",
+            "0",
+            "--rho",
+            "0.05",
+            "--horizon",
+            "4",
+            "--json",
+            str(js),
+        ]
+    )
     assert rc == 0
     run = json.loads(js.read_text())["runs"][0]
     assert run["rho"] == 0.05 and run["x0"] == [1.0, 0.0, 0.0] and run["horizon"] == 4.0
@@ -116,7 +136,9 @@ def test_cli_overrides(tmp_path: Path) -> None:
         ("controller: {Q: [[0, 0, 0], [0, 0, 0], [0, 0, 0]]}", "controller.Q"),
     ],
 )
-def test_parameters_breaking_the_paper_are_config_errors(tmp_path: Path, text: str, path: str) -> None:
+def test_parameters_breaking_the_paper_are_config_errors(
+    tmp_path: Path, text: str, path: str
+) -> None:
     with pytest.raises(ConfigError) as info:
         load_paper(write(tmp_path, text))
     assert info.value.path == path

@@ -20,8 +20,8 @@ import pytest
 import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
-from etmav.clock import ManualClock
-from etmav.daemon import Daemon, DaemonConfig, DaemonTarget
+from etmav.companion.daemon import Daemon, DaemonConfig, DaemonTarget
+from etmav.core.clock import ManualClock
 from etmav.mav.link import LinkCounters
 from etmav.mav.session import custom_mode_of
 
@@ -185,7 +185,7 @@ def test_cli_without_an_autopilot_exits_1_and_says_so(tmp_path: Path) -> None:
     s.close()
     url = f"udpin:127.0.0.1:{port}"
     proc = subprocess.run(
-        [sys.executable, "-m", "etmav.cli", "fly", "--connect", url, "--config", str(cfg)]
+        [sys.executable, "-m", "etmav", "fly", "--connect", url, "--config", str(cfg)]
         + ["--out", str(tmp_path)],
         check=False,
         capture_output=True,

@@ -13,7 +13,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from etmav.daemon import FAST_IDS, WANTED_IDS
+from etmav.companion.daemon import FAST_IDS, WANTED_IDS
 from etmav.mav import fast
 from etmav.mav.link import Link
 from etmav.mav.tlog import TlogWriter
@@ -133,7 +133,7 @@ def test_kernel_stamp_counts_the_time_queued(tmp_path: Path) -> None:
 
 
 def test_url_carries_the_system_id() -> None:
-    from etmav.errors import ConfigError
+    from etmav.core.errors import ConfigError
     from etmav.mav.link import parse_url
 
     ep = parse_url("udpin:127.0.0.1:14541?sysid=2")
@@ -146,7 +146,7 @@ def test_url_carries_the_system_id() -> None:
 
 
 def test_a_missing_serial_device_is_named(tmp_path: Path) -> None:
-    from etmav.errors import ProtocolError
+    from etmav.core.errors import ProtocolError
 
     with pytest.raises(ProtocolError, match=r"serial device /dev/ttyETMAV_NONE is missing"):
         Link("/dev/ttyETMAV_NONE:57600")
@@ -157,7 +157,7 @@ def test_cli_missing_serial_device_exits_1_and_says_so(tmp_path: Path) -> None:
 
     repo = Path(__file__).resolve().parents[1]
     proc = subprocess.run(
-        [sys.executable, "-m", "etmav.cli", "fly", "--connect", "/dev/ttyETMAV_NONE"]
+        [sys.executable, "-m", "etmav", "fly", "--connect", "/dev/ttyETMAV_NONE"]
         + ["--config", str(repo / "configs" / "docking.yaml"), "--out", str(tmp_path)],
         check=False,
         capture_output=True,

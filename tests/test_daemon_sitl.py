@@ -24,8 +24,8 @@ import pytest
 import yaml
 from pymavlink import mavutil
 
-from etmav.docking import load_scenario
-from etmav.sitl import sim_config
+from etmav.core.scenario import load_scenario
+from etmav.tools.sitl import sim_config
 
 pytestmark = pytest.mark.sitl
 
@@ -58,14 +58,23 @@ def _free_offset(n: int = 2) -> int:
 
 
 def _etmav(*args: str) -> list[str]:
-    return [sys.executable, "-m", "etmav.cli", *args]
+    return [sys.executable, "-m", "etmav", *args]
 
 
 def _fly_one(cfg: Path, out: Path, *extra: str) -> dict[str, Any]:
     """`etmav sitl` on a one-vehicle scenario at the test speed; its summary entry."""
     cmd = _etmav(
-        "sitl", "--config", str(cfg), "--out", str(out), "--speed", str(SPEED),
-        "--port-offset", str(_free_offset(1)), "--no-plots", *extra,
+        "sitl",
+        "--config",
+        str(cfg),
+        "--out",
+        str(out),
+        "--speed",
+        str(SPEED),
+        "--port-offset",
+        str(_free_offset(1)),
+        "--no-plots",
+        *extra,
     )
     proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -114,8 +123,16 @@ def test_docking_reaches_targets(docking_run: tuple[Path, dict[str, Any]]) -> No
     assert summary["duration_s"] == 12.0 and summary["ok"]
     assert isinstance(summary["wall_s"], float) and summary["wall_s"] > 0
     assert len(summary["vehicles"]) == 2
-    issue_keys = {"name", "target_ned", "final_position_error_m", "final_speed_m_s",
-                  "max_tilt_deg", "events", "failsafes", "setpoints_sent"}
+    issue_keys = {
+        "name",
+        "target_ned",
+        "final_position_error_m",
+        "final_speed_m_s",
+        "max_tilt_deg",
+        "events",
+        "failsafes",
+        "setpoints_sent",
+    }
     for v in summary["vehicles"]:
         assert issue_keys <= set(v), issue_keys - set(v)
         assert len(v["target_ned"]) == 3

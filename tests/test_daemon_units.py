@@ -10,18 +10,13 @@ import numpy as np
 import pytest
 import yaml
 
-from etmav.config import ControllerConfig
-from etmav.configio import Reader
-from etmav.controller import EventTriggeredController
-from etmav.daemon import (
-    PlanEvaluator,
-    PlanLink,
-    QuinticReference,
-    launch_start_ned_m,
-    quintic_coefficients,
-)
-from etmav.docking import load_scenario, read_scenario
-from etmav.errors import ConfigError
+from etmav.companion.daemon import PlanEvaluator, PlanLink
+from etmav.control.controller import EventTriggeredController
+from etmav.control.quintic import QuinticReference, launch_start_ned_m, quintic_coefficients
+from etmav.core.config_reader import Reader
+from etmav.core.controller_config import ControllerConfig
+from etmav.core.errors import ConfigError
+from etmav.core.scenario import load_scenario, read_scenario
 from etmav.mav.link import parse_url
 from etmav.mav.session import PX4_MODES, custom_mode_of, mode_name
 
@@ -213,7 +208,7 @@ def test_interval_commands_queue_behind_each_other() -> None:
 
 
 def test_cli_config_error_exits_2(tmp_path: Path) -> None:
-    from etmav.cli import main
+    from etmav.tools.cli import main
 
     data = yaml.safe_load(DOCKING.read_text())
     data["setpoint"]["rate_hz"] = 1

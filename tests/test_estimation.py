@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from etmav.estimation import EstimatorConfig, StateEstimator, TimeAligner
+from etmav.vehicle.estimation import EstimatorConfig, StateEstimator, TimeAligner
 
 HOVER_FORCE_FRD = np.array([0.0, 0.0, -9.80665])
 LEVEL_Q = np.array([1.0, 0.0, 0.0, 0.0])

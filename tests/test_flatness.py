@@ -9,7 +9,7 @@ import pytest
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
-from etmav.flatness import (
+from etmav.vehicle.flatness import (
     GRAVITY_NED_M_S2,
     THRUST_AXIS_FRD,
     InputTransform,

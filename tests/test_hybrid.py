@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from etmav.hybrid import HybridSystem, simulate
+from etmav.hybrid.simulation import HybridSystem, simulate
 
 G = 9.81
 

@@ -9,12 +9,12 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from etmav.controller import TRIPLE_INTEGRATOR_A as A
-from etmav.controller import TRIPLE_INTEGRATOR_B as B
-from etmav.errors import AssumptionError
-from etmav.lqr import lqr
-from etmav.modes import Everywhere, Mode, ModeGraph, Sublevel, Superlevel
-from etmav.ocp import LqrSolver
+from etmav.control.controller import TRIPLE_INTEGRATOR_A as A
+from etmav.control.controller import TRIPLE_INTEGRATOR_B as B
+from etmav.control.lqr import lqr
+from etmav.control.modes import Everywhere, Mode, ModeGraph, Sublevel, Superlevel
+from etmav.control.ocp import LqrSolver
+from etmav.core.errors import AssumptionError
 
 Q = np.diag([1.0, 1e-2, 1e-4])
 
@@ -33,7 +33,9 @@ def test_gain_and_riccati_match_reference_and_python_control() -> None:
     assert np.max(np.abs(res)) < 1e-9
     K2, _P2, _ = control.lqr(A, B, Q, 1.0)
     np.testing.assert_allclose(g.K, K2, rtol=1e-12)
-    np.testing.assert_allclose(scipy.linalg.solve_continuous_are(A, B, Q, np.eye(1)), g.P, atol=1e-9)
+    np.testing.assert_allclose(
+        scipy.linalg.solve_continuous_are(A, B, Q, np.eye(1)), g.P, atol=1e-9
+    )
 
 
 @settings(max_examples=200, deadline=None)
@@ -164,7 +166,9 @@ def test_three_mode_chain_follows_the_graph() -> None:
         Mode(2, Superlevel(P, 0.05)),
         Mode(3, Sublevel(P, 0.1)),
     ]
-    g = ModeGraph(modes, {(1, 2): SOLVER, (2, 3): SOLVER, (1, 3): SOLVER, (3, 3): SOLVER}, [3], dim=3)
+    g = ModeGraph(
+        modes, {(1, 2): SOLVER, (2, 3): SOLVER, (1, 3): SOLVER, (3, 3): SOLVER}, [3], dim=3
+    )
     far = np.array([3.0, 0, 0])
     mid = np.array([0.0, 0, 1]) * np.sqrt(0.5 / P[2, 2])
     # far is in U1 and U2, both one edge from Q0: the lower label wins and takes its short edge

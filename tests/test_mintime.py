@@ -1,4 +1,4 @@
-"""Tests of etmav.mintime: closed forms, invariants, seeded sweeps, and Ruckig as an oracle."""
+"""Tests of etmav.control.mintime: closed forms, invariants, seeded sweeps, and Ruckig as an oracle."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import ruckig  # the test extra installs it: a missing oracle fails, never skips
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from etmav import mintime
-from etmav.mintime import MinTimeSolution, durations, solve
+from etmav.control import mintime
+from etmav.control.mintime import MinTimeSolution, durations, solve
 
 # Ruckig with velocity and acceleration limits this large solves the pure jerk-limited problem.
 RUCKIG_LIMIT = 1e6

@@ -36,7 +36,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from etmav.errors import ConfigError, ProtocolError
+from etmav.core.errors import ConfigError, ProtocolError
 from etmav.mav import fast
 from etmav.mav.tlog import TlogWriter
 

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO, Self
 
-from etmav import clock
+from etmav.core import clock
 
 _STAMP = struct.Struct(">Q")
 

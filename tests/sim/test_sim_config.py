@@ -15,7 +15,7 @@ import pytest
 import yaml
 from conftest import REPO, MavClient, SimProcess, free_port_offset
 
-from etmav.errors import ConfigError
+from etmav.core.errors import ConfigError
 from sim import cli
 from sim.config import SimConfig, load_config, parse_config
 from sim.server import SimServer, VehicleRuntime
@@ -93,7 +93,7 @@ def test_cli_config_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert cli.main(["--param", "MPC_THR_HOVER=0.4"]) == 2
     assert cli.main(["--vehicles", "0"]) == 2
     assert cli.main(["--speed", "-1"]) == 2
-    from etmav.cli import main as etmav_main
+    from etmav.tools.cli import main as etmav_main
 
     assert etmav_main(["sim", "--config", str(bad)]) == 2
 
@@ -154,7 +154,7 @@ def _in_process(data: dict[str, object], **kw: object) -> tuple[SimServer, SimCo
 
 
 def parse_config_dict(data: object) -> SimConfig:
-    from etmav.configio import Reader
+    from etmav.core.config_reader import Reader
 
     return parse_config(Reader(data))
 

@@ -307,7 +307,7 @@ def test_mode_switches_in_flight_do_not_bump() -> None:
 
 def test_four_vehicles_step_fast_enough_for_20x() -> None:
     """Four vehicles at 400 Hz and 20x real time need 32000 steps per second in all."""
-    from etmav.clock import MonotonicClock
+    from etmav.core.clock import MonotonicClock
 
     fleet = [SimVehicle(seed=i) for i in range(4)]
     for i, v in enumerate(fleet):

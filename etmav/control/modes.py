@@ -9,7 +9,7 @@ Assumption 1 of the paper is checked when a :class:`ModeGraph` is built:
 4. the sets cover the state space.
 
 Target modes are end nodes: their only edge is their self-loop (the set S of eq. (4)).
-Violations raise :class:`etmav.errors.AssumptionError` with what is wrong and where.
+Violations raise :class:`etmav.core.errors.AssumptionError` with what is wrong and where.
 
 The jump map (documented rule, ``rule="deterministic"``): among the modes whose set contains x,
 prefer a target mode (lowest label first); otherwise take the mode nearest to Q0 in the graph
@@ -26,8 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
-from etmav.errors import AssumptionError
-from etmav.ocp import OcpSolver
+from etmav.control.ocp import OcpSolver
+from etmav.core.errors import AssumptionError
 
 
 class Region(Protocol):
@@ -191,11 +191,15 @@ class ModeGraph:
             raise AssumptionError("Q0 (the target modes) is empty")
         for q in self.targets:
             if q not in self.modes:
-                raise AssumptionError(f"target mode {q} is not a mode (modes: {sorted(self.modes)})")
+                raise AssumptionError(
+                    f"target mode {q} is not a mode (modes: {sorted(self.modes)})"
+                )
         for q, p in self.edges:
             for node in (q, p):
                 if node not in self.modes:
-                    raise AssumptionError(f"edge ({q}, {p}) names mode {node}, which does not exist")
+                    raise AssumptionError(
+                        f"edge ({q}, {p}) names mode {node}, which does not exist"
+                    )
             if q == p and q not in self.targets:
                 raise AssumptionError(
                     f"self-loop ({q}, {q}) at mode {q}, which is not a target: the graph must be acyclic"
@@ -206,7 +210,9 @@ class ModeGraph:
                 )
         for q in self.targets:
             if (q, q) not in self.edges:
-                raise AssumptionError(f"target mode {q} needs a solver for its self-loop ({q}, {q})")
+                raise AssumptionError(
+                    f"target mode {q} needs a solver for its self-loop ({q}, {q})"
+                )
         cycle = self._find_cycle()
         if cycle:
             raise AssumptionError(f"the mode graph has a cycle: {' -> '.join(map(str, cycle))}")
@@ -271,7 +277,7 @@ class ModeGraph:
         changed = True
         while changed:
             changed = False
-            for (q, p) in self.edges:
+            for q, p in self.edges:
                 if q != p and p in dist and dist.get(q, 1 << 30) > dist[p] + 1:
                     dist[q] = dist[p] + 1
                     changed = True
@@ -298,9 +304,7 @@ class ModeGraph:
 
     def choose_successor(self, q: int) -> int:
         """The successor of q on a shortest walk to Q0 (ties: lowest label)."""
-        return min(
-            (p for p in self.successors(q) if p != q), key=lambda b: (self._distance[b], b)
-        )
+        return min((p for p in self.successors(q) if p != q), key=lambda b: (self._distance[b], b))
 
     def solver(self, q: int, p: int) -> OcpSolver:
         try:

@@ -25,9 +25,9 @@ from typing import Any
 
 import yaml
 
-from etmav import clock
-from etmav.docking import Scenario, load_scenario
-from etmav.errors import ConfigError
+from etmav.core import clock
+from etmav.core.errors import ConfigError
+from etmav.core.scenario import Scenario, load_scenario
 
 #: PX4 SITL's onboard ports of instance 0 (instance i adds i): the simulator binds 14580 and
 #: sends to 14540, where the companion listens.
@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(text)
     if not args.no_plots:
-        from etmav.plots_sitl import plot_run
+        from etmav.tools.sitl_plots import plot_run
 
         plot_run(out, summary["vehicles"])
     for v in summary["vehicles"]:
@@ -190,7 +190,7 @@ def fly_scenario(
             cmd = [
                 sys.executable,
                 "-m",
-                "etmav.cli",
+                "etmav",
                 "fly",
                 "--connect",
                 f"udpin:127.0.0.1:{port}",
@@ -282,9 +282,7 @@ def fly_scenario(
         # the per-vehicle result names units (target_ned_m); summary.json keeps the keys
         entry = {k: res.get("target_ned_m" if k == "target_ned" else k) for k in SUMMARY_KEYS}
         entry["exit_code"] = codes.get(v.name)
-        entry["details"] = {
-            k: res[k] for k in res if k not in SUMMARY_KEYS and k != "target_ned_m"
-        }
+        entry["details"] = {k: res[k] for k in res if k not in SUMMARY_KEYS and k != "target_ned_m"}
         entry["tlog"] = f"{v.name}.tlog"
         ok = ok and codes.get(v.name) == 0 and not entry["failsafes"]
         vehicles.append(entry)

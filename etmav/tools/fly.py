@@ -25,10 +25,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from etmav.clock import MonotonicClock
-from etmav.daemon import FAST_IDS, WANTED_IDS, Daemon, DaemonTarget, finite_json
-from etmav.docking import load_scenario
-from etmav.errors import ConfigError, ProtocolError
+from etmav.companion.daemon import FAST_IDS, WANTED_IDS, Daemon, DaemonTarget, finite_json
+from etmav.core.clock import MonotonicClock
+from etmav.core.errors import ConfigError, ProtocolError
+from etmav.core.scenario import load_scenario
 from etmav.mav.link import Link
 from etmav.mav.tlog import TlogWriter
 

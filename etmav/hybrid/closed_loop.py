@@ -1,4 +1,4 @@
-"""The closed loop (10) of the paper as a :class:`etmav.hybrid.HybridSystem`.
+"""The closed loop (10) of the paper as a :class:`etmav.hybrid.simulation.HybridSystem`.
 
 State ξ = (x, x̂, q, p, τ) packed as one vector [x (n), x̂ (n), q, p, τ]. Plant: the triple
 integrator ẋ = Ax + B(u*(τ; x̂, q, p) + d(t)) with an input-matched disturbance d. The flow is
@@ -16,15 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.controller import (
+from etmav.control.controller import (
     TRIPLE_INTEGRATOR_A,
     TRIPLE_INTEGRATOR_B,
     Event,
     Plan,
     Planner,
 )
-from etmav.hybrid import HybridSolution, HybridSystem, simulate
-from etmav.trigger import DELTA, TIMER, Trigger
+from etmav.control.trigger import DELTA, TIMER, Trigger
+from etmav.hybrid.simulation import HybridSolution, HybridSystem, simulate
 
 N = 3  # triple integrator
 I_X = slice(0, N)
@@ -81,9 +81,13 @@ class ClosedLoop:
         exact: bool = True,
     ) -> None:
         if planner.graph.dim != N:
-            raise ValueError(f"the closed loop is the triple integrator's: dim must be 3, got {planner.graph.dim}")
+            raise ValueError(
+                f"the closed loop is the triple integrator's: dim must be 3, got {planner.graph.dim}"
+            )
         if exact and not isinstance(disturbance, Sinusoid):
-            raise ValueError("an exact flow needs a Sinusoid disturbance; pass exact=False otherwise")
+            raise ValueError(
+                "an exact flow needs a Sinusoid disturbance; pass exact=False otherwise"
+            )
         self.planner = planner
         self.trigger = trigger
         self.disturbance = disturbance

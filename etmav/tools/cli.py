@@ -13,14 +13,23 @@ import sys
 from collections.abc import Sequence
 
 from etmav import __version__
-from etmav.errors import ConfigError, EtmavError
+from etmav.core.errors import ConfigError, EtmavError
 
 # name -> (module, one-line help, description)
 _COMMANDS: dict[str, tuple[str, str]] = {
-    "paper": ("etmav.paper", "reproduce the paper's figure 1 (triple integrator, three disturbance levels)"),
+    "paper": (
+        "etmav.tools.paper",
+        "reproduce the paper's figure 1 (triple integrator, three disturbance levels)",
+    ),
     "sim": ("sim.cli", "run the PX4-like MAVLink multirotor simulator"),
-    "fly": ("etmav.fly", "run the companion daemon against a PX4 autopilot (or the simulator)"),
-    "sitl": ("etmav.sitl", "start the simulator and one daemon per vehicle; fly a scenario (docking)"),
+    "fly": (
+        "etmav.tools.fly",
+        "run the companion daemon against a PX4 autopilot (or the simulator)",
+    ),
+    "sitl": (
+        "etmav.tools.sitl",
+        "start the simulator and one daemon per vehicle; fly a scenario (docking)",
+    ),
 }
 
 

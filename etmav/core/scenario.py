@@ -1,9 +1,9 @@
 """Scenario configuration (``configs/docking.yaml``): the daemon's settings plus the vehicles, each
 with a spawn and a target (NED), and the scenario's length.
 
-Top-level keys: ``controller`` (see :mod:`etmav.config`), ``vehicle`` (axes model and max jerk),
+Top-level keys: ``controller`` (see :mod:`etmav.core.controller_config`), ``vehicle`` (axes model and max jerk),
 ``setpoint``, ``limits``, ``estimation``, ``telemetry``, ``session`` (see
-:func:`etmav.daemon.read_daemon_config`), ``scenario`` and ``vehicles``::
+:func:`etmav.companion.daemon.read_daemon_config`), ``scenario`` and ``vehicles``::
 
     scenario:
       duration_s: 12.0            # flown time from the start of the manoeuvre
@@ -17,7 +17,7 @@ Top-level keys: ``controller`` (see :mod:`etmav.config`), ``vehicle`` (axes mode
                                   # or {ground_ne_m: [n, e], start_ned_m: [n, e, d]}
         target_ned_m: [0, -0.0866, -5]
 
-Every key is checked; a bad value is a :class:`etmav.errors.ConfigError` naming its YAML path.
+Every key is checked; a bad value is a :class:`etmav.core.errors.ConfigError` naming its YAML path.
 """
 
 from __future__ import annotations
@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from etmav.configio import Reader
-from etmav.daemon import DaemonConfig, launch_start_ned_m, read_daemon_config
+from etmav.control.quintic import launch_start_ned_m
+from etmav.core.config_reader import Reader
+from etmav.core.daemon_config import DaemonConfig, read_daemon_config
 
 SPAWN_KINDS = ("airborne", "ground")
 
@@ -71,7 +72,7 @@ class Scenario:
         for v in self.vehicles:
             if v.name == name:
                 return v
-        from etmav.errors import ConfigError
+        from etmav.core.errors import ConfigError
 
         names = ", ".join(v.name for v in self.vehicles)
         raise ConfigError("--vehicle", f"no vehicle named {name!r} in the config (have: {names})")

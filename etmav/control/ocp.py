@@ -14,8 +14,8 @@ from typing import Protocol
 
 import numpy as np
 
-from etmav import mintime
-from etmav.lqr import LqrGain
+from etmav.control import mintime
+from etmav.control.lqr import LqrGain
 
 
 class Trajectory(Protocol):

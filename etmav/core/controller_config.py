@@ -1,4 +1,4 @@
-"""Configuration as frozen dataclasses, read strictly from YAML (see :mod:`etmav.configio`).
+"""Configuration as frozen dataclasses, read strictly from YAML (see :mod:`etmav.core.config_reader`).
 
 ``controller:`` (shared by every scenario):
 
@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from etmav.configio import Reader
-from etmav.controller import JUMP_RULES, ControllerConfig, dual_mode_triple_integrator
-from etmav.errors import AssumptionError
+from etmav.control.controller import JUMP_RULES, ControllerConfig, dual_mode_triple_integrator
+from etmav.core.config_reader import Reader
+from etmav.core.errors import AssumptionError
 
 __all__ = ["ControllerConfig", "PaperConfig", "load_paper", "read_controller", "read_paper"]
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from etmav.estimation import AXES
+from etmav.vehicle.estimation import AXES
 
 MODULE_SIDE_M = 0.1
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")

@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from etmav.closed_loop import I_X, ClosedLoop, ClosedLoopResult, Sinusoid
-from etmav.config import PaperConfig, load_paper
-from etmav.controller import Planner, dual_mode_triple_integrator
-from etmav.errors import ConfigError
+from etmav.control.controller import Planner, dual_mode_triple_integrator
+from etmav.core.controller_config import PaperConfig, load_paper
+from etmav.core.errors import ConfigError
+from etmav.hybrid.closed_loop import I_X, ClosedLoop, ClosedLoopResult, Sinusoid
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
 
@@ -38,7 +38,9 @@ def run_paper(cfg: PaperConfig, max_jumps: int = 10_000) -> list[tuple[float, Cl
     return out
 
 
-def summarise(cfg: PaperConfig, rho: float, result: ClosedLoopResult, P: np.ndarray) -> dict[str, Any]:
+def summarise(
+    cfg: PaperConfig, rho: float, result: ClosedLoopResult, P: np.ndarray
+) -> dict[str, Any]:
     sol = result.solution
     xf = sol.final[I_X]
     return {
@@ -64,8 +66,13 @@ def plot_figure(
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(5, 1, figsize=(8, 11), sharex=True)
-    labels = ["$x_1$ (position)", "$x_2$ (velocity)", "$x_3$ (acceleration)",
-              r"$|x - x^\star(\tau)|$", r"$x^\top P x$"]
+    labels = [
+        "$x_1$ (position)",
+        "$x_2$ (velocity)",
+        "$x_3$ (acceleration)",
+        r"$|x - x^\star(\tau)|$",
+        r"$x^\top P x$",
+    ]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, (rho, result) in enumerate(runs):
         c = colours[k % len(colours)]
@@ -86,7 +93,9 @@ def plot_figure(
                     ax.axvline(e.t, color=c, ls="--", lw=0.8)
     axes[3].axhline(cfg.controller.delta, color="k", ls=":", lw=1, label="δ")
     axes[4].axhline(cfg.controller.eps_bar, color="k", ls=":", lw=1, label=r"$\bar{\epsilon}$")
-    axes[4].axhline(cfg.controller.eps, color="grey", ls="-.", lw=1, label=r"$\underline{\epsilon}$")
+    axes[4].axhline(
+        cfg.controller.eps, color="grey", ls="-.", lw=1, label=r"$\underline{\epsilon}$"
+    )
     axes[4].set_yscale("log")
     for ax, lab in zip(axes, labels):
         ax.set_ylabel(lab)
@@ -95,8 +104,10 @@ def plot_figure(
     axes[3].legend(loc="upper right", fontsize=8)
     axes[4].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
-    fig.suptitle("Event-triggered dual-mode MPC on a triple integrator (Casau et al., fig. 1)\n"
-                 "stars: events; dashed: mode switches")
+    fig.suptitle(
+        "Event-triggered dual-mode MPC on a triple integrator (Casau et al., fig. 1)\n"
+        "stars: events; dashed: mode switches"
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -104,21 +115,47 @@ def plot_figure(
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, metavar="FILE",
-                        help="scenario YAML (default: the repository's configs/paper.yaml; the "
-                        "built-in paper values where that file is absent)")
-    parser.add_argument("--x0", type=float, nargs=3, metavar=("X1", "X2", "X3"),
-                        help="initial state (position, velocity, acceleration); default from the "
-                        "config. Write negative numbers in decimal notation (-0.001, not -1e-3)")
-    parser.add_argument("--rho", type=float, nargs="+", metavar="R",
-                        help="disturbance amplitudes, one run each (default from the config)")
-    parser.add_argument("--horizon", type=float, metavar="S",
-                        help="simulated time [s] (default from the config)")
-    parser.add_argument("--max-jumps", type=int, default=10_000, metavar="N",
-                        help="stop a run after N events (default 10000)")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=DEFAULT_CONFIG,
+        metavar="FILE",
+        help="scenario YAML (default: the repository's configs/paper.yaml; the "
+        "built-in paper values where that file is absent)",
+    )
+    parser.add_argument(
+        "--x0",
+        type=float,
+        nargs=3,
+        metavar=("X1", "X2", "X3"),
+        help="initial state (position, velocity, acceleration); default from the "
+        "config. Write negative numbers in decimal notation (-0.001, not -1e-3)",
+    )
+    parser.add_argument(
+        "--rho",
+        type=float,
+        nargs="+",
+        metavar="R",
+        help="disturbance amplitudes, one run each (default from the config)",
+    )
+    parser.add_argument(
+        "--horizon", type=float, metavar="S", help="simulated time [s] (default from the config)"
+    )
+    parser.add_argument(
+        "--max-jumps",
+        type=int,
+        default=10_000,
+        metavar="N",
+        help="stop a run after N events (default 10000)",
+    )
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the runs as JSON")
-    parser.add_argument("--out", type=Path, default=Path("out/paper"), metavar="DIR",
-                        help="directory for figure1.png (default: out/paper)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/paper"),
+        metavar="DIR",
+        help="directory for figure1.png (default: out/paper)",
+    )
     parser.add_argument("--no-plot", action="store_true", help="skip the figure")
 
 
@@ -151,22 +188,31 @@ def run(args: argparse.Namespace) -> int:
         for e in s["events"]:
             kinds[e["reason"]] += 1
         first = next((e for e in res.events if e.mode_before != e.mode_after), None)
-        switch = f"first mode switch at t = {first.t:.4f} s ({first.reason})" if first else "no mode switch"
+        switch = (
+            f"first mode switch at t = {first.t:.4f} s ({first.reason})"
+            if first
+            else "no mode switch"
+        )
         print(
             f"rho = {s['rho']:<5g} events: {kinds['timer']} timer, {kinds['delta']} delta; {switch}; "
             f"max |x - x*| = {s['max_tracking_error']:.3g}; final V = {s['final_V']:.3g} "
             f"[{res.solution.status}]"
         )
         if res.solution.status != "horizon":
-            print(f"etmav paper: rho = {s['rho']:g}: the run ended early: {res.solution.message}",
-                  file=sys.stderr)
+            print(
+                f"etmav paper: rho = {s['rho']:g}: the run ended early: {res.solution.message}",
+                file=sys.stderr,
+            )
             failed = True
     if args.json is not None:
         try:
             text = json.dumps({"runs": summaries}, indent=2, allow_nan=False)
         except ValueError:
-            print("etmav paper: a run produced non-finite numbers (the state overflowed); "
-                  "no JSON written", file=sys.stderr)
+            print(
+                "etmav paper: a run produced non-finite numbers (the state overflowed); "
+                "no JSON written",
+                file=sys.stderr,
+            )
             return 1
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text + "\n")
@@ -176,8 +222,10 @@ def run(args: argparse.Namespace) -> int:
         try:
             plot_figure(cfg, runs, P, png)
         except ImportError:
-            print("etmav paper: matplotlib is not installed (pip install 'etmav[plot]'); no figure",
-                  file=sys.stderr)
+            print(
+                "etmav paper: matplotlib is not installed (pip install 'etmav[plot]'); no figure",
+                file=sys.stderr,
+            )
             return 1
         print(f"figure: {png}")
     return 1 if failed else 0

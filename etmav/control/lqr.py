@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from etmav.errors import AssumptionError
+from etmav.core.errors import AssumptionError
 
 # The eigen-decomposition of A − BK serves the prediction when it is well conditioned; otherwise
 # the matrix exponential is evaluated for each time (exact, slower).

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.errors import AssumptionError
-from etmav.lqr import lqr
-from etmav.modes import DualModeSets, Mode, ModeGraph
-from etmav.ocp import LqrSolver, MinTimeSolver, OcpSolver, Trajectory
-from etmav.trigger import Trigger
+from etmav.control.lqr import lqr
+from etmav.control.modes import DualModeSets, Mode, ModeGraph
+from etmav.control.ocp import LqrSolver, MinTimeSolver, OcpSolver, Trajectory
+from etmav.control.trigger import Trigger
+from etmav.core.errors import AssumptionError
 
 TRIPLE_INTEGRATOR_A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
 TRIPLE_INTEGRATOR_B = np.array([[0.0], [0.0], [1.0]])
@@ -308,5 +308,6 @@ def sufficient_conditions(cfg: ControllerConfig) -> dict[str, float]:
     tau_min = math.inf if lam <= 0 else math.log(cfg.eps_bar / cfg.eps) / lam
     return {
         "tau_bar_min": tau_min,
-        "theorem1_delta_max": (math.sqrt(cfg.eps_bar) - math.sqrt(cfg.eps)) / math.sqrt(float(np.max(lam_p))),
+        "theorem1_delta_max": (math.sqrt(cfg.eps_bar) - math.sqrt(cfg.eps))
+        / math.sqrt(float(np.max(lam_p))),
     }

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from etmav.flatness import STANDARD_GRAVITY_M_S2
+from etmav.vehicle.flatness import STANDARD_GRAVITY_M_S2
 
 AXES = ("n", "e", "d")
 ACC_SOURCES = ("imu", "thrust_model", "complementary")

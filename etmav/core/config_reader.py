@@ -8,7 +8,7 @@ Usage::
     x0 = ctl.vector("x0", 3)
     r.done()                                     # raises ConfigError for keys nobody read
 
-Errors are :class:`etmav.errors.ConfigError` with the full YAML path (``controller.x0[2]``) and the rule.
+Errors are :class:`etmav.core.errors.ConfigError` with the full YAML path (``controller.x0[2]``) and the rule.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from etmav.errors import ConfigError
+from etmav.core.errors import ConfigError
 
 _MISSING = object()
 

@@ -124,7 +124,12 @@ def simulate(
 
     def finish(status: str, message: str) -> HybridSolution:
         return HybridSolution(
-            np.concatenate(ts), np.concatenate(js), np.concatenate(xs), tuple(jumps), status, message
+            np.concatenate(ts),
+            np.concatenate(js),
+            np.concatenate(xs),
+            tuple(jumps),
+            status,
+            message,
         )
 
     while True:
@@ -160,7 +165,9 @@ def simulate(
         seg_t, seg_x, located = seg
         if seg_t.size == 0:
             # the flow cannot leave (t, ξ) without leaving C: a root at the start of the interval
-            located = located or tuple(int(i) for i in np.flatnonzero(g >= 0)) or (int(np.argmax(g)),)
+            located = (
+                located or tuple(int(i) for i in np.flatnonzero(g >= 0)) or (int(np.argmax(g)),)
+            )
             continue
         ts.append(seg_t)
         js.append(np.full(seg_t.size, j))
@@ -176,7 +183,9 @@ def _flow_exact(
     flow = system.exact_flow
 
     def g_at(s: float, i: int) -> float:
-        return float(system.jump_functions(np.array([s]), np.asarray(flow(t0, xi0, np.array([s]))))[0, i])
+        return float(
+            system.jump_functions(np.array([s]), np.asarray(flow(t0, xi0, np.array([s]))))[0, i]
+        )
 
     k0 = 0
     out_t: list[np.ndarray] = []
@@ -254,14 +263,18 @@ def _first_event(
             k = k_lo + int(kk)
             lo, hi = float(ts[k - 1]), float(ts[k + 1])
             best = minimize_scalar(
-                lambda s, i=i: -g_at(s, i), bounds=(lo, hi), method="bounded",
+                lambda s, i=i: -g_at(s, i),
+                bounds=(lo, hi),
+                method="bounded",
                 options={"xatol": xtol},
             )
             if -best.fun >= 0:
                 if g_at(lo, i) >= 0:
                     candidates.append((lo, int(i)))
                 else:
-                    root = brentq(lambda s, i=i: g_at(s, i), lo, float(best.x), xtol=xtol, rtol=_RTOL)
+                    root = brentq(
+                        lambda s, i=i: g_at(s, i), lo, float(best.x), xtol=xtol, rtol=_RTOL
+                    )
                     candidates.append((float(root), int(i)))
                 break
     if not candidates:

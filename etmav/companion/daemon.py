@@ -28,7 +28,7 @@ first: no SET_ATTITUDE_TARGET follows it.
 
 Time: the local clock paces the stream and measures staleness; the controller (plans, trigger,
 scenario length) runs on the vehicle's clock, read from the telemetry's time stamps through the
-least-latency offset (:meth:`etmav.estimation.StateEstimator.vehicle_now`), so a sped-up or
+least-latency offset (:meth:`etmav.vehicle.estimation.StateEstimator.vehicle_now`), so a sped-up or
 drifting autopilot clock stretches nothing. A random initial state is flown into along a
 quintic (``launch``) because PX4 holds a vehicle still until OFFBOARD engages.
 """
@@ -41,36 +41,28 @@ import json
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from etmav.clock import wall_time
-from etmav.config import ControllerConfig, read_controller
-from etmav.configio import Reader
-from etmav.controller import EventReport, EventTriggeredController, Plan
-from etmav.estimation import ACC_SOURCES, AXES, EstimatorConfig, StateEstimator, StateSample
-from etmav.flatness import InputTransform, SetpointLimits, TransformConfig, tilt_rad
+from etmav.control.controller import EventReport, EventTriggeredController, Plan
+from etmav.control.quintic import QuinticReference
+from etmav.core.clock import wall_time
+from etmav.core.daemon_config import DaemonConfig
 from etmav.mav import fast
 from etmav.mav.link import Link
 from etmav.mav.session import Px4Session
+from etmav.vehicle.estimation import AXES, StateEstimator, StateSample
+from etmav.vehicle.flatness import InputTransform, tilt_rad
 
-log = logging.getLogger("etmav.daemon")
+log = logging.getLogger("etmav.companion.daemon")
 
-#: PX4's offboard signal timeout COM_OF_LOSS_T (s) and the docs' minimum stream rate (Hz).
-PX4_OFFBOARD_LOSS_S = 1.0
-PX4_MIN_SETPOINT_RATE_HZ = 2.0
 #: SET_ATTITUDE_TARGET type_mask: ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE (body rates + thrust).
 TYPE_MASK_RATES_THRUST = 128
 #: MAV_LANDED_STATE_ON_GROUND
 LANDED_ON_GROUND = 1
-END_ACTIONS = ("hold", "land")
-#: ``per_axis``: three independent event-triggered controllers (the paper); ``full``: the 9-state
-#: vehicle, one trigger on |x - x*|_W over all nine components (and the first timer of the three),
-#: so that every event re-plans the three axes together (three plan messages, one per axis).
-VEHICLE_MODELS = ("per_axis", "full")
 #: A sample sends a setpoint when it is this many periods newer (on the vehicle's clock, where
 #: the telemetry streams are periodic whatever the delivery jitter) than the sample behind the
 #: last setpoint, and at least SAMPLE_MIN_GAP_PERIODS passed locally (a burst of late samples
@@ -109,12 +101,6 @@ FAST_IDS = frozenset({31, 32, 105})
 #: Decoded by pymavlink: what the session and the daemon read besides (HEARTBEAT, PARAM_VALUE,
 #: COMMAND_ACK, TIMESYNC, EXTENDED_SYS_STATE, STATUSTEXT). Everything else is logged, not parsed.
 WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
-DEFAULT_RATES_HZ = {
-    "LOCAL_POSITION_NED": 50.0,
-    "ATTITUDE_QUATERNION": 50.0,
-    "HIGHRES_IMU": 50.0,
-    "EXTENDED_SYS_STATE": 5.0,
-}
 
 
 _SAMPLES = frozenset({"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU"})
@@ -123,130 +109,6 @@ _IDENTITY_Q = [1.0, 0.0, 0.0, 0.0]  # ignored (type_mask 128), but a valid quate
 
 # ----------------------------------------------------------------------------------------------
 # configuration
-
-
-@dataclass(frozen=True)
-class DaemonConfig:
-    """Everything the daemon needs besides the vehicle's target and spawn."""
-
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    vehicle_model: str = "per_axis"
-    max_jerk_m_s3: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    setpoint_rate_hz: float = 50.0
-    hover_thrust: float | None = None  # None: read MPC_THR_HOVER from the autopilot
-    attitude_gain_1_s: float = 8.0
-    yaw_gain_1_s: float = 2.0
-    rate_lead_s: float = 0.0
-    thrust_lead_s: float = 0.0
-    linear_drag_1_s: float = 0.0
-    limits: SetpointLimits = field(default_factory=SetpointLimits)
-    acc_source: str = "complementary"
-    acc_filter_tau_s: float = 0.3
-    thrust_time_constant_s: float = 0.0
-    telemetry_rates_hz: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES_HZ.items())
-    stale_after_s: float = 0.5
-    heartbeat_timeout_s: float = 3.0
-    connect_timeout_s: float = 30.0
-    prestream_s: float = 1.0
-    end_action: str = "hold"
-    signal_action: str = "hold"
-    takeoff_tolerance_m: float = 0.1
-    takeoff_timeout_s: float = 30.0
-    unused_streams_off: bool = True
-
-    def __post_init__(self) -> None:
-        if not self.setpoint_rate_hz >= PX4_MIN_SETPOINT_RATE_HZ:
-            raise ValueError(
-                f"setpoint_rate_hz must be >= {PX4_MIN_SETPOINT_RATE_HZ} (PX4's offboard keep-alive), "
-                f"got {self.setpoint_rate_hz!r}"
-            )
-        if not self.prestream_s >= 1.0:
-            raise ValueError(f"prestream_s must be >= 1 s (PX4's docs), got {self.prestream_s!r}")
-
-    def transform_config(self, hover_thrust: float) -> TransformConfig:
-        return TransformConfig(hover_thrust, self.attitude_gain_1_s, self.yaw_gain_1_s, self.limits)
-
-    def estimator_config(self, hover_thrust: float) -> EstimatorConfig:
-        return EstimatorConfig(
-            acc_source=self.acc_source,
-            acc_filter_tau_s=self.acc_filter_tau_s,
-            hover_thrust=hover_thrust,
-            linear_drag_1_s=self.linear_drag_1_s,
-            stale_after_s=self.stale_after_s,
-            thrust_time_constant_s=self.thrust_time_constant_s,
-        )
-
-
-def read_daemon_config(r: Reader) -> DaemonConfig:
-    """The daemon's sections of a scenario file (``controller``, ``vehicle``, ``setpoint``,
-    ``limits``, ``estimation``, ``telemetry``, ``session``); every rule checked with its path."""
-    d = DaemonConfig()
-    controller = read_controller(r.sub("controller", optional=True))
-    veh = r.sub("vehicle", optional=True)
-    model = veh.str("model", d.vehicle_model, choices=VEHICLE_MODELS)
-    jerk = veh.vector("max_jerk_m_s3", 3, list(d.max_jerk_m_s3), gt=0)
-    sp = r.sub("setpoint", optional=True)
-    rate = sp.float("rate_hz", d.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
-    hover_raw = sp.raw("hover_thrust", "autopilot")
-    if hover_raw == "autopilot":
-        hover: float | None = None
-    else:
-        hover = sp.float("hover_thrust", gt=0, lt=1)
-    lim = r.sub("limits", optional=True)
-    dl = d.limits
-    tmin = lim.float("thrust_min", dl.thrust_norm_min, ge=0, lt=1)
-    tmax = lim.float("thrust_max", dl.thrust_norm_max, gt=0, le=1)
-    if not tmin < tmax:
-        raise lim.error("thrust_min", f"must be < thrust_max = {tmax:g}, got {tmin:g}")
-    limits = SetpointLimits(
-        max_tilt_rad=math.radians(
-            lim.float("max_tilt_deg", math.degrees(dl.max_tilt_rad), gt=0, lt=90)
-        ),
-        max_roll_pitch_rate_rad_s=math.radians(
-            lim.float("max_roll_pitch_rate_deg_s", math.degrees(dl.max_roll_pitch_rate_rad_s), gt=0)
-        ),
-        max_yaw_rate_rad_s=math.radians(
-            lim.float("max_yaw_rate_deg_s", math.degrees(dl.max_yaw_rate_rad_s), gt=0)
-        ),
-        thrust_norm_min=tmin,
-        thrust_norm_max=tmax,
-    )
-    est = r.sub("estimation", optional=True)
-    tel = r.sub("telemetry", optional=True)
-    rates_r = tel.sub("rates_hz", optional=True)
-    rates = dict(DEFAULT_RATES_HZ)
-    for key in rates_r.keys():  # noqa: SIM118 - a Reader is not iterable
-        if key not in rates:
-            raise rates_r.error(key, f"unknown message; the daemon uses {', '.join(rates)}")
-        rates[key] = rates_r.float(key, gt=0, le=1000)
-    ses = r.sub("session", optional=True)
-    cfg = DaemonConfig(
-        controller=controller,
-        vehicle_model=model,
-        max_jerk_m_s3=(jerk[0], jerk[1], jerk[2]),
-        setpoint_rate_hz=rate,
-        hover_thrust=hover,
-        attitude_gain_1_s=sp.float("attitude_gain_1_s", d.attitude_gain_1_s, ge=0),
-        yaw_gain_1_s=sp.float("yaw_gain_1_s", d.yaw_gain_1_s, ge=0),
-        rate_lead_s=sp.float("rate_lead_s", d.rate_lead_s, ge=0, le=0.5),
-        thrust_lead_s=sp.float("thrust_lead_s", d.thrust_lead_s, ge=0, le=0.5),
-        linear_drag_1_s=sp.float("linear_drag_1_s", d.linear_drag_1_s, ge=0),
-        limits=limits,
-        acc_source=est.str("acc_source", d.acc_source, choices=ACC_SOURCES),
-        acc_filter_tau_s=est.float("acc_filter_tau_s", d.acc_filter_tau_s, gt=0),
-        thrust_time_constant_s=est.float("thrust_time_constant_s", d.thrust_time_constant_s, ge=0),
-        telemetry_rates_hz=tuple(rates.items()),
-        stale_after_s=tel.float("stale_after_s", d.stale_after_s, gt=0, le=PX4_OFFBOARD_LOSS_S),
-        heartbeat_timeout_s=ses.float("heartbeat_timeout_s", d.heartbeat_timeout_s, gt=0),
-        connect_timeout_s=ses.float("connect_timeout_s", d.connect_timeout_s, gt=0),
-        prestream_s=ses.float("prestream_s", d.prestream_s, ge=1.0),
-        end_action=ses.str("end_action", d.end_action, choices=END_ACTIONS),
-        signal_action=ses.str("signal_action", d.signal_action, choices=END_ACTIONS),
-        takeoff_tolerance_m=ses.float("takeoff_tolerance_m", d.takeoff_tolerance_m, gt=0),
-        takeoff_timeout_s=ses.float("takeoff_timeout_s", d.takeoff_timeout_s, gt=0),
-        unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
-    )
-    return cfg
 
 
 # ----------------------------------------------------------------------------------------------
@@ -313,7 +175,7 @@ class PlanEvaluator:
 
     A minimum-time plan is integrated arc by arc (constant jerk), an LQR plan is expanded in the
     closed loop's eigenvectors once, so each call costs microseconds instead of numpy's tens.
-    Same semantics as :meth:`etmav.controller.Plan.state_at` / ``input_at`` (tested against it).
+    Same semantics as :meth:`etmav.control.controller.Plan.state_at` / ``input_at`` (tested against it).
     """
 
     def __init__(self, plan: Plan) -> None:
@@ -404,64 +266,6 @@ class DaemonTarget:
     duration_s: float = 12.0
     initial_state: tuple[tuple[float, float, float], ...] | None = None
     launch_s: float = 3.0
-
-
-class QuinticReference:
-    """x*(t) per axis along quintics from (p, v, a) at ``t0`` to (p, v, a) at ``t0 + T``; the same
-    ``reference(t) -> (x (3,), jerk)`` shape as an executor, one object per axis."""
-
-    def __init__(self, t0: float, duration_s: float, start: np.ndarray, end: np.ndarray) -> None:
-        self.t0 = t0
-        self.duration_s = duration_s
-        self.coeffs = quintic_coefficients(start, end, duration_s)
-
-    def reference(self, t: float) -> tuple[np.ndarray, float]:
-        tau = min(max(t - self.t0, 0.0), self.duration_s)
-        c = self.coeffs
-        p = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
-        v = c[1] + tau * (2 * c[2] + tau * (3 * c[3] + tau * (4 * c[4] + tau * 5 * c[5])))
-        a = 2 * c[2] + tau * (6 * c[3] + tau * (12 * c[4] + tau * 20 * c[5]))
-        j = 6 * c[3] + tau * (24 * c[4] + tau * 60 * c[5])
-        if t - self.t0 > self.duration_s:  # past the end: keep the end state, no jerk
-            return np.array([p, v, a]), 0.0
-        return np.array([p, v, a]), float(j)
-
-
-def quintic_coefficients(start: np.ndarray, end: np.ndarray, duration_s: float) -> np.ndarray:
-    """c0..c5 of p(t) = sum c_k t^k with (p, v, a)(0) = start and (p, v, a)(T) = end."""
-    T = float(duration_s)
-    if not T > 0:
-        raise ValueError(f"duration_s must be > 0, got {duration_s!r}")
-    m = np.array(
-        [
-            [1, 0, 0, 0, 0, 0],
-            [0, 1, 0, 0, 0, 0],
-            [0, 0, 2, 0, 0, 0],
-            [1, T, T**2, T**3, T**4, T**5],
-            [0, 1, 2 * T, 3 * T**2, 4 * T**3, 5 * T**4],
-            [0, 0, 2, 6 * T, 12 * T**2, 20 * T**3],
-        ],
-        dtype=float,
-    )
-    return np.linalg.solve(m, np.concatenate([np.asarray(start, float), np.asarray(end, float)]))
-
-
-def launch_start_ned_m(initial_state: np.ndarray, duration_s: float) -> np.ndarray:
-    """Where to be at rest so that the launch quintic to ``initial_state`` (rows p, v, a; columns
-    n, e, d) has the least integral of squared jerk: the spawn point a simulator should use."""
-    x = np.asarray(initial_state, dtype=float)
-    taus = np.linspace(0.0, duration_s, 64)
-    out = np.empty(3)
-    for i in range(3):
-        end = x[:, i]
-
-        def jerk(p_start: float, end: np.ndarray = end) -> np.ndarray:
-            c = quintic_coefficients(np.array([p_start, 0.0, 0.0]), end, duration_s)
-            return 6 * c[3] + taus * (24 * c[4] + taus * 60 * c[5])
-
-        j0, j1 = jerk(0.0), jerk(1.0) - jerk(0.0)  # jerk is affine in the start position
-        out[i] = -float(j0 @ j1) / float(j1 @ j1)
-    return out
 
 
 CONTROLLED = ("takeoff", "launch", "flying")

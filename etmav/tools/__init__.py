@@ -1,0 +1,1 @@
+"""The ``etmav`` command line (layer 4): sub-commands, reports and plots."""
