@@ -18,7 +18,7 @@ from etmav.core.config_reader import Reader
 from etmav.core.errors import ConfigError
 from sim.airframe import Airframe
 from sim.faults import PERFECT, FaultSpec
-from sim.mav.codec import codec
+from etmav.mav.wire import spec
 from sim.mav.endpoint import GeoReference
 from sim.params import PX4_PARAMS, ParamError, ParamStore
 from sim.vehicle import SensorNoise, Wind
@@ -97,8 +97,8 @@ class LinkConfig:
     downlink: FaultSpec = PERFECT
 
     def rates_by_id(self) -> dict[int, float]:
-        out = {codec(name).msg_id: hz for name, hz in self.rates_hz.items()}
-        out[codec("HEARTBEAT").msg_id] = 1.0
+        out = {spec(name).msg_id: hz for name, hz in self.rates_hz.items()}
+        out[spec("HEARTBEAT").msg_id] = 1.0
         return out
 
 

@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from etmav.companion.daemon import Daemon, DaemonConfig, DaemonTarget
 from etmav.core.clock import ManualClock
+from etmav.mav import wire
 from etmav.mav.link import LinkCounters
 from etmav.mav.session import custom_mode_of
 
@@ -44,8 +45,9 @@ class FakeLink:
         self.frames.append(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
 
-    def send_frame(self, frame: bytes) -> None:
-        self.frames.append(frame)
+    def send_values(self, spec: wire.MessageSpec, values: tuple[Any, ...]) -> None:
+        self.frames.append(wire.encode_v2(spec, values, self.mav.seq, 245, 191))
+        self.mav.seq = (self.mav.seq + 1) % 256
 
     def wait(self, timeout_s: float) -> bool:
         return False

@@ -13,40 +13,16 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from etmav.companion.daemon import FAST_IDS, WANTED_IDS
-from etmav.mav import fast
+from etmav.companion.daemon import WANTED_IDS
+from etmav.mav import wire
 from etmav.mav.link import Link
 from etmav.mav.tlog import TlogWriter
-
-
-def test_crc_matches_pymavlink() -> None:
-    for n in (0, 1, 7, 40, 255):
-        data = os.urandom(n)
-        assert fast.x25_crc(data) == mavlink.x25crc(data).crc
-
-
-def test_setpoint_frame_is_pymavlink_s() -> None:
-    ref = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
-    ours = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
-    for i, (rate, thrust) in enumerate([(0.1, 0.5), (-1.5, 0.73), (0.0, 0.0)]):
-        want = ref.set_attitude_target_encode(
-            1000 + i, 1, 1, 128, [1.0, 0.0, 0.0, 0.0], rate, -rate, 0.25, thrust
-        ).pack(ref)
-        ref.seq = (ref.seq + 1) % 256
-        got = fast.set_attitude_target_frame(
-            ours, 1000 + i, 1, 1, 128, [1.0, 0.0, 0.0, 0.0], rate, -rate, 0.25, thrust
-        )
-        assert got == want
-    assert ours.seq == 3
-    decoded = mavlink.MAVLink(None).parse_buffer(got)[0]
-    assert decoded.get_type() == "SET_ATTITUDE_TARGET" and decoded.body_roll_rate == 0.0
 
 
 def _pair(tmp_path: Path) -> tuple[Link, socket.socket, mavlink.MAVLink]:
     link = Link(
         "udpin:127.0.0.1:0",
         tlog=TlogWriter(tmp_path / "x.tlog"),
-        fast_ids=FAST_IDS,
         wanted_ids=WANTED_IDS,
     )
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -74,21 +50,18 @@ def test_datagram_split_decodes_hot_skips_unused_and_logs_all(tmp_path: Path) ->
     tx.send(b"".join(frames))
     msgs = _recv(link)
     after = time.time()
-    assert [m.get_type() for m in msgs] == [
-        "LOCAL_POSITION_NED",
-        "ATTITUDE_QUATERNION",
-        "HIGHRES_IMU",
-        "HEARTBEAT",
-    ]
     pos, att, imu, hb = msgs
+    assert isinstance(pos, wire.LocalPositionNed) and isinstance(att, wire.AttitudeQuaternion)
+    assert isinstance(imu, wire.HighresImu) and hb.get_type() == "HEARTBEAT"
     ref = mavlink.MAVLink(None)
     for m, f in zip((pos, att, imu), (frames[0], frames[2], frames[3]), strict=True):
         r = ref.parse_buffer(f)[0]
-        for name in r.get_fieldnames():
+        for name in type(m)._fields[2:]:
             assert getattr(m, name) == getattr(r, name), name
-        assert m.get_srcSystem() == 1 and m.get_srcComponent() == 1 and m.get_msgbuf() == f
+        assert (m.system_id, m.component_id) == (1, 1)
     assert hb.custom_mode == 50593792
-    assert link.counters.packets_in == 4 and link.counters.skipped_in == 1
+    c = link.counters
+    assert c.frames_in == 4 and c.wire.lean == 3 and c.skipped_in == 1
     if sys.platform.startswith("linux"):
         assert link.kernel_stamps and link.rx_stamp_s is not None
         assert before - 0.01 <= link.rx_stamp_s <= after + 0.01
@@ -113,12 +86,12 @@ def test_bad_checksum_and_truncated_frames_are_counted(tmp_path: Path) -> None:
     bad[-1] ^= 0xFF
     tx.send(bytes(bad))
     assert _recv(link) == []
-    assert link.counters.bad_in == 1
+    assert link.counters.wire.bad_crc == 1
     tx.send(good[:-5])  # truncated: dropped (a datagram holds whole frames)
     assert _recv(link) == []
-    assert link.counters.bad_in == 2
+    assert link.counters.wire.truncated == 1
     tx.send(good)
-    assert [m.get_type() for m in _recv(link)] == ["LOCAL_POSITION_NED"]
+    assert [type(m) for m in _recv(link)] == [wire.LocalPositionNed]
     link.close()
 
 

@@ -51,7 +51,7 @@ from etmav.control.controller import EventReport, EventTriggeredController, Plan
 from etmav.control.quintic import QuinticReference
 from etmav.core.clock import wall_time
 from etmav.core.daemon_config import DaemonConfig
-from etmav.mav import fast
+from etmav.mav import wire
 from etmav.mav.link import Link
 from etmav.mav.session import Px4Session
 from etmav.vehicle.estimation import AXES, StateEstimator, StateSample
@@ -96,14 +96,17 @@ TELEMETRY = {
     105: "HIGHRES_IMU",
     245: "EXTENDED_SYS_STATE",
 }
-#: Decoded by the lean codec (:mod:`etmav.mav.fast`): the samples behind every setpoint.
-FAST_IDS = frozenset({31, 32, 105})
 #: Decoded by pymavlink: what the session and the daemon read besides (HEARTBEAT, PARAM_VALUE,
 #: COMMAND_ACK, TIMESYNC, EXTENDED_SYS_STATE, STATUSTEXT). Everything else is logged, not parsed.
 WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
 
 
-_SAMPLES = frozenset({"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU"})
+_LEAN_KINDS = {
+    wire.LocalPositionNed: "LOCAL_POSITION_NED",
+    wire.AttitudeQuaternion: "ATTITUDE_QUATERNION",
+    wire.HighresImu: "HIGHRES_IMU",
+}
+_SET_ATTITUDE_TARGET = wire.spec("SET_ATTITUDE_TARGET")
 _ZERO_REFERENCE = [(0.0, 0.0, 0.0, 0.0)] * 3  # hover: before a plan exists
 _IDENTITY_Q = [1.0, 0.0, 0.0, 0.0]  # ignored (type_mask 128), but a valid quaternion
 
@@ -737,11 +740,21 @@ class Daemon:
         self.transform = InputTransform(self.cfg.transform_config(self.hover_thrust))
 
     def _on_message(self, m: Any, now: float, rx_wall: float) -> None:
-        kind = m.get_type()
-        if kind not in _SAMPLES:  # the session reads none of the samples
-            self.session.on_message(m, now)
+        lean = type(m) in _LEAN_KINDS
+        if lean:
+            kind = _LEAN_KINDS[type(m)]
+            src = m.system_id
+        else:
+            kind = m.get_type()
+            src = m.get_srcSystem()
+            found = self.session.vehicle is not None
+            self.session.on_message(m, now)  # the session reads none of the samples
+            if not found and self.session.vehicle is not None:
+                sender = getattr(self.link, "last_sender", None)
+                if sender is not None:
+                    self.link.pin_peer(sender)  # only the autopilot may steer the link
         v = self.session.vehicle
-        if v is None or m.get_srcSystem() != v.system_id:
+        if v is None or src != v.system_id:
             return
         est = self.estimator
         if kind == "TIMESYNC":
@@ -923,37 +936,20 @@ class Daemon:
             return False
         vt = self._vt(now)
         boot_ms = max(0, int(vt * 1000)) & 0xFFFFFFFF
-        link = self.link
-        mav = link.mav
-        if hasattr(link, "send_frame") and not mav.signing.sign_outgoing:
-            link.send_frame(
-                fast.set_attitude_target_frame(
-                    mav,
-                    boot_ms,
-                    v.system_id,
-                    v.component_id,
-                    TYPE_MASK_RATES_THRUST,
-                    _IDENTITY_Q,
-                    rx,
-                    ry,
-                    rz,
-                    sp.thrust_norm,
-                )
-            )
-        else:
-            link.send(
-                mav.set_attitude_target_encode(
-                    boot_ms,
-                    v.system_id,
-                    v.component_id,
-                    TYPE_MASK_RATES_THRUST,
-                    _IDENTITY_Q,
-                    rx,
-                    ry,
-                    rz,
-                    sp.thrust_norm,
-                )
-            )
+        self.link.send_values(
+            _SET_ATTITUDE_TARGET,
+            (
+                boot_ms,
+                *_IDENTITY_Q,
+                rx,
+                ry,
+                rz,
+                sp.thrust_norm,
+                v.system_id,
+                v.component_id,
+                TYPE_MASK_RATES_THRUST,
+            ),
+        )
         # bookkeeping after the send
         self._rejected_in_row = 0
         self._last_sp_t = now

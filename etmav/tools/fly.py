@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from etmav.companion.daemon import FAST_IDS, WANTED_IDS, Daemon, DaemonTarget, finite_json
+from etmav.companion.daemon import WANTED_IDS, Daemon, DaemonTarget, finite_json
 from etmav.core.clock import MonotonicClock
 from etmav.core.errors import ConfigError, ProtocolError
 from etmav.core.scenario import load_scenario
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     tlog = TlogWriter(out / f"{spec.name}.tlog")
     try:
-        link = Link(args.connect, tlog=tlog, fast_ids=FAST_IDS, wanted_ids=WANTED_IDS)
+        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS)
     except ProtocolError as exc:
         tlog.close()
         print(f"etmav fly: {exc}", file=sys.stderr)

@@ -25,7 +25,8 @@ from sim.commander import (
     Mode,
     validate_attitude_target,
 )
-from sim.mav.codec import Decoder, FrameError, codec, frame_payload, split_frames
+from etmav.mav.wire import Decoder, FrameError, frame_payload, split_datagram
+from etmav.mav.wire import spec as codec
 from sim.mav.link import UdpLink
 from sim.params import (
     ParamError,
@@ -605,7 +606,7 @@ class VehicleEndpoint:
     # -- receiving ----------------------------------------------------------------------------
     def handle_datagram(self, link: UdpLink, data: bytes, addr: Any, now_s: float) -> None:
         """Decode and act on one datagram; never raises for bad input (it is counted)."""
-        frames, problems = split_frames(data)
+        frames, problems = split_datagram(data)
         for p in problems:
             self._count(f"rx_{p}")
         for frame in frames:

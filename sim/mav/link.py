@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sim.faults import PERFECT, FaultChannel, FaultSpec
-from sim.mav.codec import Encoder
+from etmav.mav.wire import Encoder
 
 MAX_DATAGRAM = 65535
 _SOCKET_BUFFER_BYTES = 1 << 20

@@ -32,7 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from sim.commander import Mode
 from sim.config import SimConfig
-from sim.mav.codec import x25_crc
+from etmav.mav.wire import checksum
 from sim.server import VehicleRuntime
 
 # Messages the endpoint acts on (everything else is counted as ignored).
@@ -267,7 +267,7 @@ def _reframe(frame: bytes, payload: bytes) -> bytes:
     header[1] = len(payload)
     cls = mavlink2.mavlink_map.get(msg_id)
     crc_extra = cls.crc_extra if cls is not None else 0
-    crc = x25_crc(bytes(header[1:]) + payload, crc_extra)
+    crc = checksum(bytes(header[1:]) + payload, crc_extra)
     return bytes(header) + payload + struct.pack("<H", crc)
 
 
@@ -414,7 +414,8 @@ def test_random_bytes_and_damaged_frames_are_dropped_and_counted(
     c = harness.counters
     for counter in ("rx_junk", "rx_truncated", "rx_bad_crc"):
         assert c.get(counter, 0) > 100, (counter, c)
-    assert c.get("rx_malformed", 0) + c.get("rx_ignored", 0) > 0, c  # re-checksummed garbage
+    garbage = ("rx_malformed", "rx_ignored", "rx_unknown_message")
+    assert sum(c.get(k, 0) for k in garbage) > 0, c  # re-checksummed garbage
     assert c.get("rx_messages", 0) > 500, c  # the intact frames among them were still read
     assert min(kinds.values()) > 300, kinds
     _check_rules(harness)

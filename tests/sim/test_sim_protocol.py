@@ -34,7 +34,8 @@ from sim.commander import (
 )
 from sim.faults import FaultChannel, FaultSpec
 from sim.mav import endpoint as ep
-from sim.mav.codec import Encoder, MessageCodec, codec, split_frames, x25_crc
+from etmav.mav.wire import Encoder, MessageSpec, split_datagram, x25_crc
+from etmav.mav.wire import spec as codec
 from sim.mav.link import StreamTable
 from sim.params import MAV_PARAM_TYPE_INT32, ParamStore, from_wire, wire_value
 
@@ -421,12 +422,12 @@ def test_crc_is_mcrf4xx_and_frames_split_per_datagram() -> None:
         assert x25_crc(data) == x25crc(data).crc
     a = Encoder(1).frame(codec("ATTITUDE"), 1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
     b = Encoder(1).frame(codec("HEARTBEAT"), 0, 2, 12, 29, 3, 3)
-    frames, problems = split_frames(b"\x00junk" + a + b + a[:7])
+    frames, problems = split_datagram(b"\x00junk" + a + b + a[:7])
     assert frames == [a, b] and problems == ["junk", "truncated"]
 
 
 def test_builders_fill_every_field_of_their_codec() -> None:
-    assert isinstance(ep.C_ODOMETRY, MessageCodec)
+    assert isinstance(ep.C_ODOMETRY, MessageSpec)
     for c in (ep.C_ODOMETRY, ep.C_BATTERY_STATUS, ep.C_AUTOPILOT_VERSION):
         n = len(c.packer.unpack(bytes(c.packer.size)))
         assert n > 10  # structs with arrays, flattened
@@ -1144,7 +1145,7 @@ def test_raw_udp_reaches_bind_port_directly(sim_process: Callable[..., SimProces
             try:
                 while True:
                     data, _ = s.recvfrom(65535)
-                    frames, _ = split_frames(data)
+                    frames, _ = split_datagram(data)
                     ids = [int.from_bytes(f[7:10], "little") for f in frames]
                     if 148 in ids:
                         got = data
