@@ -74,6 +74,7 @@ def test_cli_exits_2_with_the_config_message(tmp_path: Path, capsys: pytest.Capt
     assert "controller.delta" in err and "must be > 0" in err
 
 
+@pytest.mark.sitl
 def test_cli_paper_end_to_end(tmp_path: Path) -> None:
     out = tmp_path / "out"
     js = tmp_path / "runs.json"

@@ -176,6 +176,7 @@ def test_no_autopilot_fails_with_a_clear_message() -> None:
     assert not link.setpoints() and not link.mode_commands()
 
 
+@pytest.mark.sitl
 def test_cli_without_an_autopilot_exits_1_and_says_so(tmp_path: Path) -> None:
     data = yaml.safe_load(DOCKING.read_text())
     data.setdefault("session", {})["connect_timeout_s"] = 0.5

@@ -18,6 +18,8 @@ from etmav.mav import wire
 from etmav.mav.link import Link
 from etmav.mav.tlog import TlogWriter
 
+pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket
+
 
 def _pair(tmp_path: Path) -> tuple[Link, socket.socket, mavlink.MAVLink]:
     link = Link(

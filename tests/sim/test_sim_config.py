@@ -20,6 +20,8 @@ from sim import cli
 from sim.config import SimConfig, load_config, parse_config
 from sim.server import SimServer, VehicleRuntime
 
+pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket
+
 QUAD = REPO / "configs" / "sim" / "quad.yaml"
 
 

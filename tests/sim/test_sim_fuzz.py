@@ -35,6 +35,8 @@ from sim.config import SimConfig
 from etmav.mav.wire import checksum
 from sim.server import VehicleRuntime
 
+pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket
+
 # Messages the endpoint acts on (everything else is counted as ignored).
 HANDLED = (
     "COMMAND_LONG",

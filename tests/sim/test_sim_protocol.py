@@ -39,6 +39,8 @@ from etmav.mav.wire import spec as codec
 from sim.mav.link import StreamTable
 from sim.params import MAV_PARAM_TYPE_INT32, ParamStore, from_wire, wire_value
 
+pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket
+
 HOLD_CUSTOM = 50593792
 OFFBOARD_CUSTOM = 393216
 RETURN_CUSTOM = 84148224

@@ -1,0 +1,72 @@
+"""Blocks of loopback UDP ports for runs side by side (parallel tests, several ``etmav sitl``).
+
+PX4 SITL puts vehicle i's ports at fixed bases plus i (14540, 14580, 14550, 18570); a run of N
+vehicles shifted by an offset K uses base + K .. base + K + N - 1. :func:`reserve_offset` hands
+out such a K: an exclusive ``flock`` on a file named after it in a shared directory, held until
+the :class:`PortReservation` is closed or the process ends. No socket is bound to probe, so
+there is no probe-then-release race between etmav's own processes; a port held by a program
+outside etmav still shows as a bind error when the run starts.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import random
+import tempfile
+from pathlib import Path
+from types import TracebackType
+from typing import IO
+
+#: Offsets handed out: multiples of OFFSET_STEP in [OFFSET_MIN, OFFSET_MAX), so that the
+#: shifted ports stay clear of the unshifted ones and below the ephemeral range.
+OFFSET_MIN = 1000
+OFFSET_MAX = 40000
+OFFSET_STEP = 20
+
+
+class PortReservation:
+    """An offset K held for this process; :meth:`close` gives it back."""
+
+    def __init__(self, offset: int, handle: IO[bytes]) -> None:
+        self.offset = offset
+        self._handle: IO[bytes] | None = handle
+
+    def close(self) -> None:
+        if self._handle is not None:
+            fcntl.flock(self._handle, fcntl.LOCK_UN)
+            self._handle.close()
+            self._handle = None
+
+    def __enter__(self) -> PortReservation:
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def _directory() -> Path:
+    d = Path(os.environ.get("ETMAV_PORT_LOCKS", Path(tempfile.gettempdir()) / "etmav-ports"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def reserve_offset(width: int = 1) -> PortReservation:
+    """An offset K whose ``width`` consecutive ports above every base no other etmav process
+    holds. ``width`` (the vehicles of the run) must fit in one step of OFFSET_STEP."""
+    if not 1 <= width <= OFFSET_STEP:
+        raise ValueError(f"width must be in 1..{OFFSET_STEP}, got {width}")
+    candidates = list(range(OFFSET_MIN, OFFSET_MAX, OFFSET_STEP))
+    random.Random(os.getpid()).shuffle(candidates)
+    directory = _directory()
+    for k in candidates:
+        handle = open(directory / f"{k}.lock", "ab")  # noqa: SIM115 - held by the reservation
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        return PortReservation(k, handle)
+    raise RuntimeError(f"every port offset in {directory} is held by another etmav process")

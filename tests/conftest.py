@@ -1,0 +1,39 @@
+"""Test-wide rules. A test that starts a process or opens a socket must say so with
+``@pytest.mark.sitl``: ``python -m pytest -m "not sitl"`` is the fast run without either, and this
+guard makes an unmarked test that tries one fail instead of slowing that run down."""
+
+from __future__ import annotations
+
+import multiprocessing.process
+import socket
+import subprocess
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from etmav.core.ports import PortReservation, reserve_offset
+
+
+@pytest.fixture(autouse=True)
+def _no_io_unless_marked(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    if request.node.get_closest_marker("sitl") is not None:
+        return
+    name = request.node.nodeid
+
+    def refuse(*args: Any, **kwargs: Any) -> Any:
+        raise AssertionError(f"{name} starts a process or opens a socket: mark it sitl")
+
+    monkeypatch.setattr(socket, "socket", refuse)
+    monkeypatch.setattr(subprocess, "Popen", refuse)
+    monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", refuse)
+
+
+@pytest.fixture
+def port_offset() -> Iterator[int]:
+    """A PX4-style port offset held by this test alone (see :mod:`etmav.core.ports`)."""
+    with reserve_offset(8) as r:
+        yield r.offset
+
+
+__all__ = ["PortReservation"]
