@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 import ruckig
 
-from etmav.control.mintime import durations, solve
+from etmav.control.mintime import solve
+from etmav.control.mintime_durations import durations
 
 RUCKIG_LIMIT = 1e6
 AGREEMENT = 1e-6

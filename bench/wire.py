@@ -74,7 +74,9 @@ def main() -> int:
         f = frames[name]
         ours = per_call_us(lambda f=f: wire.decode_lean(f), n)
         row(f"decode {name} (vs decode)", ours, per_call_us(lambda f=f: rx.decode(bytearray(f)), n))
-        row(f"decode {name} (vs parse_buffer)", ours, per_call_us(lambda f=f: rx.parse_buffer(f), n))
+        row(
+            f"decode {name} (vs parse_buffer)", ours, per_call_us(lambda f=f: rx.parse_buffer(f), n)
+        )
     datagram = b"".join(frames.values()) + frames["LOCAL_POSITION_NED"]
     row(
         "split a 5-frame datagram (parse_buffer decodes)",

@@ -61,7 +61,7 @@ def test_config_errors_name_the_path_and_the_rule(
 
 
 def test_missing_file_and_bad_yaml(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="cannot read"):
+    with pytest.raises(ConfigError, match="neither a file nor a default config"):
         load_paper(tmp_path / "nope.yaml")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_paper(write(tmp_path, "a: [1, 2"))

@@ -3,7 +3,6 @@ messages decoded, unwanted ones only logged, bad checksums counted), kernel arri
 
 from __future__ import annotations
 
-import os
 import socket
 import sys
 import time

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import yaml
 
-from etmav.companion.daemon import PlanEvaluator, PlanLink
+from etmav.companion.plan_link import InProcessPlanLink
 from etmav.control.controller import EventTriggeredController
+from etmav.control.plan_eval import PlanEvaluator
 from etmav.control.quintic import QuinticReference, launch_start_ned_m, quintic_coefficients
 from etmav.core.config_reader import Reader
 from etmav.core.controller_config import ControllerConfig
@@ -77,7 +78,7 @@ def test_launch_start_minimises_jerk() -> None:
 
 def test_plan_link_counts_both_ways() -> None:
     ctl = EventTriggeredController.triple_integrator()
-    link = PlanLink()
+    link = InProcessPlanLink()
     plan = ctl.start(0.0, [0.3, 0.1, 0.0])
     link.send_plan(0, plan)
     report = ctl.executor.check(plan.eta + 0.01, [0.0, 0.0, 0.0])

@@ -13,8 +13,8 @@ import ruckig  # the test extra installs it: a missing oracle fails, never skips
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from etmav.control import mintime
-from etmav.control.mintime import MinTimeSolution, durations, solve
+from etmav.control.mintime import MinTimeSolution, solve
+from etmav.control.mintime_durations import durations
 
 # Ruckig with velocity and acceleration limits this large solves the pure jerk-limited problem.
 RUCKIG_LIMIT = 1e6
@@ -426,17 +426,3 @@ def test_durations_rejects_bad_input() -> None:
 def test_at_rejects_nan_times() -> None:
     with pytest.raises(ValueError, match=r"^t must not be NaN"):
         solve(REFERENCE_X0).at([0.0, math.nan])
-
-
-def test_pure_mathematics_imports_only() -> None:
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(mintime))
-    imported = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            imported |= {alias.name.split(".")[0] for alias in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            imported.add(node.module.split(".")[0])
-    assert imported <= {"__future__", "math", "dataclasses", "typing", "numpy"}

@@ -44,16 +44,22 @@ class LqrGain:
     _eig: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(repr=False, default=None)
 
     @property
+    def modal_form(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(V, λ, V⁻¹) with A − BK = V diag(λ) V⁻¹, or None where V is too ill-conditioned to use
+        (then :meth:`predict` takes the matrix exponential)."""
+        return self._eig
+
+    @property
     def closed_loop(self) -> np.ndarray:
         """A − BK."""
-        return self.A - self.B @ self.K
+        return np.asarray(self.A - self.B @ self.K, dtype=float)
 
     def input_bound(self, level: float) -> np.ndarray:
         """max |u_i| = max |K_i x| over the ellipsoid {xᵀPx ≤ level}, per input channel."""
         if not level > 0:
             raise ValueError(f"level must be > 0, got {level!r}")
         Pinv_Kt = np.linalg.solve(self.P, self.K.T)
-        return np.sqrt(level * np.einsum("ij,ji->i", self.K, Pinv_Kt))
+        return np.asarray(np.sqrt(level * np.einsum("ij,ji->i", self.K, Pinv_Kt)), dtype=float)
 
     def check_input_constraint(self, level: float, max_input: float) -> None:
         """Raise AssumptionError unless every prediction from {xᵀPx < level} keeps |u| <= max_input."""
@@ -78,11 +84,11 @@ class LqrGain:
         else:
             acl = self.closed_loop
             states = np.stack([scipy.linalg.expm(acl * s) @ x_hat for s in taus])
-        return states[0] if scalar else states
+        return np.asarray(states[0] if scalar else states, dtype=float)
 
     def input(self, x_hat: np.ndarray, tau: float | np.ndarray) -> np.ndarray:
         """u*(τ) = −K x*(τ): shape (m,) for scalar τ, (len(τ), m) for an array."""
-        return -(self.predict(x_hat, tau) @ self.K.T)
+        return np.asarray(-(self.predict(x_hat, tau) @ self.K.T), dtype=float)
 
 
 def lqr(A: object, B: object, Q: object, R: object) -> LqrGain:

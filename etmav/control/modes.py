@@ -44,7 +44,7 @@ def _as_pd_matrix(P: object, name: str = "P") -> np.ndarray:
         raise ValueError(f"{name} must be a square matrix, got shape {m.shape}")
     if not np.all(np.isfinite(m)) or not np.allclose(m, m.T, rtol=1e-9, atol=1e-12):
         raise ValueError(f"{name} must be a finite symmetric matrix, got {m.tolist()}")
-    return (m + m.T) / 2
+    return np.asarray((m + m.T) / 2, dtype=float)
 
 
 @dataclass(frozen=True, eq=False)

@@ -61,7 +61,7 @@ def launch_start_ned_m(initial_state: np.ndarray, duration_s: float) -> np.ndarr
 
         def jerk(p_start: float, end: np.ndarray = end) -> np.ndarray:
             c = quintic_coefficients(np.array([p_start, 0.0, 0.0]), end, duration_s)
-            return 6 * c[3] + taus * (24 * c[4] + taus * 60 * c[5])
+            return np.asarray(6 * c[3] + taus * (24 * c[4] + taus * 60 * c[5]), dtype=float)
 
         j0, j1 = jerk(0.0), jerk(1.0) - jerk(0.0)  # jerk is affine in the start position
         out[i] = -float(j0 @ j1) / float(j1 @ j1)

@@ -7,9 +7,12 @@ from typing import Protocol
 
 
 class Clock(Protocol):
-    """Monotonic seconds since an arbitrary origin."""
+    """What the daemon's shell takes: ``now()`` the seconds its timers run on (monotonic, maybe
+    sped up), ``wall()`` real seconds, for latency figures."""
 
     def now(self) -> float: ...
+
+    def wall(self) -> float: ...
 
 
 class MonotonicClock:
@@ -36,6 +39,9 @@ class ManualClock:
         self._t = float(start)
 
     def now(self) -> float:
+        return self._t
+
+    def wall(self) -> float:
         return self._t
 
     def advance(self, dt: float) -> None:

@@ -34,10 +34,15 @@ def load_yaml(path: str | Path) -> Any:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError("", f"cannot read config file: {exc.strerror}", source=str(p)) from exc
+    return parse_yaml(text, str(p))
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """One YAML document from text; a syntax error becomes a ConfigError naming ``source``."""
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError("", f"not valid YAML: {exc}", source=str(p)) from exc
+        raise ConfigError("", f"not valid YAML: {exc}", source=source) from exc
 
 
 class Reader:
@@ -62,6 +67,10 @@ class Reader:
     @classmethod
     def from_file(cls, path: builtins.str | Path) -> Reader:
         return cls(load_yaml(path), "", str(path))
+
+    @classmethod
+    def from_text(cls, text: builtins.str, source: builtins.str) -> Reader:
+        return cls(parse_yaml(text, source), "", source)
 
     # -- helpers -----------------------------------------------------------------------------
     def _join(self, key: builtins.str) -> builtins.str:
@@ -115,11 +124,6 @@ class Reader:
     ) -> builtins.float:
         value = self.raw(key, default)
         return _check_number(value, self._join(key), self.source, gt=gt, ge=ge, lt=lt, le=le)
-
-    def optional_float(self, key: builtins.str, **bounds: builtins.float) -> builtins.float | None:
-        if self.raw(key, None) is None:
-            return None
-        return self.float(key, **bounds)
 
     def int(
         self,

@@ -28,6 +28,7 @@ import numpy as np
 
 from etmav.control.controller import JUMP_RULES, ControllerConfig, dual_mode_triple_integrator
 from etmav.core.config_reader import Reader
+from etmav.core.defaults import resolve
 from etmav.core.errors import AssumptionError
 
 __all__ = ["ControllerConfig", "PaperConfig", "load_paper", "read_controller", "read_paper"]
@@ -122,5 +123,6 @@ def read_paper(r: Reader) -> PaperConfig:
     return cfg
 
 
-def load_paper(path: str | Path) -> PaperConfig:
-    return read_paper(Reader.from_file(path))
+def load_paper(config: str | Path) -> PaperConfig:
+    """The figure-1 config from a file or a default by name (``paper``)."""
+    return read_paper(resolve(config).reader())

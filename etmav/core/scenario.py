@@ -30,6 +30,7 @@ import numpy as np
 from etmav.control.quintic import launch_start_ned_m
 from etmav.core.config_reader import Reader
 from etmav.core.daemon_config import DaemonConfig, read_daemon_config
+from etmav.core.defaults import resolve
 
 SPAWN_KINDS = ("airborne", "ground")
 
@@ -56,6 +57,25 @@ class VehicleSpec:
 
 
 @dataclass(frozen=True)
+class DaemonTarget:
+    """What one daemon flies: the vehicle's name and target (NED), the scenario's length and how
+    it starts.
+
+    ``start_ned_m``: a ground spawn takes off to this point first. ``initial_state``: the
+    scenario starts at this (p, v, a) NED (rows p, v, a), reached by a launch of ``launch_s``
+    along a quintic from wherever the vehicle is when OFFBOARD engages (PX4 keeps a vehicle in
+    HOLD until then, so a moving initial state must be flown into).
+    """
+
+    name: str
+    target_ned_m: tuple[float, float, float]
+    start_ned_m: tuple[float, float, float] | None = None
+    duration_s: float = 12.0
+    initial_state: tuple[tuple[float, float, float], ...] | None = None
+    launch_s: float = 3.0
+
+
+@dataclass(frozen=True)
 class Scenario:
     daemon: DaemonConfig
     vehicles: tuple[VehicleSpec, ...]
@@ -76,6 +96,13 @@ class Scenario:
 
         names = ", ".join(v.name for v in self.vehicles)
         raise ConfigError("--vehicle", f"no vehicle named {name!r} in the config (have: {names})")
+
+    def target(self, name: str | None, duration_s: float | None = None) -> DaemonTarget:
+        """What the daemon of vehicle ``name`` flies (``duration_s`` overrides the scenario's)."""
+        v = self.vehicle(name)
+        start = v.spawn.start_ned_m if v.spawn.kind == "ground" else None
+        duration = self.duration_s if duration_s is None else duration_s
+        return DaemonTarget(v.name, v.target_ned_m, start, duration, v.initial_state, self.launch_s)
 
     def with_seed(self, seed: int) -> Scenario:
         """The same scenario with every random spawn drawn again from ``seed``."""
@@ -143,6 +170,16 @@ def _read_spawn(r: Reader, key: str) -> tuple[Spawn | None, bool]:
     )
 
 
+def launched(v: VehicleSpec, launch_s: float) -> VehicleSpec:
+    """An airborne spawn's (p, v, a) made the scenario's initial state, flown into along the
+    launch like a drawn one: the vehicle spawns at rest where that launch begins."""
+    s = v.spawn
+    initial = np.array([s.position_ned_m, s.velocity_ned_m_s, s.acceleration_ned_m_s2])
+    start = launch_start_ned_m(initial, launch_s)
+    state = tuple(_vec3(tuple(row)) for row in initial)
+    return replace(v, spawn=Spawn("airborne", _vec3(tuple(start))), initial_state=state)
+
+
 def read_scenario(r: Reader) -> Scenario:
     daemon = read_daemon_config(r)
     sc = r.sub("scenario")
@@ -168,7 +205,10 @@ def read_scenario(r: Reader) -> Scenario:
                 "target_ned_m", f"the target must be above the ground (d < 0), got {target[2]}"
             )
         placeholder = Spawn("airborne", center)
-        vehicles.append(VehicleSpec(name, spawn or placeholder, target, random_spawn))
+        spec = VehicleSpec(name, spawn or placeholder, target, random_spawn)
+        if spawn is not None and spawn.kind == "airborne":
+            spec = launched(spec, launch_s)
+        vehicles.append(spec)
     r.done()
     return Scenario(
         daemon=daemon,
@@ -182,5 +222,6 @@ def read_scenario(r: Reader) -> Scenario:
     )
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    return read_scenario(Reader.from_file(path))
+def load_scenario(config: str | Path) -> Scenario:
+    """A scenario from a file or a default config by name (``docking``)."""
+    return read_scenario(resolve(config).reader())

@@ -61,7 +61,7 @@ class HybridSystem:
             raise ValueError("give exactly one of exact_flow and flow_map")
 
     def g(self, t: float, xi: np.ndarray) -> np.ndarray:
-        return np.asarray(self.jump_functions(np.array([t]), xi[None, :]))[0]
+        return np.asarray(np.asarray(self.jump_functions(np.array([t]), xi[None, :]))[0])
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ class HybridSolution:
 
     @property
     def final(self) -> np.ndarray:
-        return self.xi[-1]
+        return np.asarray(self.xi[-1])
 
 
 def simulate(
@@ -102,77 +102,100 @@ def simulate(
     atol: float = 1e-12,
 ) -> HybridSolution:
     """Simulate H from ξ0 over t_span = (t0, tf), at most ``max_jumps`` jumps."""
-    if priority not in ("jump", "flow"):
-        raise ValueError(f"priority must be 'jump' or 'flow', got {priority!r}")
+    opts = _Options(max_jumps, priority, max_step, event_xtol, rtol, atol)
     t0, tf = (float(v) for v in t_span)
     if not (np.isfinite(t0) and np.isfinite(tf) and tf >= t0):
         raise ValueError(f"t_span must be finite with tf >= t0, got {t_span!r}")
-    if not (max_step > 0):
-        raise ValueError(f"max_step must be > 0, got {max_step!r}")
-    if max_jumps < 0:
-        raise ValueError(f"max_jumps must be >= 0, got {max_jumps!r}")
     xi = np.array(xi0, dtype=float)
     if xi.ndim != 1 or not np.all(np.isfinite(xi)):
         raise ValueError(f"xi0 must be a finite 1-D state, got {np.asarray(xi0).tolist()}")
-
-    ts: list[np.ndarray] = [np.array([t0])]
-    js: list[np.ndarray] = [np.array([0])]
-    xs: list[np.ndarray] = [xi[None, :]]
-    jumps: list[Jump] = []
+    rec = _Record(t0, xi)
     t, j = t0, 0
     located: tuple[int, ...] = ()  # jump-set functions whose root the flow just stopped at
+    while True:
+        g = system.g(t, xi)
+        in_c = bool(np.all(g <= 0))
+        if (bool(np.any(g >= 0)) or bool(located)) and (
+            opts.priority == "jump" or not in_c or bool(located)
+        ):
+            if j >= opts.max_jumps:
+                return rec.finish(STATUS_MAX_JUMPS, f"stopped after {j} jumps at t = {t:.6g}")
+            active = located or tuple(int(i) for i in np.flatnonzero(g >= 0))
+            xi_plus = np.array(system.jump_map(t, xi), dtype=float)
+            if xi_plus.shape != xi.shape or not np.all(np.isfinite(xi_plus)):
+                return rec.finish(
+                    STATUS_FAILED, f"jump map returned {xi_plus.tolist()} at t = {t:.6g}"
+                )
+            rec.jumps.append(Jump(t, j, active, xi.copy(), xi_plus.copy()))
+            j, xi, located = j + 1, xi_plus, ()
+            rec.add(np.array([t]), j, xi[None, :])
+            continue
+        if t >= tf:
+            return rec.finish(STATUS_HORIZON, f"reached t = {tf:.6g} after {j} jumps")
+        if not in_c:
+            return rec.finish(STATUS_STUCK, f"ξ is in neither C nor D at t = {t:.6g}")
+        seg = _flow(system, t, xi, tf, opts)
+        if seg is None:
+            return rec.finish(STATUS_FAILED, f"the flow failed at t = {t:.6g}")
+        seg_t, seg_x, located = seg
+        if seg_t.size == 0:
+            # the flow cannot leave (t, ξ) without leaving C: a root at the start of the interval
+            located = located or tuple(int(i) for i in np.flatnonzero(g >= 0))
+            located = located or (int(np.argmax(g)),)
+            continue
+        rec.add(seg_t, j, seg_x)
+        t, xi = float(seg_t[-1]), seg_x[-1].copy()
 
-    def finish(status: str, message: str) -> HybridSolution:
+
+@dataclass(frozen=True)
+class _Options:
+    max_jumps: int
+    priority: str
+    max_step: float
+    event_xtol: float
+    rtol: float
+    atol: float
+
+    def __post_init__(self) -> None:
+        if self.priority not in ("jump", "flow"):
+            raise ValueError(f"priority must be 'jump' or 'flow', got {self.priority!r}")
+        if not (self.max_step > 0):
+            raise ValueError(f"max_step must be > 0, got {self.max_step!r}")
+        if self.max_jumps < 0:
+            raise ValueError(f"max_jumps must be >= 0, got {self.max_jumps!r}")
+
+
+class _Record:
+    """The hybrid arc as it is built: pieces of (t, j, ξ) and the jumps."""
+
+    def __init__(self, t0: float, xi0: np.ndarray) -> None:
+        self.ts: list[np.ndarray] = [np.array([t0])]
+        self.js: list[np.ndarray] = [np.array([0])]
+        self.xs: list[np.ndarray] = [xi0[None, :]]
+        self.jumps: list[Jump] = []
+
+    def add(self, ts: np.ndarray, j: int, xs: np.ndarray) -> None:
+        self.ts.append(ts)
+        self.js.append(np.full(ts.size, j))
+        self.xs.append(xs)
+
+    def finish(self, status: str, message: str) -> HybridSolution:
         return HybridSolution(
-            np.concatenate(ts),
-            np.concatenate(js),
-            np.concatenate(xs),
-            tuple(jumps),
+            np.concatenate(self.ts),
+            np.concatenate(self.js),
+            np.concatenate(self.xs),
+            tuple(self.jumps),
             status,
             message,
         )
 
-    while True:
-        g = system.g(t, xi)
-        in_d = bool(np.any(g >= 0)) or bool(located)
-        in_c = bool(np.all(g <= 0))
-        must_jump = in_d and (priority == "jump" or not in_c or bool(located))
-        if must_jump:
-            if j >= max_jumps:
-                return finish(STATUS_MAX_JUMPS, f"stopped after {j} jumps at t = {t:.6g}")
-            active = located or tuple(int(i) for i in np.flatnonzero(g >= 0))
-            xi_plus = np.array(system.jump_map(t, xi), dtype=float)
-            if xi_plus.shape != xi.shape or not np.all(np.isfinite(xi_plus)):
-                return finish(STATUS_FAILED, f"jump map returned {xi_plus.tolist()} at t = {t:.6g}")
-            jumps.append(Jump(t, j, active, xi.copy(), xi_plus.copy()))
-            j += 1
-            xi = xi_plus
-            located = ()
-            ts.append(np.array([t]))
-            js.append(np.array([j]))
-            xs.append(xi[None, :])
-            continue
-        if t >= tf:
-            return finish(STATUS_HORIZON, f"reached t = {tf:.6g} after {j} jumps")
-        if not in_c:
-            return finish(STATUS_STUCK, f"ξ is in neither C nor D at t = {t:.6g}")
-        if system.exact_flow is not None:
-            seg = _flow_exact(system, t, xi, tf, max_step, event_xtol)
-        else:
-            seg = _flow_numeric(system, t, xi, tf, max_step, rtol, atol)
-        if seg is None:
-            return finish(STATUS_FAILED, f"the flow failed at t = {t:.6g}")
-        seg_t, seg_x, located = seg
-        if seg_t.size == 0:
-            # the flow cannot leave (t, ξ) without leaving C: a root at the start of the interval
-            located = (
-                located or tuple(int(i) for i in np.flatnonzero(g >= 0)) or (int(np.argmax(g)),)
-            )
-            continue
-        ts.append(seg_t)
-        js.append(np.full(seg_t.size, j))
-        xs.append(seg_x)
-        t, xi = float(seg_t[-1]), seg_x[-1].copy()
+
+def _flow(
+    system: HybridSystem, t: float, xi: np.ndarray, tf: float, opts: _Options
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
+    if system.exact_flow is not None:
+        return _flow_exact(system, t, xi, tf, opts.max_step, opts.event_xtol)
+    return _flow_numeric(system, t, xi, tf, opts.max_step, opts.rtol, opts.atol)
 
 
 def _flow_exact(
@@ -259,7 +282,7 @@ def _first_event(
             vertex = b - (c - a) ** 2 / (8 * curv)
         # a parabola that stays more than its own curvature below 0 has no excursion into D
         near = (b > a) & (b >= c) & (b <= 0) & (curv < 0) & (vertex >= curv)
-        for kk, i in zip(*np.nonzero(near)):
+        for kk, i in zip(*np.nonzero(near), strict=True):
             k = k_lo + int(kk)
             lo, hi = float(ts[k - 1]), float(ts[k + 1])
             best = minimize_scalar(

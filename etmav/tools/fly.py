@@ -22,15 +22,19 @@ import logging
 import os
 import signal
 import sys
-from pathlib import Path
 from typing import Any
 
-from etmav.companion.daemon import WANTED_IDS, Daemon, DaemonTarget, finite_json
+from etmav.companion.daemon import WANTED_IDS, Daemon
+from etmav.companion.executor import AxisExecutor
+from etmav.companion.outputs import OutputsWriter
+from etmav.companion.planner import AxisPlanner
+from etmav.companion.recorder import finite_json
 from etmav.core.clock import MonotonicClock
-from etmav.core.errors import ConfigError, ProtocolError
+from etmav.core.errors import ConfigError, EtmavError, ProtocolError
 from etmav.core.scenario import load_scenario
 from etmav.mav.link import Link
 from etmav.mav.tlog import TlogWriter
+from etmav.mav.url import check_system_id, parse_url
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -43,7 +47,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "system id, as --system-id)",
     )
     parser.add_argument(
-        "--config", required=True, metavar="FILE", help="scenario YAML (configs/docking.yaml)"
+        "--config",
+        default="docking",
+        metavar="FILE|NAME",
+        help="scenario YAML, or the name of a default config (default: docking; see etmav "
+        "config list)",
     )
     parser.add_argument(
         "--vehicle", metavar="NAME", help="which of the config's vehicles (default: the first)"
@@ -87,6 +95,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="SCHED_FIFO priority 1..99 for the loop (Linux; needs CAP_SYS_NICE), as PX4's own "
         "control tasks run: nothing of lower priority can delay a setpoint",
     )
+    parser.add_argument(
+        "--ready-fd",
+        type=int,
+        metavar="FD",
+        help="write a line to this inherited file descriptor once the link is open (etmav sitl "
+        "starts the simulator after every daemon said so)",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
 
 
@@ -107,39 +122,57 @@ def run(args: argparse.Namespace) -> int:
             scenario.daemon, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
         )
         scenario = dataclasses.replace(scenario, daemon=daemon_cfg)
-    spec = scenario.vehicle(args.vehicle)
     duration = scenario.duration_s if args.duration is None else args.duration
     if not duration > 0:
         raise ConfigError("--duration", f"must be > 0, got {duration}")
-    start = spec.spawn.start_ned_m if spec.spawn.kind == "ground" else None
-    target = DaemonTarget(
-        spec.name, spec.target_ned_m, start, duration, spec.initial_state, scenario.launch_s
-    )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    tlog = TlogWriter(out / f"{spec.name}.tlog")
+    target = scenario.target(args.vehicle, duration)
+    sysid = None if args.system_id is None else check_system_id(args.system_id, "--system-id")
+    url_sysid = parse_url(args.connect).system_id
+    if url_sysid is not None:
+        if sysid is not None and sysid != url_sysid:
+            raise ConfigError("--system-id", f"{sysid} contradicts ?sysid={url_sysid} of --connect")
+        sysid = url_sysid
+    # Everything slow is built before the socket opens: from then on it is read at once (the
+    # kernel would drop what waits behind a slow start).
+    cfg = scenario.daemon
+    executor, planner = AxisExecutor(cfg), AxisPlanner(cfg)
+    try:
+        outputs = OutputsWriter(args.out, target.name)
+        tlog = TlogWriter(outputs.dir / f"{target.name}.tlog")
+    except OSError as exc:
+        raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
+    gc.collect()
+    gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
     try:
         link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS)
     except ProtocolError as exc:
         tlog.close()
+        outputs.close()
         print(f"etmav fly: {exc}", file=sys.stderr)
         return 1
-    sysid = args.system_id
-    url_sysid = link.endpoint.system_id
-    if url_sysid is not None:
-        if sysid is not None and sysid != url_sysid:
-            link.close()
-            raise ConfigError("--system-id", f"{sysid} contradicts ?sysid={url_sysid} of --connect")
-        sysid = url_sysid
     daemon = Daemon(
-        scenario.daemon,
+        cfg,
         target,
         link,
         MonotonicClock(args.speed),
+        executor=executor,
+        planner=planner,
+        outputs=outputs,
         target_system=sysid,
-        out_dir=out,
     )
+    _notify_ready(args.ready_fd)
     return fly(daemon)
+
+
+def _notify_ready(fd: int | None) -> None:
+    """Tell whoever started us (``etmav sitl``) that the socket is open and being read."""
+    if fd is None:
+        return
+    try:
+        os.write(fd, b"ready\n")
+        os.close(fd)
+    except OSError as exc:
+        raise ConfigError("--ready-fd", f"cannot write to file descriptor {fd}: {exc}") from exc
 
 
 def _schedule(cpus: list[int] | None, priority: int | None) -> None:
@@ -165,10 +198,6 @@ def fly(daemon: Daemon) -> int:
         daemon.request_stop(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    # Everything allocated so far (modules, config) is permanent: keep the collector's passes
-    # over it out of the control loop's latency.
-    gc.collect()
-    gc.freeze()
     try:
         code = daemon.run()
     finally:
@@ -190,7 +219,7 @@ def fly(daemon: Daemon) -> int:
     }
     brief["events"] = len(res["events"])
     brief["failsafes"] = [f["kind"] for f in res["failsafes"]]
-    if code != 0 and daemon.message:
-        print(f"etmav fly: {daemon.message}", file=sys.stderr)
+    if code != 0 and daemon.flight.message:
+        print(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", file=sys.stderr)
     print(json.dumps(finite_json(brief)))  # NaN (no final state) becomes null: valid JSON
     return code

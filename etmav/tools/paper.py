@@ -24,8 +24,6 @@ from etmav.core.controller_config import PaperConfig, load_paper
 from etmav.core.errors import ConfigError
 from etmav.hybrid.closed_loop import I_X, ClosedLoop, ClosedLoopResult, Sinusoid
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
-
 
 def run_paper(cfg: PaperConfig, max_jumps: int = 10_000) -> list[tuple[float, ClosedLoopResult]]:
     """One closed-loop run per ρ; a fresh planner each (the random jump rule restarts its seed)."""
@@ -83,7 +81,7 @@ def plot_figure(
         series = [x[:, 0], x[:, 1], x[:, 2], err, V]
         ev_t = np.array([e.t for e in result.events])
         idx = np.searchsorted(sol.t, ev_t)
-        for ax, y in zip(axes, series):
+        for ax, y in zip(axes, series, strict=True):
             ax.plot(sol.t, y, color=c, lw=1.2, label=f"ρ = {rho:g}")
             if ev_t.size:
                 ax.plot(ev_t, y[np.clip(idx, 0, y.size - 1)], "*", color=c, ms=8)
@@ -97,7 +95,7 @@ def plot_figure(
         cfg.controller.eps, color="grey", ls="-.", lw=1, label=r"$\underline{\epsilon}$"
     )
     axes[4].set_yscale("log")
-    for ax, lab in zip(axes, labels):
+    for ax, lab in zip(axes, labels, strict=True):
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
@@ -117,11 +115,10 @@ def plot_figure(
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config",
-        type=Path,
-        default=DEFAULT_CONFIG,
-        metavar="FILE",
-        help="scenario YAML (default: the repository's configs/paper.yaml; the "
-        "built-in paper values where that file is absent)",
+        default="paper",
+        metavar="FILE|NAME",
+        help="scenario YAML, or the name of a default config (default: paper, the paper's "
+        "figure-1 values; see etmav config list)",
     )
     parser.add_argument(
         "--x0",
@@ -160,10 +157,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.config == DEFAULT_CONFIG and not DEFAULT_CONFIG.exists():
-        cfg = PaperConfig()  # installed without the repository's configs/: the same defaults
-    else:
-        cfg = load_paper(args.config)
+    cfg = load_paper(args.config)
     if args.x0 is not None:
         if not all(np.isfinite(args.x0)):
             raise ConfigError("--x0", f"must be finite, got {args.x0}")
@@ -183,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
     runs = run_paper(cfg, args.max_jumps)
     summaries = [summarise(cfg, rho, res, P) for rho, res in runs]
     failed = False
-    for s, (_, res) in zip(summaries, runs):
+    for s, (_, res) in zip(summaries, runs, strict=True):
         kinds = {"timer": 0, "delta": 0}
         for e in s["events"]:
             kinds[e["reason"]] += 1

@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -26,8 +27,9 @@ from typing import Any
 import yaml
 
 from etmav.core import clock
+from etmav.core.defaults import resolve
 from etmav.core.errors import ConfigError
-from etmav.core.scenario import Scenario, load_scenario
+from etmav.core.scenario import Scenario, read_scenario
 
 #: PX4 SITL's onboard ports of instance 0 (instance i adds i): the simulator binds 14580 and
 #: sends to 14540, where the companion listens.
@@ -49,16 +51,13 @@ def _num(x: float | None) -> float:
     return math.nan if x is None else float(x)
 
 
-# The repository's scenario, found wherever etmav is run from (an editable install).
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "docking.yaml"
-
-
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config",
-        default=str(DEFAULT_CONFIG),
-        metavar="FILE",
-        help="scenario (default: the repository's configs/docking.yaml)",
+        default="docking",
+        metavar="FILE|NAME",
+        help="scenario YAML, or the name of a default config (default: docking, the paper's "
+        "figure 2; see etmav config list)",
     )
     parser.add_argument(
         "--out", default="out/sitl", metavar="DIR", help="output directory (out/sitl)"
@@ -120,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--speed", f"must be in (0, 50], got {args.speed}")
     if not 0 <= args.port_offset <= 40000:
         raise ConfigError("--port-offset", f"must be in [0, 40000], got {args.port_offset}")
-    scenario = load_scenario(args.config)
+    source = resolve(args.config)
+    scenario = read_scenario(source.reader())
     if args.seed is not None:
         if args.seed < 0:
             raise ConfigError("--seed", f"must be >= 0, got {args.seed}")
@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         duration_s=duration,
         ideal_rates=args.ideal_rates,
         port_offset=args.port_offset,
-        config_path=args.config,
+        config_text=source.text,
         verbose=args.verbose,
     )
     summary["wall_s"] = wall.wall()
@@ -164,6 +164,26 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary["ok"] else 1
 
 
+#: How long a daemon may take from its start to an open link (imports, the controller).
+READY_TIMEOUT_S = 60.0
+
+
+def _wait_ready(fds: list[int], timeout_s: float) -> None:
+    """Wait until every daemon wrote its ready line (or died: EOF), so that the simulator's first
+    telemetry finds every socket open and read; close the pipes."""
+    pending = list(fds)
+    deadline = clock.MonotonicClock()
+    try:
+        while pending and deadline.wall() < timeout_s:
+            readable, _, _ = select.select(pending, [], [], max(0.0, timeout_s - deadline.wall()))
+            for fd in readable:
+                os.read(fd, 64)  # the ready line, or b"" when the daemon exited first
+                pending.remove(fd)
+    finally:
+        for fd in fds:
+            os.close(fd)
+
+
 def fly_scenario(
     scenario: Scenario,
     out: Path,
@@ -172,16 +192,19 @@ def fly_scenario(
     duration_s: float,
     ideal_rates: bool,
     port_offset: int,
-    config_path: str,
+    config_text: str,
     verbose: bool = False,
 ) -> dict[str, Any]:
     """Start the simulator and the daemons, wait for the daemons, stop the simulator; the
     summary (without wall time)."""
     sim_yaml = out / "sim.yaml"
+    config_path = out / "scenario.yaml"  # what was flown, for the record and for the daemons
+    config_path.write_text(config_text)
     sim_yaml.write_text(yaml.safe_dump(sim_config(scenario, speed=speed, ideal_rates=ideal_rates)))
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
     daemons: list[tuple[str, subprocess.Popen[bytes], Any]] = []
+    ready: list[int] = []
     sim_log = open(out / "sim.log", "wb")  # noqa: SIM115 - closed below
     sim: subprocess.Popen[bytes] | None = None
     try:
@@ -214,9 +237,15 @@ def fly_scenario(
             if ideal_rates:
                 cmd.append("--no-lag-compensation")
             log = open(out / f"{v.name}.log", "wb")  # noqa: SIM115 - closed below
-            daemons.append(
-                (v.name, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), log)
+            ready_r, ready_w = os.pipe()
+            cmd += ["--ready-fd", str(ready_w)]
+            proc = subprocess.Popen(
+                cmd, stdout=log, stderr=subprocess.STDOUT, env=env, pass_fds=(ready_w,)
             )
+            os.close(ready_w)
+            daemons.append((v.name, proc, log))
+            ready.append(ready_r)
+        _wait_ready(ready, READY_TIMEOUT_S)
         sim_cmd = [
             sys.executable,
             "-m",

@@ -255,11 +255,13 @@ class StateEstimator:
         )
         self._imu_t = t
         prev = self._imu_acc
-        self._imu_acc = acc if prev is None else [p + alpha * (a - p) for p, a in zip(prev, acc)]
+        self._imu_acc = (
+            acc if prev is None else [p + alpha * (a - p) for p, a in zip(prev, acc, strict=True)]
+        )
         if self._thrust_norm is not None:
             model = self._model_acc(t)
             self._residual = [
-                r + alpha * (a - m - r) for r, a, m in zip(self._residual, acc, model)
+                r + alpha * (a - m - r) for r, a, m in zip(self._residual, acc, model, strict=True)
             ]
         return True
 
@@ -317,7 +319,7 @@ class StateEstimator:
             t = self._newest_t if self._newest_t is not None else 0.0
         if src == "thrust_model":
             return self._model_acc(t)
-        return [m + r for m, r in zip(self._model_acc(t), self._residual)]
+        return [m + r for m, r in zip(self._model_acc(t), self._residual, strict=True)]
 
     def acceleration_ned_m_s2(self, t_s: float | None = None) -> np.ndarray:
         return np.array(self._acc(t_s))
@@ -380,8 +382,8 @@ class StateEstimator:
         acc = self._acc(t)
         dt = t - self._pos_t if self.config.extrapolate else 0.0
         h = 0.5 * dt * dt
-        pos = [p + v * dt + a * h for p, v, a in zip(self._pos, self._vel, acc)]
-        vel = [v + a * dt for v, a in zip(self._vel, acc)]
+        pos = [p + v * dt + a * h for p, v, a in zip(self._pos, self._vel, acc, strict=True)]
+        vel = [v + a * dt for v, a in zip(self._vel, acc, strict=True)]
         tgt = self.target_ned_m
         x = np.array([[pos[i] - float(tgt[i]), vel[i], acc[i]] for i in range(3)])
         return StateSample(

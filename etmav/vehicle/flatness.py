@@ -17,7 +17,7 @@ Pure mathematics: no I/O, no clock. Frames: inertial NED, body FRD; SI units and
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -191,7 +191,7 @@ class InputTransform:
         self.config = config or TransformConfig()
         self.clip_counts: dict[str, int] = {name: 0 for name in CLIP_NAMES}
 
-    def __call__(
+    def __call__(  # noqa: PLR0915 - a kernel, written out (see the docstring)
         self,
         acc_ned_m_s2: Sequence[float] | np.ndarray,
         jerk_ned_m_s3: Sequence[float] | np.ndarray,
@@ -201,7 +201,11 @@ class InputTransform:
     ) -> RateSetpoint:
         """``acc_ned_m_s2`` gives the thrust direction the feedback turns toward and M(mu)^+;
         ``thrust_acc_ned_m_s2`` (default: the same) the thrust magnitude, so that a caller can
-        evaluate it ahead of time to cover the rotors' lag."""
+        evaluate it ahead of time to cover the rotors' lag.
+
+        Written out: the closed form of (15) with the feedback, the heading hold and every limit
+        in plain floats, on the path from telemetry to setpoint (numpy's per-call cost would be
+        most of the latency budget); each step is commented where it happens."""
         # Plain floats: this runs for every setpoint, where numpy's per-call cost would dominate.
         # The closed forms below are (15) with r = (0, 0, -1): with w = R^T u,
         # mu_dot = r . w = -w_z and omega = (r x w) / mu = (w_y, -w_x, 0) / mu.
@@ -289,6 +293,3 @@ class InputTransform:
             mu_dot_m_s3=mu_dot,
             clipped=tuple(clipped),
         )
-
-    def clip_summary(self) -> Mapping[str, int]:
-        return dict(self.clip_counts)

@@ -30,9 +30,9 @@ from conftest import GCS_COMPID, GCS_SYSID, free_port_offset
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
+from etmav.mav.wire import checksum
 from sim.commander import Mode
 from sim.config import SimConfig
-from etmav.mav.wire import checksum
 from sim.server import VehicleRuntime
 
 pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket

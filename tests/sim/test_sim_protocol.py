@@ -21,6 +21,8 @@ from conftest import NAN, MavClient, SimProcess, pack
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
+from etmav.mav.wire import Encoder, MessageSpec, split_datagram, x25_crc
+from etmav.mav.wire import spec as codec
 from sim.airframe import Airframe
 from sim.commander import (
     MAV_RESULT_ACCEPTED,
@@ -34,8 +36,6 @@ from sim.commander import (
 )
 from sim.faults import FaultChannel, FaultSpec
 from sim.mav import endpoint as ep
-from etmav.mav.wire import Encoder, MessageSpec, split_datagram, x25_crc
-from etmav.mav.wire import spec as codec
 from sim.mav.link import StreamTable
 from sim.params import MAV_PARAM_TYPE_INT32, ParamStore, from_wire, wire_value
 

@@ -1,0 +1,145 @@
+"""The executor side of the plan link, for the three axes of one vehicle.
+
+It holds the current plan of each axis (evaluated exactly by
+:class:`~etmav.control.plan_eval.PlanEvaluator`), answers the reference x*(τ), u*(τ) for the
+setpoints, and evaluates the trigger on every state sample; a firing trigger becomes an event
+report on the plan link and the axis waits for its new plan (one report per axis in flight).
+Two strategies:
+
+- ``per_axis`` (the paper): three independent triggers, |x_i − x_i*|_W ≥ δ or τ_i ≥ η_i;
+- ``full``: the 9-state vehicle, one trigger on the weighted error over all nine components and
+  the first of the three timers, so that every event re-plans the three axes together.
+
+Before the scenario a leg may be flown along a launch quintic instead of plans (see
+:mod:`etmav.control.quintic`). Pure: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from etmav.companion.plan_link import PlanLink
+from etmav.control.controller import EventReport, dual_mode_triple_integrator
+from etmav.control.plan_eval import PlanEvaluator, Reference
+from etmav.control.quintic import QuinticReference
+from etmav.control.trigger import DELTA, TIMER, Trigger
+from etmav.core.daemon_config import DaemonConfig
+from etmav.vehicle.estimation import StateSample
+
+#: The reason of the report that asks for the first plan of a leg (not an event).
+START = "start"
+#: The reference before any plan: hover, level.
+HOVER: tuple[Reference, ...] = ((0.0, 0.0, 0.0, 0.0),) * 3
+
+
+def _report(seq: int, t: float, x: Sequence[float], reason: str) -> EventReport:
+    return EventReport(seq, float(t), (float(x[0]), float(x[1]), float(x[2])), reason)
+
+
+class AxisExecutor:
+    """Plans in, reference and event reports out. ``model``: ``per_axis`` or ``full``."""
+
+    def __init__(self, cfg: DaemonConfig) -> None:
+        _, trigger = dual_mode_triple_integrator(cfg.controller, cfg.max_jerk_m_s3[0])
+        self.trigger: Trigger = trigger
+        self.full = cfg.vehicle_model == "full"
+        self.evaluators: list[PlanEvaluator | None] = [None, None, None]
+        self.awaiting: set[int] = set()  # axes whose report the planner has not answered
+        self._launch: list[QuinticReference] | None = None
+
+    # -- plans in -------------------------------------------------------------------------------
+    def request_plans(self, link: PlanLink, t: float, x: np.ndarray) -> None:
+        """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a))."""
+        self._launch = None
+        for axis in range(3):
+            link.send_report(axis, _report(0, t, x[axis], START))
+            self.awaiting.add(axis)
+
+    def accept(self, link: PlanLink) -> bool:
+        """Take every plan that arrived; True if any did."""
+        got = False
+        for axis, plan in link.plans_for_executor():
+            self.evaluators[axis] = PlanEvaluator(plan)
+            self.awaiting.discard(axis)
+            got = True
+        return got
+
+    def fly_launch(self, launch: list[QuinticReference]) -> None:
+        """Follow the launch quintics (one per axis) instead of plans until the next leg."""
+        self._launch = launch
+
+    @property
+    def launching(self) -> bool:
+        return self._launch is not None
+
+    @property
+    def has_plans(self) -> bool:
+        return all(ev is not None for ev in self.evaluators)
+
+    def modes(self) -> tuple[int, int, int]:
+        """The current mode q of each axis (0: no plan, or launching)."""
+        if self._launch is not None:
+            return (0, 0, 0)
+        q = [0 if ev is None else ev.plan.q for ev in self.evaluators]
+        return (q[0], q[1], q[2])
+
+    # -- reference out --------------------------------------------------------------------------
+    def reference(self, t: float) -> list[Reference]:
+        """(p, v, a, jerk) of each axis at vehicle time t (hover before the first plan)."""
+        if self._launch is not None:
+            out = []
+            for q in self._launch:
+                x, j = q.reference(t)
+                out.append((float(x[0]), float(x[1]), float(x[2]), float(j)))
+            return out
+        evs = self.evaluators
+        if evs[0] is None or evs[1] is None or evs[2] is None:
+            return list(HOVER)
+        return [evs[0].at(t), evs[1].at(t), evs[2].at(t)]
+
+    # -- the trigger ----------------------------------------------------------------------------
+    def check(self, st: StateSample, link: PlanLink) -> int:
+        """Evaluate the trigger on a state sample; reports go on ``link``. Returns how many."""
+        if self._launch is not None or not self.has_plans:
+            return 0
+        if self.full:
+            return self._check_full(st, link)
+        sent = 0
+        for axis in range(3):
+            if axis in self.awaiting:
+                continue
+            ev = self.evaluators[axis]
+            assert ev is not None
+            p, v, a, _ = ev.at(st.t_s)
+            x = st.x[axis]
+            reason = self.trigger.check(st.t_s - ev.t0, ev.eta, x, np.array([p, v, a]))
+            if reason is not None:
+                link.send_report(axis, _report(ev.plan.seq, st.t_s, x, reason))
+                self.awaiting.add(axis)
+                sent += 1
+        return sent
+
+    def _check_full(self, st: StateSample, link: PlanLink) -> int:
+        """The 9-state trigger: the weighted error over all axes, the earliest timer."""
+        if self.awaiting:
+            return 0
+        reason = None
+        err2 = 0.0
+        w = self.trigger.weights or (1.0, 1.0, 1.0)
+        evs = [ev for ev in self.evaluators if ev is not None]
+        for axis, ev in enumerate(evs):
+            if st.t_s - ev.t0 >= ev.eta:
+                reason = TIMER
+            ref = ev.at(st.t_s)
+            err2 += sum(w[k] * (float(st.x[axis, k]) - ref[k]) ** 2 for k in range(3))
+        if reason is None and math.sqrt(err2) >= self.trigger.delta:
+            reason = DELTA
+        if reason is None:
+            return 0
+        for axis, ev in enumerate(evs):
+            link.send_report(axis, _report(ev.plan.seq, st.t_s, st.x[axis], reason))
+            self.awaiting.add(axis)
+        return 3

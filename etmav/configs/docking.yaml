@@ -1,0 +1,57 @@
+# The paper's docking demonstration (figure 2), flown by two PX4 vehicles with the companion daemon:
+# `etmav sitl` starts the simulator and one `etmav fly` per vehicle.
+controller:                     # per axis: the paper's dual-mode MPC (REFERENCE.md)
+  Q: [[1, 0, 0], [0, 1.0e-2, 0], [0, 0, 1.0e-4]]
+  R: 1.0
+  eps_bar: 0.1                  # U2 = {x'Px < eps_bar}
+  eps: 0.05                     # U1 = {x'Px > eps}
+  delta: 0.05                   # send-on-delta threshold on |x - x*(tau)|_W
+  tau_bar: 1.0                  # LQR timer [s]
+  timer_margin_s: 1.0e-4
+  jump_rule: deterministic
+  trigger_weights: [1, 1, 1]    # weights of (p, v, a) in the trigger's norm
+vehicle:
+  model: per_axis               # three independent triple integrators (n, e, d)
+  max_jerk_m_s3: [1.0, 1.0, 1.0]
+setpoint:
+  rate_hz: 50                   # SET_ATTITUDE_TARGET stream (PX4 needs >= 2 Hz)
+  hover_thrust: autopilot       # MPC_THR_HOVER read from the autopilot, or a number in (0, 1)
+  attitude_gain_1_s: 12.0       # turns the thrust axis toward the planned one (0: feed-forward only)
+  yaw_gain_1_s: 2.0             # holds the heading
+  rate_lead_s: 0.07             # rate feed-forward taken this far ahead (the rate loop's lag)
+  thrust_lead_s: 0.04           # thrust magnitude taken this far ahead (the rotors' lag)
+                                # (both on top of half a setpoint period: a setpoint is held)
+  linear_drag_1_s: 1.0          # airframe drag / mass (PX4 SIH: 1 N/(m/s), 1 kg), compensated
+limits:
+  max_tilt_deg: 30
+  max_roll_pitch_rate_deg_s: 180
+  max_yaw_rate_deg_s: 60
+  thrust_min: 0.05
+  thrust_max: 0.9
+estimation:
+  acc_source: complementary     # thrust model corrected by HIGHRES_IMU
+  acc_filter_tau_s: 0.3
+  thrust_time_constant_s: 0.05  # rotors' lag in the thrust model (PX4 SIH: 0.05 s)
+telemetry:
+  rates_hz: {LOCAL_POSITION_NED: 50, ATTITUDE_QUATERNION: 50, HIGHRES_IMU: 50, EXTENDED_SYS_STATE: 5}
+  stale_after_s: 0.5            # older position/attitude -> stop streaming, HOLD
+session:
+  prestream_s: 1.0              # setpoints streamed before OFFBOARD is requested
+  heartbeat_timeout_s: 3.0
+  connect_timeout_s: 30.0
+  end_action: hold              # at the end of the scenario: hold | land
+  signal_action: hold           # on SIGINT/SIGTERM: hold | land
+scenario:
+  duration_s: 12.0              # the paper's figure 2 horizon; checked at its end
+  seed: 1                       # draws every `spawn: random`
+  center_ned_m: [0.0, 0.0, -5.0]   # common point 5 m above the ground
+  spawn_half_width: 1.0         # p - center, v, a uniform in [-1, 1] per component
+  launch_s: 3.0                 # PX4 holds a spawned vehicle still: the random (p, v, a) is
+                                # flown into along a quintic from rest before t = 0
+vehicles:
+  - name: left
+    spawn: random
+    target_ned_m: [0.0, -0.08660254, -5.0]   # modules of side 0.1 m side by side: y = -0.1 sqrt(3)/2
+  - name: right
+    spawn: random
+    target_ned_m: [0.0, 0.08660254, -5.0]

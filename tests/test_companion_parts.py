@@ -1,0 +1,199 @@
+"""The companion's pure parts, each on its own: the pacer, the time-base monitor, the setpoint
+composer, the executor's two trigger strategies and the plan link, the recorder and its sink."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from etmav.companion.executor import START, AxisExecutor
+from etmav.companion.outputs import OutputsWriter
+from etmav.companion.pacer import StreamPacer
+from etmav.companion.plan_link import InProcessPlanLink
+from etmav.companion.planner import AxisPlanner
+from etmav.companion.recorder import TRACE_COLUMNS, Recorder
+from etmav.companion.setpoint import Composed, Rejected, SetpointComposer
+from etmav.companion.timebase import TimeBaseMonitor
+from etmav.core.daemon_config import DaemonConfig
+from etmav.core.scenario import DaemonTarget
+from etmav.vehicle.estimation import StateSample
+
+LEVEL = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+# -- pacer ----------------------------------------------------------------------------------------
+
+
+def test_pacer_sends_on_samples_at_the_rate_and_falls_back_to_its_timer() -> None:
+    p = StreamPacer(50.0)
+    assert not p.sample_due(0.0, 0.0) and p.timer_deadline(True) == math.inf  # not streaming
+    p.start()
+    assert p.sample_due(0.0, 0.0)
+    p.sent(0.0, 0.0)
+    assert not p.sample_due(0.0175, 0.0175)  # 0.875 period newer: not yet
+    assert p.sample_due(0.0181, 0.0181)  # 0.9 period newer
+    assert not p.sample_due(1.0, 0.005)  # a burst of late samples cannot double the rate
+    assert p.timer_deadline(controlled=True) == pytest.approx(0.025)
+    assert p.timer_deadline(controlled=False) == pytest.approx(0.02)
+    p.sent(0.027, None, deadline=0.025)  # a timer send 2 ms late keeps the grid
+    assert p.timer_deadline(controlled=False) == pytest.approx(0.045)
+    p.sent(0.2, None, deadline=0.045)  # far behind: the grid restarts from now
+    assert p.timer_deadline(controlled=False) == pytest.approx(0.22)
+    p.stop()
+    assert p.timer_deadline(True) == math.inf
+
+
+# -- time base ------------------------------------------------------------------------------------
+
+
+def test_timesync_disagreeing_with_the_time_stamps_raises_one_alarm_per_episode() -> None:
+    tb = TimeBaseMonitor()
+    offset = 9.0  # the samples say local = vehicle + 9 s
+    now = 10.0
+    for shift, alarms in ((0.0, 0), (0.5, 1), (0.6, 1), (0.0, 1), (0.4, 2)):
+        ts1 = tb.request(now)
+        assert ts1 is not None and tb.request(now + 0.5) is None  # one a second
+        back = now + 0.002  # a 2 ms round trip
+        remote = 0.5 * (now + back) - offset - shift
+        kept = tb.on_reply(ts1, remote, back, offset, vehicle_t=1.0)
+        assert len(tb.alarms) == alarms, shift
+        assert kept == (now, remote)  # within a second: the vehicle's boot clock
+        now += 1.0
+    assert tb.alarms[0].disagreement_s == pytest.approx(-0.5, abs=1e-6)
+    assert tb.on_reply(12345, 0.0, now, offset, None) is None  # not ours
+
+
+def test_a_slow_round_trip_is_recorded_but_not_judged() -> None:
+    tb = TimeBaseMonitor()
+    ts1 = tb.request(10.0)
+    assert ts1 is not None
+    tb.on_reply(ts1, 0.5 * (10.0 + 10.3) - 9.0 - 0.4, 10.3, 9.0, None)  # 300 ms round trip
+    assert tb.disagreement_s == pytest.approx(-0.4) and tb.alarms == []
+
+
+# -- setpoint composer ------------------------------------------------------------------------
+
+
+def test_composer_rejects_a_non_finite_plan_and_clips_an_over_limit_one() -> None:
+    cfg = DaemonConfig(hover_thrust=0.5)
+    comp = SetpointComposer(cfg, 0.5)
+    nan = (math.nan,) * 4
+    out = comp.compose(lambda t: [nan, nan, nan], 1.0, 1.0, LEVEL, 0.0)
+    assert isinstance(out, Rejected)
+    huge = (0.0, 0.0, 50.0, 1e4)
+    out = comp.compose(lambda t: [huge, huge, (0.0,) * 4], 1.0, 1.0, LEVEL, 0.0)
+    assert isinstance(out, Composed)
+    lim, sp = cfg.limits, out.setpoint
+    assert max(abs(r) for r in sp.rates_frd_rad_s[:2]) <= lim.max_roll_pitch_rate_rad_s
+    assert lim.thrust_norm_min <= sp.thrust_norm <= lim.thrust_norm_max
+    assert {"tilt", "roll_rate"} <= set(sp.clipped)
+
+
+def test_composer_takes_the_leads_ahead_and_the_feedback_at_the_attitude_time() -> None:
+    cfg = DaemonConfig(hover_thrust=0.5, rate_lead_s=0.07, thrust_lead_s=0.04)
+    comp = SetpointComposer(cfg, 0.5)
+    asked: list[float] = []
+
+    def ref(t: float) -> list[tuple[float, float, float, float]]:
+        asked.append(t)
+        return [(0.0, 0.0, 0.0, 0.0)] * 3
+
+    comp.compose(ref, 10.0, 9.99, LEVEL, 0.0)
+    half = 0.5 / cfg.setpoint_rate_hz
+    assert asked == pytest.approx([9.99, 10.0 + half + 0.07, 10.0 + half + 0.04])
+
+
+def test_hover_is_the_hover_thrust_level() -> None:
+    comp = SetpointComposer(DaemonConfig(hover_thrust=0.42), 0.42)
+    out = comp.compose(lambda t: [(0.0,) * 4] * 3, 1.0, 1.0, LEVEL, 0.0)
+    assert isinstance(out, Composed)
+    assert out.setpoint.thrust_norm == pytest.approx(0.42) and out.setpoint.rates_frd_rad_s == (
+        0.0,
+        0.0,
+        0.0,
+    )
+
+
+# -- executor, planner, plan link ------------------------------------------------------------------
+
+
+def _sample(t: float, x: np.ndarray) -> StateSample:
+    z = np.zeros(3)
+    return StateSample(t, x, np.eye(3), z, z, z)
+
+
+@pytest.mark.parametrize("model", ["per_axis", "full"])
+def test_executor_and_planner_talk_only_through_the_link(model: str) -> None:
+    cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model)
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    x = np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]])
+    ex.request_plans(link, 0.0, x)
+    assert ex.check(_sample(0.0, x), link) == 0  # no plan yet: no trigger, hover
+    assert ex.reference(0.0) == [(0.0, 0.0, 0.0, 0.0)] * 3
+    served = planner.serve(link)
+    assert [e.report.reason for e in served] == [START] * 3
+    assert ex.accept(link) and ex.has_plans and not ex.awaiting
+    assert link.reports.messages == 3 and link.plans.messages == 3
+    ref = ex.reference(0.5)
+    for axis, ev in enumerate(ex.evaluators):
+        assert ev is not None and ref[axis] == ev.at(0.5)
+    # on the plan: no event; off it by more than delta on one axis:
+    on = np.array([r[:3] for r in ex.reference(0.3)])
+    assert ex.check(_sample(0.3, on), link) == 0
+    off = on.copy()
+    off[1, 0] += 0.06
+    sent = ex.check(_sample(0.3, off), link)
+    assert sent == (3 if model == "full" else 1)
+    assert ex.check(_sample(0.31, off), link) == 0  # one report per axis in flight
+    events = planner.serve(link)
+    assert {e.report.reason for e in events} == {"delta"}
+    assert [e.axis for e in events] == ([0, 1, 2] if model == "full" else [1])
+    ex.accept(link)
+    assert not ex.awaiting
+
+
+def test_the_full_model_fires_on_the_joint_error_below_each_axis_threshold() -> None:
+    cfg = DaemonConfig(hover_thrust=0.5, vehicle_model="full")
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    x = np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]])
+    ex.request_plans(link, 0.0, x)
+    planner.serve(link)
+    ex.accept(link)
+    on = np.array([r[:3] for r in ex.reference(0.3)])
+    off = on + np.array([[0.04, 0, 0], [0.04, 0, 0], [0.0, 0, 0]])  # 0.057 > delta jointly
+    assert ex.check(_sample(0.3, off), link) == 3
+
+
+# -- recorder and outputs --------------------------------------------------------------------------
+
+
+def test_recorder_streams_rows_to_the_sink_and_returns_a_frozen_result(tmp_path: Path) -> None:
+    target = DaemonTarget("v", (0.0, 0.0, -5.0))
+    out = OutputsWriter(tmp_path, "v")
+    rec = Recorder(target, sink=out)
+    comp = SetpointComposer(DaemonConfig(hover_thrust=0.5), 0.5)
+    composed = comp.compose(lambda t: [(0.0,) * 4] * 3, 1.0, 1.0, LEVEL, 0.0)
+    assert isinstance(composed, Composed)
+    st = _sample(1.0, np.zeros((3, 3)))
+    for k in range(5):
+        rec.on_setpoint(composed, 0.02 * k, (2, 2, 2), (0.0, 0.0, -5.0))
+        rec.on_sample(st, [None, None, None], launching=False)
+        rec.on_latency(0.0004 + k * 1e-5)
+    rec.on_tilt(math.cos(math.radians(12.0)), flying=True)
+    rec.on_tilt(math.cos(math.radians(20.0)), flying=False)
+    out.flush()
+    rows = (tmp_path / "v_trace.csv").read_text().splitlines()
+    assert rows[0].split(",") == list(TRACE_COLUMNS) and len(rows) == 6
+    assert len(rec.latencies_s) == 5
+    res = rec.result(exit_code=0)
+    assert res["max_tilt_deg"] == pytest.approx(20.0) and res[
+        "max_tilt_flying_deg"
+    ] == pytest.approx(12.0)
+    assert res["latency"]["n"] == 5 and res["exit_code"] == 0
+    assert res.as_json()["final_position_error_m"] is None  # NaN becomes null
+    out.write_result(res)
+    out.close()
+    assert (tmp_path / "v.json").exists() and not (tmp_path / "v.json.tmp").exists()

@@ -1,0 +1,276 @@
+"""The flight state machine as tables: phase and observation in, actions and the next phase out,
+through its public interface only (``step``, ``phase``, ``exit_code``, ``failsafes``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import pytest
+
+from etmav.companion import flight as fl
+from etmav.companion.flight import CommandState as C
+from etmav.companion.flight import Phase as P
+from etmav.core.daemon_config import DaemonConfig
+from etmav.core.scenario import DaemonTarget
+
+CFG = DaemonConfig(hover_thrust=0.5)
+AIR = DaemonTarget("t", (0.0, 0.0, -3.0), duration_s=10.0)
+LAUNCHED = dataclasses.replace(
+    AIR, initial_state=((0.0, 0.0, -3.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+)
+GROUND = dataclasses.replace(AIR, start_ned_m=(0.0, 0.0, -2.0))
+
+#: an autopilot in OFFBOARD, armed, with a fresh estimate: the state while flying
+OK = fl.Observation(
+    now=100.0,
+    vehicle_t=50.0,
+    autopilot=True,
+    heartbeat_age_s=0.2,
+    mode="OFFBOARD",
+    armed=True,
+    hover_thrust_known=True,
+    estimate_ready=True,
+    position_age_s=0.01,
+    setpoints_sent=100,
+    target_error_m=1.0,
+    speed_m_s=1.0,
+    down_m=-3.0,
+)
+
+
+def obs(**kw: Any) -> fl.Observation:
+    return dataclasses.replace(OK, **kw)
+
+
+def machine_in(phase: P, target: DaemonTarget = AIR, **steps: Any) -> fl.FlightStateMachine:
+    """A state machine walked into ``phase`` by observations (never by writing its fields)."""
+    m = fl.FlightStateMachine(CFG, target)
+    m.start(0.0)
+    walk = [  # the phase, and an observation that leaves it for the next one
+        (P.CONNECT, obs(now=1.0, mode="HOLD", armed=False)),
+        (P.CONFIGURE, obs(now=1.1, mode="HOLD", armed=False)),
+        (P.PRESTREAM, obs(now=3.0, mode="HOLD", armed=False)),
+        (P.ARMING, obs(now=3.1, mode="HOLD", armed=True, command=C.ACCEPTED)),
+    ]
+    for here, o in walk:
+        if m.phase == phase:
+            return m
+        assert m.phase == here
+        m.step(o)
+    if m.phase == phase:
+        return m
+    # the heartbeat heard so far still shows HOLD: PX4 acknowledged OFFBOARD a moment ago
+    engaged = obs(now=3.2, vehicle_t=10.0, command=C.ACCEPTED, mode="HOLD", **steps)
+    m.step(engaged)  # -> takeoff, launch or flying
+    if m.phase == P.TAKEOFF and phase != P.TAKEOFF:
+        m.step(obs(now=4.0, vehicle_t=11.0, target_error_m=0.01, speed_m_s=0.01))
+    if m.phase == P.LAUNCH and phase != P.LAUNCH:
+        m.step(obs(now=7.0, vehicle_t=20.0))
+    assert m.phase == phase, m.phase
+    return m
+
+
+def kinds(actions: list[fl.Action]) -> list[str]:
+    out = []
+    for a in actions:
+        name = type(a).__name__
+        if isinstance(a, fl.SetMode):
+            name += f"({a.mode}{', final' if a.final else ''})"
+        elif isinstance(a, fl.Failsafe):
+            name += f"({a.kind})"
+        out.append(name)
+    return out
+
+
+# -- the way to the scenario ---------------------------------------------------------------------
+
+WAY = [
+    # phase, observation, actions, next phase
+    (P.CONNECT, obs(now=5.0, autopilot=False), [], P.CONNECT),
+    (P.CONNECT, obs(now=1.0), ["RequestStreams"], P.CONFIGURE),
+    (
+        P.CONFIGURE,
+        obs(now=1.2, hover_thrust_known=False, estimate_ready=False),
+        ["RequestParam"],
+        P.CONFIGURE,
+    ),
+    (P.CONFIGURE, obs(now=1.2), ["StartStream"], P.PRESTREAM),
+    (P.PRESTREAM, obs(now=1.5), [], P.PRESTREAM),  # prestream_s (1 s) not over
+    (P.PRESTREAM, obs(now=3.0, setpoints_sent=1), [], P.PRESTREAM),  # two setpoints at least
+    (P.PRESTREAM, obs(now=3.0, mode="HOLD", armed=False), ["Arm"], P.ARMING),
+    (P.PRESTREAM, obs(now=3.0, mode="HOLD"), ["SetMode(OFFBOARD)"], P.ENGAGING),
+    (P.PRESTREAM, obs(now=3.0), ["StartScenario"], P.FLYING),  # already in OFFBOARD, armed
+    (P.ARMING, obs(mode="HOLD", armed=False, command=C.PENDING), [], P.ARMING),
+    (P.ARMING, obs(mode="HOLD", command=C.ACCEPTED), ["SetMode(OFFBOARD)"], P.ENGAGING),
+    (P.ENGAGING, obs(mode="HOLD", command=C.PENDING), [], P.ENGAGING),
+    (P.ENGAGING, obs(command=C.ACCEPTED), ["StartScenario"], P.FLYING),
+]
+
+
+@pytest.mark.parametrize(("phase", "o", "actions", "after"), WAY)
+def test_the_way_to_the_scenario(phase: P, o: fl.Observation, actions: list[str], after: P) -> None:
+    m = machine_in(phase)
+    assert kinds(m.step(o)) == actions
+    assert m.phase == after and m.exit_code == 0
+
+
+def test_a_ground_spawn_takes_off_first_and_a_moving_start_is_launched_into() -> None:
+    m = machine_in(P.ENGAGING, GROUND)
+    acts = m.step(obs(command=C.ACCEPTED, on_ground=True, down_m=0.0))
+    assert acts == [fl.FlyTo((0.0, 0.0, -2.0))] and m.phase == P.TAKEOFF
+    assert m.step(obs(now=101.0, target_error_m=0.5, speed_m_s=0.0)) == []
+    assert kinds(m.step(obs(now=102.0, target_error_m=0.05, speed_m_s=0.05))) == ["StartScenario"]
+    m = machine_in(P.ENGAGING, LAUNCHED)
+    assert kinds(m.step(obs(command=C.ACCEPTED, vehicle_t=40.0))) == ["Launch"]
+    assert m.launch_t0 == 40.0 and m.phase == P.LAUNCH
+    assert m.step(obs(vehicle_t=42.9)) == []  # launch_s = 3 s on the vehicle's clock
+    assert kinds(m.step(obs(vehicle_t=43.0))) == ["StartScenario"]
+    assert m.scenario_t0 == 43.0 and m.phase == P.FLYING
+
+
+def test_the_scenario_ends_on_the_vehicle_clock_with_the_end_action() -> None:
+    m = machine_in(P.FLYING)  # t0 = vehicle 10.0, duration 10 s
+    assert m.step(obs(now=1000.0, vehicle_t=19.99)) == []  # local time does not end it
+    assert kinds(m.step(obs(vehicle_t=20.0))) == [
+        "RecordFinal",
+        "StopStream",
+        "SetMode(HOLD, final)",
+    ]
+    assert m.phase == P.ENDING
+    assert m.step(obs(vehicle_t=20.1, command=C.PENDING)) == []
+    m.step(obs(vehicle_t=20.2, command=C.ACCEPTED))
+    assert m.phase == P.DONE and m.exit_code == 0
+
+
+def test_an_ending_the_autopilot_refuses_exits_1() -> None:
+    m = machine_in(P.FLYING)
+    m.step(obs(vehicle_t=30.0))
+    m.step(obs(vehicle_t=30.1, command=C.REFUSED, command_text="command 176 -> DENIED"))
+    assert m.phase == P.DONE and m.exit_code == 1 and "DENIED" in m.message
+
+
+# -- failsafes ------------------------------------------------------------------------------------
+
+FAILSAFES = [
+    # phase, observation, failsafe, actions
+    (
+        P.FLYING,
+        obs(heartbeat_age_s=3.5),
+        "heartbeat_lost",
+        ["Failsafe(heartbeat_lost)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
+    ),
+    (
+        P.FLYING,
+        obs(telemetry_stale=True, position_age_s=0.7),
+        "telemetry_stale",
+        ["Failsafe(telemetry_stale)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
+    ),
+    (
+        P.PRESTREAM,
+        obs(now=1.3, telemetry_stale=True),
+        "telemetry_stale",
+        ["Failsafe(telemetry_stale)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
+    ),
+    (
+        P.FLYING,
+        obs(rejected_in_row=3, rejection="not finite"),
+        "bad_setpoint",
+        ["Failsafe(bad_setpoint)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
+    ),
+    (  # someone else took the vehicle: let go, command nothing
+        P.FLYING,
+        obs(mode="POSCTL"),
+        "mode_changed",
+        ["Failsafe(mode_changed)", "StopStream", "RecordFinal"],
+    ),
+    (
+        P.ARMING,
+        obs(mode="HOLD", armed=False, command=C.REFUSED, command_text="DENIED: not ready"),
+        "arm_refused",
+        ["Failsafe(arm_refused)", "StopStream", "RecordFinal"],
+    ),
+    (
+        P.ENGAGING,
+        obs(mode="HOLD", command=C.REFUSED),
+        "offboard_refused",
+        ["Failsafe(offboard_refused)", "StopStream", "RecordFinal"],
+    ),
+    (
+        P.CONNECT,
+        obs(now=31.0, autopilot=False),
+        "no_autopilot",
+        ["Failsafe(no_autopilot)", "StopStream", "RecordFinal"],
+    ),
+    (
+        P.CONFIGURE,
+        obs(now=40.0, estimate_ready=False, hover_thrust_known=False),
+        "no_telemetry",
+        ["Failsafe(no_telemetry)", "StopStream", "RecordFinal"],
+    ),
+]
+
+
+@pytest.mark.parametrize(("phase", "o", "kind", "actions"), FAILSAFES)
+def test_failsafes(phase: P, o: fl.Observation, kind: str, actions: list[str]) -> None:
+    m = machine_in(phase)
+    assert kinds(m.step(o)) == actions
+    assert m.phase == P.FAILED and m.exit_code == 1
+    assert [f.kind for f in m.failsafes] == [kind] and m.failsafes[0].phase == phase.value
+    assert m.message.startswith(kind)
+    assert m.step(obs(now=o.now + 1.0)) == []  # nothing happens after a failsafe
+
+
+NOT_FAILSAFES = [
+    (P.CONNECT, obs(now=5.0, autopilot=False, heartbeat_age_s=99.0, telemetry_stale=True)),
+    (P.FLYING, obs(heartbeat_age_s=2.9, position_age_s=0.49)),
+    (P.FLYING, obs(rejected_in_row=2)),
+    (P.ENGAGING, obs(mode="HOLD", command=C.PENDING)),  # not in OFFBOARD yet: no mode change
+    # the heartbeat that arrived before OFFBOARD was accepted still says HOLD
+    (P.FLYING, obs(now=3.3, vehicle_t=10.1, mode="HOLD", heartbeat_age_s=0.5)),
+]
+
+
+def test_a_mode_change_before_the_first_offboard_heartbeat_is_caught() -> None:
+    m = machine_in(P.FLYING)  # engaged at local 3.2, the last heartbeat (HOLD) before that
+    assert m.step(obs(now=3.3, vehicle_t=10.1, mode="HOLD", heartbeat_age_s=0.5)) == []
+    acts = m.step(obs(now=3.5, vehicle_t=10.3, mode="POSCTL", heartbeat_age_s=0.1))  # heard 3.4
+    assert kinds(acts) == ["Failsafe(mode_changed)", "StopStream", "RecordFinal"]
+
+
+@pytest.mark.parametrize(("phase", "o"), NOT_FAILSAFES)
+def test_what_is_not_a_failsafe(phase: P, o: fl.Observation) -> None:
+    m = machine_in(phase)
+    m.step(o)
+    assert m.phase != P.FAILED and not m.failsafes
+
+
+def test_leaving_offboard_by_our_own_command_is_not_a_mode_change() -> None:
+    m = machine_in(P.FLYING)
+    m.step(obs(stop_requested="SIGINT"))
+    assert m.phase == P.ENDING and m.stop_reason == "SIGINT"
+    m.step(obs(mode="HOLD", command=C.PENDING))
+    assert m.phase == P.DONE and not m.failsafes and m.exit_code == 0
+
+
+def test_a_stop_request_ends_with_the_signal_action() -> None:
+    m = fl.FlightStateMachine(dataclasses.replace(CFG, signal_action="land"), AIR)
+    m.start(0.0)
+    m.step(obs(now=1.0))
+    m.step(obs(now=1.1))
+    acts = m.step(obs(now=1.2, stop_requested="SIGTERM"))
+    assert kinds(acts) == ["RecordFinal", "StopStream", "SetMode(LAND, final)"]
+    before = fl.FlightStateMachine(CFG, AIR)
+    before.start(0.0)
+    assert kinds(before.step(obs(autopilot=False, stop_requested="SIGINT"))) == [
+        "RecordFinal",
+        "StopStream",
+    ]
+    assert before.phase == P.DONE  # nothing to command before the autopilot is found
+
+
+def test_a_lost_heartbeat_while_ending_is_the_end_not_a_failsafe() -> None:
+    m = machine_in(P.FLYING)
+    m.step(obs(vehicle_t=30.0))
+    m.step(obs(heartbeat_age_s=5.0, command=C.PENDING))
+    assert m.phase == P.DONE and not m.failsafes
