@@ -46,7 +46,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from etmav.core.scenario import load_scenario
-from etmav.tools.sitl import sim_config
+from etmav.tools.sitl_run import sim_config
 
 
 def free_offset() -> int:

@@ -25,7 +25,7 @@ import yaml
 from pymavlink import mavutil
 
 from etmav.core.scenario import load_scenario
-from etmav.tools.sitl import sim_config
+from etmav.tools.sitl_run import sim_config
 
 pytestmark = pytest.mark.sitl
 

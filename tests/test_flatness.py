@@ -59,7 +59,8 @@ def _accel(rot: np.ndarray, mu: float) -> np.ndarray:
 
 
 def test_rates_reproduce_finite_difference_jerk() -> None:
-    """Fly the rigid body (12) with (mu_dot, omega) for +-h; d a / dt is the jerk that (15) inverts."""
+    """Fly the rigid body (12) with (mu_dot, omega) for +-h; d a / dt is the jerk that (15)
+    inverts."""
     rng = np.random.default_rng(2)
     h = 1e-5
     for _ in range(200):
@@ -74,7 +75,8 @@ def test_rates_reproduce_finite_difference_jerk() -> None:
         jerk = (a_at(h) - a_at(-h)) / (2 * h)
         got_mu_dot, got_omega = jerk_to_rates(jerk, rot0, mu0)
         assert got_mu_dot == pytest.approx(mu_dot, abs=1e-6)
-        # Only the part of omega across the thrust axis moves a: the least-norm answer drops the rest.
+        # Only the part of omega across the thrust axis moves a: the least-norm answer drops the
+        # rest.
         expected = omega - THRUST_AXIS_FRD * (THRUST_AXIS_FRD @ omega)
         np.testing.assert_allclose(got_omega, expected, atol=1e-6)
         np.testing.assert_allclose(got_omega @ THRUST_AXIS_FRD, 0.0, atol=1e-12)

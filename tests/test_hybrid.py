@@ -1,4 +1,5 @@
-"""The hybrid simulator on systems with known solutions: events are true roots, hybrid time is right."""
+"""The hybrid simulator on systems with known solutions: events are true roots, hybrid time is
+right."""
 
 from __future__ import annotations
 

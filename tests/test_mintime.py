@@ -1,4 +1,4 @@
-"""Tests of etmav.control.mintime: closed forms, invariants, seeded sweeps, and Ruckig as an oracle."""
+"""Tests of etmav.control.mintime: closed forms, invariants, seeded sweeps, Ruckig as an oracle."""
 
 from __future__ import annotations
 

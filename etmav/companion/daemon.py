@@ -31,15 +31,16 @@ import numpy as np
 
 from etmav.companion import flight as fl
 from etmav.companion.executor import HOVER, AxisExecutor
+from etmav.companion.observation import NEEDS_POSITION, observe
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
 from etmav.companion.plan_link import InProcessPlanLink, PlanLink
 from etmav.companion.planner import AxisPlanner
-from etmav.companion.recorder import FlightResult, Recorder, time_alarm_json
-from etmav.companion.setpoint import SET_ATTITUDE_TARGET, Rejected, wire_values
+from etmav.companion.recorder import FlightResult, Recorder
+from etmav.companion.results import flight_result
+from etmav.companion.setpoint import SET_ATTITUDE_TARGET, Rejected, SetpointCounters, wire_values
 from etmav.companion.telemetry import VehicleTelemetry
 from etmav.companion.timebase import TimeBaseMonitor
-from etmav.control.quintic import QuinticReference
 from etmav.core.clock import Clock, wall_time
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.scenario import DaemonTarget
@@ -61,14 +62,6 @@ WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
 FLUSH_S = 1.0
 MAX_DATAGRAMS_PER_ITERATION = 64
 _SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
-
-
-@dataclasses.dataclass
-class SetpointCounters:
-    sent: int = 0
-    rejected: int = 0
-    rejected_in_row: int = 0
-    last_rejection: str = ""
 
 
 class Daemon:
@@ -249,53 +242,28 @@ class Daemon:
 
     def _observe(self, now: float) -> fl.Observation:
         s, tel = self.session, self.telemetry
-        v = s.vehicle
         if tel.hover_thrust is None and "MPC_THR_HOVER" in s.params:
             tel.set_hover_thrust(float(s.params["MPC_THR_HOVER"]))
             log.info("%s: hover thrust %.4f from MPC_THR_HOVER", self.target.name, tel.hover_thrust)
-        est = tel.estimator
-        obs = fl.Observation(
-            now=now,
-            vehicle_t=self._vt(now) if tel.ready else None,
-            autopilot=v is not None,
-            heartbeat_age_s=s.heartbeat_age(now),
-            mode=v.mode if v is not None and v.heartbeats else None,
-            armed=v is not None and v.armed,
-            on_ground=tel.on_ground,
-            hover_thrust_known=est is not None,
-            estimate_ready=tel.ready,
-            telemetry_stale=est is not None and est.is_stale(now),
-            position_age_s=est.position_age_s(now) if est is not None else math.inf,
-            setpoints_sent=self.setpoints.sent,
-            rejected_in_row=self.setpoints.rejected_in_row,
-            rejection=self.setpoints.last_rejection,
-            command=_command_state(self._cmd),
-            command_text=self._cmd.describe() if self._cmd is not None else "",
-            stop_requested=self._stop,
+        return observe(
+            now,
+            self._vt(now) if tel.ready else None,
+            s,
+            tel,
+            self.setpoints,
+            self._cmd,
+            self._stop,
+            with_position=self.flight.phase in NEEDS_POSITION,
         )
-        if est is not None and tel.ready and self.flight.phase in _NEEDS_POSITION:
-            st = est.state()
-            obs = dataclasses.replace(
-                obs,
-                target_error_m=float(np.linalg.norm(st.x[:, 0])),
-                speed_m_s=float(np.linalg.norm(st.vel_ned_m_s)),
-                down_m=float(st.pos_ned_m[2]),
-            )
-        return obs
 
     def _do(self, action: fl.Action, now: float) -> None:
-        s, est = self.session, self.telemetry.estimator
+        s, tel = self.session, self.telemetry
         if isinstance(action, fl.RequestStreams):
-            rates = dict(self.cfg.telemetry_rates_hz)
-            for msg_id, name in TELEMETRY.items():
-                s.set_message_interval(now, msg_id, rates[name])
-            if self.cfg.unused_streams_off:
-                for msg_id in UNUSED_STREAMS:
-                    s.set_message_interval(now, msg_id, 0.0)
+            self._request_streams(now)
         elif isinstance(action, fl.RequestParam):
             s.request_param(action.name)
         elif isinstance(action, fl.StartStream):
-            self.telemetry.hold_heading()
+            tel.hold_heading()
             self.pacer.start()
         elif isinstance(action, fl.StopStream):
             self.pacer.stop()
@@ -303,31 +271,31 @@ class Daemon:
             self._cmd = s.arm(now)
         elif isinstance(action, fl.SetMode):
             self._cmd = s.set_mode(now, action.mode)
-            if action.final:
-                self._final = self._cmd
+            self._final = self._cmd if action.final else self._final
         elif isinstance(action, fl.Failsafe):
             self.recorder.on_failsafe(action, self._t_rel(now))
         elif isinstance(action, fl.RecordFinal):
-            self.recorder.on_final(est.state() if self.telemetry.ready else None, self._t_rel(now))  # type: ignore[union-attr]
+            st = tel.estimator.state() if tel.estimator is not None and tel.ready else None
+            self.recorder.on_final(st, self._t_rel(now))
         else:
-            assert est is not None
             self._fly(action, now)
+
+    def _request_streams(self, now: float) -> None:
+        rates = dict(self.cfg.telemetry_rates_hz)
+        for msg_id, name in TELEMETRY.items():
+            self.session.set_message_interval(now, msg_id, rates[name])
+        if self.cfg.unused_streams_off:
+            for msg_id in UNUSED_STREAMS:
+                self.session.set_message_interval(now, msg_id, 0.0)
 
     def _fly(self, action: fl.FlyTo | fl.Launch | fl.StartScenario, now: float) -> None:
         """Start a leg: the take-off, the launch, the scenario."""
         est = self.telemetry.estimator
         assert est is not None
         if isinstance(action, fl.Launch):
-            st = est.state()
-            start = np.vstack([st.pos_ned_m, st.vel_ned_m_s, st.acc_ned_m_s2])
-            end = np.asarray(self.target.initial_state, dtype=float)
+            assert self.target.initial_state is not None
             t0 = self.flight.launch_t0 if self.flight.launch_t0 is not None else self._vt(now)
-            self.executor.fly_launch(
-                [
-                    QuinticReference(t0, self.target.launch_s, start[:, i], end[:, i])
-                    for i in range(3)
-                ]
-            )
+            self.executor.launch(est.state(), self.target.initial_state, t0, self.target.launch_s)
             est.target_ned_m = np.zeros(3)  # the quintics are absolute
             return
         goal = action.target_ned_m if isinstance(action, fl.FlyTo) else self.target.target_ned_m
@@ -377,48 +345,23 @@ class Daemon:
         self.pacer.sent(now, est.newest_sample_t_s, deadline=deadline)
         est.on_thrust_command(sp.thrust_norm, vt)
         if controlled:
-            self.recorder.on_setpoint(
-                res, self._trace_t(vt), self.executor.modes(), self._goal(est)
-            )
+            f, g = self.flight, est.target_ned_m
+            t = self.recorder.trace_time(vt, f.scenario_t0, f.launch_t0)
+            goal = (float(g[0]), float(g[1]), float(g[2]))
+            self.recorder.on_setpoint(res, t, self.executor.modes(), goal)
         return True
-
-    def _trace_t(self, vt: float) -> float:
-        """The trace's time: the scenario's (negative during the launch, -1000 and on before)."""
-        t0, lt0 = self.flight.scenario_t0, self.flight.launch_t0
-        if t0 is not None:
-            return vt - t0
-        if lt0 is not None:
-            return vt - lt0 - self.target.launch_s
-        return vt - 1000.0
-
-    @staticmethod
-    def _goal(est: Any) -> tuple[float, float, float]:
-        g = est.target_ned_m
-        return (float(g[0]), float(g[1]), float(g[2]))
 
     # -- results --------------------------------------------------------------------------------
     def result(self) -> FlightResult:
-        est, comp = self.telemetry.estimator, self.telemetry.composer
-        t0 = self.flight.scenario_t0
-        return self.recorder.result(
-            setpoints_sent=self.setpoints.sent,
-            setpoints_rejected=self.setpoints.rejected,
-            phase=self.flight.phase.value,
-            stop_reason=self.flight.stop_reason,
-            exit_code=self.flight.exit_code,
-            message=self.flight.message,
-            plan_link={
-                "plans": dataclasses.asdict(self.plan_link.plans),
-                "event_reports": dataclasses.asdict(self.plan_link.reports),
-            },
-            clips=dict(comp.transform.clip_counts) if comp is not None else {},
-            timesync={
-                "disagreement_s": self.timebase.disagreement_s,
-                "alarms": [time_alarm_json(a, t0) for a in self.timebase.alarms],
-            },
-            estimator=dataclasses.asdict(est.counters) if est is not None else {},
-            link=dataclasses.asdict(self.link.counters),
-            statustext=[t for _, _, t in self.session.statustexts],
+        return flight_result(
+            self.recorder,
+            self.flight,
+            self.setpoints,
+            self.plan_link,
+            self.telemetry,
+            self.timebase,
+            dataclasses.asdict(self.link.counters),
+            [t for _, _, t in self.session.statustexts],
         )
 
     def write_outputs(self) -> None:
@@ -427,18 +370,5 @@ class Daemon:
             self.outputs.close()
 
 
-_NEEDS_POSITION = frozenset(
-    {fl.Phase.PRESTREAM, fl.Phase.ARMING, fl.Phase.ENGAGING, fl.Phase.TAKEOFF}
-)
-
-
 def _hover(t: float) -> list[tuple[float, float, float, float]]:
     return list(HOVER)
-
-
-def _command_state(cmd: Command | None) -> fl.CommandState:
-    if cmd is None:
-        return fl.CommandState.NONE
-    if cmd.pending:
-        return fl.CommandState.PENDING
-    return fl.CommandState.ACCEPTED if cmd.accepted else fl.CommandState.REFUSED

@@ -67,9 +67,18 @@ class AxisExecutor:
             got = True
         return got
 
-    def fly_launch(self, launch: list[QuinticReference]) -> None:
-        """Follow the launch quintics (one per axis) instead of plans until the next leg."""
-        self._launch = launch
+    def launch(
+        self,
+        st: StateSample,
+        end: tuple[tuple[float, float, float], ...],
+        t0: float,
+        duration_s: float,
+    ) -> None:
+        """Follow quintics from the state ``st`` to ``end`` (rows p, v, a; NED, absolute) over
+        ``duration_s`` from vehicle time ``t0``, instead of plans, until the next leg."""
+        start = np.vstack([st.pos_ned_m, st.vel_ned_m_s, st.acc_ned_m_s2])
+        goal = np.asarray(end, dtype=float)
+        self._launch = [QuinticReference(t0, duration_s, start[:, i], goal[:, i]) for i in range(3)]
 
     @property
     def launching(self) -> bool:

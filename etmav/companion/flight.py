@@ -453,16 +453,16 @@ class FlightStateMachine:
 
     def _launch(self, obs: Observation) -> list[Action]:
         t0 = self._m.launch_t0
-        if t0 is not None and obs.vehicle_t is not None:
-            if obs.vehicle_t - t0 >= self.target.launch_s:
-                return self._start_scenario(obs)
+        vt = obs.vehicle_t
+        if t0 is not None and vt is not None and vt - t0 >= self.target.launch_s:
+            return self._start_scenario(obs)
         return []
 
     def _flying(self, obs: Observation) -> list[Action]:
         t0 = self._m.scenario_t0
-        if t0 is not None and obs.vehicle_t is not None:
-            if obs.vehicle_t - t0 >= self.target.duration_s:
-                return self._end(obs, self.cfg.end_action, "end of scenario")
+        vt = obs.vehicle_t
+        if t0 is not None and vt is not None and vt - t0 >= self.target.duration_s:
+            return self._end(obs, self.cfg.end_action, "end of scenario")
         return []
 
     def _ending(self, obs: Observation) -> list[Action]:

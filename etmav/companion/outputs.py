@@ -1,6 +1,7 @@
 """The outputs writer: one flight's files in ``OUT``, written as the flight goes.
 
-``NAME_trace.csv`` (one row per controlled setpoint, :data:`~etmav.companion.recorder.TRACE_COLUMNS`),
+``NAME_trace.csv`` (one row per controlled setpoint, columns
+:data:`~etmav.companion.recorder.TRACE_COLUMNS`),
 ``NAME_events.csv`` (one row per event), ``NAME_latency.csv`` (telemetry-to-setpoint seconds)
 are appended as rows come and flushed every :meth:`OutputsWriter.flush`; ``NAME.json`` (the
 :class:`~etmav.companion.recorder.FlightResult`) is written at the end. A killed daemon loses at

@@ -118,6 +118,15 @@ class Recorder:
         the next state sample (:meth:`on_sample`)."""
         self._pending = _Pending(t_rel, composed, modes, target_ned_m)
 
+    def trace_time(self, vt: float, scenario_t0: float | None, launch_t0: float | None) -> float:
+        """The trace's time of vehicle time ``vt``: the scenario's (negative during the launch;
+        from -1000 on before it, in the take-off)."""
+        if scenario_t0 is not None:
+            return vt - scenario_t0
+        if launch_t0 is not None:
+            return vt - launch_t0 - self.target.launch_s
+        return vt - 1000.0
+
     def on_latency(self, seconds: float) -> None:
         self.latencies_s.append(seconds)
         if self.sink is not None:

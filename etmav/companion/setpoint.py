@@ -5,7 +5,8 @@ Leads: a setpoint is held for one period, so the rate feed-forward and the thrus
 taken at the middle of that hold, plus the rate loop's lag (``setpoint.rate_lead_s``) and the
 rotors' lag (``thrust_lead_s``); the feedback compares the measured thrust axis with the plan at
 the instant the attitude was measured. Drag: the plan's a* is kinematic, the rotors must also
-beat c·v (``linear_drag_1_s``). The transformation (15) is :class:`~etmav.vehicle.flatness.InputTransform`.
+beat c·v (``linear_drag_1_s``). The transformation (15) is
+:class:`~etmav.vehicle.flatness.InputTransform`.
 A non-finite or out-of-limit result is never sent. Pure: no I/O, no clock.
 """
 
@@ -24,6 +25,14 @@ TYPE_MASK_RATES_THRUST = 128
 #: Ignored under type_mask 128, but a valid quaternion (MAVSDK sends zeros).
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 SET_ATTITUDE_TARGET = wire.spec("SET_ATTITUDE_TARGET")
+
+
+@dataclass
+class SetpointCounters:
+    sent: int = 0
+    rejected: int = 0
+    rejected_in_row: int = 0
+    last_rejection: str = ""
 
 
 @dataclass(frozen=True)

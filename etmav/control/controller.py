@@ -8,7 +8,8 @@ u = u*(τ; x̂, q, p). An event happens when ξ ∈ D = D_δ ∪ D_τ; the jump 
 - :class:`Executor` holds the current plan, evaluates the trigger on each sample and emits
   :class:`EventReport` values.
 - :class:`EventTriggeredController` joins them for one process; it does not read a clock: every
-  call carries its time ``t``, so it serves the exact hybrid simulation and the sampled daemon alike.
+  call carries its time ``t``, so it serves the exact hybrid simulation and the sampled daemon
+  alike.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from etmav.control.lqr import lqr
 from etmav.control.modes import DualModeSets, Mode, ModeGraph
 from etmav.control.ocp import LqrSolver, MinTimeSolver, OcpSolver, Trajectory
 from etmav.control.trigger import Trigger
-from etmav.core.errors import AssumptionError
+from etmav.core.errors import AssumptionError, ParameterError, check_choice, check_number
 
 TRIPLE_INTEGRATOR_A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
 TRIPLE_INTEGRATOR_B = np.array([[0.0], [0.0], [1.0]])
@@ -48,22 +49,30 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         q = np.asarray(self.Q, dtype=float)
         if q.shape != (3, 3) or not np.all(np.isfinite(q)):
-            raise ValueError(f"Q must be a finite 3x3 matrix, got {self.Q!r}")
-        if not np.allclose(q, q.T) or np.min(np.linalg.eigvalsh((q + q.T) / 2)) < 0:
-            raise ValueError(f"Q must be symmetric positive semidefinite, got {self.Q!r}")
+            raise ParameterError("Q", f"must be a finite 3x3 matrix, got {self.Q!r}")
+        if not np.allclose(q, q.T):
+            raise ParameterError("Q", "must be symmetric")
+        if np.min(np.linalg.eigvalsh((q + q.T) / 2)) < 0:
+            raise ParameterError("Q", "must be positive semidefinite")
         for name in ("R", "eps_bar", "eps", "delta", "tau_bar"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            check_number(name, getattr(self, name), gt=0)
         if not self.eps < self.eps_bar:
-            raise ValueError(
-                f"eps must be < eps_bar so that U1 ∪ U2 covers the space, got eps={self.eps!r}, "
-                f"eps_bar={self.eps_bar!r}"
+            raise ParameterError(
+                "eps",
+                f"must be < eps_bar = {self.eps_bar:g} (so that U1 ∪ U2 covers R³), "
+                f"got {self.eps:g}",
             )
-        if not (math.isfinite(self.timer_margin_s) and self.timer_margin_s >= 0):
-            raise ValueError(f"timer_margin_s must be >= 0, got {self.timer_margin_s!r}")
-        if self.jump_rule not in JUMP_RULES:
-            raise ValueError(f"jump_rule must be one of {JUMP_RULES}, got {self.jump_rule!r}")
+        check_number("timer_margin_s", self.timer_margin_s, ge=0)
+        check_choice("jump_rule", self.jump_rule, JUMP_RULES)
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ParameterError("seed", f"must be an integer >= 0, got {self.seed!r}")
+        if self.trigger_weights is not None:
+            if len(self.trigger_weights) != 3:
+                raise ParameterError(
+                    "trigger_weights", f"must be 3 numbers, got {self.trigger_weights!r}"
+                )
+            for i, w in enumerate(self.trigger_weights):
+                check_number(f"trigger_weights[{i}]", w, gt=0)
 
     @property
     def Q_matrix(self) -> np.ndarray:

@@ -62,7 +62,8 @@ class LqrGain:
         return np.asarray(np.sqrt(level * np.einsum("ij,ji->i", self.K, Pinv_Kt)), dtype=float)
 
     def check_input_constraint(self, level: float, max_input: float) -> None:
-        """Raise AssumptionError unless every prediction from {xᵀPx < level} keeps |u| <= max_input."""
+        """Raise AssumptionError unless every prediction from {xᵀPx < level} keeps
+        |u| <= max_input."""
         bound = float(np.max(self.input_bound(level)))
         if bound > max_input:
             raise AssumptionError(

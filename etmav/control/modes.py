@@ -178,6 +178,26 @@ class ModeGraph:
 
     # -- Assumption 1 ---------------------------------------------------------------------------
     def _validate(self) -> None:
+        """Assumption 1, rule by rule; the first one broken is an AssumptionError."""
+        self._check_modes()
+        self._check_edges()
+        cycle = self._find_cycle()
+        if cycle:
+            raise AssumptionError(f"the mode graph has a cycle: {' -> '.join(map(str, cycle))}")
+        for q in self.modes:
+            if q not in self.targets and not self._reaches_target(q):
+                raise AssumptionError(f"no directed walk from mode {q} to a target mode in Q0")
+        for q in self.targets:
+            if not self.modes[q].region.is_bounded():
+                raise AssumptionError(
+                    f"U_{q} of target mode {q} must be bounded (an ellipsoid needs P positive "
+                    "definite)"
+                )
+        ok, why = _covers([m.region for m in self.modes.values()], self.dim)
+        if not ok:
+            raise AssumptionError(f"the sets U_q do not cover the state space: {why}")
+
+    def _check_modes(self) -> None:
         if not self.modes:
             raise AssumptionError("the mode graph has no modes")
         for q, mode in self.modes.items():
@@ -194,6 +214,8 @@ class ModeGraph:
                 raise AssumptionError(
                     f"target mode {q} is not a mode (modes: {sorted(self.modes)})"
                 )
+
+    def _check_edges(self) -> None:
         for q, p in self.edges:
             for node in (q, p):
                 if node not in self.modes:
@@ -202,33 +224,19 @@ class ModeGraph:
                     )
             if q == p and q not in self.targets:
                 raise AssumptionError(
-                    f"self-loop ({q}, {q}) at mode {q}, which is not a target: the graph must be acyclic"
+                    f"self-loop ({q}, {q}) at mode {q}, which is not a target: the graph must "
+                    "be acyclic"
                 )
             if q in self.targets and p != q:
                 raise AssumptionError(
-                    f"edge ({q}, {p}) leaves target mode {q}: target modes only have their self-loop"
+                    f"edge ({q}, {p}) leaves target mode {q}: target modes only have their "
+                    "self-loop"
                 )
         for q in self.targets:
             if (q, q) not in self.edges:
                 raise AssumptionError(
                     f"target mode {q} needs a solver for its self-loop ({q}, {q})"
                 )
-        cycle = self._find_cycle()
-        if cycle:
-            raise AssumptionError(f"the mode graph has a cycle: {' -> '.join(map(str, cycle))}")
-        for q in self.modes:
-            if q in self.targets:
-                continue
-            if not self._reaches_target(q):
-                raise AssumptionError(f"no directed walk from mode {q} to a target mode in Q0")
-        for q in self.targets:
-            if not self.modes[q].region.is_bounded():
-                raise AssumptionError(
-                    f"U_{q} of target mode {q} must be bounded (an ellipsoid needs P positive definite)"
-                )
-        ok, why = _covers([m.region for m in self.modes.values()], self.dim)
-        if not ok:
-            raise AssumptionError(f"the sets U_q do not cover the state space: {why}")
 
     def successors(self, q: int) -> list[int]:
         return sorted(p for (a, p) in self.edges if a == q)

@@ -4,8 +4,8 @@ A minimum-time plan is evaluated arc by arc with :func:`etmav.control.mintime.in
 start states of :meth:`~etmav.control.mintime.MinTimeSolution.arcs` (the same operations as the
 solution's own ``at``, so the same bits); an LQR plan is expanded once in the closed loop's
 eigenvectors from :attr:`~etmav.control.lqr.LqrGain.modal_form`. A call then costs a few
-microseconds instead of numpy's tens. Same semantics as :meth:`etmav.control.controller.Plan.state_at`
-and ``input_at`` (tested against them).
+microseconds instead of numpy's tens. Same semantics as
+:meth:`etmav.control.controller.Plan.state_at` and ``input_at`` (tested against them).
 
 Pure mathematics: no I/O, no clock.
 """

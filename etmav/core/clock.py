@@ -1,9 +1,12 @@
-"""Clocks. This is the one module of etmav that reads the real time; everything else takes a clock."""
+"""Clocks. This is the one module of etmav that reads the real time; everything else takes a
+clock."""
 
 from __future__ import annotations
 
 import time
 from typing import Protocol
+
+from etmav.core.errors import check_number
 
 
 class Clock(Protocol):
@@ -16,12 +19,10 @@ class Clock(Protocol):
 
 
 class MonotonicClock:
-    """Real monotonic time, optionally sped up by ``speed`` (for faster-than-real-time simulation)."""
+    """Real monotonic time, optionally sped up by ``speed`` (faster-than-real-time simulation)."""
 
     def __init__(self, speed: float = 1.0) -> None:
-        if not speed > 0:
-            raise ValueError(f"speed must be > 0, got {speed!r}")
-        self.speed = float(speed)
+        self.speed = check_number("speed", speed, gt=0)
         self._origin = time.monotonic()
 
     def now(self) -> float:

@@ -8,21 +8,23 @@ Usage::
     x0 = ctl.vector("x0", 3)
     r.done()                                     # raises ConfigError for keys nobody read
 
-Errors are :class:`etmav.core.errors.ConfigError` with the full YAML path (``controller.x0[2]``) and the rule.
+Errors are :class:`etmav.core.errors.ConfigError` with the full YAML path (``controller.x0[2]``)
+and the rule.
 """
 
 from __future__ import annotations
 
 import builtins
+import contextlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-from etmav.core.errors import ConfigError
+from etmav.core.errors import AssumptionError, ConfigError, ParameterError
 
 _MISSING = object()
 
@@ -78,6 +80,23 @@ class Reader:
 
     def error(self, key: builtins.str, message: builtins.str) -> ConfigError:
         return ConfigError(self._join(key) if key else self.path, message, source=self.source)
+
+    @contextlib.contextmanager
+    def rules(self, paths: Mapping[builtins.str, tuple[Reader, builtins.str]]) -> Iterator[None]:
+        """Build values inside this block: a :class:`ParameterError` (or AssumptionError) naming a
+        field of ``paths`` becomes a ConfigError at that field's (reader, key); one naming a
+        field not in ``paths`` a ConfigError at this reader's own path."""
+        try:
+            yield
+        except (ParameterError, AssumptionError) as exc:
+            rule = exc.rule if isinstance(exc, ParameterError) else builtins.str(exc)
+            param = exc.param or ""
+            base, bracket, index = param.partition("[")  # ``rhos[1]``: an element of a list
+            where = paths.get(base)
+            if where is None:
+                raise ConfigError(self.path, builtins.str(exc), source=self.source) from None
+            reader, key = where
+            raise reader.error(key + bracket + index, rule) from None
 
     def has(self, key: builtins.str) -> builtins.bool:
         return key in self._data

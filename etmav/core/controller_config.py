@@ -1,4 +1,5 @@
-"""Configuration as frozen dataclasses, read strictly from YAML (see :mod:`etmav.core.config_reader`).
+"""The controller's and the paper's configuration, read strictly from YAML (see
+:mod:`etmav.core.config_reader`).
 
 ``controller:`` (shared by every scenario):
 
@@ -26,55 +27,54 @@ from pathlib import Path
 
 import numpy as np
 
-from etmav.control.controller import JUMP_RULES, ControllerConfig, dual_mode_triple_integrator
+from etmav.control.controller import ControllerConfig, dual_mode_triple_integrator
 from etmav.core.config_reader import Reader
 from etmav.core.defaults import resolve
-from etmav.core.errors import AssumptionError
+from etmav.core.errors import ParameterError, check_number
 
 __all__ = ["ControllerConfig", "PaperConfig", "load_paper", "read_controller", "read_paper"]
 
 
+#: ControllerConfig's fields by YAML key (the same names)
+CONTROLLER_KEYS = (
+    "Q",
+    "R",
+    "eps_bar",
+    "eps",
+    "delta",
+    "tau_bar",
+    "timer_margin_s",
+    "jump_rule",
+    "seed",
+    "trigger_weights",
+)
+
+
+def controller_paths(r: Reader) -> dict[str, tuple[Reader, str]]:
+    """Where each ControllerConfig field sits in the ``controller`` mapping ``r``."""
+    return {k: (r, k) for k in CONTROLLER_KEYS}
+
+
 def read_controller(r: Reader) -> ControllerConfig:
-    """The ``controller`` mapping (already a Reader) into a ControllerConfig, every rule checked."""
+    """The ``controller`` mapping (already a Reader) into a ControllerConfig; its rules are the
+    dataclass's own. The paper's conditions, which need the plant's max jerk, are checked by
+    whatever holds both (:class:`PaperConfig`, the daemon's config)."""
     d = ControllerConfig()
-    q = r.matrix("Q", (3, 3), [list(row) for row in d.Q])
-    if not np.allclose(q, q.T):
-        raise r.error("Q", "must be symmetric")
-    if np.min(np.linalg.eigvalsh(q)) < 0:
-        raise r.error("Q", "must be positive semidefinite")
-    R = r.float("R", d.R, gt=0)
-    eps_bar = r.float("eps_bar", d.eps_bar, gt=0)
-    eps = r.float("eps", d.eps, gt=0)
-    if not eps < eps_bar:
-        raise r.error("eps", f"must be < eps_bar = {eps_bar:g} (so U1 ∪ U2 covers R³), got {eps:g}")
-    weights = None
-    if r.has("trigger_weights"):
-        weights = r.vector("trigger_weights", 3, gt=0)
-    return ControllerConfig(
-        Q=tuple(tuple(float(v) for v in row) for row in q),
-        R=R,
-        eps_bar=eps_bar,
-        eps=eps,
-        delta=r.float("delta", d.delta, gt=0),
-        tau_bar=r.float("tau_bar", d.tau_bar, gt=0),
-        timer_margin_s=r.float("timer_margin_s", d.timer_margin_s, ge=0),
-        jump_rule=r.str("jump_rule", d.jump_rule, choices=JUMP_RULES),
-        seed=r.int("seed", d.seed, ge=0),
-        trigger_weights=weights,  # type: ignore[arg-type]
-    )
-
-
-def check_controller(
-    cfg: ControllerConfig, max_jerk: float, controller: Reader, jerk_reader: Reader, jerk_key: str
-) -> None:
-    """Build the controller once so that a parameter breaking the paper's conditions is a
-    ConfigError at its YAML path (``controller.delta``, ``plant.max_jerk``) rather than later."""
-    try:
-        dual_mode_triple_integrator(cfg, max_jerk)
-    except AssumptionError as exc:
-        if exc.param == "max_jerk":
-            raise jerk_reader.error(jerk_key, str(exc)) from None
-        raise controller.error(exc.param or "", str(exc)) from None
+    weights = r.vector("trigger_weights", 3) if r.has("trigger_weights") else None
+    with r.rules(controller_paths(r)):
+        cfg = ControllerConfig(
+            Q=tuple(tuple(float(v) for v in row) for row in r.matrix("Q", (3, 3), d.Q)),
+            R=r.float("R", d.R),
+            eps_bar=r.float("eps_bar", d.eps_bar),
+            eps=r.float("eps", d.eps),
+            delta=r.float("delta", d.delta),
+            tau_bar=r.float("tau_bar", d.tau_bar),
+            timer_margin_s=r.float("timer_margin_s", d.timer_margin_s),
+            jump_rule=r.str("jump_rule", d.jump_rule),
+            seed=r.int("seed", d.seed),
+            trigger_weights=(weights[0], weights[1], weights[2]) if weights else None,
+        )
+    return cfg
 
 
 @dataclass(frozen=True)
@@ -88,37 +88,54 @@ class PaperConfig:
     disturbance_rad_s: float = 0.2 * math.pi
     horizon_s: float = 10.0
 
+    def __post_init__(self) -> None:
+        check_number("max_jerk", self.max_jerk, gt=0)
+        if len(self.x0) != 3:
+            raise ParameterError("x0", f"must be 3 numbers, got {self.x0!r}")
+        for i, v in enumerate(self.x0):
+            check_number(f"x0[{i}]", v)
+        if not self.rhos:
+            raise ParameterError("rhos", "must list at least one disturbance amplitude")
+        for i, rho in enumerate(self.rhos):
+            check_number(f"rhos[{i}]", rho, ge=0)
+        check_number("disturbance_rad_s", self.disturbance_rad_s, ge=0)
+        check_number("horizon_s", self.horizon_s, gt=0)
+        # the paper's conditions (LQR input bound, the δ-ball in M2) with this plant's max jerk
+        dual_mode_triple_integrator(self.controller, self.max_jerk)
 
-_TI_A = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]
-_TI_B = [[0.0], [0.0], [1.0]]
+
+_TI_A = ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+_TI_B = ((0.0,), (0.0,), (1.0,))
 
 
 def read_paper(r: Reader) -> PaperConfig:
     d = PaperConfig()
     plant = r.sub("plant", optional=True)
-    A = plant.matrix("A", (3, 3), _TI_A)
-    B = plant.matrix("B", (3, 1), _TI_B)
-    if not np.array_equal(A, np.asarray(_TI_A)):
+    if not np.array_equal(plant.matrix("A", (3, 3), _TI_A), np.asarray(_TI_A)):
         raise plant.error("A", f"must be the triple integrator's {_TI_A} (the minimum-time mode)")
-    if not np.array_equal(B, np.asarray(_TI_B)):
+    if not np.array_equal(plant.matrix("B", (3, 1), _TI_B), np.asarray(_TI_B)):
         raise plant.error("B", f"must be the triple integrator's {_TI_B} (the minimum-time mode)")
-    max_jerk = plant.float("max_jerk", d.max_jerk, gt=0)
-    ctl_reader = r.sub("controller", optional=True)
-    controller = read_controller(ctl_reader)
-    check_controller(controller, max_jerk, ctl_reader, plant, "max_jerk")
+    ctl = r.sub("controller", optional=True)
+    controller = read_controller(ctl)
     sc = r.sub("scenario", optional=True)
-    x0 = sc.vector("x0", 3, list(d.x0))
-    rhos = sc.floats("rho", list(d.rhos), ge=0)
-    if not rhos:
-        raise sc.error("rho", "must list at least one disturbance amplitude")
-    cfg = PaperConfig(
-        controller=controller,
-        max_jerk=max_jerk,
-        x0=x0,  # type: ignore[arg-type]
-        rhos=rhos,
-        disturbance_rad_s=sc.float("disturbance_rad_s", d.disturbance_rad_s, ge=0),
-        horizon_s=sc.float("horizon_s", d.horizon_s, gt=0),
-    )
+    paths = {
+        **controller_paths(ctl),
+        "max_jerk": (plant, "max_jerk"),
+        "x0": (sc, "x0"),
+        "rhos": (sc, "rho"),
+        "disturbance_rad_s": (sc, "disturbance_rad_s"),
+        "horizon_s": (sc, "horizon_s"),
+    }
+    with r.rules(paths):
+        x0 = sc.vector("x0", 3, d.x0)
+        cfg = PaperConfig(
+            controller=controller,
+            max_jerk=plant.float("max_jerk", d.max_jerk),
+            x0=(x0[0], x0[1], x0[2]),
+            rhos=sc.floats("rho", d.rhos),
+            disturbance_rad_s=sc.float("disturbance_rad_s", d.disturbance_rad_s),
+            horizon_s=sc.float("horizon_s", d.horizon_s),
+        )
     r.done()
     return cfg
 

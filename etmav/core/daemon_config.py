@@ -1,16 +1,19 @@
 """The companion daemon's configuration: the ``controller``, ``vehicle``, ``setpoint``,
 ``limits``, ``estimation``, ``telemetry`` and ``session`` sections of a scenario file, read into
-one frozen :class:`DaemonConfig`. Every rule is checked here, with its YAML path."""
+one frozen :class:`DaemonConfig`. Each rule is checked once, by the dataclass that owns the value
+(this one, or the estimator's, transformation's and limits' configs it builds); the reader maps
+a broken rule onto its YAML path."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
 
-from etmav.control.controller import ControllerConfig
+from etmav.control.controller import ControllerConfig, dual_mode_triple_integrator
 from etmav.core.config_reader import Reader
-from etmav.core.controller_config import read_controller
-from etmav.vehicle.estimation import ACC_SOURCES, EstimatorConfig
+from etmav.core.controller_config import controller_paths, read_controller
+from etmav.core.errors import AssumptionError, ParameterError, check_choice, check_number
+from etmav.vehicle.estimation import EstimatorConfig
 from etmav.vehicle.flatness import SetpointLimits, TransformConfig
 
 #: PX4's offboard signal timeout COM_OF_LOSS_T (s) and the docs' minimum stream rate (Hz).
@@ -60,13 +63,33 @@ class DaemonConfig:
     unused_streams_off: bool = True
 
     def __post_init__(self) -> None:
-        if not self.setpoint_rate_hz >= PX4_MIN_SETPOINT_RATE_HZ:
-            raise ValueError(
-                f"setpoint_rate_hz must be >= {PX4_MIN_SETPOINT_RATE_HZ} (PX4's offboard keep-alive), "
-                f"got {self.setpoint_rate_hz!r}"
-            )
-        if not self.prestream_s >= 1.0:
-            raise ValueError(f"prestream_s must be >= 1 s (PX4's docs), got {self.prestream_s!r}")
+        check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
+        for axis, jerk in enumerate(self.max_jerk_m_s3):
+            check_number(f"max_jerk_m_s3[{axis}]", jerk, gt=0)
+            try:  # the paper's conditions with this axis' max jerk
+                dual_mode_triple_integrator(self.controller, jerk)
+            except AssumptionError as exc:
+                if exc.param != "max_jerk":
+                    raise
+                raise ParameterError(f"max_jerk_m_s3[{axis}]", str(exc)) from None
+        check_number("setpoint_rate_hz", self.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
+        for name in ("rate_lead_s", "thrust_lead_s"):
+            check_number(name, getattr(self, name), ge=0, le=0.5)
+        # the estimator's and the transformation's own rules, with any hover thrust
+        hover = 0.5 if self.hover_thrust is None else self.hover_thrust
+        self.estimator_config(hover)
+        self.transform_config(hover)
+        for name, hz in self.telemetry_rates_hz:
+            check_choice("telemetry_rates_hz", name, tuple(DEFAULT_RATES_HZ))
+            check_number("telemetry_rates_hz", hz, gt=0, le=1000, unit="Hz")
+        # PX4 gives up on the offboard signal after COM_OF_LOSS_T: the daemon must stop first
+        check_number("stale_after_s", self.stale_after_s, le=PX4_OFFBOARD_LOSS_S, unit="s")
+        for name in ("heartbeat_timeout_s", "connect_timeout_s", "takeoff_tolerance_m"):
+            check_number(name, getattr(self, name), gt=0)
+        check_number("takeoff_timeout_s", self.takeoff_timeout_s, gt=0)
+        check_number("prestream_s", self.prestream_s, ge=1.0, unit="s (PX4's docs)")
+        check_choice("end_action", self.end_action, END_ACTIONS)
+        check_choice("signal_action", self.signal_action, END_ACTIONS)
 
     def transform_config(self, hover_thrust: float) -> TransformConfig:
         return TransformConfig(hover_thrust, self.attitude_gain_1_s, self.yaw_gain_1_s, self.limits)
@@ -84,71 +107,92 @@ class DaemonConfig:
 
 def read_daemon_config(r: Reader) -> DaemonConfig:
     """The daemon's sections of a scenario file (``controller``, ``vehicle``, ``setpoint``,
-    ``limits``, ``estimation``, ``telemetry``, ``session``); every rule checked with its path."""
+    ``limits``, ``estimation``, ``telemetry``, ``session``); the rules are the dataclasses'."""
     d = DaemonConfig()
-    controller = read_controller(r.sub("controller", optional=True))
-    veh = r.sub("vehicle", optional=True)
-    model = veh.str("model", d.vehicle_model, choices=VEHICLE_MODELS)
-    jerk = veh.vector("max_jerk_m_s3", 3, list(d.max_jerk_m_s3), gt=0)
-    sp = r.sub("setpoint", optional=True)
-    rate = sp.float("rate_hz", d.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
+    ctl = r.sub("controller", optional=True)
+    controller = read_controller(ctl)
+    veh, sp, lim = (r.sub(k, optional=True) for k in ("vehicle", "setpoint", "limits"))
+    est, tel, ses = (r.sub(k, optional=True) for k in ("estimation", "telemetry", "session"))
+    limits = _read_limits(lim, d.limits)
     hover_raw = sp.raw("hover_thrust", "autopilot")
-    if hover_raw == "autopilot":
-        hover: float | None = None
-    else:
-        hover = sp.float("hover_thrust", gt=0, lt=1)
-    lim = r.sub("limits", optional=True)
-    dl = d.limits
-    tmin = lim.float("thrust_min", dl.thrust_norm_min, ge=0, lt=1)
-    tmax = lim.float("thrust_max", dl.thrust_norm_max, gt=0, le=1)
-    if not tmin < tmax:
-        raise lim.error("thrust_min", f"must be < thrust_max = {tmax:g}, got {tmin:g}")
-    limits = SetpointLimits(
-        max_tilt_rad=math.radians(
-            lim.float("max_tilt_deg", math.degrees(dl.max_tilt_rad), gt=0, lt=90)
-        ),
-        max_roll_pitch_rate_rad_s=math.radians(
-            lim.float("max_roll_pitch_rate_deg_s", math.degrees(dl.max_roll_pitch_rate_rad_s), gt=0)
-        ),
-        max_yaw_rate_rad_s=math.radians(
-            lim.float("max_yaw_rate_deg_s", math.degrees(dl.max_yaw_rate_rad_s), gt=0)
-        ),
-        thrust_norm_min=tmin,
-        thrust_norm_max=tmax,
-    )
-    est = r.sub("estimation", optional=True)
-    tel = r.sub("telemetry", optional=True)
     rates_r = tel.sub("rates_hz", optional=True)
     rates = dict(DEFAULT_RATES_HZ)
     for key in rates_r.keys():  # noqa: SIM118 - a Reader is not iterable
         if key not in rates:
             raise rates_r.error(key, f"unknown message; the daemon uses {', '.join(rates)}")
-        rates[key] = rates_r.float(key, gt=0, le=1000)
-    ses = r.sub("session", optional=True)
-    cfg = DaemonConfig(
-        controller=controller,
-        vehicle_model=model,
-        max_jerk_m_s3=(jerk[0], jerk[1], jerk[2]),
-        setpoint_rate_hz=rate,
-        hover_thrust=hover,
-        attitude_gain_1_s=sp.float("attitude_gain_1_s", d.attitude_gain_1_s, ge=0),
-        yaw_gain_1_s=sp.float("yaw_gain_1_s", d.yaw_gain_1_s, ge=0),
-        rate_lead_s=sp.float("rate_lead_s", d.rate_lead_s, ge=0, le=0.5),
-        thrust_lead_s=sp.float("thrust_lead_s", d.thrust_lead_s, ge=0, le=0.5),
-        linear_drag_1_s=sp.float("linear_drag_1_s", d.linear_drag_1_s, ge=0),
-        limits=limits,
-        acc_source=est.str("acc_source", d.acc_source, choices=ACC_SOURCES),
-        acc_filter_tau_s=est.float("acc_filter_tau_s", d.acc_filter_tau_s, gt=0),
-        thrust_time_constant_s=est.float("thrust_time_constant_s", d.thrust_time_constant_s, ge=0),
-        telemetry_rates_hz=tuple(rates.items()),
-        stale_after_s=tel.float("stale_after_s", d.stale_after_s, gt=0, le=PX4_OFFBOARD_LOSS_S),
-        heartbeat_timeout_s=ses.float("heartbeat_timeout_s", d.heartbeat_timeout_s, gt=0),
-        connect_timeout_s=ses.float("connect_timeout_s", d.connect_timeout_s, gt=0),
-        prestream_s=ses.float("prestream_s", d.prestream_s, ge=1.0),
-        end_action=ses.str("end_action", d.end_action, choices=END_ACTIONS),
-        signal_action=ses.str("signal_action", d.signal_action, choices=END_ACTIONS),
-        takeoff_tolerance_m=ses.float("takeoff_tolerance_m", d.takeoff_tolerance_m, gt=0),
-        takeoff_timeout_s=ses.float("takeoff_timeout_s", d.takeoff_timeout_s, gt=0),
-        unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
-    )
-    return cfg
+        with rates_r.rules({"telemetry_rates_hz": (rates_r, key)}):
+            check_number("telemetry_rates_hz", rates_r.float(key), gt=0, le=1000, unit="Hz")
+        rates[key] = rates_r.float(key)
+    paths = {
+        **controller_paths(ctl),
+        "vehicle_model": (veh, "model"),
+        "max_jerk_m_s3": (veh, "max_jerk_m_s3"),
+        **{f: (sp, f) for f in _SETPOINT_KEYS},
+        "setpoint_rate_hz": (sp, "rate_hz"),
+        **{f: (est, f) for f in ("acc_source", "acc_filter_tau_s", "thrust_time_constant_s")},
+        "stale_after_s": (tel, "stale_after_s"),
+        **{f: (ses, f) for f in _SESSION_KEYS},
+    }
+    with r.rules(paths):
+        jerk = veh.vector("max_jerk_m_s3", 3, d.max_jerk_m_s3)
+        return DaemonConfig(
+            controller=controller,
+            vehicle_model=veh.str("model", d.vehicle_model),
+            max_jerk_m_s3=(jerk[0], jerk[1], jerk[2]),
+            setpoint_rate_hz=sp.float("rate_hz", d.setpoint_rate_hz),
+            hover_thrust=None if hover_raw == "autopilot" else sp.float("hover_thrust"),
+            limits=limits,
+            telemetry_rates_hz=tuple(rates.items()),
+            stale_after_s=tel.float("stale_after_s", d.stale_after_s),
+            unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
+            end_action=ses.str("end_action", d.end_action),
+            signal_action=ses.str("signal_action", d.signal_action),
+            acc_source=est.str("acc_source", d.acc_source),
+            **{f: sp.float(f, getattr(d, f)) for f in _SETPOINT_KEYS if f != "hover_thrust"},
+            **{
+                f: est.float(f, getattr(d, f))
+                for f in ("acc_filter_tau_s", "thrust_time_constant_s")
+            },
+            **{f: ses.float(f, getattr(d, f)) for f in _SESSION_KEYS if not f.endswith("action")},
+        )
+
+
+_SETPOINT_KEYS = (
+    "hover_thrust",
+    "attitude_gain_1_s",
+    "yaw_gain_1_s",
+    "rate_lead_s",
+    "thrust_lead_s",
+    "linear_drag_1_s",
+)
+_SESSION_KEYS = (
+    "heartbeat_timeout_s",
+    "connect_timeout_s",
+    "prestream_s",
+    "end_action",
+    "signal_action",
+    "takeoff_tolerance_m",
+    "takeoff_timeout_s",
+)
+#: SetpointLimits' fields by YAML key of ``limits`` (angles in degrees there)
+_LIMIT_KEYS = {
+    "max_tilt_rad": "max_tilt_deg",
+    "max_roll_pitch_rate_rad_s": "max_roll_pitch_rate_deg_s",
+    "max_yaw_rate_rad_s": "max_yaw_rate_deg_s",
+    "thrust_norm_min": "thrust_min",
+    "thrust_norm_max": "thrust_max",
+}
+
+
+def _read_limits(lim: Reader, d: SetpointLimits) -> SetpointLimits:
+    def deg(key: str, default_rad: float) -> float:
+        return math.radians(lim.float(key, math.degrees(default_rad)))
+
+    with lim.rules({f: (lim, k) for f, k in _LIMIT_KEYS.items()}):
+        return SetpointLimits(
+            max_tilt_rad=deg("max_tilt_deg", d.max_tilt_rad),
+            max_roll_pitch_rate_rad_s=deg("max_roll_pitch_rate_deg_s", d.max_roll_pitch_rate_rad_s),
+            max_yaw_rate_rad_s=deg("max_yaw_rate_deg_s", d.max_yaw_rate_rad_s),
+            thrust_norm_min=lim.float("thrust_min", d.thrust_norm_min),
+            thrust_norm_max=lim.float("thrust_max", d.thrust_norm_max),
+        )

@@ -1,7 +1,8 @@
 """Scenario configuration (``configs/docking.yaml``): the daemon's settings plus the vehicles, each
 with a spawn and a target (NED), and the scenario's length.
 
-Top-level keys: ``controller`` (see :mod:`etmav.core.controller_config`), ``vehicle`` (axes model and max jerk),
+Top-level keys: ``controller`` (see :mod:`etmav.core.controller_config`), ``vehicle`` (axes model
+and max jerk),
 ``setpoint``, ``limits``, ``estimation``, ``telemetry``, ``session`` (see
 :func:`etmav.companion.daemon.read_daemon_config`), ``scenario`` and ``vehicles``::
 
@@ -31,6 +32,7 @@ from etmav.control.quintic import launch_start_ned_m
 from etmav.core.config_reader import Reader
 from etmav.core.daemon_config import DaemonConfig, read_daemon_config
 from etmav.core.defaults import resolve
+from etmav.core.errors import ConfigError, ParameterError, check_choice, check_number
 
 SPAWN_KINDS = ("airborne", "ground")
 
@@ -46,6 +48,19 @@ class Spawn:
     acceleration_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_ned_m: tuple[float, float, float] | None = None
 
+    def __post_init__(self) -> None:
+        check_choice("kind", self.kind, SPAWN_KINDS)
+        if self.kind == "airborne" and not self.position_ned_m[2] < 0:
+            raise ParameterError(
+                "position_ned_m",
+                f"an airborne spawn must be above the ground (d < 0), got {self.position_ned_m[2]}",
+            )
+        if self.kind == "ground" and (self.start_ned_m is None or not self.start_ned_m[2] < 0):
+            d = None if self.start_ned_m is None else self.start_ned_m[2]
+            raise ParameterError(
+                "start_ned_m", f"the start point must be above the ground (d < 0), got {d}"
+            )
+
 
 @dataclass(frozen=True)
 class VehicleSpec:
@@ -54,6 +69,17 @@ class VehicleSpec:
     target_ned_m: tuple[float, float, float]
     random_spawn: bool = False
     initial_state: tuple[tuple[float, float, float], ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier():
+            raise ParameterError(
+                "name", f"must be a simple name (letters, digits, _), got {self.name!r}"
+            )
+        if not self.target_ned_m[2] < 0:
+            raise ParameterError(
+                "target_ned_m",
+                f"the target must be above the ground (d < 0), got {self.target_ned_m[2]}",
+            )
 
 
 @dataclass(frozen=True)
@@ -74,6 +100,10 @@ class DaemonTarget:
     initial_state: tuple[tuple[float, float, float], ...] | None = None
     launch_s: float = 3.0
 
+    def __post_init__(self) -> None:
+        check_number("duration_s", self.duration_s, gt=0, unit="s")
+        _check_launch(self.launch_s)
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -86,14 +116,25 @@ class Scenario:
     launch_s: float = 3.0
     source: str = ""
 
+    def __post_init__(self) -> None:
+        check_number("duration_s", self.duration_s, gt=0, unit="s")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ParameterError("seed", f"must be an integer >= 0, got {self.seed!r}")
+        check_number("spawn_half_width", self.spawn_half_width, ge=0)
+        _check_launch(self.launch_s)
+        if not self.vehicles:
+            raise ParameterError("vehicles", "must list at least one vehicle")
+        names = [v.name for v in self.vehicles]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ParameterError(f"vehicles[{i}]", f"duplicate vehicle name {name!r}")
+
     def vehicle(self, name: str | None) -> VehicleSpec:
         if name is None:
             return self.vehicles[0]
         for v in self.vehicles:
             if v.name == name:
                 return v
-        from etmav.core.errors import ConfigError
-
         names = ", ".join(v.name for v in self.vehicles)
         raise ConfigError("--vehicle", f"no vehicle named {name!r} in the config (have: {names})")
 
@@ -110,6 +151,10 @@ class Scenario:
             self.vehicles, seed, self.center_ned_m, self.spawn_half_width, self.launch_s
         )
         return replace(self, vehicles=vehicles, seed=seed)
+
+
+def _check_launch(launch_s: float) -> float:
+    return check_number("launch_s", launch_s, gt=0, unit="s")
 
 
 def _vec3(v: tuple[float, ...]) -> tuple[float, float, float]:
@@ -146,28 +191,19 @@ def _read_spawn(r: Reader, key: str) -> tuple[Spawn | None, bool]:
     if raw == "random":
         return None, True
     s = r.sub(key)
-    if s.has("ground_ne_m"):
-        ne = s.vector("ground_ne_m", 2)
-        start = s.vector("start_ned_m", 3)
-        if not start[2] < 0:
-            raise s.error(
-                "start_ned_m", f"the start point must be above the ground (d < 0), got {start[2]}"
-            )
-        return Spawn("ground", (ne[0], ne[1], 0.0), start_ned_m=_vec3(start)), False
-    pos = s.vector("position_ned_m", 3)
-    if not pos[2] < 0:
-        raise s.error(
-            "position_ned_m", f"an airborne spawn must be above the ground (d < 0), got {pos[2]}"
-        )
-    return (
-        Spawn(
+    keys = ("ground_ne_m", "start_ned_m", "position_ned_m")
+    with s.rules({"position_ned_m": (s, "position_ned_m"), "start_ned_m": (s, "start_ned_m")}):
+        if s.has("ground_ne_m"):
+            ne = s.vector(keys[0], 2)
+            start = _vec3(s.vector(keys[1], 3))
+            return Spawn("ground", (ne[0], ne[1], 0.0), start_ned_m=start), False
+        spawn = Spawn(
             "airborne",
-            _vec3(pos),
+            _vec3(s.vector(keys[2], 3)),
             _vec3(s.vector("velocity_ned_m_s", 3, [0.0, 0.0, 0.0])),
             _vec3(s.vector("acceleration_ned_m_s2", 3, [0.0, 0.0, 0.0])),
-        ),
-        False,
-    )
+        )
+    return spawn, False
 
 
 def launched(v: VehicleSpec, launch_s: float) -> VehicleSpec:
@@ -183,43 +219,39 @@ def launched(v: VehicleSpec, launch_s: float) -> VehicleSpec:
 def read_scenario(r: Reader) -> Scenario:
     daemon = read_daemon_config(r)
     sc = r.sub("scenario")
-    duration = sc.float("duration_s", gt=0)
-    seed = sc.int("seed", 0, ge=0)
+    with sc.rules({"launch_s": (sc, "launch_s")}):
+        launch_s = _check_launch(sc.float("launch_s", 3.0))
     center = _vec3(sc.vector("center_ned_m", 3, [0.0, 0.0, -5.0]))
-    half_width = sc.float("spawn_half_width", 1.0, ge=0)
-    launch_s = sc.float("launch_s", 3.0, gt=0)
     vehicles: list[VehicleSpec] = []
     readers = r.subs("vehicles")
-    if not readers:
-        raise r.error("vehicles", "must list at least one vehicle")
     for vr in readers:
-        name = vr.str("name")
-        if not name.isidentifier():
-            raise vr.error("name", f"must be a simple name (letters, digits, _), got {name!r}")
-        if any(v.name == name for v in vehicles):
-            raise vr.error("name", f"duplicate vehicle name {name!r}")
         spawn, random_spawn = _read_spawn(vr, "spawn")
-        target = _vec3(vr.vector("target_ned_m", 3))
-        if not target[2] < 0:
-            raise vr.error(
-                "target_ned_m", f"the target must be above the ground (d < 0), got {target[2]}"
+        with vr.rules({"name": (vr, "name"), "target_ned_m": (vr, "target_ned_m")}):
+            spec = VehicleSpec(
+                vr.str("name"),
+                spawn or Spawn("airborne", center),  # drawn below
+                _vec3(vr.vector("target_ned_m", 3)),
+                random_spawn,
             )
-        placeholder = Spawn("airborne", center)
-        spec = VehicleSpec(name, spawn or placeholder, target, random_spawn)
         if spawn is not None and spawn.kind == "airborne":
             spec = launched(spec, launch_s)
         vehicles.append(spec)
+    paths = {k: (sc, k) for k in ("duration_s", "seed", "spawn_half_width", "launch_s")} | {
+        "vehicles": (r, "vehicles")
+    }
+    with r.rules(paths):
+        scenario = Scenario(
+            daemon=daemon,
+            vehicles=tuple(vehicles),
+            duration_s=sc.float("duration_s"),
+            seed=sc.int("seed", 0),
+            center_ned_m=center,
+            spawn_half_width=sc.float("spawn_half_width", 1.0),
+            launch_s=launch_s,
+            source=r.source or "",
+        )
     r.done()
-    return Scenario(
-        daemon=daemon,
-        vehicles=draw_spawns(tuple(vehicles), seed, center, half_width, launch_s),
-        duration_s=duration,
-        seed=seed,
-        center_ned_m=center,
-        spawn_half_width=half_width,
-        launch_s=launch_s,
-        source=r.source or "",
-    )
+    return scenario.with_seed(scenario.seed)
 
 
 def load_scenario(config: str | Path) -> Scenario:

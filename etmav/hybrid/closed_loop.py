@@ -44,7 +44,8 @@ class Sinusoid:
         return self.rho * np.sin(self.omega * t)
 
     def error_response(self, t0: float, ts: np.ndarray) -> np.ndarray:
-        """∫_{t0}^{t} e^{A(t−s)} B d(s) ds for the triple integrator, exactly; shape (len(ts), 3)."""
+        """∫_{t0}^{t} e^{A(t−s)} B d(s) ds for the triple integrator, exactly; shape
+        (len(ts), 3)."""
         out = np.zeros((ts.size, N))
         if self.rho == 0.0 or self.omega == 0.0:
             return out  # no disturbance (sin(0 t) = 0)
@@ -82,7 +83,8 @@ class ClosedLoop:
     ) -> None:
         if planner.graph.dim != N:
             raise ValueError(
-                f"the closed loop is the triple integrator's: dim must be 3, got {planner.graph.dim}"
+                "the closed loop is the triple integrator's: dim must be 3, got "
+                f"{planner.graph.dim}"
             )
         if exact and not isinstance(disturbance, Sinusoid):
             raise ValueError(

@@ -60,7 +60,7 @@ class _Sink:
 
 
 class Link:
-    """One MAVLink connection; ``mav`` is its pymavlink codec (``link.mav.heartbeat_encode(...)``)."""
+    """One MAVLink connection; ``mav`` is its pymavlink codec (``link.mav.heartbeat_encode``)."""
 
     def __init__(
         self,

@@ -26,8 +26,8 @@ against pymavlink's ``decode`` 3.9-6.3 us (2.4-3.6x) and its ``parse_buffer`` 6.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, fields
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from fastcrc import crc16
@@ -89,8 +89,7 @@ class MessageSpec:
         )
 
     @property
-    def size(self) -> int:
-        """The full (untrimmed) payload length in bytes."""
+    def size(self) -> int:  # the full (untrimmed) payload, in bytes
         return self.packer.size
 
     def values(self, by_name: dict[str, Any]) -> list[Any]:
@@ -436,26 +435,30 @@ def decode_lean(frame: bytes) -> Sample | None:
 # pymavlink for everything else, and the one place its errors become counters
 
 
+#: The reasons a frame is not accepted: :class:`WireCounters`' rejection counters.
+REJECTIONS = ("junk", "truncated", "bad_crc", "bad_signature", "unknown_message", "malformed")
+
+
 @dataclass
 class WireCounters:
-    """What came in, by outcome. Every rejection has one counter name (:class:`FrameError`)."""
+    """What came in: frames accepted (``lean``: by the lean decoder) and every rejection under
+    one of :data:`REJECTIONS` (a :class:`FrameError`'s reason)."""
 
     frames: int = 0
     lean: int = 0
-    junk: int = 0
-    truncated: int = 0
-    bad_crc: int = 0
-    bad_signature: int = 0
-    unknown_message: int = 0
-    malformed: int = 0
+    rejections: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECTIONS, 0))
 
     def count(self, reason: str) -> None:
-        setattr(self, reason, getattr(self, reason) + 1)
+        self.rejections[reason] += 1
+
+    def __getattr__(self, reason: str) -> int:  # ``counters.bad_crc``
+        if reason not in REJECTIONS:
+            raise AttributeError(reason)
+        return self.rejections[reason]
 
     @property
     def rejected(self) -> int:
-        skip = {"frames", "lean"}
-        return sum(getattr(self, f.name) for f in fields(self) if f.name not in skip)
+        return sum(self.rejections.values())
 
 
 class FrameError(ValueError):
@@ -495,11 +498,3 @@ def _reason(text: str) -> str:
     if "unknown" in low:
         return "unknown_message"
     return "malformed"
-
-
-def iter_frames(chunks: Iterator[bytes]) -> Iterator[bytes]:
-    """Frames from a byte stream given in pieces (see :class:`StreamFramer`)."""
-    framer = StreamFramer()
-    for chunk in chunks:
-        yield from framer.feed(chunk)
-    yield from framer.flush()

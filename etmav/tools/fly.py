@@ -30,15 +30,17 @@ from etmav.companion.outputs import OutputsWriter
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import finite_json
 from etmav.core.clock import MonotonicClock
-from etmav.core.errors import ConfigError, EtmavError, ProtocolError
-from etmav.core.scenario import load_scenario
+from etmav.core.daemon_config import DaemonConfig
+from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
+from etmav.core.scenario import DaemonTarget, load_scenario
 from etmav.mav.link import Link
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.url import check_system_id, parse_url
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
+    link = parser.add_argument_group("the autopilot")
+    link.add_argument(
         "--connect",
         required=True,
         metavar="URL",
@@ -46,63 +48,67 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "or a serial device /dev/ttyACM0[:BAUD]; any may end in ?sysid=N (the autopilot's "
         "system id, as --system-id)",
     )
-    parser.add_argument(
-        "--config",
-        default="docking",
-        metavar="FILE|NAME",
-        help="scenario YAML, or the name of a default config (default: docking; see etmav "
-        "config list)",
-    )
-    parser.add_argument(
-        "--vehicle", metavar="NAME", help="which of the config's vehicles (default: the first)"
-    )
-    parser.add_argument(
+    link.add_argument(
         "--system-id",
         type=int,
         metavar="ID",
-        help="the autopilot's MAVLink system id (default: ?sysid=N of --connect, else the first "
-        "PX4 heard); only heartbeats of its component 1 count",
+        help="the autopilot's MAVLink system id, 1..255 (default: ?sysid=N of --connect, else the "
+        "first PX4 heard); only heartbeats of its component 1 count",
     )
-    parser.add_argument(
-        "--out", default="out/fly", metavar="DIR", help="tlog, events and result (default out/fly)"
-    )
-    parser.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
-    parser.add_argument("--seed", type=int, help="override scenario.seed (random spawns)")
-    parser.add_argument(
+    link.add_argument(
         "--speed",
         type=float,
         default=1.0,
         metavar="F",
         help="the autopilot's clock runs F times real time (a sped-up simulator only)",
     )
-    parser.add_argument(
+    what = parser.add_argument_group("what to fly")
+    what.add_argument(
+        "--config",
+        default="docking",
+        metavar="FILE|NAME",
+        help="scenario YAML, or the name of a default config (default: docking; see etmav "
+        "config list)",
+    )
+    what.add_argument("--vehicle", metavar="NAME", help="which vehicle (default: the first)")
+    what.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
+    what.add_argument("--seed", type=int, help="override scenario.seed (random spawns)")
+    what.add_argument(
         "--no-lag-compensation",
         action="store_true",
         help="zero setpoint.rate_lead_s, thrust_lead_s and estimation.thrust_time_constant_s "
         "(an autopilot whose rate loop and rotors have no lag: the simulator's ideal rate loop)",
     )
-    parser.add_argument(
+    _configure_process(parser)
+
+
+def _configure_process(parser: argparse.ArgumentParser) -> None:
+    proc = parser.add_argument_group("the process")
+    proc.add_argument(
+        "--out", default="out/fly", metavar="DIR", help="tlog, events and result (default out/fly)"
+    )
+    proc.add_argument(
         "--cpu",
         type=int,
         action="append",
         metavar="N",
         help="run on this CPU only (repeatable): keep the control loop off busy cores",
     )
-    parser.add_argument(
+    proc.add_argument(
         "--realtime-priority",
         type=int,
         metavar="P",
         help="SCHED_FIFO priority 1..99 for the loop (Linux; needs CAP_SYS_NICE), as PX4's own "
         "control tasks run: nothing of lower priority can delay a setpoint",
     )
-    parser.add_argument(
+    proc.add_argument(
         "--ready-fd",
         type=int,
         metavar="FD",
         help="write a line to this inherited file descriptor once the link is open (etmav sitl "
         "starts the simulator after every daemon said so)",
     )
-    parser.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
+    proc.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -111,30 +117,13 @@ def run(args: argparse.Namespace) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
-    if not args.speed > 0:
-        raise ConfigError("--speed", f"must be > 0, got {args.speed}")
+    with options({"speed": "--speed"}):
+        clock = MonotonicClock(args.speed)
     _schedule(args.cpu, args.realtime_priority)
-    scenario = load_scenario(args.config)
-    if args.seed is not None:
-        scenario = scenario.with_seed(args.seed)
-    if args.no_lag_compensation:
-        daemon_cfg = dataclasses.replace(
-            scenario.daemon, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
-        )
-        scenario = dataclasses.replace(scenario, daemon=daemon_cfg)
-    duration = scenario.duration_s if args.duration is None else args.duration
-    if not duration > 0:
-        raise ConfigError("--duration", f"must be > 0, got {duration}")
-    target = scenario.target(args.vehicle, duration)
-    sysid = None if args.system_id is None else check_system_id(args.system_id, "--system-id")
-    url_sysid = parse_url(args.connect).system_id
-    if url_sysid is not None:
-        if sysid is not None and sysid != url_sysid:
-            raise ConfigError("--system-id", f"{sysid} contradicts ?sysid={url_sysid} of --connect")
-        sysid = url_sysid
+    cfg, target = _what_to_fly(args)
+    sysid = _system_id(args)
     # Everything slow is built before the socket opens: from then on it is read at once (the
     # kernel would drop what waits behind a slow start).
-    cfg = scenario.daemon
     executor, planner = AxisExecutor(cfg), AxisPlanner(cfg)
     try:
         outputs = OutputsWriter(args.out, target.name)
@@ -154,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         cfg,
         target,
         link,
-        MonotonicClock(args.speed),
+        clock,
         executor=executor,
         planner=planner,
         outputs=outputs,
@@ -162,6 +151,29 @@ def run(args: argparse.Namespace) -> int:
     )
     _notify_ready(args.ready_fd)
     return fly(daemon)
+
+
+def _what_to_fly(args: argparse.Namespace) -> tuple[DaemonConfig, DaemonTarget]:
+    scenario = load_scenario(args.config)
+    with options({"seed": "--seed", "duration_s": "--duration"}):
+        if args.seed is not None:
+            scenario = scenario.with_seed(args.seed)
+        target = scenario.target(args.vehicle, args.duration)
+    cfg = scenario.daemon
+    if args.no_lag_compensation:
+        cfg = dataclasses.replace(
+            cfg, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
+        )
+    return cfg, target
+
+
+def _system_id(args: argparse.Namespace) -> int | None:
+    """--system-id and ?sysid=N of --connect, which must agree."""
+    sysid = None if args.system_id is None else check_system_id(args.system_id, "--system-id")
+    url_sysid = parse_url(args.connect).system_id
+    if url_sysid is not None and sysid is not None and sysid != url_sysid:
+        raise ConfigError("--system-id", f"{sysid} contradicts ?sysid={url_sysid} of --connect")
+    return sysid if sysid is not None else url_sysid
 
 
 def _notify_ready(fd: int | None) -> None:

@@ -21,7 +21,7 @@ import numpy as np
 
 from etmav.control.controller import Planner, dual_mode_triple_integrator
 from etmav.core.controller_config import PaperConfig, load_paper
-from etmav.core.errors import ConfigError
+from etmav.core.errors import ConfigError, options
 from etmav.hybrid.closed_loop import I_X, ClosedLoop, ClosedLoopResult, Sinusoid
 
 
@@ -158,18 +158,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_paper(args.config)
-    if args.x0 is not None:
-        if not all(np.isfinite(args.x0)):
-            raise ConfigError("--x0", f"must be finite, got {args.x0}")
-        cfg = replace(cfg, x0=tuple(args.x0))
-    if args.rho is not None:
-        if not all(np.isfinite(r) and r >= 0 for r in args.rho):
-            raise ConfigError("--rho", f"every amplitude must be finite and >= 0, got {args.rho}")
-        cfg = replace(cfg, rhos=tuple(args.rho))
-    if args.horizon is not None:
-        if not (np.isfinite(args.horizon) and args.horizon > 0):
-            raise ConfigError("--horizon", f"must be > 0, got {args.horizon}")
-        cfg = replace(cfg, horizon_s=args.horizon)
+    names = {"x0": "--x0", "rhos": "--rho", "horizon_s": "--horizon"}
+    with options(names):  # the rules are PaperConfig's own
+        if args.x0 is not None:
+            cfg = replace(cfg, x0=tuple(args.x0))
+        if args.rho is not None:
+            cfg = replace(cfg, rhos=tuple(args.rho))
+        if args.horizon is not None:
+            cfg = replace(cfg, horizon_s=args.horizon)
     if args.max_jumps < 1:
         raise ConfigError("--max-jumps", f"must be >= 1, got {args.max_jumps}")
     graph, _ = dual_mode_triple_integrator(cfg.controller, cfg.max_jerk)
@@ -178,39 +174,15 @@ def run(args: argparse.Namespace) -> int:
     summaries = [summarise(cfg, rho, res, P) for rho, res in runs]
     failed = False
     for s, (_, res) in zip(summaries, runs, strict=True):
-        kinds = {"timer": 0, "delta": 0}
-        for e in s["events"]:
-            kinds[e["reason"]] += 1
-        first = next((e for e in res.events if e.mode_before != e.mode_after), None)
-        switch = (
-            f"first mode switch at t = {first.t:.4f} s ({first.reason})"
-            if first
-            else "no mode switch"
-        )
-        print(
-            f"rho = {s['rho']:<5g} events: {kinds['timer']} timer, {kinds['delta']} delta; {switch}; "
-            f"max |x - x*| = {s['max_tracking_error']:.3g}; final V = {s['final_V']:.3g} "
-            f"[{res.solution.status}]"
-        )
+        print(_line(s, res))
         if res.solution.status != "horizon":
             print(
                 f"etmav paper: rho = {s['rho']:g}: the run ended early: {res.solution.message}",
                 file=sys.stderr,
             )
             failed = True
-    if args.json is not None:
-        try:
-            text = json.dumps({"runs": summaries}, indent=2, allow_nan=False)
-        except ValueError:
-            print(
-                "etmav paper: a run produced non-finite numbers (the state overflowed); "
-                "no JSON written",
-                file=sys.stderr,
-            )
-            return 1
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-        print(f"json: {args.json}")
+    if args.json is not None and not _write_json(args.json, summaries):
+        return 1
     if not args.no_plot:
         png = args.out / "figure1.png"
         try:
@@ -223,3 +195,34 @@ def run(args: argparse.Namespace) -> int:
             return 1
         print(f"figure: {png}")
     return 1 if failed else 0
+
+
+def _line(s: dict[str, Any], res: ClosedLoopResult) -> str:
+    kinds = {"timer": 0, "delta": 0}
+    for e in s["events"]:
+        kinds[e["reason"]] += 1
+    first = next((e for e in res.events if e.mode_before != e.mode_after), None)
+    switch = (
+        f"first mode switch at t = {first.t:.4f} s ({first.reason})" if first else "no mode switch"
+    )
+    return (
+        f"rho = {s['rho']:<5g} events: {kinds['timer']} timer, {kinds['delta']} delta; {switch}; "
+        f"max |x - x*| = {s['max_tracking_error']:.3g}; final V = {s['final_V']:.3g} "
+        f"[{res.solution.status}]"
+    )
+
+
+def _write_json(path: Path, summaries: list[dict[str, Any]]) -> bool:
+    try:
+        text = json.dumps({"runs": summaries}, indent=2, allow_nan=False)
+    except ValueError:
+        print(
+            "etmav paper: a run produced non-finite numbers (the state overflowed); "
+            "no JSON written",
+            file=sys.stderr,
+        )
+        return False
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text + "\n")
+    print(f"json: {path}")
+    return True

@@ -37,6 +37,9 @@ def _module_outline(center_neu: np.ndarray, side: float) -> np.ndarray:
     )
 
 
+Traces = dict[str, dict[str, np.ndarray]]
+
+
 def plot_run(
     run_dir: str | Path,
     vehicles: Sequence[dict[str, Any]],
@@ -44,7 +47,7 @@ def plot_run(
     module_every_s: float = 1.0,
 ) -> list[Path]:
     """Write trajectories_3d.png, thrust.png and errors.png; return their paths."""
-    import matplotlib
+    import matplotlib  # the plot extra: only when figures are asked for
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -52,16 +55,28 @@ def plot_run(
     run_dir = Path(run_dir)
     out = Path(out_dir) if out_dir is not None else run_dir
     out.mkdir(parents=True, exist_ok=True)
-    traces: dict[str, dict[str, np.ndarray]] = {}
+    traces: Traces = {}
     for v in vehicles:
         p = run_dir / f"{v['name']}_trace.csv"
         if p.exists():
             full = read_trace(p)
             keep = full["t_s"] >= 0  # the scenario only (launch/take-off rows: negative times)
             traces[v["name"]] = {k: a[keep] for k, a in full.items()}
-    paths: list[Path] = []
+    figures = {
+        "trajectories_3d.png": _trajectories(plt, vehicles, traces, module_every_s),
+        "thrust.png": _thrust(plt, vehicles, traces),
+        "errors.png": _errors(plt, vehicles, traces),
+    }
+    for name, fig in figures.items():
+        fig.savefig(out / name, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+    return [out / name for name in figures]
 
-    # -- 3-D trajectories (north, east, up), modules every module_every_s ----------------------
+
+def _trajectories(
+    plt: Any, vehicles: Sequence[dict[str, Any]], traces: Traces, module_every_s: float
+) -> Any:
+    """3-D trajectories (north, east, up), the modules drawn every ``module_every_s``."""
     fig = plt.figure(figsize=(7.5, 6.5))
     ax = fig.add_subplot(projection="3d")
     for k, v in enumerate(vehicles):
@@ -88,12 +103,10 @@ def plot_run(
     ax.set_box_aspect(tuple(spans / spans.max()))
     ax.set_title(f"docking: trajectories, modules (0.1 m) every {module_every_s:.1f} s, targets x")
     ax.legend(loc="upper left")
-    p = out / "trajectories_3d.png"
-    fig.savefig(p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    paths.append(p)
+    return fig
 
-    # -- thrust and tilt over time --------------------------------------------------------------
+
+def _thrust(plt: Any, vehicles: Sequence[dict[str, Any]], traces: Traces) -> Any:
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for k, v in enumerate(vehicles):
         tr = traces.get(v["name"])
@@ -109,12 +122,11 @@ def plot_run(
     a1.grid(alpha=0.3)
     a2.grid(alpha=0.3)
     a1.set_title("collective thrust sent (SET_ATTITUDE_TARGET) and measured tilt")
-    p = out / "thrust.png"
-    fig.savefig(p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    paths.append(p)
+    return fig
 
-    # -- per-axis position error with events ----------------------------------------------------
+
+def _errors(plt: Any, vehicles: Sequence[dict[str, Any]], traces: Traces) -> Any:
+    """Per-axis position error with the events marked."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for k, v in enumerate(vehicles):
         tr = traces.get(v["name"])
@@ -124,17 +136,16 @@ def plot_run(
         for i, a in enumerate(AXES):
             err = tr[f"pos_{a}_m"] - v["target_ned"][i]
             axes[i].plot(tr["t_s"], err, color=c, lw=1.0, label=v["name"] if i == 0 else None)
-            evs = [e for e in v.get("events", []) if e["axis"] == a]
-            for e in evs:
+            for e in (e for e in v.get("events", []) if e["axis"] == a):
                 j = min(int(np.searchsorted(tr["t_s"], e["t"])), tr["t_s"].size - 1)
-                marker = "*" if e["reason"] == "delta" else "o"
+                delta = e["reason"] == "delta"
                 axes[i].plot(
                     [e["t"]],
                     [err[j]],
-                    marker=marker,
+                    marker="*" if delta else "o",
                     color=c,
-                    ms=7 if marker == "*" else 4,
-                    mfc="none" if marker == "o" else c,
+                    ms=7 if delta else 4,
+                    mfc=c if delta else "none",
                 )
     for i, a in enumerate(AXES):
         axes[i].set_ylabel(f"{a} error [m]")
@@ -143,11 +154,7 @@ def plot_run(
     axes[-1].set_xlabel("t [s]")
     axes[0].legend()
     axes[0].set_title("position error per axis; events: o timer, * send-on-delta")
-    p = out / "errors.png"
-    fig.savefig(p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    paths.append(p)
-    return paths
+    return fig
 
 
 def tilt_deg_max(tr: dict[str, np.ndarray]) -> float:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from etmav.core.errors import check_choice, check_number
 from etmav.vehicle.flatness import STANDARD_GRAVITY_M_S2
 
 AXES = ("n", "e", "d")
@@ -51,20 +52,12 @@ class EstimatorConfig:
     thrust_time_constant_s: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.acc_source not in ACC_SOURCES:
-            raise ValueError(f"acc_source must be one of {ACC_SOURCES}, got {self.acc_source!r}")
-        if not self.acc_filter_tau_s > 0:
-            raise ValueError(f"acc_filter_tau_s must be > 0, got {self.acc_filter_tau_s!r}")
-        if not 0 < self.hover_thrust < 1:
-            raise ValueError(f"hover_thrust must be in (0, 1), got {self.hover_thrust!r}")
-        if not self.linear_drag_1_s >= 0:
-            raise ValueError(f"linear_drag_1_s must be >= 0, got {self.linear_drag_1_s!r}")
-        if not self.thrust_time_constant_s >= 0:
-            raise ValueError(
-                f"thrust_time_constant_s must be >= 0, got {self.thrust_time_constant_s!r}"
-            )
-        if not self.stale_after_s > 0:
-            raise ValueError(f"stale_after_s must be > 0, got {self.stale_after_s!r}")
+        check_choice("acc_source", self.acc_source, ACC_SOURCES)
+        check_number("acc_filter_tau_s", self.acc_filter_tau_s, gt=0)
+        check_number("hover_thrust", self.hover_thrust, gt=0, lt=1)
+        check_number("linear_drag_1_s", self.linear_drag_1_s, ge=0)
+        check_number("thrust_time_constant_s", self.thrust_time_constant_s, ge=0)
+        check_number("stale_after_s", self.stale_after_s, gt=0)
 
 
 class TimeAligner:

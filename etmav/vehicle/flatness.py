@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from etmav.core.errors import ParameterError, check_number
+
 #: Standard gravity (m/s^2); PX4's CONSTANTS_ONE_G has the same value.
 STANDARD_GRAVITY_M_S2 = 9.80665
 #: Gravity in the inertial NED frame: down is +z.
@@ -119,15 +121,17 @@ class SetpointLimits:
     thrust_norm_max: float = 0.9
 
     def __post_init__(self) -> None:
-        if not 0 < self.max_tilt_rad < math.pi / 2:
-            raise ValueError(f"max_tilt_rad must be in (0, pi/2), got {self.max_tilt_rad!r}")
+        # angles are stated in degrees, as people (and the config files) give them
+        check_number("max_tilt_rad", math.degrees(self.max_tilt_rad), gt=0, lt=90, unit="deg")
         for name in ("max_roll_pitch_rate_rad_s", "max_yaw_rate_rad_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if not 0 <= self.thrust_norm_min < self.thrust_norm_max <= 1:
-            raise ValueError(
-                "need 0 <= thrust_norm_min < thrust_norm_max <= 1, got "
-                f"{self.thrust_norm_min!r}, {self.thrust_norm_max!r}"
+            check_number(name, math.degrees(getattr(self, name)), gt=0, unit="deg/s")
+        check_number("thrust_norm_min", self.thrust_norm_min, ge=0, lt=1)
+        check_number("thrust_norm_max", self.thrust_norm_max, gt=0, le=1)
+        if not self.thrust_norm_min < self.thrust_norm_max:
+            raise ParameterError(
+                "thrust_norm_min",
+                f"must be < thrust_norm_max = {self.thrust_norm_max:g}, "
+                f"got {self.thrust_norm_min:g}",
             )
 
 
@@ -145,12 +149,9 @@ class TransformConfig:
     limits: SetpointLimits = field(default_factory=SetpointLimits)
 
     def __post_init__(self) -> None:
-        if not 0 < self.hover_thrust < 1:
-            raise ValueError(f"hover_thrust must be in (0, 1), got {self.hover_thrust!r}")
-        if not self.attitude_gain_1_s >= 0:
-            raise ValueError(f"attitude_gain_1_s must be >= 0, got {self.attitude_gain_1_s!r}")
-        if not self.yaw_gain_1_s >= 0:
-            raise ValueError(f"yaw_gain_1_s must be >= 0, got {self.yaw_gain_1_s!r}")
+        check_number("hover_thrust", self.hover_thrust, gt=0, lt=1)
+        check_number("attitude_gain_1_s", self.attitude_gain_1_s, ge=0)
+        check_number("yaw_gain_1_s", self.yaw_gain_1_s, ge=0)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,48 @@
+"""The flight's result: the recorder's record with what the other parts counted (setpoints, the
+plan link, clips, the time base, the estimator, the link, the autopilot's texts)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from etmav.companion.flight import FlightStateMachine
+from etmav.companion.plan_link import PlanLink
+from etmav.companion.recorder import FlightResult, Recorder, time_alarm_json
+from etmav.companion.setpoint import SetpointCounters
+from etmav.companion.telemetry import VehicleTelemetry
+from etmav.companion.timebase import TimeBaseMonitor
+
+
+def flight_result(
+    recorder: Recorder,
+    flight: FlightStateMachine,
+    setpoints: SetpointCounters,
+    plan_link: PlanLink,
+    telemetry: VehicleTelemetry,
+    timebase: TimeBaseMonitor,
+    link_counters: dict[str, Any],
+    statustexts: list[str],
+) -> FlightResult:
+    est, comp = telemetry.estimator, telemetry.composer
+    t0 = flight.scenario_t0
+    return recorder.result(
+        setpoints_sent=setpoints.sent,
+        setpoints_rejected=setpoints.rejected,
+        phase=flight.phase.value,
+        stop_reason=flight.stop_reason,
+        exit_code=flight.exit_code,
+        message=flight.message,
+        plan_link={
+            "plans": dataclasses.asdict(plan_link.plans),
+            "event_reports": dataclasses.asdict(plan_link.reports),
+        },
+        clips=dict(comp.transform.clip_counts) if comp is not None else {},
+        timesync={
+            "disagreement_s": timebase.disagreement_s,
+            "alarms": [time_alarm_json(a, t0) for a in timebase.alarms],
+        },
+        estimator=dataclasses.asdict(est.counters) if est is not None else {},
+        link=link_counters,
+        statustext=statustexts,
+    )

@@ -1,0 +1,224 @@
+"""One software-in-the-loop run: the simulator with the scenario's vehicles and one ``etmav fly``
+per vehicle, in child processes this module owns (every one of them is stopped when the run
+ends, however it ends), and the run's summary.
+
+Order: the daemons start first and each says when its link is open (``--ready-fd``), then the
+simulator, so that its first telemetry finds every socket open and read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from etmav.core import clock
+from etmav.core.errors import ParameterError, check_number
+from etmav.core.scenario import Scenario, VehicleSpec
+
+#: PX4 SITL's onboard ports of instance 0 (instance i adds i): the simulator binds 14580 and
+#: sends to 14540, where the companion listens.
+ONBOARD_SEND_PORT = 14540
+#: How long a daemon may take from its start to an open link (imports, the controller).
+READY_TIMEOUT_S = 60.0
+#: connect + prestream + take-off and ending, in simulated seconds, on top of launch + scenario
+FLIGHT_MARGIN_S = 50.0
+STOP_TIMEOUT_S = 10.0
+MAX_SPEED = 50.0
+MAX_PORT_OFFSET = 40000
+SUMMARY_KEYS = (
+    "name",
+    "target_ned",
+    "final_position_error_m",
+    "final_speed_m_s",
+    "max_tilt_deg",
+    "max_tilt_flying_deg",
+    "events",
+    "failsafes",
+    "setpoints_sent",
+)
+
+
+@dataclass(frozen=True)
+class SitlOptions:
+    speed: float = 1.0
+    duration_s: float = 12.0
+    ideal_rates: bool = False
+    port_offset: int = 0
+    verbose: bool = False
+
+    def __post_init__(self) -> None:
+        check_number("speed", self.speed, gt=0, le=MAX_SPEED)
+        check_number("duration_s", self.duration_s, gt=0, unit="s")
+        if not 0 <= self.port_offset <= MAX_PORT_OFFSET:
+            raise ParameterError(
+                "port_offset", f"must be in [0, {MAX_PORT_OFFSET}], got {self.port_offset}"
+            )
+
+
+def sim_config(scenario: Scenario, *, speed: float, ideal_rates: bool) -> dict[str, Any]:
+    """The simulator's YAML for the scenario: one spawn per vehicle, one world-fixed NED frame."""
+    spawns: list[dict[str, Any]] = []
+    for v in scenario.vehicles:
+        s = v.spawn
+        if s.kind == "ground":
+            spawns.append({"pos_ned_m": [s.position_ned_m[0], s.position_ned_m[1], 0.0]})
+        else:
+            spawns.append(
+                {
+                    "pos_ned_m": list(s.position_ned_m),
+                    "airborne": True,
+                    "vel_ned_m_s": list(s.velocity_ned_m_s),
+                    "accel_ned_m_s2": list(s.acceleration_ned_m_s2),
+                }
+            )
+    return {
+        "physics": {"rate_loop_ideal": bool(ideal_rates)},
+        "home": {"local_origin": "world"},
+        "spawn": {"vehicles": spawns},
+        "run": {"vehicles": len(spawns), "speed": float(speed), "seed": int(scenario.seed)},
+    }
+
+
+class Children:
+    """The run's child processes and their logs; :meth:`stop_all` leaves none behind."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._logs: list[IO[bytes]] = []
+        self.env = dict(os.environ)
+        self.env.setdefault("PYTHONUNBUFFERED", "1")
+
+    def start(self, name: str, cmd: list[str], pass_fds: tuple[int, ...] = ()) -> None:
+        log = open(self.out / f"{name}.log", "wb")  # noqa: SIM115 - closed in stop_all
+        self._logs.append(log)
+        self.procs[name] = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env, pass_fds=pass_fds
+        )
+
+    def wait(self, name: str, timeout_s: float) -> int:
+        """The exit code; a child still running after ``timeout_s`` is stopped (SIGTERM: a
+        daemon then lands its vehicle in HOLD), then killed."""
+        proc = self.procs[name]
+        try:
+            return proc.wait(max(timeout_s, 0.0))
+        except subprocess.TimeoutExpired:
+            return self.stop(name)
+
+    def stop(self, name: str) -> int:
+        proc = self.procs[name]
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        return proc.wait()
+
+    def stop_all(self) -> None:
+        for name in self.procs:
+            self.stop(name)
+        for log in self._logs:
+            log.close()
+
+
+def _daemon_command(
+    v: VehicleSpec, i: int, config: Path, out: Path, opts: SitlOptions, seed: int
+) -> list[str]:
+    cmd = [sys.executable, "-m", "etmav", "fly", "--connect"]
+    cmd += [f"udpin:127.0.0.1:{ONBOARD_SEND_PORT + opts.port_offset + i}"]
+    cmd += ["--config", str(config), "--vehicle", v.name, "--out", str(out)]
+    cmd += ["--speed", repr(opts.speed), "--seed", str(seed), "--system-id", str(i + 1)]
+    cmd += ["--duration", repr(opts.duration_s)]
+    cmd += ["--verbose"] if opts.verbose else []
+    cmd += ["--no-lag-compensation"] if opts.ideal_rates else []
+    return cmd
+
+
+def _wait_ready(fds: list[int], timeout_s: float) -> None:
+    """Until every daemon wrote its ready line (or died: EOF); the pipes are closed."""
+    pending = list(fds)
+    since = clock.MonotonicClock()
+    try:
+        while pending and since.wall() < timeout_s:
+            readable, _, _ = select.select(pending, [], [], max(0.0, timeout_s - since.wall()))
+            for fd in readable:
+                os.read(fd, 64)  # the ready line, or b"" when the daemon exited first
+                pending.remove(fd)
+    finally:
+        for fd in fds:
+            os.close(fd)
+
+
+def fly_scenario(
+    scenario: Scenario, out: Path, opts: SitlOptions, config_text: str
+) -> dict[str, Any]:
+    """Fly the scenario (``config_text`` is its YAML, handed to the daemons); the summary."""
+    config = out / "scenario.yaml"  # what was flown, for the record and for the daemons
+    config.write_text(config_text)
+    sim_yaml = out / "sim.yaml"
+    sim_yaml.write_text(
+        yaml.safe_dump(sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates))
+    )
+    children = Children(out)
+    codes: dict[str, int | None] = {}
+    try:
+        ready = []
+        for i, v in enumerate(scenario.vehicles):
+            r, w = os.pipe()
+            cmd = _daemon_command(v, i, config, out, opts, scenario.seed) + ["--ready-fd", str(w)]
+            children.start(v.name, cmd, pass_fds=(w,))
+            os.close(w)
+            ready.append(r)
+        _wait_ready(ready, READY_TIMEOUT_S)
+        sim_cmd = [sys.executable, "-m", "sim", "--config", str(sim_yaml), "--no-gcs"]
+        sim_cmd += ["--log-level", "WARNING", "--port-offset", str(opts.port_offset)]
+        children.start("sim", sim_cmd)
+        budget = (FLIGHT_MARGIN_S + scenario.launch_s + opts.duration_s) / opts.speed + 30.0
+        since = clock.MonotonicClock()
+        for v in scenario.vehicles:
+            codes[v.name] = children.wait(v.name, budget - since.wall())
+    finally:
+        children.stop_all()
+    return summarise(scenario, out, opts, codes)
+
+
+def summarise(
+    scenario: Scenario, out: Path, opts: SitlOptions, codes: dict[str, int | None]
+) -> dict[str, Any]:
+    vehicles = [_vehicle_entry(v, out, codes.get(v.name)) for v in scenario.vehicles]
+    ok = all(e["exit_code"] == 0 and not e["failsafes"] for e in vehicles)
+    return {
+        "duration_s": opts.duration_s,
+        "wall_s": None,
+        "speed": opts.speed,
+        "seed": scenario.seed,
+        "ideal_rates": opts.ideal_rates,
+        "ok": ok,
+        "vehicles": vehicles,
+    }
+
+
+def _vehicle_entry(v: VehicleSpec, out: Path, code: int | None) -> dict[str, Any]:
+    path = out / f"{v.name}.json"
+    if path.exists():
+        res = json.loads(path.read_text())
+    else:
+        died = {"t": None, "kind": "daemon_died", "detail": f"{v.name}.log"}
+        res = {"name": v.name, "target_ned_m": list(v.target_ned_m), "failsafes": [died]}
+        res |= {"events": [], "setpoints_sent": 0}
+    # the per-vehicle result names units (target_ned_m); summary.json keeps the issue's keys
+    entry = {k: res.get("target_ned_m" if k == "target_ned" else k) for k in SUMMARY_KEYS}
+    entry["exit_code"] = code
+    entry["details"] = {k: res[k] for k in res if k not in SUMMARY_KEYS and k != "target_ned_m"}
+    entry["tlog"] = f"{v.name}.tlog"
+    return entry
