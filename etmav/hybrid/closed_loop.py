@@ -5,7 +5,11 @@ integrator ẋ = Ax + B(u*(τ; x̂, q, p) + d(t)) with an input-matched disturba
 closed form whenever d has one (:class:`Sinusoid`, and d = 0): x(t) = x*(τ) + e(t) where the
 tracking error obeys ė = Ae + Bd(t) independently of the plan, and e has an exact expression.
 
-Jump-set functions: g_0 = |x − x*(τ)|_W − δ (send-on-delta) and g_1 = τ − η (timer).
+Jump-set functions: the trigger's own, g_0 = ``trigger.delta_function(x, x*(τ))`` (send-on-delta)
+and g_1 = ``trigger.timer_function(τ, η)`` (timer); :class:`etmav.control.trigger.Trigger` makes
+the paper's event-triggered loop, :class:`etmav.control.trigger.PeriodicTrigger` periodic MPC.
+Along an exact flow x − x*(τ) = e(t), so the loop hands the simulator g along the flow from e
+alone (``exact_jump_functions``), without evaluating the plan.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from etmav.control.controller import (
     Plan,
     Planner,
 )
-from etmav.control.trigger import DELTA, TIMER, Trigger
+from etmav.control.trigger import DELTA, TIMER, TriggerRule
 from etmav.hybrid.simulation import HybridSolution, HybridSystem, simulate
 
 N = 3  # triple integrator
@@ -44,7 +48,7 @@ class Sinusoid:
         return self.rho * np.sin(self.omega * t)
 
     def error_response(self, t0: float, ts: np.ndarray) -> np.ndarray:
-        """∫_{t0}^{t} e^{A(t−s)} B d(s) ds for the triple integrator, exactly; shape (len(ts), 3)."""
+        """∫_{t0}^{t} e^{A(t−s)} B d(s) ds of the triple integrator, exact; shape (len(ts), 3)."""
         out = np.zeros((ts.size, N))
         if self.rho == 0.0 or self.omega == 0.0:
             return out  # no disturbance (sin(0 t) = 0)
@@ -57,6 +61,20 @@ class Sinusoid:
         out[:, 1] = k * (c0 * dt - (s - s0) / w)
         out[:, 0] = k * (c0 * dt * dt / 2 + (c - c0) / (w * w) + s0 * dt / w)
         return out
+
+    def error_response_at(self, t0: float, t: float) -> tuple[float, float, float]:
+        """:meth:`error_response` at one time, in scalar arithmetic (the event search's case)."""
+        if self.rho == 0.0 or self.omega == 0.0:
+            return (0.0, 0.0, 0.0)
+        w, k = self.omega, self.rho / self.omega
+        c0, s0 = math.cos(w * t0), math.sin(w * t0)
+        dt = t - t0
+        c, s = math.cos(w * t), math.sin(w * t)
+        return (
+            k * (c0 * dt * dt / 2 + (c - c0) / (w * w) + s0 * dt / w),
+            k * (c0 * dt - (s - s0) / w),
+            k * (c0 - c),
+        )
 
 
 def free_error(e0: np.ndarray, dt: np.ndarray) -> np.ndarray:
@@ -75,14 +93,15 @@ class ClosedLoop:
     def __init__(
         self,
         planner: Planner,
-        trigger: Trigger,
+        trigger: TriggerRule,
         disturbance: Sinusoid | Callable[[float], float] = Sinusoid(0.0),
         *,
         exact: bool = True,
     ) -> None:
         if planner.graph.dim != N:
             raise ValueError(
-                f"the closed loop is the triple integrator's: dim must be 3, got {planner.graph.dim}"
+                "the closed loop is the triple integrator's: dim must be 3, "
+                f"got {planner.graph.dim}"
             )
         if exact and not isinstance(disturbance, Sinusoid):
             raise ValueError(
@@ -98,6 +117,7 @@ class ClosedLoop:
             jump_map=self._jump_map,
             exact_flow=self._exact_flow if exact else None,
             flow_map=None if exact else self._flow_map,
+            exact_jump_functions=self._exact_jump_functions if exact else None,
         )
 
     # -- the plan of a state ------------------------------------------------------------------
@@ -130,35 +150,58 @@ class ClosedLoop:
         else:
             _, inverse = np.unique(ident, axis=0, return_inverse=True)
             groups = [np.flatnonzero(inverse.ravel() == g) for g in range(int(inverse.max()) + 1)]
+        trigger = self.trigger
         for sel in groups:
             plan = self.plan_of(xis[sel[0]])
             taus = xis[sel, I_TAU]
             xstar = np.atleast_2d(plan.trajectory.state_at(taus))
-            err = np.atleast_1d(self.trigger.error(xis[sel][:, I_X], xstar))
-            out[sel, 0] = err - self.trigger.delta
-            out[sel, 1] = taus - plan.eta
+            out[sel, 0] = trigger.delta_function(xis[sel][:, I_X], xstar)
+            out[sel, 1] = trigger.timer_function(taus, plan.eta)
         return out
 
-    def _exact_flow(self, t0: float, xi0: np.ndarray, ts: np.ndarray) -> np.ndarray:
-        assert isinstance(self.disturbance, Sinusoid)
-        dt = ts - t0
-        taus = xi0[I_TAU] + dt
+    def _segment_start(self, t0: float, xi0: np.ndarray) -> tuple[Plan, np.ndarray]:
+        """The plan of a flow segment and its initial tracking error e0 = x(t0) − x*(τ0)."""
         # a flow segment evaluates its start many times (sampling, then Brent): remember it
         seg = (t0, xi0.tobytes())
         if self._segment is not None and self._segment[0] == seg:
-            plan, e0 = self._segment[1], self._segment[2]
-        else:
-            plan = self.plan_of(xi0)
-            e0 = xi0[I_X] - plan.trajectory.state_at(float(xi0[I_TAU]))
-            self._segment = (seg, plan, e0)
+            return self._segment[1], self._segment[2]
+        plan = self.plan_of(xi0)
+        e0 = xi0[I_X] - plan.trajectory.state_at(float(xi0[I_TAU]))
+        self._segment = (seg, plan, e0)
+        return plan, e0
+
+    def _error_along(self, t0: float, e0: np.ndarray, ts: np.ndarray) -> np.ndarray:
+        """e(t) = x(t) − x*(τ(t)) along the flow from t0: free response plus the disturbance's."""
+        d = self.disturbance
+        assert isinstance(d, Sinusoid)
+        if ts.size != 1:
+            e: np.ndarray = free_error(e0, ts - t0) + d.error_response(t0, ts)
+            return e
+        t = float(ts[0])
+        dt = t - t0
+        e1, e2, e3 = float(e0[0]), float(e0[1]), float(e0[2])
+        r1, r2, r3 = d.error_response_at(t0, t)
+        return np.array([[e1 + dt * (e2 + dt * (e3 / 2)) + r1, e2 + e3 * dt + r2, e3 + r3]])
+
+    def _exact_flow(self, t0: float, xi0: np.ndarray, ts: np.ndarray) -> np.ndarray:
+        plan, e0 = self._segment_start(t0, xi0)
+        taus = xi0[I_TAU] + (ts - t0)
         xstar = np.atleast_2d(plan.trajectory.state_at(taus))
-        e = free_error(e0, dt) + self.disturbance.error_response(t0, ts)
         out = np.empty((ts.size, xi0.size))
-        out[:, I_X] = xstar + e
+        out[:, I_X] = xstar + self._error_along(t0, e0, ts)
         out[:, I_XHAT] = xi0[I_XHAT]
         out[:, I_Q] = xi0[I_Q]
         out[:, I_P] = xi0[I_P]
         out[:, I_TAU] = taus
+        return out
+
+    def _exact_jump_functions(self, t0: float, xi0: np.ndarray, ts: np.ndarray) -> np.ndarray:
+        """g along the exact flow from (t0, ξ0): x − x* = e(t) needs no evaluation of the plan."""
+        plan, e0 = self._segment_start(t0, xi0)
+        e = self._error_along(t0, e0, ts)
+        out = np.empty((ts.size, 2))
+        out[:, 0] = self.trigger.delta_function(e, np.zeros_like(e))
+        out[:, 1] = self.trigger.timer_function(xi0[I_TAU] + (ts - t0), plan.eta)
         return out
 
     def _flow_map(self, t: float, xi: np.ndarray) -> np.ndarray:
@@ -226,8 +269,11 @@ class ClosedLoopResult:
         """x*(τ) at every sample of the solution, shape (N, 3)."""
         xis = self.solution.xi
         out = np.empty((xis.shape[0], N))
-        for k, xi in enumerate(xis):
-            out[k] = self.loop.plan_of(xi).trajectory.state_at(float(xi[I_TAU]))
+        # the samples of one hybrid time j share one plan: one vectorised evaluation per plan
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(self.solution.j)) + 1, [xis.shape[0]]])
+        for a, b in zip(starts[:-1], starts[1:], strict=True):
+            plan = self.loop.plan_of(xis[a])
+            out[a:b] = np.atleast_2d(plan.trajectory.state_at(xis[a:b, I_TAU]))
         return out
 
     def tracking_error(self) -> np.ndarray:
@@ -236,4 +282,5 @@ class ClosedLoopResult:
 
     def lyapunov(self, P: np.ndarray) -> np.ndarray:
         x = self.solution.xi[:, I_X]
-        return np.einsum("ij,jk,ik->i", x, P, x)
+        V: np.ndarray = np.einsum("ij,jk,ik->i", x, P, x)
+        return V

@@ -11,6 +11,10 @@ One signature convention, used everywhere:
   ``exact_flow(t0, xi0, ts) -> (N, n)``: the closed-form solution of ξ̇ = F(ξ) from (t0, ξ0) at
   the times ts >= t0, used wherever an exact expression exists; or
   ``flow_map(t, xi) -> (n,)``: F, integrated numerically by scipy's ``solve_ivp``.
+- optionally, with an exact flow: ``exact_jump_functions(t0, xi0, ts) -> (N, m)``, the g_i along
+  the exact flow, equal to ``jump_functions(ts, exact_flow(t0, xi0, ts))``; given where g has a
+  closed form along the flow that is cheaper than the flow itself (the event search evaluates g
+  far more often than it keeps samples).
 
 Events are located as roots of the jump-set functions, not at step granularity: the flow is
 sampled every ``max_step`` seconds, and the first sample where some g_i became positive brackets
@@ -36,6 +40,7 @@ from scipy.optimize import brentq, minimize_scalar
 JumpFunctions = Callable[[np.ndarray, np.ndarray], np.ndarray]
 JumpMap = Callable[[float, np.ndarray], np.ndarray]
 ExactFlow = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+ExactJumpFunctions = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 FlowMap = Callable[[float, np.ndarray], np.ndarray]
 
 # Samples per vectorised evaluation of an exact flow.
@@ -55,13 +60,23 @@ class HybridSystem:
     jump_map: JumpMap
     exact_flow: ExactFlow | None = None
     flow_map: FlowMap | None = None
+    exact_jump_functions: ExactJumpFunctions | None = None
 
     def __post_init__(self) -> None:
         if (self.exact_flow is None) == (self.flow_map is None):
             raise ValueError("give exactly one of exact_flow and flow_map")
+        if self.exact_jump_functions is not None and self.exact_flow is None:
+            raise ValueError("exact_jump_functions needs an exact_flow")
+
+    def g_along(self, t0: float, xi0: np.ndarray, ts: np.ndarray, xis: np.ndarray) -> np.ndarray:
+        """g at the samples ``xis`` = exact_flow(t0, xi0, ts) of the flow from (t0, ξ0)."""
+        if self.exact_jump_functions is not None:
+            return np.asarray(self.exact_jump_functions(t0, xi0, ts))
+        return np.asarray(self.jump_functions(ts, xis))
 
     def g(self, t: float, xi: np.ndarray) -> np.ndarray:
-        return np.asarray(self.jump_functions(np.array([t]), xi[None, :]))[0]
+        g: np.ndarray = np.asarray(self.jump_functions(np.array([t]), xi[None, :]))[0]
+        return g
 
 
 @dataclass(frozen=True)
@@ -86,7 +101,8 @@ class HybridSolution:
 
     @property
     def final(self) -> np.ndarray:
-        return self.xi[-1]
+        last: np.ndarray = self.xi[-1]
+        return last
 
 
 def simulate(
@@ -182,10 +198,13 @@ def _flow_exact(
     assert system.exact_flow is not None
     flow = system.exact_flow
 
+    g_flow = system.exact_jump_functions
+
     def g_at(s: float, i: int) -> float:
-        return float(
-            system.jump_functions(np.array([s]), np.asarray(flow(t0, xi0, np.array([s]))))[0, i]
-        )
+        ts = np.array([s])
+        if g_flow is not None:
+            return float(g_flow(t0, xi0, ts)[0, i])
+        return float(system.jump_functions(ts, np.asarray(flow(t0, xi0, ts)))[0, i])
 
     k0 = 0
     out_t: list[np.ndarray] = []
@@ -198,7 +217,7 @@ def _flow_exact(
         grid = grid[grid < tf]
         grid = np.append(grid, tf) if grid.size < _CHUNK else grid
         xis = np.asarray(flow(t0, xi0, grid))
-        gs = np.asarray(system.jump_functions(grid, xis))
+        gs = system.g_along(t0, xi0, grid, xis)
         all_t = np.concatenate([back_t, grid])
         all_g = np.vstack([np.asarray(back_g), gs])
         nb = len(back_t)
@@ -259,7 +278,7 @@ def _first_event(
             vertex = b - (c - a) ** 2 / (8 * curv)
         # a parabola that stays more than its own curvature below 0 has no excursion into D
         near = (b > a) & (b >= c) & (b <= 0) & (curv < 0) & (vertex >= curv)
-        for kk, i in zip(*np.nonzero(near)):
+        for kk, i in zip(*np.nonzero(near), strict=True):
             k = k_lo + int(kk)
             lo, hi = float(ts[k - 1]), float(ts[k + 1])
             best = minimize_scalar(
