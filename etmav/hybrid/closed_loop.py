@@ -142,6 +142,15 @@ class ClosedLoop:
         return np.atleast_2d(plan.trajectory.state_at(taus))
 
     def _jump_functions(self, ts: np.ndarray, xis: np.ndarray) -> np.ndarray:
+        trigger = self.trigger
+        if ts.size == 1:  # the simulator's check of one state: scalar arithmetic
+            xi = xis[0]
+            plan = self.plan_of(xi)
+            tau = float(xi[I_TAU])
+            xstar = plan.trajectory.state_at(tau)
+            return np.array(
+                [[trigger.delta_function(xi[I_X], xstar), trigger.timer_function(tau, plan.eta)]]
+            )
         out = np.empty((ts.size, 2))
         # rows that share (x̂, q, p) share a plan: evaluate each group vectorised
         ident = xis[:, I_XHAT.start : I_P + 1]
@@ -150,7 +159,6 @@ class ClosedLoop:
         else:
             _, inverse = np.unique(ident, axis=0, return_inverse=True)
             groups = [np.flatnonzero(inverse.ravel() == g) for g in range(int(inverse.max()) + 1)]
-        trigger = self.trigger
         for sel in groups:
             plan = self.plan_of(xis[sel[0]])
             taus = xis[sel, I_TAU]

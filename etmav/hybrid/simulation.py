@@ -68,10 +68,15 @@ class HybridSystem:
         if self.exact_jump_functions is not None and self.exact_flow is None:
             raise ValueError("exact_jump_functions needs an exact_flow")
 
-    def g_along(self, t0: float, xi0: np.ndarray, ts: np.ndarray, xis: np.ndarray) -> np.ndarray:
-        """g at the samples ``xis`` = exact_flow(t0, xi0, ts) of the flow from (t0, ξ0)."""
+    def g_along(
+        self, t0: float, xi0: np.ndarray, ts: np.ndarray, xis: np.ndarray | None
+    ) -> np.ndarray:
+        """g at the times ts of the exact flow from (t0, ξ0); ``xis`` = exact_flow(t0, xi0, ts),
+        needed only without ``exact_jump_functions``."""
         if self.exact_jump_functions is not None:
             return np.asarray(self.exact_jump_functions(t0, xi0, ts))
+        if xis is None:
+            raise ValueError("g along the flow needs the flow's samples xis")
         return np.asarray(self.jump_functions(ts, xis))
 
     def g(self, t: float, xi: np.ndarray) -> np.ndarray:
@@ -173,7 +178,7 @@ def simulate(
         if not in_c:
             return finish(STATUS_STUCK, f"ξ is in neither C nor D at t = {t:.6g}")
         if system.exact_flow is not None:
-            seg = _flow_exact(system, t, xi, tf, max_step, event_xtol)
+            seg = _flow_exact(system, t, xi, g, tf, max_step, event_xtol)
         else:
             seg = _flow_numeric(system, t, xi, tf, max_step, rtol, atol)
         if seg is None:
@@ -192,9 +197,15 @@ def simulate(
 
 
 def _flow_exact(
-    system: HybridSystem, t0: float, xi0: np.ndarray, tf: float, max_step: float, xtol: float
+    system: HybridSystem,
+    t0: float,
+    xi0: np.ndarray,
+    g0: np.ndarray,
+    tf: float,
+    max_step: float,
+    xtol: float,
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
-    """Flow from (t0, ξ0) until the first root of a jump-set function or tf."""
+    """Flow from (t0, ξ0), where g = g0, until the first root of a jump-set function or tf."""
     assert system.exact_flow is not None
     flow = system.exact_flow
 
@@ -211,12 +222,13 @@ def _flow_exact(
     out_x: list[np.ndarray] = []
     # the last samples before this chunk (at most two), to see local maxima across chunk borders
     back_t: list[float] = [t0]
-    back_g: list[np.ndarray] = [system.g(t0, xi0)]
+    back_g: list[np.ndarray] = [g0]
     while True:
         grid = t0 + max_step * np.arange(k0 + 1, k0 + _CHUNK + 1)
         grid = grid[grid < tf]
         grid = np.append(grid, tf) if grid.size < _CHUNK else grid
-        xis = np.asarray(flow(t0, xi0, grid))
+        # with g along the flow in closed form, the states wait until the event is known
+        xis = None if g_flow is not None else np.asarray(flow(t0, xi0, grid))
         gs = system.g_along(t0, xi0, grid, xis)
         all_t = np.concatenate([back_t, grid])
         all_g = np.vstack([np.asarray(back_g), gs])
@@ -226,14 +238,12 @@ def _flow_exact(
             t_event, active = hit
             if t_event <= t0:
                 return (np.empty(0), np.empty((0, xi0.size)), active)
-            keep = grid < t_event
-            out_t.append(grid[keep])
-            out_x.append(xis[keep])
-            out_t.append(np.array([t_event]))
-            out_x.append(np.asarray(flow(t0, xi0, np.array([t_event]))))
+            last = np.append(grid[grid < t_event], t_event)
+            out_t.append(last)
+            out_x.append(np.asarray(flow(t0, xi0, last)))
             return np.concatenate(out_t), np.concatenate(out_x), active
         out_t.append(grid)
-        out_x.append(xis)
+        out_x.append(np.asarray(flow(t0, xi0, grid)) if xis is None else xis)
         if grid[-1] >= tf:
             return np.concatenate(out_t), np.concatenate(out_x), ()
         back_t = [float(v) for v in all_t[-2:]]
