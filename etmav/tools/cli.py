@@ -30,6 +30,10 @@ _COMMANDS: dict[str, tuple[str, str]] = {
         "etmav.tools.sitl",
         "start the simulator and one daemon per vehicle; fly a scenario (docking)",
     ),
+    "sweep": (
+        "etmav.tools.sweep",
+        "sweep the controller's parameters: messages per second against tracking error",
+    ),
 }
 
 
