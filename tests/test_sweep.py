@@ -130,6 +130,22 @@ def test_a_point_is_its_closed_loop(trigger: str) -> None:
         assert o.messages == round(point.horizon_s / 0.1) - 1 and o.delta_events == 0
 
 
+def test_a_shared_lqr_gain_builds_the_same_controller() -> None:
+    from etmav.control.lqr import lqr
+
+    cfg = ControllerConfig(delta=0.03, tau_bar=0.7)
+    A, B = [[0, 1, 0], [0, 0, 1], [0, 0, 0]], [[0], [0], [1]]
+    gain = lqr(A, B, cfg.Q_matrix, [[cfg.R]])
+    runs = []
+    for shared in (None, gain):
+        graph, trigger = dual_mode_triple_integrator(cfg, gain=shared)
+        runs.append(ClosedLoop(Planner(graph), trigger, Sinusoid(0.1)).run([0.5, -0.2, 0.1], 4.0))
+    assert [(e.t, e.reason) for e in runs[0].events] == [(e.t, e.reason) for e in runs[1].events]
+    other = lqr(A, B, np.diag([1.0, 1.0, 1.0]), [[1.0]])
+    with pytest.raises(ValueError, match="gain is the LQR solution"):
+        dual_mode_triple_integrator(cfg, gain=other)
+
+
 # -- the table: reproducible, resumable -------------------------------------------------------
 
 

@@ -8,7 +8,8 @@ u = u*(τ; x̂, q, p). An event happens when ξ ∈ D = D_δ ∪ D_τ; the jump 
 - :class:`Executor` holds the current plan, evaluates the trigger on each sample and emits
   :class:`EventReport` values.
 - :class:`EventTriggeredController` joins them for one process; it does not read a clock: every
-  call carries its time ``t``, so it serves the exact hybrid simulation and the sampled daemon alike.
+  call carries its time ``t``, so it serves the exact hybrid simulation and the sampled daemon
+  alike.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.control.lqr import lqr
+from etmav.control.lqr import LqrGain, lqr
 from etmav.control.modes import DualModeSets, Mode, ModeGraph
 from etmav.control.ocp import LqrSolver, MinTimeSolver, OcpSolver, Trajectory
 from etmav.control.trigger import Trigger
@@ -254,9 +255,13 @@ class EventTriggeredController:
 
 
 def dual_mode_triple_integrator(
-    cfg: ControllerConfig, max_jerk: float = 1.0
+    cfg: ControllerConfig, max_jerk: float = 1.0, *, gain: LqrGain | None = None
 ) -> tuple[ModeGraph, Trigger]:
     """Mode graph and trigger of section IV-A.
+
+    ``gain``: the LQR solution for the triple integrator with cfg.Q and cfg.R, when the caller
+    has it already (a sweep builds many controllers with one Q and R); ValueError if its Q or R
+    differ from cfg's. None: solved here.
 
     Checked (AssumptionError with ``param``): the LQR gain stabilises (``Q``); the LQR input stays
     within max_jerk over U2 (the input constraint of IV-A, ``max_jerk``); the δ-ball around the end
@@ -267,10 +272,16 @@ def dual_mode_triple_integrator(
     figure-1 parameters break them (the rule asks τ̄ > 4e4 s for τ̄ = 1 s); see
     :func:`sufficient_conditions` for their values.
     """
-    try:
-        gain = lqr(TRIPLE_INTEGRATOR_A, TRIPLE_INTEGRATOR_B, cfg.Q_matrix, [[cfg.R]])
-    except ValueError as exc:
-        raise AssumptionError(str(exc), param="Q") from None
+    if gain is None:
+        try:
+            gain = lqr(TRIPLE_INTEGRATOR_A, TRIPLE_INTEGRATOR_B, cfg.Q_matrix, [[cfg.R]])
+        except ValueError as exc:
+            raise AssumptionError(str(exc), param="Q") from None
+    elif not (np.array_equal(gain.Q, cfg.Q_matrix) and np.array_equal(gain.R, [[cfg.R]])):
+        raise ValueError(
+            f"gain is the LQR solution of Q = {gain.Q.tolist()}, R = "
+            f"{gain.R.tolist()}, not of the config's Q = {cfg.Q!r}, R = {cfg.R!r}"
+        )
     sets = DualModeSets(gain.P, cfg.eps, cfg.eps_bar)
     try:
         gain.check_input_constraint(cfg.eps_bar, max_jerk)

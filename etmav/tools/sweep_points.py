@@ -31,7 +31,13 @@ from typing import Any
 import numpy as np
 import yaml
 
-from etmav.control.controller import Planner, dual_mode_triple_integrator
+from etmav.control.controller import (
+    TRIPLE_INTEGRATOR_A,
+    TRIPLE_INTEGRATOR_B,
+    Planner,
+    dual_mode_triple_integrator,
+)
+from etmav.control.lqr import LqrGain, lqr
 from etmav.control.modes import ModeGraph
 from etmav.control.trigger import DELTA, TIMER, PeriodicTrigger, Trigger
 from etmav.core.controller_config import ControllerConfig
@@ -103,9 +109,15 @@ def controller_config(point: SweepPoint) -> ControllerConfig:
     )
 
 
+@functools.lru_cache(maxsize=8)
+def _lqr_gain(Q: tuple[tuple[float, ...], ...], R: float) -> LqrGain:
+    return lqr(TRIPLE_INTEGRATOR_A, TRIPLE_INTEGRATOR_B, np.asarray(Q), [[R]])
+
+
 @functools.lru_cache(maxsize=512)
 def _controller(cfg: ControllerConfig, max_jerk: float) -> tuple[ModeGraph, Trigger]:
-    return dual_mode_triple_integrator(cfg, max_jerk)
+    # one Riccati solution per process: the sweep's axes leave Q and R alone
+    return dual_mode_triple_integrator(cfg, max_jerk, gain=_lqr_gain(cfg.Q, cfg.R))
 
 
 def check_controllers(points: list[SweepPoint]) -> None:
