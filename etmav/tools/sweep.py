@@ -116,7 +116,13 @@ def run_sweep(
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    ax = parser.add_argument_group("axes (each takes several values: a grid over all of them)")
+    _axis_options(parser.add_argument_group("axes (several values each: a grid over all)"))
+    _run_options(parser.add_argument_group("each run"))
+    _where_options(parser.add_argument_group("where the points run"))
+    _output_options(parser.add_argument_group("output"))
+
+
+def _axis_options(ax: argparse._ArgumentGroup) -> None:
     ax.add_argument(
         "--trigger",
         nargs="+",
@@ -162,7 +168,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "range LO:HI or among the listed values",
     )
     ax.add_argument("--sample-seed", type=int, metavar="S", help="seed of --random (default 0)")
-    run = parser.add_argument_group("each run")
+
+
+def _run_options(run: argparse._ArgumentGroup) -> None:
     run.add_argument(
         "--horizon",
         type=float,
@@ -191,7 +199,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="a run stops after N events (status max_jumps); default 10000",
     )
-    where = parser.add_argument_group("where the points run")
+
+
+def _where_options(where: argparse._ArgumentGroup) -> None:
     where.add_argument(
         "--workers",
         type=int,
@@ -233,13 +243,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="F",
         help="etmav sitl --speed, in (0, 50]; default 1",
     )
-    out = parser.add_argument_group("output")
+
+
+def _output_options(out: argparse._ArgumentGroup) -> None:
     out.add_argument(
         "--out",
         type=Path,
         default=Path("out/sweep/sweep.csv"),
         metavar="FILE.csv",
-        help="the table (CSV; re-runs skip the points in it); default out/sweep/sweep.csv",
+        help="the table (CSV, not Parquet: see above; re-runs skip the points in it); default "
+        "out/sweep/sweep.csv",
     )
     out.add_argument(
         "--plot",

@@ -19,8 +19,8 @@ from etmav.tools.sweep_points import SitlSettings, SweepRow, run_closed_loop, ru
 from etmav.tools.sweep_space import SweepPoint
 
 OnRows = Callable[[list[SweepRow]], None]
-# A batch is large enough that a task's overhead (pickling, scheduling: ~1 ms) is small against
-# its points (a few ms each), small enough that a worker is rarely the last one running.
+# A batch is large enough that a task's overhead (pickling, scheduling) is spread over several
+# points, small enough (several batches per worker) that the workers finish close together.
 _MAX_BATCH = 32
 _BATCHES_PER_WORKER = 8
 

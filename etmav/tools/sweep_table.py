@@ -2,10 +2,10 @@
 
 CSV, not Parquet: a sweep appends each finished batch to the file and flushes it, so a killed
 sweep keeps every point it finished and a re-run skips them; Parquet files cannot be appended
-to (a directory of part files would be needed), and pyarrow would add a ~40 MB dependency for
-tables of a few MB (10,000 points ≈ 4 MB of CSV) that pandas, polars and spreadsheets read as
-they are. Floats are written by ``repr``, which reads back to the same bits; an empty field is
-None (not measured, not applicable).
+to (a directory of part files would be needed), and pyarrow would be a large dependency for
+tables of a few MB (bench/sweep.py's 10,000 points: 3.6 MB of CSV) that pandas, polars and
+spreadsheets read as they are. Floats are written by ``repr``, which reads back to the same
+bits; an empty field is None (not measured, not applicable).
 
 Columns: ``key``, the point's parameters (:class:`etmav.tools.sweep_space.SweepPoint`), then
 its outcome (:class:`etmav.tools.sweep_points.SweepOutcome`).
