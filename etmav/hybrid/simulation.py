@@ -208,7 +208,6 @@ def _flow_exact(
     """Flow from (t0, ξ0), where g = g0, until the first root of a jump-set function or tf."""
     assert system.exact_flow is not None
     flow = system.exact_flow
-
     g_flow = system.exact_jump_functions
 
     def g_at(s: float, i: int) -> float:

@@ -80,7 +80,8 @@ def run_sweep(
     on_rows: Callable[[list[SweepRow]], None] | None = None,
 ) -> SweepReport:
     """Run the points not yet in the table ``out``, appending rows as they finish; then rewrite
-    the table with the requested points first, in order (rows of other sweeps kept after them)."""
+    the table with the requested points first, in order (rows of other sweeps kept after them).
+    ``progress``: a progress bar on stderr when it is a terminal."""
     existing: dict[str, SweepRow] = {}
     if out.exists():
         rows, bad = read_table(out)
@@ -94,7 +95,9 @@ def run_sweep(
 
     with (
         TableAppender(out) as table,
-        tqdm(total=len(todo), unit="point", desc="sweep", disable=not progress) as bar,
+        tqdm(
+            total=len(todo), unit="point", desc="sweep", disable=None if progress else True
+        ) as bar,
     ):
 
         def file_rows(rows: list[SweepRow]) -> None:
@@ -183,14 +186,15 @@ def _run_options(run: argparse._ArgumentGroup) -> None:
         type=float,
         default=1.0,
         metavar="W",
-        help="initial states uniform in [−W, W]³, >= 0; default 1",
+        help="initial states uniform in [−W, W]³, >= 0 (closed loop; SITL spawns come from "
+        "the scenario); default 1",
     )
     run.add_argument(
         "--disturbance-rad-s",
         type=float,
         default=0.2 * math.pi,
         metavar="W",
-        help="ω of the disturbance [rad/s], >= 0; default 0.2π",
+        help="ω of the disturbance [rad/s], >= 0 (closed loop); default 0.2π (the paper's)",
     )
     run.add_argument(
         "--max-jumps",
@@ -206,14 +210,16 @@ def _where_options(where: argparse._ArgumentGroup) -> None:
         "--workers",
         type=int,
         metavar="N",
-        help=f"local processes (default: the CPUs, {default_workers()} here); 1 runs the "
+        help=f"local processes (default: the CPUs, {default_workers()} here; 1 with --sitl, "
+        "whose flights each run a simulator and a daemon per vehicle in real time); 1 runs the "
         "points in this process",
     )
     where.add_argument(
         "--dask",
         metavar="ADDRESS",
-        help="run on an existing dask.distributed cluster (e.g. tcp://host:8786); its workers "
-        "need etmav installed; needs pip install 'etmav[sweep]'",
+        help="run on an existing dask.distributed cluster (e.g. tcp://host:8786) instead: the "
+        "same points, the same rows; its workers need etmav installed (and, with --sitl, the "
+        "paths of --sitl-config and --out); needs pip install 'etmav[sweep]'",
     )
     where.add_argument(
         "--sitl",
@@ -375,7 +381,8 @@ def run(args: argparse.Namespace) -> int:
             args.workers,
             "cannot be combined with --dask: the cluster's workers run the points",
         )
-    workers = default_workers() if args.workers is None else args.workers
+    fallback = 1 if args.sitl else default_workers()
+    workers = fallback if args.workers is None else args.workers
     _check(workers >= 1, "--workers", workers, "must be an integer >= 1")
     where = f"Dask at {args.dask}" if args.dask else f"{workers} worker(s)"
     print(f"etmav sweep: {len(points)} points ({settings.runner}) on {where} -> {args.out}")
