@@ -11,6 +11,10 @@ One signature convention, used everywhere:
   ``exact_flow(t0, xi0, ts) -> (N, n)``: the closed-form solution of ξ̇ = F(ξ) from (t0, ξ0) at
   the times ts >= t0, used wherever an exact expression exists; or
   ``flow_map(t, xi) -> (n,)``: F, integrated numerically by scipy's ``solve_ivp``.
+- optionally, with an exact flow: ``exact_jump_functions(t0, xi0, ts) -> (N, m)``, the g_i along
+  the exact flow, equal to ``jump_functions(ts, exact_flow(t0, xi0, ts))``; given where g has a
+  closed form along the flow that is cheaper than the flow itself (the event search evaluates g
+  far more often than it keeps samples).
 
 Events are located as roots of the jump-set functions, not at step granularity: the flow is
 sampled every ``max_step`` seconds, and the first sample where some g_i became positive brackets
@@ -36,6 +40,7 @@ from scipy.optimize import brentq, minimize_scalar
 JumpFunctions = Callable[[np.ndarray, np.ndarray], np.ndarray]
 JumpMap = Callable[[float, np.ndarray], np.ndarray]
 ExactFlow = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+ExactJumpFunctions = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 FlowMap = Callable[[float, np.ndarray], np.ndarray]
 
 # Samples per vectorised evaluation of an exact flow.
@@ -55,10 +60,24 @@ class HybridSystem:
     jump_map: JumpMap
     exact_flow: ExactFlow | None = None
     flow_map: FlowMap | None = None
+    exact_jump_functions: ExactJumpFunctions | None = None
 
     def __post_init__(self) -> None:
         if (self.exact_flow is None) == (self.flow_map is None):
             raise ValueError("give exactly one of exact_flow and flow_map")
+        if self.exact_jump_functions is not None and self.exact_flow is None:
+            raise ValueError("exact_jump_functions needs an exact_flow")
+
+    def g_along(
+        self, t0: float, xi0: np.ndarray, ts: np.ndarray, xis: np.ndarray | None
+    ) -> np.ndarray:
+        """g at the times ts of the exact flow from (t0, ξ0); ``xis`` = exact_flow(t0, xi0, ts),
+        needed only without ``exact_jump_functions``."""
+        if self.exact_jump_functions is not None:
+            return np.asarray(self.exact_jump_functions(t0, xi0, ts))
+        if xis is None:
+            raise ValueError("g along the flow needs the flow's samples xis")
+        return np.asarray(self.jump_functions(ts, xis))
 
     def g(self, t: float, xi: np.ndarray) -> np.ndarray:
         return np.asarray(np.asarray(self.jump_functions(np.array([t]), xi[None, :]))[0])
@@ -134,7 +153,7 @@ def simulate(
             return rec.finish(STATUS_HORIZON, f"reached t = {tf:.6g} after {j} jumps")
         if not in_c:
             return rec.finish(STATUS_STUCK, f"ξ is in neither C nor D at t = {t:.6g}")
-        seg = _flow(system, t, xi, tf, opts)
+        seg = _flow(system, t, xi, g, tf, opts)
         if seg is None:
             return rec.finish(STATUS_FAILED, f"the flow failed at t = {t:.6g}")
         seg_t, seg_x, located = seg
@@ -191,37 +210,46 @@ class _Record:
 
 
 def _flow(
-    system: HybridSystem, t: float, xi: np.ndarray, tf: float, opts: _Options
+    system: HybridSystem, t: float, xi: np.ndarray, g: np.ndarray, tf: float, opts: _Options
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
     if system.exact_flow is not None:
-        return _flow_exact(system, t, xi, tf, opts.max_step, opts.event_xtol)
+        return _flow_exact(system, t, xi, g, tf, opts.max_step, opts.event_xtol)
     return _flow_numeric(system, t, xi, tf, opts.max_step, opts.rtol, opts.atol)
 
 
 def _flow_exact(
-    system: HybridSystem, t0: float, xi0: np.ndarray, tf: float, max_step: float, xtol: float
+    system: HybridSystem,
+    t0: float,
+    xi0: np.ndarray,
+    g0: np.ndarray,
+    tf: float,
+    max_step: float,
+    xtol: float,
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
-    """Flow from (t0, ξ0) until the first root of a jump-set function or tf."""
+    """Flow from (t0, ξ0), where g = g0, until the first root of a jump-set function or tf."""
     assert system.exact_flow is not None
     flow = system.exact_flow
+    g_flow = system.exact_jump_functions
 
     def g_at(s: float, i: int) -> float:
-        return float(
-            system.jump_functions(np.array([s]), np.asarray(flow(t0, xi0, np.array([s]))))[0, i]
-        )
+        ts = np.array([s])
+        if g_flow is not None:
+            return float(g_flow(t0, xi0, ts)[0, i])
+        return float(system.jump_functions(ts, np.asarray(flow(t0, xi0, ts)))[0, i])
 
     k0 = 0
     out_t: list[np.ndarray] = []
     out_x: list[np.ndarray] = []
     # the last samples before this chunk (at most two), to see local maxima across chunk borders
     back_t: list[float] = [t0]
-    back_g: list[np.ndarray] = [system.g(t0, xi0)]
+    back_g: list[np.ndarray] = [g0]
     while True:
         grid = t0 + max_step * np.arange(k0 + 1, k0 + _CHUNK + 1)
         grid = grid[grid < tf]
         grid = np.append(grid, tf) if grid.size < _CHUNK else grid
-        xis = np.asarray(flow(t0, xi0, grid))
-        gs = np.asarray(system.jump_functions(grid, xis))
+        # with g along the flow in closed form, the states wait until the event is known
+        xis = None if g_flow is not None else np.asarray(flow(t0, xi0, grid))
+        gs = system.g_along(t0, xi0, grid, xis)
         all_t = np.concatenate([back_t, grid])
         all_g = np.vstack([np.asarray(back_g), gs])
         nb = len(back_t)
@@ -230,14 +258,12 @@ def _flow_exact(
             t_event, active = hit
             if t_event <= t0:
                 return (np.empty(0), np.empty((0, xi0.size)), active)
-            keep = grid < t_event
-            out_t.append(grid[keep])
-            out_x.append(xis[keep])
-            out_t.append(np.array([t_event]))
-            out_x.append(np.asarray(flow(t0, xi0, np.array([t_event]))))
+            last = np.append(grid[grid < t_event], t_event)
+            out_t.append(last)
+            out_x.append(np.asarray(flow(t0, xi0, last)))
             return np.concatenate(out_t), np.concatenate(out_x), active
         out_t.append(grid)
-        out_x.append(xis)
+        out_x.append(np.asarray(flow(t0, xi0, grid)) if xis is None else xis)
         if grid[-1] >= tf:
             return np.concatenate(out_t), np.concatenate(out_x), ()
         back_t = [float(v) for v in all_t[-2:]]
