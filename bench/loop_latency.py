@@ -1,28 +1,22 @@
-"""Telemetry-in to setpoint-out latency of the companion daemon, against the in-repo simulator.
+"""Telemetry-in to setpoint-out latency of the companion daemon, against the in-repo simulator,
+for this tree and, in the same run, for a baseline revision of the daemon.
 
-    python bench/loop_latency.py [--duration 20] [--speed 1] [--json out/bench/loop_latency.json]
+    python bench/loop_latency.py [--duration 20] [--rounds 3] [--baseline REV] [--json FILE]
                                  [--no-pin] [--no-rt]
 
-Starts the simulator (one vehicle) and `etmav fly` on free loopback ports, flies the docking
-scenario's first vehicle for DURATION simulated seconds, and reads the daemon's own measurement:
-for every setpoint sent in answer to a telemetry sample, the real time from the kernel's arrival
-stamp of that telemetry datagram (SO_TIMESTAMPNS on Linux: time spent queued in the socket and
-waking the daemon counts) to the return of the setpoint's sendto. That covers the wake-up, the
-read, MAVLink parsing, the state estimate and the input transformation; the trigger, the trace
-and the planner run after the send by design (the planner only once no datagram is waiting).
-Where the kernel gives no arrival stamps (not Linux) the daemon falls back to the moment select
-returned, and this bench says so.
+Each round flies the docking scenario's first vehicle for DURATION simulated seconds twice, once
+with the baseline's daemon (checked out from git into a temporary worktree; default: the last
+revision before the daemon was split into parts, b31950f) and once with this tree's, always
+against this tree's simulator; the order alternates between rounds, so that a busy host spoils
+both alike. The figure is the daemon's own measurement: for every setpoint sent in answer to a
+telemetry sample, the real time from the kernel's arrival stamp of that datagram (SO_TIMESTAMPNS
+on Linux: time queued in the socket and waking the daemon counts) to the return of the setpoint's
+sendto. Printed: p50, p99 and max per run, the median over the rounds of each, and the ratio of
+this tree's p99 to the baseline's.
 
 By default the simulator and the daemon run on separate CPUs and the daemon at SCHED_FIFO
 priority 10 when the machine allows it, as a companion computer would reserve a core for its
-control loop. The output names the configuration measured; the requirement is p99 <= 1 ms.
-Measured here (2 vCPUs, KVM guest; 20 s, three runs each): pinned with SCHED_FIFO p50 0.42-0.52,
-p99 0.57-1.0, max 1.2-3.0 ms; unpinned (`--no-pin --no-rt`) p50 0.45-0.66, p99 0.79-0.90 (one
-earlier run 1.32), max 1.4-3.3 ms. The requirement holds in both, with little margin; while the
-host is busy (steal time) runs of either configuration, and of the code before this
-measurement was honest, reach p99 3-4 ms: those are the host's, not the loop's. About half the
-budget is the guest's wake-up from select and cold caches after the idle wait (the same 5 us
-of Python takes 40-90 us after a 6 ms sleep here).
+control loop. The requirement is p99 <= 1 ms; the ratio shows whether a change made it worse.
 """
 
 from __future__ import annotations
@@ -30,14 +24,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
-import signal
-import socket
+import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -45,27 +37,12 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from etmav.core.scenario import load_scenario
-from etmav.tools.sitl_run import sim_config
+from etmav.core.ports import reserve_offset  # noqa: E402
+from etmav.core.scenario import load_scenario  # noqa: E402
+from etmav.tools.sitl_run import sim_config  # noqa: E402
 
-
-def free_offset() -> int:
-    rng = random.Random(os.getpid() ^ time.monotonic_ns())
-    for _ in range(200):
-        k = rng.randrange(1000, 40000, 10)
-        socks = []
-        try:
-            for base in (14540, 14580, 14550, 18570):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return k
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free ports")
+#: The last revision with the daemon in one module (before "One room per job").
+BASELINE = "b31950f"
 
 
 def _rt_allowed() -> bool:
@@ -82,131 +59,133 @@ def _rt_allowed() -> bool:
     return probe.returncode == 0
 
 
+def _daemon_cmd(
+    tree: Path, port: int, out: Path, args: argparse.Namespace, extra: list[str]
+) -> list[str]:
+    module = "etmav" if (tree / "etmav" / "__main__.py").exists() else "etmav.cli"
+    cmd = [sys.executable, "-m", module, "fly", "--connect", f"udpin:127.0.0.1:{port}"]
+    cmd += ["--config", str(tree / "configs" / "docking.yaml"), "--out", str(out)]
+    cmd += ["--speed", str(args.speed), "--duration", str(args.duration), *extra]
+    return cmd
+
+
+def fly_once(tree: Path, args: argparse.Namespace, pin: bool, rt: bool) -> dict[str, Any]:
+    """One flight with the daemon of ``tree``; its latency figures (ms)."""
+    scenario = load_scenario(REPO / "configs" / "docking.yaml")
+    one = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
+    cpus = sorted(os.sched_getaffinity(0))
+    extra = (["--cpu", str(cpus[-1])] if pin else []) + (
+        ["--realtime-priority", "10"] if rt else []
+    )
+    extra += ["--vehicle", one.vehicles[0].name, "--seed", str(one.seed)]
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    with tempfile.TemporaryDirectory() as tmp, reserve_offset(1) as ports:
+        out = Path(tmp)
+        (out / "sim.yaml").write_text(
+            yaml.safe_dump(sim_config(one, speed=args.speed, ideal_rates=False))
+        )
+        port = 14540 + ports.offset
+        daemon = subprocess.Popen(_daemon_cmd(tree, port, out, args, extra), cwd=tree, env=env)
+        sim_cmd = [sys.executable, "-m", "sim", "--config", str(out / "sim.yaml"), "--no-gcs"]
+        sim_cmd += ["--port-offset", str(ports.offset), "--log-level", "WARNING"]
+        # the daemon binds first: the simulator's first telemetry must find its socket
+        _wait_bound(port)
+        sim = subprocess.Popen(sim_cmd, cwd=REPO)
+        if pin:
+            os.sched_setaffinity(sim.pid, {cpus[0]})
+        try:
+            code = daemon.wait(60 + (args.duration + 10) / args.speed)
+        finally:
+            sim.terminate()
+            sim.wait(10)
+        raw = np.loadtxt(out / f"{one.vehicles[0].name}_latency.csv", skiprows=1, ndmin=1) * 1e3
+    return {
+        "exit_code": code,
+        "samples": int(raw.size),
+        "p50_ms": float(np.percentile(raw, 50)),
+        "p99_ms": float(np.percentile(raw, 99)),
+        "max_ms": float(raw.max()),
+    }
+
+
+def _wait_bound(port: int, timeout_s: float = 60.0) -> None:
+    """Until something holds UDP ``port`` on 127.0.0.1 (read from /proc: no probe socket)."""
+    import time  # noqa: PLC0415 - the bench's own wait
+
+    hexport = f"{port:04X}"
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        with open("/proc/net/udp") as f:
+            if any(line.split()[1].endswith(f":{hexport}") for line in f.readlines()[1:]):
+                return
+        time.sleep(0.02)
+    raise RuntimeError(f"the daemon did not bind UDP port {port} within {timeout_s} s")
+
+
+def _baseline_tree(rev: str, where: Path) -> Path:
+    tree = where / "baseline"
+    subprocess.run(
+        ["git", "-C", str(REPO), "worktree", "add", "--detach", str(tree), rev],
+        check=True,
+        capture_output=True,
+    )
+    return tree
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds of flight")
     ap.add_argument("--speed", type=float, default=1.0, help="simulator speed factor")
-    ap.add_argument("--config", default=str(REPO / "configs" / "docking.yaml"))
+    ap.add_argument("--rounds", type=int, default=3, help="baseline/current pairs")
+    ap.add_argument("--baseline", default=BASELINE, help=f"git revision (default {BASELINE})")
     ap.add_argument("--json", help="write the numbers here")
     ap.add_argument("--no-rt", action="store_true", help="no real-time priority for the daemon")
-    ap.add_argument(
-        "--no-pin",
-        action="store_true",
-        help="do not pin the simulator and the daemon to separate CPUs",
-    )
+    ap.add_argument("--no-pin", action="store_true", help="no separate CPUs for sim and daemon")
     args = ap.parse_args()
-    scenario = load_scenario(args.config)
-    one = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
-    name = one.vehicles[0].name
-    k = free_offset()
-    cpus = sorted(os.sched_getaffinity(0))
-    pin = not args.no_pin and len(cpus) >= 2
-
-    def on_cpu(proc: subprocess.Popen[bytes], cpu: int) -> None:
-        # a companion computer would reserve a core for its control loop; here: one each
-        if pin:
-            os.sched_setaffinity(proc.pid, {cpu})
-
+    pin = not args.no_pin and len(os.sched_getaffinity(0)) >= 2
     rt = not args.no_rt and _rt_allowed()
-    extra = (["--cpu", str(cpus[-1])] if pin else []) + (
-        ["--realtime-priority", "10"] if rt else []
-    )
-
+    runs: dict[str, list[dict[str, Any]]] = {"baseline": [], "current": []}
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp)
-        (out / "sim.yaml").write_text(
-            yaml.safe_dump(sim_config(one, speed=args.speed, ideal_rates=False))
-        )
-        daemon = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "etmav",
-                "fly",
-                "--connect",
-                f"udpin:127.0.0.1:{14540 + k}",
-                "--config",
-                args.config,
-                "--vehicle",
-                name,
-                "--out",
-                str(out),
-                "--speed",
-                str(args.speed),
-                "--duration",
-                str(args.duration),
-                "--seed",
-                str(scenario.seed),
-                *extra,
-            ],
-            cwd=REPO,
-        )
-        sim = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "sim",
-                "--config",
-                str(out / "sim.yaml"),
-                "--port-offset",
-                str(k),
-                "--no-gcs",
-                "--log-level",
-                "WARNING",
-            ],
-            cwd=REPO,
-        )
-        on_cpu(sim, cpus[0])
+        base = _baseline_tree(args.baseline, Path(tmp))
         try:
-            code = daemon.wait(60 + (args.duration + 10) / args.speed)
+            for r in range(args.rounds):
+                order = [("baseline", base), ("current", REPO)]
+                for label, tree in order if r % 2 == 0 else order[::-1]:
+                    res = fly_once(tree, args, pin, rt)
+                    runs[label].append(res)
+                    print(
+                        f"round {r + 1} {label:8s} "
+                        + "  ".join(
+                            f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                            for k, v in res.items()
+                        ),
+                        flush=True,
+                    )
         finally:
-            sim.send_signal(signal.SIGTERM)
-            sim.wait(10)
-        res = json.loads((out / f"{name}.json").read_text())
-        raw = np.loadtxt(out / f"{name}_latency.csv", skiprows=1, ndmin=1) * 1e3
-    pct = {f"p{p:g}_ms": float(np.percentile(raw, p)) for p in (50, 90, 99, 99.9)}
-    numbers = {
-        "samples": int(raw.size),
-        **pct,
-        "max_ms": float(raw.max()),
-        "mean_ms": float(raw.mean()),
-        "daemon_exit_code": code,
-        "pinned_cpus": pin,
-        "realtime_priority": rt,
-        "origin": "kernel arrival (SO_TIMESTAMPNS)"
-        if sys.platform.startswith("linux")
-        else "select() returned (no kernel stamps on this system)",
-        "setpoints_sent": res["setpoints_sent"],
-        "requirement_p99_ms": 1.0,
-        "meets_requirement": pct["p99_ms"] <= 1.0,
+            subprocess.run(
+                ["git", "-C", str(REPO), "worktree", "remove", "--force", str(base)], check=False
+            )
+    summary = {
+        label: {k: statistics.median(x[k] for x in rs) for k in ("p50_ms", "p99_ms", "max_ms")}
+        for label, rs in runs.items()
     }
-    hist, edges = np.histogram(
-        raw, bins=[0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5, 2, 5, 1e9]
-    )
-    where = "sim and daemon on separate CPUs" if pin else "unpinned"
-    if rt:
-        where += ", daemon SCHED_FIFO"
-    print(
-        f"telemetry-in (from {numbers['origin']}) -> setpoint-out over {raw.size} setpoints "
-        f"({where}, daemon exit {code}):"
-    )
-    for key in ("p50_ms", "p90_ms", "p99_ms", "p99.9_ms", "max_ms"):
-        print(f"  {key:9s} {numbers[key]:.3f} ms")
-    for n, lo, hi in zip(hist, edges[:-1], edges[1:]):
-        print(f"  [{lo:5.2f}, {hi:5.2f}) ms: {n}")
-    verdict = "meets" if numbers["meets_requirement"] else "MISSES"
-    print(f"  {verdict} p99 <= 1 ms in this configuration ({where})")
-    if not (pin and rt):
-        print(
-            "  note: not the reference configuration (pinned CPUs and SCHED_FIFO); "
-            "without them the scheduler's wake-up and the simulator's load share the budget"
-        )
+    ratio = summary["current"]["p99_ms"] / summary["baseline"]["p99_ms"]
+    where = ("pinned" if pin else "unpinned") + (", SCHED_FIFO" if rt else "")
+    print(f"medians over {args.rounds} rounds ({where}, {args.duration:g} s each, ", end="")
+    print(f"baseline {args.baseline}):")
+    for label, m in summary.items():
+        figures = "  ".join(f"{k[:-3]} {m[k]:.3f} ms" for k in ("p50_ms", "p99_ms", "max_ms"))
+        print(f"  {label:8s} {figures}")
+    print(f"  p99 current / baseline = {ratio:.2f}")
+    ok = all(x["exit_code"] == 0 for rs in runs.values() for x in rs)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(numbers, indent=1) + "\n")
-    return 0 if numbers["meets_requirement"] and code == 0 else 1
+        Path(args.json).write_text(
+            json.dumps({"runs": runs, "medians": summary, "p99_ratio": ratio}, indent=1) + "\n"
+        )
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

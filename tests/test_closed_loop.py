@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -143,7 +144,7 @@ def test_no_zeno_loop_with_a_high_jerk_limit() -> None:
     first_lqr = next(e for e in res.events if e.mode_after == 2)
     assert first_lqr.t < 0.3  # min time from (0.5, 0, 0) at jerk 5000 is ~0.147 s
     assert len(res.events) < 10
-    assert all(b.t - a.t > 1e-5 for a, b in zip(res.events, res.events[1:]))
+    assert all(b.t - a.t > 1e-5 for a, b in itertools.pairwise(res.events))
 
 
 def test_jump_functions_on_a_whole_solution() -> None:

@@ -8,15 +8,13 @@
 
 from __future__ import annotations
 
+import itertools
 import json
-import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +22,7 @@ import pytest
 import yaml
 from pymavlink import mavutil
 
+from etmav.core.ports import reserve_offset
 from etmav.core.scenario import load_scenario
 from etmav.tools.sitl_run import sim_config
 
@@ -38,23 +37,12 @@ POSCTL = 3 << 16
 LAND = 4 << 16 | 6 << 24
 
 
-def _free_offset(n: int = 2) -> int:
-    rng = random.Random(os.getpid() ^ time.monotonic_ns())
-    for _ in range(200):
-        k = rng.randrange(1000, 40000, 10)
-        ok = True
-        for base in (14540, 14580, 14550, 18570):
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                try:
-                    s.bind(("127.0.0.1", base + k + i))
-                except OSError:
-                    ok = False
-                finally:
-                    s.close()
-        if ok:
-            return k
-    raise RuntimeError("no free ports")
+def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll ``condition`` until it holds (a condition with a deadline, not a guess of a delay)."""
+    end = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < end, f"{what}: not within {timeout_s} s"
+        time.sleep(0.01)
 
 
 def _etmav(*args: str) -> list[str]:
@@ -63,20 +51,12 @@ def _etmav(*args: str) -> list[str]:
 
 def _fly_one(cfg: Path, out: Path, *extra: str) -> dict[str, Any]:
     """`etmav sitl` on a one-vehicle scenario at the test speed; its summary entry."""
-    cmd = _etmav(
-        "sitl",
-        "--config",
-        str(cfg),
-        "--out",
-        str(out),
-        "--speed",
-        str(SPEED),
-        "--port-offset",
-        str(_free_offset(1)),
-        "--no-plots",
-        *extra,
-    )
-    proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
+    with reserve_offset(1) as ports:
+        cmd = _etmav("sitl", "--config", str(cfg), "--out", str(out), "--speed", str(SPEED))
+        cmd += ["--port-offset", str(ports.offset), "--no-plots", *extra]
+        proc = subprocess.run(
+            cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=120
+        )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     (v,) = json.loads((out / "summary.json").read_text())["vehicles"]
     return v
@@ -100,20 +80,12 @@ def _tlog_messages(path: Path) -> list[Any]:
 @pytest.fixture(scope="module")
 def docking_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("sitl")
-    cmd = _etmav(
-        "sitl",
-        "--config",
-        str(DOCKING),
-        "--out",
-        str(out),
-        "--speed",
-        str(SPEED),
-        "--port-offset",
-        str(_free_offset()),
-        "--seed",
-        "3",
-    )
-    proc = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=180)
+    with reserve_offset(2) as ports:
+        cmd = _etmav("sitl", "--config", str(DOCKING), "--out", str(out), "--speed", str(SPEED))
+        cmd += ["--port-offset", str(ports.offset), "--seed", "3"]
+        proc = subprocess.run(
+            cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=180
+        )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return out, json.loads((out / "summary.json").read_text())
 
@@ -201,7 +173,8 @@ class Flight:
     ) -> None:
         self.out = tmp
         self._logs: list[Any] = []
-        self.offset = _free_offset(1)
+        self._ports = reserve_offset(1)
+        self.offset = self._ports.offset
         scenario = load_scenario(config).with_seed(seed)
         scenario = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
         cfg = sim_config(scenario, speed=SPEED, ideal_rates=ideal)
@@ -275,6 +248,14 @@ class Flight:
                 return
         raise AssumptionError(f"mode {custom_mode} not seen in {timeout} s")
 
+    def fly_for(self, heartbeats: int) -> None:
+        """Let it fly in OFFBOARD for this many of the vehicle's 1 Hz heartbeats."""
+        for _ in range(heartbeats):
+            assert self.heartbeat().custom_mode == OFFBOARD
+
+    def log_says(self, text: str) -> bool:
+        return text in (self.out / "daemon.out").read_text(errors="replace")
+
     def result(self, timeout: float = 60.0) -> tuple[int, dict[str, Any]]:
         code = self.daemon.wait(timeout)
         return code, json.loads((self.out / f"{self.name}.json").read_text())
@@ -291,6 +272,7 @@ class Flight:
         self.gcs.close()
         for f in self._logs:
             f.close()
+        self._ports.close()
 
 
 class AssumptionError(AssertionError):
@@ -348,9 +330,9 @@ def test_docking_with_sensor_noise(flight: Any) -> None:
 def test_telemetry_loss_stops_streaming_and_holds(flight: Any) -> None:
     f = flight(duration=30.0)
     f.wait_mode(OFFBOARD, 30)
-    time.sleep(1.0)
+    f.fly_for(2)
     f.sim.send_signal(signal.SIGSTOP)  # the autopilot goes silent
-    time.sleep(1.5)
+    wait_for(lambda: f.log_says("failsafe telemetry_stale"), 10.0, "the stale-telemetry failsafe")
     f.sim.send_signal(signal.SIGCONT)
     code, res = f.result()
     assert code == 1
@@ -368,7 +350,7 @@ def test_telemetry_loss_stops_streaming_and_holds(flight: Any) -> None:
 def test_pilot_mode_change_is_not_fought(flight: Any) -> None:
     f = flight(duration=30.0)
     f.wait_mode(OFFBOARD, 30)
-    time.sleep(1.0)
+    f.fly_for(2)
     f.gcs.mav.command_long_send(1, 1, 176, 0, 1, 3, 0, 0, 0, 0, 0)  # the pilot: POSCTL
     code, res = f.result()
     assert code == 1
@@ -396,7 +378,7 @@ def test_sigint_commands_the_signal_action_and_stops_the_stream(
         config.write_text(yaml.safe_dump(data))
     f = flight(duration=30.0, config=config)
     f.wait_mode(OFFBOARD, 30)
-    time.sleep(1.0)
+    f.fly_for(2)
     t_signal = time.time()
     f.daemon.send_signal(signal.SIGINT)
     code, res = f.result(timeout=20)
@@ -451,3 +433,43 @@ def test_full_vehicle_model_flies(tmp_path: Path) -> None:
     for e in v["events"]:
         by_time.setdefault(e["t"], set()).add(e["axis"])
     assert by_time and all(axes == {"n", "e", "d"} for axes in by_time.values())
+
+
+def test_the_tlog_holds_every_frame_of_the_autopilot_from_its_first(
+    docking_run: tuple[Path, dict[str, Any]],
+) -> None:
+    """The daemons listen before the simulator starts and read from the moment they open
+    their socket: the autopilot's sequence numbers start at 0 and have no gap."""
+    out, summary = docking_run
+    for i, v in enumerate(summary["vehicles"]):
+        seqs = [
+            m.get_seq()
+            for m in _tlog_messages(out / v["tlog"])
+            if (m.get_srcSystem(), m.get_srcComponent()) == (i + 1, 1)
+        ]
+        assert seqs[0] == 0, v["name"]
+        gaps = [k for k, (a, b) in enumerate(itertools.pairwise(seqs)) if b != (a + 1) % 256]
+        assert not gaps, (v["name"], gaps[:5])
+
+
+def test_an_explicit_airborne_spawn_starts_where_it_says(tmp_path: Path) -> None:
+    data = yaml.safe_load(DOCKING.read_text())
+    spawn = {
+        "position_ned_m": [0.5, -0.4, -4.5],
+        "velocity_ned_m_s": [0.6, 0.3, -0.2],
+        "acceleration_ned_m_s2": [-0.3, 0.4, 0.1],
+    }
+    data["vehicles"] = [{"name": "solo", "spawn": spawn, "target_ned_m": [0.0, 0.0, -5.0]}]
+    cfg = tmp_path / "spawn.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    v = _fly_one(cfg, tmp_path, "--duration", "8")
+    measured = v["details"]["initial_state_measured"]
+    for row, tol in zip(
+        ("position_ned_m", "velocity_ned_m_s", "acceleration_ned_m_s2"),
+        (0.03, 0.03, 0.1),
+        strict=True,
+    ):
+        k = ("position_ned_m", "velocity_ned_m_s", "acceleration_ned_m_s2").index(row)
+        err = max(abs(a - b) for a, b in zip(measured[k], spawn[row], strict=True))
+        assert err < tol, (row, measured[k], spawn[row])
+    assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03

@@ -57,7 +57,10 @@ def test_quintic_meets_its_boundaries() -> None:
     c = quintic_coefficients(start, end, 3.0)
     # jerk from the coefficients equals the finite difference of the acceleration
     h = 1e-5
-    a = lambda t: q.reference(5.0 + t)[0][2]
+
+    def a(t: float) -> float:
+        return float(q.reference(5.0 + t)[0][2])
+
     assert q.reference(6.0)[1] == pytest.approx((a(1 + h) - a(1 - h)) / (2 * h), abs=1e-5)
     assert c.shape == (6,)
 

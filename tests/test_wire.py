@@ -25,7 +25,7 @@ def _random_fields(cls: Any, rng: random.Random) -> dict[str, Any]:
             out[name] = bytes(rng.randrange(32, 127) for _ in range(rng.randint(0, n or 1)))
             continue
 
-        def one() -> Any:
+        def one(ftype: str = ftype) -> Any:
             if ftype in ("float", "double"):
                 return rng.uniform(-1e3, 1e3) if rng.random() < 0.8 else 0.0
             bits = int("".join(c for c in ftype if c.isdigit()) or 8)

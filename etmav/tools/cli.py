@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from etmav import __version__
 from etmav.core.errors import ConfigError, EtmavError
 
-# name -> (module, one-line help, description)
+# name -> (module, one-line help)
 _COMMANDS: dict[str, tuple[str, str]] = {
     "paper": (
         "etmav.tools.paper",
@@ -34,6 +34,7 @@ _COMMANDS: dict[str, tuple[str, str]] = {
         "etmav.tools.sweep",
         "sweep the controller's parameters: messages per second against tracking error",
     ),
+    "config": ("etmav.tools.config_cmd", "list, show or copy the default configs"),
 }
 
 

@@ -1,0 +1,48 @@
+"""A regular install works anywhere: the wheel, installed into a fresh virtual environment, flies
+``etmav sitl`` from an empty directory (the default configs come from the package)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from etmav.core.ports import reserve_offset
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.sitl
+def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path) -> None:
+    dist = tmp_path / "dist"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(REPO), "-w", str(dist)],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    (wheel,) = dist.glob("etmav-*.whl")
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    pip = [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", str(wheel)]
+    subprocess.run(pip, check=True, capture_output=True, timeout=600)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with reserve_offset(2) as ports:
+        proc = subprocess.run(
+            [str(venv / "bin" / "etmav"), "sitl", "--speed", "4", "--no-plots"]
+            + ["--port-offset", str(ports.offset), "--out", "out"],
+            cwd=empty,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((empty / "out" / "summary.json").read_text())
+    assert summary["ok"] and len(summary["vehicles"]) == 2
+    for v in summary["vehicles"]:
+        assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03, v["name"]
+    assert (empty / "out" / "scenario.yaml").read_text().startswith("# The paper's docking")
