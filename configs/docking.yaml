@@ -35,9 +35,16 @@ estimation:
 telemetry:
   rates_hz: {LOCAL_POSITION_NED: 50, ATTITUDE_QUATERNION: 50, HIGHRES_IMU: 50, EXTENDED_SYS_STATE: 5}
   stale_after_s: 0.5            # older position/attitude -> stop streaming, HOLD
+failsafes:                      # the flight's quality: each one ends it with `action`, exit 1
+  action: hold                  # hold | land
+  tilt_margin_deg: 15           # measured tilt beyond limits.max_tilt_deg + this
+  divergence_m: 0.5             # farther than this from the plan ...
+  divergence_s: 0.5             # ... for longer than this
+  max_latency_s: 0.15           # the link's one-way delay (half the TIMESYNC round trip)
 session:
   prestream_s: 1.0              # setpoints streamed before OFFBOARD is requested
-  heartbeat_timeout_s: 3.0
+  heartbeat_timeout_s: 3.0      # no frame at all from the autopilot for this long: it is lost
+  reconnect_window_s: 10.0      # ... and waited for this long before that is a failsafe
   connect_timeout_s: 30.0
   end_action: hold              # at the end of the scenario: hold | land
   signal_action: hold           # on SIGINT/SIGTERM: hold | land
@@ -48,6 +55,9 @@ scenario:
   spawn_half_width: 1.0         # p - center, v, a uniform in [-1, 1] per component
   launch_s: 3.0                 # PX4 holds a spawned vehicle still: the random (p, v, a) is
                                 # flown into along a quintic from rest before t = 0
+  tolerance_m: 0.03             # docked: within this of the target at the end ...
+  tolerance_m_s: 0.03           # ... and slower than this (else exit 3)
+  max_range_m: 50.0             # a target farther than this is refused
 vehicles:
   - name: left
     spawn: random

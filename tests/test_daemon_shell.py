@@ -20,7 +20,8 @@ from etmav.core.scenario import DaemonTarget
 from tests.fake_px4 import FakeLink, FakePx4
 
 CFG = DaemonConfig(hover_thrust=None)  # MPC_THR_HOVER read from the autopilot
-TARGET = DaemonTarget("t", (0.5, 0.0, -3.0), duration_s=5.0)
+#: the fake vehicle stays where it is: at its target, so a whole flight is within tolerance
+TARGET = DaemonTarget("t", (0.0, 0.0, -3.0), duration_s=5.0)
 
 
 def make(
@@ -87,16 +88,26 @@ def test_no_autopilot_fails_with_a_clear_message() -> None:
 
 
 @pytest.mark.parametrize(
-    ("fault", "kind"), [("heartbeats", "heartbeat_lost"), ("samples", "telemetry_stale")]
+    ("faults", "kind"),
+    [(("samples",), "telemetry_stale"), (("samples", "heartbeats"), "autopilot_lost")],
 )
-def test_a_silent_autopilot_stops_the_stream_and_holds(fault: str, kind: str) -> None:
-    d, ap = make()
+def test_a_silent_autopilot_stops_the_stream_and_holds(faults: tuple[str, ...], kind: str) -> None:
+    d, ap = make(dataclasses.replace(CFG, reconnect_window_s=2.0))
     fly_until(d, Phase.FLYING)
-    setattr(ap, fault, False)
+    for fault in faults:
+        setattr(ap, fault, False)
     assert d.run() == 1
     assert [f["kind"] for f in d.result()["failsafes"]] == [kind]
     assert ap.mode_commands()[-1] == "HOLD"
     assert setpoints_after_last_mode_command(ap) == 0
+
+
+def test_lost_heartbeats_alone_do_not_end_a_flight_whose_telemetry_flows() -> None:
+    d, ap = make()
+    fly_until(d, Phase.FLYING)
+    ap.heartbeats = False  # a lossy link: the 1 Hz heartbeat is gone, the 50 Hz samples not
+    assert d.run() == 0
+    assert d.result()["failsafes"] == []
 
 
 def test_a_pilots_mode_change_is_not_fought() -> None:
@@ -155,11 +166,11 @@ def test_a_refused_arming_is_a_failsafe_without_commands() -> None:
     assert ap.mode_commands() == []
 
 
-def test_a_stop_request_holds_and_exits_0() -> None:
+def test_a_stop_request_holds_and_exits_4() -> None:
     d, ap = make()
     fly_until(d, Phase.FLYING)
     d.request_stop("SIGINT")
-    assert d.run() == 0
+    assert d.run() == 4  # interrupted: not a success
     res = d.result()
     assert res["stop_reason"] == "SIGINT" and res["failsafes"] == []
     assert ap.mode_commands() == ["OFFBOARD", "HOLD"] and setpoints_after_last_mode_command(ap) == 0

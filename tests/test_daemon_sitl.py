@@ -182,30 +182,26 @@ class Flight:
             cfg.setdefault("physics", {})["noise"] = dict(noise)
         (tmp / "sim.yaml").write_text(yaml.safe_dump(cfg))
         port = 14540 + self.offset
-        self.daemon = subprocess.Popen(
-            _etmav(
-                "fly",
-                "--connect",
-                f"udpin:127.0.0.1:{port}",
-                "--config",
-                str(config),
-                "--vehicle",
-                scenario.vehicles[0].name,
-                "--out",
-                str(tmp),
-                "--speed",
-                str(SPEED),
-                "--seed",
-                str(seed),
-                "--duration",
-                str(duration),
-                "--verbose",
-                *(["--no-lag-compensation"] if ideal else []),
-            ),
-            cwd=REPO,
-            stdout=self._log("daemon.out"),
-            stderr=subprocess.STDOUT,
+        self._fly_cmd = _etmav(
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--config",
+            str(config),
+            "--vehicle",
+            scenario.vehicles[0].name,
+            "--out",
+            str(tmp),
+            "--speed",
+            str(SPEED),
+            "--seed",
+            str(seed),
+            "--duration",
+            str(duration),
+            "--verbose",
+            *(["--no-lag-compensation"] if ideal else []),
         )
+        self.daemon = self.start_daemon("daemon.out")
         self.sim = subprocess.Popen(
             [
                 sys.executable,
@@ -229,6 +225,11 @@ class Flight:
             dialect="common",
         )
         self.name = scenario.vehicles[0].name
+
+    def start_daemon(self, log: str, *extra: str) -> subprocess.Popen[bytes]:
+        return subprocess.Popen(
+            [*self._fly_cmd, *extra], cwd=REPO, stdout=self._log(log), stderr=subprocess.STDOUT
+        )
 
     def _log(self, name: str) -> Any:
         f = open(self.out / name, "wb")  # noqa: SIM115 - closed in close()
@@ -327,16 +328,35 @@ def test_docking_with_sensor_noise(flight: Any) -> None:
     assert len(res["events"]) <= 60
 
 
-def test_telemetry_loss_stops_streaming_and_holds(flight: Any) -> None:
-    f = flight(duration=30.0)
+def test_an_autopilot_that_freezes_and_comes_back_is_joined_again(flight: Any) -> None:
+    """The simulator stops dead (SIGSTOP): the daemon stops streaming and waits; when the
+    autopilot is back it configures it again and joins the flight from where the vehicle is."""
+    f = flight(duration=12.0)
     f.wait_mode(OFFBOARD, 30)
     f.fly_for(2)
     f.sim.send_signal(signal.SIGSTOP)  # the autopilot goes silent
-    wait_for(lambda: f.log_says("failsafe telemetry_stale"), 10.0, "the stale-telemetry failsafe")
+    wait_for(lambda: f.log_says("waiting for it"), 10.0, "the daemon noticing the silence")
+    f.sim.send_signal(signal.SIGCONT)
+    code, res = f.result(timeout=90)
+    assert code == 0, (f.out / "daemon.out").read_text()[-3000:]
+    assert res["failsafes"] == [] and len(res["outages"]) == 1
+    assert res["final_position_error_m"] < 0.03 and res["final_speed_m_s"] < 0.03
+
+
+def test_a_silent_autopilot_beyond_the_window_is_held(flight: Any, tmp_path: Path) -> None:
+    data = yaml.safe_load(DOCKING.read_text())
+    data.setdefault("session", {})["reconnect_window_s"] = 1.0
+    cfg = tmp_path / "short.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    f = flight(duration=30.0, config=cfg)
+    f.wait_mode(OFFBOARD, 30)
+    f.fly_for(2)
+    f.sim.send_signal(signal.SIGSTOP)
+    wait_for(lambda: f.log_says("failsafe autopilot_lost"), 15.0, "the autopilot-lost failsafe")
     f.sim.send_signal(signal.SIGCONT)
     code, res = f.result()
     assert code == 1
-    assert [x["kind"] for x in res["failsafes"]] == ["telemetry_stale"]
+    assert [x["kind"] for x in res["failsafes"]] == ["autopilot_lost"]
     f.wait_mode(HOLD, 10)
     msgs = _tlog_messages(f.out / f"{f.name}.tlog")
     i_hold = max(
@@ -345,6 +365,25 @@ def test_telemetry_loss_stops_streaming_and_holds(flight: Any) -> None:
         if m.get_type() == "COMMAND_LONG" and m.command == 176 and int(m.param2) == 4
     )
     assert not [m for m in msgs[i_hold:] if m.get_type() == "SET_ATTITUDE_TARGET"]
+
+
+def test_a_killed_daemon_started_again_joins_the_flight_from_hold(flight: Any) -> None:
+    """kill -9 mid-flight: PX4 falls back to HOLD; the daemon started again finds its flight
+    unfinished in --out and joins it from where the vehicle is (no second launch)."""
+    f = flight(duration=10.0)
+    f.wait_mode(OFFBOARD, 30)
+    f.fly_for(2)
+    f.daemon.kill()
+    f.daemon.wait()
+    f.wait_mode(HOLD, 15)  # the offboard-loss failsafe
+    f.daemon = f.start_daemon("daemon2.out")
+    code, res = f.result(timeout=90)
+    log = (f.out / "daemon2.out").read_text()
+    assert code == 0, log[-3000:]
+    assert "joining it from the vehicle's current state" in log
+    assert "-> flying (t = 0)" in log and "-> launch" not in log  # joined: no second launch
+    assert res["failsafes"] == []
+    assert res["final_position_error_m"] < 0.03 and res["final_speed_m_s"] < 0.03
 
 
 def test_pilot_mode_change_is_not_fought(flight: Any) -> None:
@@ -382,7 +421,7 @@ def test_sigint_commands_the_signal_action_and_stops_the_stream(
     t_signal = time.time()
     f.daemon.send_signal(signal.SIGINT)
     code, res = f.result(timeout=20)
-    assert code == 0
+    assert code == 4  # interrupted: not a success
     assert res["failsafes"] == [] and res["stop_reason"] == "SIGINT"
     f.wait_mode(HOLD if action == "hold" else LAND, 10)
     msgs = _tlog_messages(f.out / f"{f.name}.tlog")

@@ -8,9 +8,11 @@ from typing import Any
 
 import pytest
 
+from etmav.companion import actions as act
 from etmav.companion import flight as fl
-from etmav.companion.flight import CommandState as C
-from etmav.companion.flight import Phase as P
+from etmav.companion.observation import CommandState as C
+from etmav.companion.observation import Observation
+from etmav.companion.observation import Phase as P
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.scenario import DaemonTarget
 
@@ -22,7 +24,7 @@ LAUNCHED = dataclasses.replace(
 GROUND = dataclasses.replace(AIR, start_ned_m=(0.0, 0.0, -2.0))
 
 #: an autopilot in OFFBOARD, armed, with a fresh estimate: the state while flying
-OK = fl.Observation(
+OK = Observation(
     now=100.0,
     vehicle_t=50.0,
     autopilot=True,
@@ -33,19 +35,24 @@ OK = fl.Observation(
     estimate_ready=True,
     position_age_s=0.01,
     setpoints_sent=100,
-    target_error_m=1.0,
-    speed_m_s=1.0,
+    target_error_m=0.01,
+    speed_m_s=0.01,
     down_m=-3.0,
+    autopilot_age_s=0.02,
+    latency_s=0.01,
+    latency_known=True,
 )
 
 
-def obs(**kw: Any) -> fl.Observation:
+def obs(**kw: Any) -> Observation:
     return dataclasses.replace(OK, **kw)
 
 
-def machine_in(phase: P, target: DaemonTarget = AIR, **steps: Any) -> fl.FlightStateMachine:
+def machine_in(
+    phase: P, target: DaemonTarget = AIR, cfg: DaemonConfig = CFG, **steps: Any
+) -> fl.FlightStateMachine:
     """A state machine walked into ``phase`` by observations (never by writing its fields)."""
-    m = fl.FlightStateMachine(CFG, target)
+    m = fl.FlightStateMachine(cfg, target)
     m.start(0.0)
     walk = [  # the phase, and an observation that leaves it for the next one
         (P.CONNECT, obs(now=1.0, mode="HOLD", armed=False)),
@@ -71,13 +78,13 @@ def machine_in(phase: P, target: DaemonTarget = AIR, **steps: Any) -> fl.FlightS
     return m
 
 
-def kinds(actions: list[fl.Action]) -> list[str]:
+def kinds(actions: list[act.Action]) -> list[str]:
     out = []
     for a in actions:
         name = type(a).__name__
-        if isinstance(a, fl.SetMode):
+        if isinstance(a, act.SetMode):
             name += f"({a.mode}{', final' if a.final else ''})"
-        elif isinstance(a, fl.Failsafe):
+        elif isinstance(a, act.Failsafe):
             name += f"({a.kind})"
         out.append(name)
     return out
@@ -109,7 +116,7 @@ WAY = [
 
 
 @pytest.mark.parametrize(("phase", "o", "actions", "after"), WAY)
-def test_the_way_to_the_scenario(phase: P, o: fl.Observation, actions: list[str], after: P) -> None:
+def test_the_way_to_the_scenario(phase: P, o: Observation, actions: list[str], after: P) -> None:
     m = machine_in(phase)
     assert kinds(m.step(o)) == actions
     assert m.phase == after and m.exit_code == 0
@@ -118,7 +125,7 @@ def test_the_way_to_the_scenario(phase: P, o: fl.Observation, actions: list[str]
 def test_a_ground_spawn_takes_off_first_and_a_moving_start_is_launched_into() -> None:
     m = machine_in(P.ENGAGING, GROUND)
     acts = m.step(obs(command=C.ACCEPTED, on_ground=True, down_m=0.0))
-    assert acts == [fl.FlyTo((0.0, 0.0, -2.0))] and m.phase == P.TAKEOFF
+    assert acts == [act.FlyTo((0.0, 0.0, -2.0))] and m.phase == P.TAKEOFF
     assert m.step(obs(now=101.0, target_error_m=0.5, speed_m_s=0.0)) == []
     assert kinds(m.step(obs(now=102.0, target_error_m=0.05, speed_m_s=0.05))) == ["StartScenario"]
     m = machine_in(P.ENGAGING, LAUNCHED)
@@ -156,10 +163,30 @@ FAILSAFES = [
     # phase, observation, failsafe, actions
     (
         P.FLYING,
-        obs(heartbeat_age_s=3.5),
-        "heartbeat_lost",
-        ["Failsafe(heartbeat_lost)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
+        obs(heartbeat_age_s=3.5, autopilot_age_s=3.5),
+        "autopilot_lost",
+        ["Failsafe(autopilot_lost)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
     ),
+    (
+        P.FLYING,
+        obs(tilt_deg=55.0),
+        "tilt",
+        ["Failsafe(tilt)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
+    ),
+    (
+        P.FLYING,
+        obs(latency_s=0.2),
+        "latency",
+        ["Failsafe(latency)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
+    ),
+    (
+        P.PRESTREAM,
+        obs(now=1.3, latency_s=0.2),
+        "latency",
+        ["Failsafe(latency)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
+    ),
+    (P.FLYING, obs(armed=False), "disarmed", ["Failsafe(disarmed)", "StopStream", "RecordFinal"]),
+    (P.FLYING, obs(on_ground=True), "landed", ["Failsafe(landed)", "StopStream", "RecordFinal"]),
     (
         P.FLYING,
         obs(telemetry_stale=True, position_age_s=0.7),
@@ -168,7 +195,7 @@ FAILSAFES = [
     ),
     (
         P.PRESTREAM,
-        obs(now=1.3, telemetry_stale=True),
+        obs(now=1.3, telemetry_stale=True, position_age_s=0.7),
         "telemetry_stale",
         ["Failsafe(telemetry_stale)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
     ),
@@ -212,8 +239,8 @@ FAILSAFES = [
 
 
 @pytest.mark.parametrize(("phase", "o", "kind", "actions"), FAILSAFES)
-def test_failsafes(phase: P, o: fl.Observation, kind: str, actions: list[str]) -> None:
-    m = machine_in(phase)
+def test_failsafes(phase: P, o: Observation, kind: str, actions: list[str]) -> None:
+    m = machine_in(phase, cfg=dataclasses.replace(CFG, reconnect_window_s=0.0))
     assert kinds(m.step(o)) == actions
     assert m.phase == P.FAILED and m.exit_code == 1
     assert [f.kind for f in m.failsafes] == [kind] and m.failsafes[0].phase == phase.value
@@ -239,7 +266,7 @@ def test_a_mode_change_before_the_first_offboard_heartbeat_is_caught() -> None:
 
 
 @pytest.mark.parametrize(("phase", "o"), NOT_FAILSAFES)
-def test_what_is_not_a_failsafe(phase: P, o: fl.Observation) -> None:
+def test_what_is_not_a_failsafe(phase: P, o: Observation) -> None:
     m = machine_in(phase)
     m.step(o)
     assert m.phase != P.FAILED and not m.failsafes
@@ -250,7 +277,8 @@ def test_leaving_offboard_by_our_own_command_is_not_a_mode_change() -> None:
     m.step(obs(stop_requested="SIGINT"))
     assert m.phase == P.ENDING and m.stop_reason == "SIGINT"
     m.step(obs(mode="HOLD", command=C.PENDING))
-    assert m.phase == P.DONE and not m.failsafes and m.exit_code == 0
+    assert m.phase == P.DONE and not m.failsafes
+    assert m.exit_code == fl.EXIT_INTERRUPTED  # a flight cut short is not a success
 
 
 def test_a_stop_request_ends_with_the_signal_action() -> None:
@@ -272,5 +300,83 @@ def test_a_stop_request_ends_with_the_signal_action() -> None:
 def test_a_lost_heartbeat_while_ending_is_the_end_not_a_failsafe() -> None:
     m = machine_in(P.FLYING)
     m.step(obs(vehicle_t=30.0))
-    m.step(obs(heartbeat_age_s=5.0, command=C.PENDING))
+    m.step(obs(heartbeat_age_s=5.0, autopilot_age_s=5.0, command=C.PENDING))
     assert m.phase == P.DONE and not m.failsafes
+
+
+def test_a_divergence_ends_the_flight_only_when_it_lasts() -> None:
+    m = machine_in(P.FLYING)  # divergence_m 0.5 m for 0.5 s by default
+    assert m.step(obs(now=100.0, vehicle_t=11.0, divergence_m=0.8)) == []
+    assert m.step(obs(now=100.3, vehicle_t=11.3, divergence_m=0.1)) == []  # came back: reset
+    assert m.step(obs(now=100.4, vehicle_t=11.4, divergence_m=0.8)) == []
+    acts = m.step(obs(now=100.95, vehicle_t=11.95, divergence_m=0.8))
+    assert kinds(acts) == [
+        "Failsafe(divergence)",
+        "StopStream",
+        "RecordFinal",
+        "SetMode(HOLD, final)",
+    ]
+
+
+def test_the_quality_failsafes_command_the_configured_action() -> None:
+    cfg = dataclasses.replace(CFG, failsafes=dataclasses.replace(CFG.failsafes, action="land"))
+    m = machine_in(P.FLYING, cfg=cfg)
+    assert kinds(m.step(obs(tilt_deg=60.0)))[-1] == "SetMode(LAND, final)"
+
+
+def test_the_end_outside_the_tolerance_exits_3() -> None:
+    m = machine_in(P.FLYING)
+    m.step(obs(vehicle_t=20.0, target_error_m=0.05, speed_m_s=0.0))
+    m.step(obs(vehicle_t=20.1, command=C.ACCEPTED))
+    assert m.phase == P.DONE and m.exit_code == fl.EXIT_OUT_OF_TOLERANCE
+    assert "5.0 cm" in m.message
+
+
+REFUSALS = [
+    # (phase's observation at the end of the prestream, target, the refusal)
+    (obs(now=3.0, mode="RETURN"), AIR, "autopilot_failsafe"),
+    (obs(now=3.0, mode="LAND"), AIR, "autopilot_failsafe"),
+    (obs(now=3.0, mode="POSCTL"), dataclasses.replace(AIR, resume=True), "not_in_hold"),
+    (obs(now=3.0, mode="HOLD", target_error_m=60.0), AIR, "out_of_range"),
+]
+
+
+@pytest.mark.parametrize(("o", "target", "kind"), REFUSALS)
+def test_what_the_daemon_refuses_to_take(o: Observation, target: DaemonTarget, kind: str) -> None:
+    m = machine_in(P.PRESTREAM, target)
+    acts = m.step(o)
+    assert kinds(acts) == [f"Failsafe({kind})", "StopStream", "RecordFinal"]  # no command
+
+
+def test_a_resumed_flight_joins_from_where_the_vehicle_is() -> None:
+    resume = dataclasses.replace(LAUNCHED, resume=True)
+    m = machine_in(P.PRESTREAM, resume)
+    assert kinds(m.step(obs(now=3.0, mode="HOLD"))) == ["SetMode(OFFBOARD)"]
+    assert kinds(m.step(obs(now=3.1, mode="HOLD", command=C.ACCEPTED))) == ["StartScenario"]
+    assert m.phase == P.FLYING and m.launch_t0 is None  # no second launch
+    took = machine_in(P.PRESTREAM, dataclasses.replace(LAUNCHED, resume=True, take_over=True))
+    assert kinds(took.step(obs(now=3.0, mode="POSCTL"))) == ["SetMode(OFFBOARD)"]
+
+
+def test_an_autopilot_that_comes_back_within_the_window_is_joined_again() -> None:
+    m = machine_in(P.FLYING)  # reconnect_window_s 10 s by default
+    assert kinds(m.step(obs(now=200.0, autopilot_age_s=3.5, heartbeat_age_s=3.5))) == ["StopStream"]
+    assert m.phase == P.WAITING and not m.failsafes
+    assert m.step(obs(now=205.0, autopilot_age_s=8.5, heartbeat_age_s=8.5)) == []
+    assert kinds(m.step(obs(now=206.0, heartbeat_age_s=0.1, mode="HOLD"))) == ["RequestStreams"]
+    assert m.phase == P.CONFIGURE and m.outages == [(200.0, 206.0)]
+    m.step(obs(now=206.1, mode="HOLD"))  # the estimate is in: prestream
+    assert kinds(m.step(obs(now=208.0, mode="HOLD"))) == ["SetMode(OFFBOARD)"]
+    assert kinds(m.step(obs(now=208.1, mode="HOLD", command=C.ACCEPTED))) == ["StartScenario"]
+
+
+def test_an_autopilot_that_stays_away_is_a_failsafe_after_the_window() -> None:
+    m = machine_in(P.FLYING)
+    m.step(obs(now=200.0, autopilot_age_s=3.5, heartbeat_age_s=3.5))
+    acts = m.step(obs(now=210.5, autopilot_age_s=14.0, heartbeat_age_s=14.0))
+    assert kinds(acts) == [
+        "Failsafe(autopilot_lost)",
+        "StopStream",
+        "RecordFinal",
+        "SetMode(HOLD, final)",
+    ]

@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from etmav.companion import flight as fl
+from etmav.companion import actions as act
 from etmav.companion.executor import HOVER, AxisExecutor
-from etmav.companion.observation import NEEDS_POSITION, observe
+from etmav.companion.flight import FlightStateMachine
+from etmav.companion.observation import NEEDS_POSITION, Observation, Phase, observe
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
 from etmav.companion.plan_link import InProcessPlanLink, PlanLink
@@ -84,7 +85,7 @@ class Daemon:
     ) -> None:
         self.cfg, self.target, self.link, self.clock = cfg, target, link, clock
         self.session = Px4Session(link.mav, link.send, target_system=target_system)
-        self.flight = fl.FlightStateMachine(cfg, target)
+        self.flight = FlightStateMachine(cfg, target)
         self.pacer = StreamPacer(cfg.setpoint_rate_hz)
         self.timebase = TimeBaseMonitor()
         self.plan_link: PlanLink = plan_link or InProcessPlanLink()
@@ -113,9 +114,9 @@ class Daemon:
         phase = self.flight.phase
         if self._abort:
             return True
-        if phase == fl.Phase.FAILED:  # a failsafe's HOLD is retried until answered
+        if phase == Phase.FAILED:  # a failsafe's HOLD is retried until answered
             return self._final is None or not self._final.pending
-        return phase == fl.Phase.DONE
+        return phase == Phase.DONE
 
     def run(self) -> int:
         try:
@@ -152,7 +153,7 @@ class Daemon:
     def _tick(self, now: float) -> None:
         s = self.session
         s.poll(now)
-        if self.flight.phase == fl.Phase.FAILED:
+        if self.flight.phase == Phase.FAILED:
             return  # the HOLD of a failsafe is retried; nothing else happens any more
         s.heartbeat(now)
         ts1 = self.timebase.request(now) if s.vehicle is not None else None
@@ -171,13 +172,15 @@ class Daemon:
                 self.link.tlog.flush()
             if self.outputs is not None:
                 self.outputs.flush()
+                self.outputs.write_progress(self.flight.phase.value, finished=False)
 
     # -- telemetry in ---------------------------------------------------------------------------
     def _on_message(self, m: Any, now: float, rx_wall: float) -> None:
         v = self.session.vehicle
         if isinstance(m, _SAMPLES):
-            if v is None or m.system_id != v.system_id:
-                return
+            if v is None or (m.system_id, m.component_id) != (v.system_id, v.component_id):
+                return  # another vehicle's or component's (behind a router): not ours
+            v.frame_t = now
             tel = self.telemetry
             if tel.on_sample(m, now) and tel.ready:
                 phase = self.flight.phase
@@ -186,14 +189,15 @@ class Daemon:
                 if isinstance(m, wire.AttitudeQuaternion) and phase.streaming:
                     est = tel.estimator
                     assert est is not None
-                    self.recorder.on_tilt(est.rot_rows[2][2], phase == fl.Phase.FLYING)
+                    self.recorder.on_tilt(est.rot_rows[2][2], phase == Phase.FLYING)
             return
         self.session.on_message(m, now)
         if v is None and self.session.vehicle is not None and self.link.last_sender is not None:
             self.link.pin_peer(self.link.last_sender)  # from now on only the autopilot
         v = self.session.vehicle
-        if v is None or m.get_srcSystem() != v.system_id:
+        if v is None or (m.get_srcSystem(), m.get_srcComponent()) != (v.system_id, v.component_id):
             return
+        v.frame_t = now
         kind = m.get_type()
         if kind == "EXTENDED_SYS_STATE":
             self.telemetry.landed_state = int(m.landed_state)
@@ -228,7 +232,7 @@ class Daemon:
         if self.planner is not None:
             t0 = self.flight.scenario_t0
             for ev in self.planner.serve(self.plan_link):
-                if self.flight.phase == fl.Phase.FLYING and t0 is not None:
+                if self.flight.phase == Phase.FLYING and t0 is not None:
                     self.recorder.on_event(ev, t0)
         self.executor.accept(self.plan_link)
 
@@ -240,7 +244,7 @@ class Daemon:
             return now
         return est.vehicle_now(now)
 
-    def _observe(self, now: float) -> fl.Observation:
+    def _observe(self, now: float) -> Observation:
         s, tel = self.session, self.telemetry
         if tel.hover_thrust is None and "MPC_THR_HOVER" in s.params:
             tel.set_hover_thrust(float(s.params["MPC_THR_HOVER"]))
@@ -254,27 +258,29 @@ class Daemon:
             self._cmd,
             self._stop,
             with_position=self.flight.phase in NEEDS_POSITION,
+            divergence_m=self.executor.divergence_m,
+            latency_s=self.timebase.one_way_delay_s,
         )
 
-    def _do(self, action: fl.Action, now: float) -> None:
+    def _do(self, action: act.Action, now: float) -> None:
         s, tel = self.session, self.telemetry
-        if isinstance(action, fl.RequestStreams):
+        if isinstance(action, act.RequestStreams):
             self._request_streams(now)
-        elif isinstance(action, fl.RequestParam):
+        elif isinstance(action, act.RequestParam):
             s.request_param(action.name)
-        elif isinstance(action, fl.StartStream):
+        elif isinstance(action, act.StartStream):
             tel.hold_heading()
             self.pacer.start()
-        elif isinstance(action, fl.StopStream):
+        elif isinstance(action, act.StopStream):
             self.pacer.stop()
-        elif isinstance(action, fl.Arm):
+        elif isinstance(action, act.Arm):
             self._cmd = s.arm(now)
-        elif isinstance(action, fl.SetMode):
+        elif isinstance(action, act.SetMode):
             self._cmd = s.set_mode(now, action.mode)
             self._final = self._cmd if action.final else self._final
-        elif isinstance(action, fl.Failsafe):
+        elif isinstance(action, act.Failsafe):
             self.recorder.on_failsafe(action, self._t_rel(now))
-        elif isinstance(action, fl.RecordFinal):
+        elif isinstance(action, act.RecordFinal):
             st = tel.estimator.state() if tel.estimator is not None and tel.ready else None
             self.recorder.on_final(st, self._t_rel(now))
         else:
@@ -288,24 +294,24 @@ class Daemon:
             for msg_id in UNUSED_STREAMS:
                 self.session.set_message_interval(now, msg_id, 0.0)
 
-    def _fly(self, action: fl.FlyTo | fl.Launch | fl.StartScenario, now: float) -> None:
+    def _fly(self, action: act.FlyTo | act.Launch | act.StartScenario, now: float) -> None:
         """Start a leg: the take-off, the launch, the scenario."""
         est = self.telemetry.estimator
         assert est is not None
-        if isinstance(action, fl.Launch):
+        if isinstance(action, act.Launch):
             assert self.target.initial_state is not None
             t0 = self.flight.launch_t0 if self.flight.launch_t0 is not None else self._vt(now)
             self.executor.launch(est.state(), self.target.initial_state, t0, self.target.launch_s)
             est.target_ned_m = np.zeros(3)  # the quintics are absolute
             return
-        goal = action.target_ned_m if isinstance(action, fl.FlyTo) else self.target.target_ned_m
+        goal = action.target_ned_m if isinstance(action, act.FlyTo) else self.target.target_ned_m
         est.target_ned_m = np.asarray(goal, dtype=float)
-        t = self._vt(now) if isinstance(action, fl.FlyTo) else self.flight.scenario_t0
+        t = self._vt(now) if isinstance(action, act.FlyTo) else self.flight.scenario_t0
         assert t is not None
         st = est.state(t)
         self.executor.request_plans(self.plan_link, t, st.x)
         self._serve_planner()
-        if isinstance(action, fl.StartScenario):
+        if isinstance(action, act.StartScenario):
             self.recorder.on_scenario_start(st, list(self.executor.evaluators))
 
     def _t_rel(self, now: float) -> float | None:
@@ -367,6 +373,7 @@ class Daemon:
     def write_outputs(self) -> None:
         if self.outputs is not None:
             self.outputs.write_result(self.result())
+            self.outputs.write_progress(self.flight.phase.value, finished=True)
             self.outputs.close()
 
 

@@ -49,11 +49,14 @@ class AxisExecutor:
         self.evaluators: list[PlanEvaluator | None] = [None, None, None]
         self.awaiting: set[int] = set()  # axes whose report the planner has not answered
         self._launch: list[QuinticReference] | None = None
+        #: |p - p*| over the axes at the newest checked sample (m)
+        self.divergence_m = 0.0
 
     # -- plans in -------------------------------------------------------------------------------
     def request_plans(self, link: PlanLink, t: float, x: np.ndarray) -> None:
         """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a))."""
         self._launch = None
+        self.divergence_m = 0.0
         for axis in range(3):
             link.send_report(axis, _report(0, t, x[axis], START))
             self.awaiting.add(axis)
@@ -111,7 +114,13 @@ class AxisExecutor:
 
     # -- the trigger ----------------------------------------------------------------------------
     def check(self, st: StateSample, link: PlanLink) -> int:
-        """Evaluate the trigger on a state sample; reports go on ``link``. Returns how many."""
+        """Evaluate the trigger on a state sample; reports go on ``link``. Returns how many.
+        Also measures the divergence from the reference (plans or launch)."""
+        if self._launch is not None or self.has_plans:
+            ref = self.reference(st.t_s)
+            self.divergence_m = math.sqrt(
+                sum((float(st.x[i, 0]) - ref[i][0]) ** 2 for i in range(3))
+            )
         if self._launch is not None or not self.has_plans:
             return 0
         if self.full:

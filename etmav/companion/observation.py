@@ -1,31 +1,115 @@
-"""What the flight state machine sees: one :class:`~etmav.companion.flight.Observation` made of
-the session's view of the autopilot, the estimate, the setpoint counters and the command in
-flight. Pure: it reads the state objects it is given, no clock, no I/O."""
+"""What the flight state machine sees: the :class:`Phase` it is in, and one
+:class:`Observation` made of the session's view of the autopilot, the estimate, the setpoint
+counters, the command in flight and the link's figures (:func:`observe`). Pure: it reads the
+state objects it is given, no clock, no I/O."""
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.companion import flight as fl
 from etmav.companion.setpoint import SetpointCounters
 from etmav.companion.telemetry import VehicleTelemetry
 from etmav.mav.session import Command, Px4Session
 
-#: Phases whose rules look at the position (the take-off leg, the ground check at engaging).
-NEEDS_POSITION = frozenset(
-    {fl.Phase.PRESTREAM, fl.Phase.ARMING, fl.Phase.ENGAGING, fl.Phase.TAKEOFF}
+
+class Phase(enum.Enum):
+    CONNECT = "connect"
+    CONFIGURE = "configure"
+    PRESTREAM = "prestream"
+    ARMING = "arming"
+    ENGAGING = "engaging"
+    TAKEOFF = "takeoff"
+    LAUNCH = "launch"
+    FLYING = "flying"
+    ENDING = "ending"
+    WAITING = "waiting"  # for an autopilot that went quiet
+    DONE = "done"
+    FAILED = "failed"
+
+    @property
+    def controlled(self) -> bool:
+        """The controller's reference drives the setpoints (else: hover, level)."""
+        return self in _CONTROLLED
+
+    @property
+    def streaming(self) -> bool:
+        """Phases in which the setpoint stream runs (or has just been stopped, ``ending``)."""
+        return self in _STREAMING
+
+
+_CONTROLLED = frozenset({Phase.TAKEOFF, Phase.LAUNCH, Phase.FLYING})
+_STREAMING = frozenset(
+    {
+        Phase.PRESTREAM,
+        Phase.ARMING,
+        Phase.ENGAGING,
+        Phase.TAKEOFF,
+        Phase.LAUNCH,
+        Phase.FLYING,
+        Phase.ENDING,
+    }
 )
 
 
-def command_state(cmd: Command | None) -> fl.CommandState:
+class CommandState(enum.Enum):
+    NONE = "none"
+    PENDING = "pending"
+    ACCEPTED = "accepted"
+    REFUSED = "refused"  # refused, failed or timed out
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the shell knows at one step. Times: ``now`` local seconds, ``vehicle_t`` the
+    vehicle's clock (None before the first sample)."""
+
+    now: float
+    vehicle_t: float | None = None
+    autopilot: bool = False
+    heartbeat_age_s: float = math.inf
+    mode: str | None = None
+    armed: bool = False
+    on_ground: bool = False
+    hover_thrust_known: bool = False
+    estimate_ready: bool = False
+    telemetry_stale: bool = False
+    position_age_s: float = math.inf
+    setpoints_sent: int = 0
+    rejected_in_row: int = 0
+    rejection: str = ""
+    command: CommandState = CommandState.NONE
+    command_text: str = ""
+    stop_requested: str | None = None
+    #: distance (m) to the current leg's target and speed (m/s)
+    target_error_m: float = math.inf
+    speed_m_s: float = math.inf
+    down_m: float = 0.0
+    #: since the newest valid frame of the autopilot (any message: the link is alive)
+    autopilot_age_s: float = math.inf
+    tilt_deg: float = 0.0
+    #: |p - p*| of the plan being flown (m), and the link's one-way delay estimate (s)
+    divergence_m: float = 0.0
+    latency_s: float = 0.0
+    latency_known: bool = False
+
+
+#: Phases whose rules look at the position (the take-off leg, the ground check at engaging).
+NEEDS_POSITION = frozenset(
+    {Phase.PRESTREAM, Phase.ARMING, Phase.ENGAGING, Phase.TAKEOFF, Phase.FLYING}
+)
+
+
+def command_state(cmd: Command | None) -> CommandState:
     if cmd is None:
-        return fl.CommandState.NONE
+        return CommandState.NONE
     if cmd.pending:
-        return fl.CommandState.PENDING
-    return fl.CommandState.ACCEPTED if cmd.accepted else fl.CommandState.REFUSED
+        return CommandState.PENDING
+    return CommandState.ACCEPTED if cmd.accepted else CommandState.REFUSED
 
 
 def observe(
@@ -38,10 +122,13 @@ def observe(
     stop: str | None,
     *,
     with_position: bool,
-) -> fl.Observation:
+    divergence_m: float = 0.0,
+    latency_s: float | None = None,
+) -> Observation:
     v = session.vehicle
     est = tel.estimator
-    obs = fl.Observation(
+    r22 = est.rot_rows[2][2] if est is not None and tel.ready else 1.0
+    obs = Observation(
         now=now,
         vehicle_t=vehicle_t,
         autopilot=v is not None,
@@ -59,6 +146,11 @@ def observe(
         command=command_state(command),
         command_text=command.describe() if command is not None else "",
         stop_requested=stop,
+        autopilot_age_s=session.frame_age(now),
+        tilt_deg=math.degrees(math.acos(max(-1.0, min(1.0, r22)))),
+        divergence_m=divergence_m,
+        latency_s=0.0 if latency_s is None else latency_s,
+        latency_known=latency_s is not None,
     )
     if est is None or not tel.ready or not with_position:
         return obs

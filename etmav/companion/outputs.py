@@ -17,20 +17,29 @@ from typing import Any, TextIO
 
 from etmav.companion.recorder import EVENT_COLUMNS, TRACE_COLUMNS, FlightResult
 
+#: The phases in which a flight is in progress: a daemon started again joins it.
+IN_PROGRESS = ("takeoff", "launch", "flying", "waiting")
+
 
 class OutputsWriter:
-    def __init__(self, out_dir: str | Path, name: str) -> None:
+    """``append``: a daemon started again on a flight in progress adds to the files."""
+
+    def __init__(self, out_dir: str | Path, name: str, *, append: bool = False) -> None:
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.name = name
+        self._append = append
         self._files: list[TextIO] = []
         self._trace = csv.writer(self._open("trace.csv", TRACE_COLUMNS))
         self._events = csv.writer(self._open("events.csv", EVENT_COLUMNS))
         self._latency = self._open("latency.csv", ("telemetry_to_setpoint_s",))
 
     def _open(self, suffix: str, header: tuple[str, ...]) -> TextIO:
-        f = open(self.dir / f"{self.name}_{suffix}", "w", newline="")  # noqa: SIM115 - closed in close()
-        f.write(",".join(header) + "\n")
+        path = self.dir / f"{self.name}_{suffix}"
+        keep = self._append and path.exists()
+        f = open(path, "a" if keep else "w", newline="")  # noqa: SIM115 - closed in close()
+        if not keep:
+            f.write(",".join(header) + "\n")
         self._files.append(f)
         return f
 
@@ -53,9 +62,33 @@ class OutputsWriter:
             f.flush()
 
     def write_result(self, result: FlightResult) -> None:
-        path = self.dir / f"{self.name}.json"
+        self._write_json(self.dir / f"{self.name}.json", result.as_json())
+
+    def write_progress(self, phase: str, finished: bool) -> None:
+        """Where the flight is (``NAME.progress.json``): a daemon started again reads it."""
+        self._write_json(
+            self.progress_path(self.dir, self.name), {"phase": phase, "finished": finished}
+        )
+
+    @staticmethod
+    def progress_path(out_dir: Path, name: str) -> Path:
+        return out_dir / f"{name}.progress.json"
+
+    @classmethod
+    def in_progress(cls, out_dir: str | Path, name: str) -> str | None:
+        """The phase of a flight this daemon left unfinished in ``out_dir``, None if none."""
+        try:
+            p = json.loads(cls.progress_path(Path(out_dir), name).read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(p, dict) or p.get("finished", True) or p.get("phase") not in IN_PROGRESS:
+            return None
+        return str(p["phase"])
+
+    @staticmethod
+    def _write_json(path: Path, obj: object) -> None:
         tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(result.as_json(), indent=1) + "\n")
+        tmp.write_text(json.dumps(obj, indent=1) + "\n")
         tmp.replace(path)  # a reader never sees half a file
 
     def close(self) -> None:

@@ -14,7 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from etmav.companion.flight import Failsafe
+from etmav.companion.actions import Failsafe
 from etmav.companion.planner import PlannedEvent
 from etmav.companion.setpoint import Composed
 from etmav.companion.timebase import TimeAlarm

@@ -24,6 +24,8 @@ TIMESYNC_ALARM_S = 0.05
 SAME_CLOCK_S = 1.0
 REQUEST_PERIOD_S = 1.0
 OUTSTANDING = 8
+#: Round trips kept: the link's delay is the median of the newest (one slow reply is no trend).
+RTT_KEPT = 3
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,8 @@ class TimeAlarm:
 class TimeBaseMonitor:
     alarm_s: float = TIMESYNC_ALARM_S
     disagreement_s: float | None = None
+    #: the newest round trips (s), for the link's delay
+    rtts_s: list[float] = field(default_factory=list)
     alarms: list[TimeAlarm] = field(default_factory=list)
     _sent: dict[int, float] = field(default_factory=dict)
     _next: float = -math.inf
@@ -64,16 +68,26 @@ class TimeBaseMonitor:
         """A reply to one of our requests. Returns (sent, remote) when the reply is on the
         vehicle's boot clock (for the aligner's record), else None."""
         sent = self._sent.pop(ts1_ns, None)
-        if sent is None or offset_s is None:
+        if sent is None:
             return None
         rtt = now - sent
         if rtt < 0:
+            return None
+        self.rtts_s = [*self.rtts_s[-(RTT_KEPT - 1) :], rtt]
+        if offset_s is None:
             return None
         d = offset_s - (0.5 * (sent + now) - remote_s)
         self.disagreement_s = d
         if rtt <= self.alarm_s:
             self._judge(d, rtt, vehicle_t)
         return (sent, remote_s) if abs(d) < SAME_CLOCK_S else None
+
+    @property
+    def one_way_delay_s(self) -> float | None:
+        """Half the median of the newest round trips (None before the first reply)."""
+        if not self.rtts_s:
+            return None
+        return 0.5 * sorted(self.rtts_s)[len(self.rtts_s) // 2]
 
     def _judge(self, d: float, rtt: float, vehicle_t: float | None) -> None:
         if abs(d) > self.alarm_s and not self._alarm_on:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import builtins
 import contextlib
 import math
+import re
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -39,10 +40,25 @@ def load_yaml(path: str | Path) -> Any:
     return parse_yaml(text, str(p))
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's floats: ``1e9``, ``+1e3`` and ``-2E-3`` are numbers
+    (YAML 1.1, which PyYAML follows, reads them as strings because they lack a dot)."""
+
+
+_Loader.yaml_implicit_resolvers = {
+    k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
 def parse_yaml(text: str, source: str) -> Any:
     """One YAML document from text; a syntax error becomes a ConfigError naming ``source``."""
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader
     except yaml.YAMLError as exc:
         raise ConfigError("", f"not valid YAML: {exc}", source=source) from exc
 

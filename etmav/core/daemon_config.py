@@ -34,6 +34,33 @@ DEFAULT_RATES_HZ = {
 
 
 @dataclass(frozen=True)
+class FailsafeConfig:
+    """When the daemon ends a flight for its quality (the ``failsafes`` section), and how.
+
+    ``action``: what to command (hold | land). ``tilt_margin_deg``: tilt beyond
+    ``limits.max_tilt_deg`` plus this. ``divergence_m`` / ``divergence_s``: the position farther
+    than this from the plan for longer than that. ``max_latency_s``: the measured one-way delay
+    of the link (half the TIMESYNC round trip, or the telemetry's queueing) beyond this.
+    """
+
+    action: str = "hold"
+    tilt_margin_deg: float = 15.0
+    divergence_m: float = 0.5
+    divergence_s: float = 0.5
+    max_latency_s: float = 0.15
+
+    def __post_init__(self) -> None:
+        check_choice("action", self.action, END_ACTIONS)
+        check_number("tilt_margin_deg", self.tilt_margin_deg, ge=0, le=60, unit="deg")
+        check_number("divergence_m", self.divergence_m, gt=0, unit="m")
+        check_number("divergence_s", self.divergence_s, ge=0, unit="s")
+        check_number("max_latency_s", self.max_latency_s, gt=0, le=PX4_OFFBOARD_LOSS_S, unit="s")
+
+
+FAILSAFE_KEYS = ("action", "tilt_margin_deg", "divergence_m", "divergence_s", "max_latency_s")
+
+
+@dataclass(frozen=True)
 class DaemonConfig:
     """Everything the daemon needs besides the vehicle's target and spawn."""
 
@@ -61,6 +88,9 @@ class DaemonConfig:
     takeoff_tolerance_m: float = 0.1
     takeoff_timeout_s: float = 30.0
     unused_streams_off: bool = True
+    failsafes: FailsafeConfig = field(default_factory=FailsafeConfig)
+    #: how long an autopilot that went quiet is waited for before it is a failsafe (0: never)
+    reconnect_window_s: float = 10.0
 
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
@@ -87,6 +117,7 @@ class DaemonConfig:
         for name in ("heartbeat_timeout_s", "connect_timeout_s", "takeoff_tolerance_m"):
             check_number(name, getattr(self, name), gt=0)
         check_number("takeoff_timeout_s", self.takeoff_timeout_s, gt=0)
+        check_number("reconnect_window_s", self.reconnect_window_s, ge=0, unit="s")
         check_number("prestream_s", self.prestream_s, ge=1.0, unit="s (PX4's docs)")
         check_choice("end_action", self.end_action, END_ACTIONS)
         check_choice("signal_action", self.signal_action, END_ACTIONS)
@@ -114,6 +145,13 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
     veh, sp, lim = (r.sub(k, optional=True) for k in ("vehicle", "setpoint", "limits"))
     est, tel, ses = (r.sub(k, optional=True) for k in ("estimation", "telemetry", "session"))
     limits = _read_limits(lim, d.limits)
+    fs = r.sub("failsafes", optional=True)
+    with fs.rules({k: (fs, k) for k in FAILSAFE_KEYS}):
+        df = d.failsafes
+        failsafes = FailsafeConfig(
+            action=fs.str("action", df.action),
+            **{k: fs.float(k, getattr(df, k)) for k in FAILSAFE_KEYS if k != "action"},
+        )
     hover_raw = sp.raw("hover_thrust", "autopilot")
     rates_r = tel.sub("rates_hz", optional=True)
     rates = dict(DEFAULT_RATES_HZ)
@@ -142,6 +180,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             setpoint_rate_hz=sp.float("rate_hz", d.setpoint_rate_hz),
             hover_thrust=None if hover_raw == "autopilot" else sp.float("hover_thrust"),
             limits=limits,
+            failsafes=failsafes,
             telemetry_rates_hz=tuple(rates.items()),
             stale_after_s=tel.float("stale_after_s", d.stale_after_s),
             unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
@@ -173,6 +212,7 @@ _SESSION_KEYS = (
     "signal_action",
     "takeoff_tolerance_m",
     "takeoff_timeout_s",
+    "reconnect_window_s",
 )
 #: SetpointLimits' fields by YAML key of ``limits`` (angles in degrees there)
 _LIMIT_KEYS = {

@@ -99,10 +99,20 @@ class DaemonTarget:
     duration_s: float = 12.0
     initial_state: tuple[tuple[float, float, float], ...] | None = None
     launch_s: float = 3.0
+    #: the vehicle must be this close to its target (m, m/s) at the end, or the flight failed
+    tolerance_m: float = 0.03
+    tolerance_m_s: float = 0.03
+    #: a target farther than this from the vehicle when it engages is refused (m)
+    max_range_m: float = 50.0
+    #: a flight of this daemon's was in progress: join it from the current state
+    resume: bool = False
+    #: join a flight in progress out of any mode but PX4's RETURN and LAND (else only HOLD)
+    take_over: bool = False
 
     def __post_init__(self) -> None:
         check_number("duration_s", self.duration_s, gt=0, unit="s")
         _check_launch(self.launch_s)
+        _check_tolerances(self.tolerance_m, self.tolerance_m_s, self.max_range_m)
 
 
 @dataclass(frozen=True)
@@ -115,6 +125,9 @@ class Scenario:
     spawn_half_width: float
     launch_s: float = 3.0
     source: str = ""
+    tolerance_m: float = 0.03
+    tolerance_m_s: float = 0.03
+    max_range_m: float = 50.0
 
     def __post_init__(self) -> None:
         check_number("duration_s", self.duration_s, gt=0, unit="s")
@@ -128,6 +141,15 @@ class Scenario:
         for i, name in enumerate(names):
             if name in names[:i]:
                 raise ParameterError(f"vehicles[{i}]", f"duplicate vehicle name {name!r}")
+        _check_tolerances(self.tolerance_m, self.tolerance_m_s, self.max_range_m)
+        for i, v in enumerate(self.vehicles):
+            far = float(np.linalg.norm(np.subtract(v.target_ned_m, self.center_ned_m)))
+            if far > self.max_range_m:
+                raise ParameterError(
+                    f"vehicles[{i}]",
+                    f"target_ned_m {list(v.target_ned_m)} is {far:.6g} m from center_ned_m, "
+                    f"beyond scenario.max_range_m = {self.max_range_m:g} m",
+                )
 
     def vehicle(self, name: str | None) -> VehicleSpec:
         if name is None:
@@ -143,7 +165,17 @@ class Scenario:
         v = self.vehicle(name)
         start = v.spawn.start_ned_m if v.spawn.kind == "ground" else None
         duration = self.duration_s if duration_s is None else duration_s
-        return DaemonTarget(v.name, v.target_ned_m, start, duration, v.initial_state, self.launch_s)
+        return DaemonTarget(
+            v.name,
+            v.target_ned_m,
+            start,
+            duration,
+            v.initial_state,
+            self.launch_s,
+            self.tolerance_m,
+            self.tolerance_m_s,
+            self.max_range_m,
+        )
 
     def with_seed(self, seed: int) -> Scenario:
         """The same scenario with every random spawn drawn again from ``seed``."""
@@ -151,6 +183,23 @@ class Scenario:
             self.vehicles, seed, self.center_ned_m, self.spawn_half_width, self.launch_s
         )
         return replace(self, vehicles=vehicles, seed=seed)
+
+
+SCENARIO_KEYS = (
+    "duration_s",
+    "seed",
+    "spawn_half_width",
+    "launch_s",
+    "tolerance_m",
+    "tolerance_m_s",
+    "max_range_m",
+)
+
+
+def _check_tolerances(tolerance_m: float, tolerance_m_s: float, max_range_m: float) -> None:
+    check_number("tolerance_m", tolerance_m, gt=0, unit="m")
+    check_number("tolerance_m_s", tolerance_m_s, gt=0, unit="m/s")
+    check_number("max_range_m", max_range_m, gt=0, unit="m")
 
 
 def _check_launch(launch_s: float) -> float:
@@ -236,9 +285,7 @@ def read_scenario(r: Reader) -> Scenario:
         if spawn is not None and spawn.kind == "airborne":
             spec = launched(spec, launch_s)
         vehicles.append(spec)
-    paths = {k: (sc, k) for k in ("duration_s", "seed", "spawn_half_width", "launch_s")} | {
-        "vehicles": (r, "vehicles")
-    }
+    paths = {k: (sc, k) for k in SCENARIO_KEYS} | {"vehicles": (r, "vehicles")}
     with r.rules(paths):
         scenario = Scenario(
             daemon=daemon,
@@ -249,6 +296,9 @@ def read_scenario(r: Reader) -> Scenario:
             spawn_half_width=sc.float("spawn_half_width", 1.0),
             launch_s=launch_s,
             source=r.source or "",
+            tolerance_m=sc.float("tolerance_m", 0.03),
+            tolerance_m_s=sc.float("tolerance_m_s", 0.03),
+            max_range_m=sc.float("max_range_m", 50.0),
         )
     r.done()
     return scenario.with_seed(scenario.seed)

@@ -108,6 +108,45 @@ class Command:
         return f"command {self.command} -> {name}{text}"
 
 
+#: STATUSTEXT carries 50 bytes of text; a longer one comes in chunks of one ``id``
+#: (MAVLink 2 extension fields ``id`` and ``chunk_seq``), the last one shorter than 50.
+STATUSTEXT_CHUNK = 50
+#: The texts kept for the result (the newest ones).
+MAX_TEXTS = 200
+
+
+class TextAssembler:
+    """STATUSTEXT chunks into whole texts: a text with ``id`` 0 stands alone; chunks of one id
+    are joined in ``chunk_seq`` order until a chunk shorter than 50 bytes ends it (or a chunk
+    of another id arrives: the text so far is given as it is)."""
+
+    def __init__(self) -> None:
+        self._id = 0
+        self._parts: dict[int, str] = {}
+
+    def add(self, msg: Any) -> str | None:
+        """The whole text this chunk completes, if it does (else None)."""
+        raw = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+        text = raw.split("\x00", 1)[0]
+        tid, seq = int(getattr(msg, "id", 0) or 0), int(getattr(msg, "chunk_seq", 0) or 0)
+        if tid == 0:
+            return text
+        done: str | None = None
+        if tid != self._id and self._parts:
+            done = self._flush()
+        self._id = tid
+        self._parts[seq] = text
+        if len(text.encode("utf-8")) < STATUSTEXT_CHUNK:
+            whole = self._flush()
+            return whole if done is None else f"{done} | {whole}"
+        return done
+
+    def _flush(self) -> str:
+        out = "".join(self._parts[k] for k in sorted(self._parts))
+        self._parts.clear()
+        return out
+
+
 @dataclass
 class VehicleState:
     """What the newest heartbeat said."""
@@ -119,6 +158,8 @@ class VehicleState:
     system_status: int = 0
     heartbeat_t: float = -math.inf
     heartbeats: int = 0
+    #: local time of the newest valid frame of the autopilot (of any message)
+    frame_t: float = -math.inf
 
     @property
     def armed(self) -> bool:
@@ -159,13 +200,25 @@ class Px4Session:
         self.commands: dict[int, Command] = {}
         self._queued: dict[int, deque[Command]] = {}
         self.statustexts: list[tuple[float, int, str]] = []
+        self._texts = TextAssembler()
         self.on_mode_change = on_mode_change
         self.params: dict[str, float] = {}
         self._last_heartbeat_sent = -math.inf
 
     # -- incoming ------------------------------------------------------------------------------
     def _from_vehicle(self, msg: Any) -> bool:
-        return self.vehicle is not None and msg.get_srcSystem() == self.vehicle.system_id
+        v = self.vehicle
+        return v is not None and (msg.get_srcSystem(), msg.get_srcComponent()) == (
+            v.system_id,
+            v.component_id,
+        )
+
+    def _for_us(self, msg: Any) -> bool:
+        """A COMMAND_ACK addressed to someone else (MAVLink 2's target fields) is not ours: a
+        ground station behind the same router sends commands of its own."""
+        target = int(getattr(msg, "target_system", 0) or 0)
+        comp = int(getattr(msg, "target_component", 0) or 0)
+        return target in (0, self.mav.srcSystem) and comp in (0, self.mav.srcComponent)
 
     def on_message(self, msg: Any, now: float) -> None:
         kind = msg.get_type()
@@ -174,6 +227,8 @@ class Px4Session:
         elif not self._from_vehicle(msg):
             return
         elif kind == "COMMAND_ACK":
+            if not self._for_us(msg):
+                return
             cmd = self.commands.get(int(msg.command))
             if cmd is not None and cmd.pending and int(msg.result) != MAV_RESULT_IN_PROGRESS:
                 cmd.result = int(msg.result)
@@ -182,20 +237,21 @@ class Px4Session:
                     log.warning("%s", cmd.describe())
                 self._next_queued(cmd.command, now)
         elif kind == "STATUSTEXT":
-            text = (
-                msg.text
-                if isinstance(msg.text, str)
-                else bytes(msg.text).decode("utf-8", "replace")
-            )
-            text = text.rstrip("\x00")
-            self.statustexts.append((now, int(msg.severity), text))
-            log.info("autopilot says: %s", text)
-            for cmd in self.commands.values():
-                if cmd.pending or (cmd.done_t is not None and now - cmd.done_t < 0.2):
-                    cmd.statustext.append(text)
+            text = self._texts.add(msg)
+            if text is not None:
+                self._on_text(now, int(msg.severity), text)
         elif kind == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode()
             self.params[name.rstrip("\x00")] = float(msg.param_value)
+
+    def _on_text(self, now: float, severity: int, text: str) -> None:
+        self.statustexts.append((now, severity, text))
+        if len(self.statustexts) > MAX_TEXTS:  # a chatty autopilot must not grow memory
+            del self.statustexts[: len(self.statustexts) - MAX_TEXTS]
+        log.info("autopilot says: %s", text)
+        for cmd in self.commands.values():
+            if cmd.pending or (cmd.done_t is not None and now - cmd.done_t < 0.2):
+                cmd.statustext.append(text)
 
     def _on_heartbeat(self, msg: Any, now: float) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
@@ -226,6 +282,7 @@ class Px4Session:
             int(msg.system_status),
         )
         v.heartbeat_t = now
+        v.frame_t = max(v.frame_t, now)
         v.heartbeats += 1
         if old is not None and old != v.mode:
             log.info("mode %s -> %s", old, v.mode)
@@ -307,3 +364,7 @@ class Px4Session:
 
     def heartbeat_age(self, now: float) -> float:
         return math.inf if self.vehicle is None else now - self.vehicle.heartbeat_t
+
+    def frame_age(self, now: float) -> float:
+        """Since the newest valid frame of the autopilot, of any message."""
+        return math.inf if self.vehicle is None else now - self.vehicle.frame_t

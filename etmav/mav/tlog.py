@@ -20,10 +20,17 @@ _STAMP = struct.Struct(">Q")
 class TlogWriter:
     """Append-only .tlog. ``wall_time`` gives seconds since the epoch (injected for tests)."""
 
-    def __init__(self, path: str | Path, wall_time: Callable[[], float] = clock.wall_time) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        wall_time: Callable[[], float] = clock.wall_time,
+        *,
+        append: bool = False,
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: BinaryIO | None = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        # closed in close()
+        self._file: BinaryIO | None = open(self.path, "ab" if append else "wb")  # noqa: SIM115
         self._wall_time = wall_time
         self._last_us = 0
         self.packets = 0

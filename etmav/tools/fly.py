@@ -10,6 +10,15 @@ HOLD (or LAND, ``session.signal_action``). Every MAVLink packet in and out goes 
 
 This daemon targets PX4: SET_ATTITUDE_TARGET's thrust is a normalised collective thrust there
 (ArduPilot reads it as a climb rate unless GUID_OPTIONS bit 3 is set).
+
+Started again with the same --out after it died in flight, it joins the flight from the
+vehicle's current state (no second take-off or launch), out of HOLD (or --take-over), never out
+of PX4's own RETURN or LAND.
+
+Exit codes: 0 flown, within the scenario's tolerance at its end; 1 a failsafe ended the flight
+(or the autopilot refused it, or an I/O error); 2 bad usage or config, nothing flown; 3 flown
+to the end, outside the tolerance; 4 interrupted by SIGINT/SIGTERM (the vehicle left in HOLD or
+LAND).
 """
 
 from __future__ import annotations
@@ -74,6 +83,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     what.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
     what.add_argument("--seed", type=int, help="override scenario.seed (random spawns)")
     what.add_argument(
+        "--take-over",
+        action="store_true",
+        help="join a flight in progress (this daemon's own, left unfinished in --out) out of any "
+        "mode but PX4's RETURN and LAND; without it only out of HOLD",
+    )
+    what.add_argument(
+        "--fresh",
+        action="store_true",
+        help="ignore a flight left unfinished in --out: start the scenario from its beginning",
+    )
+    what.add_argument(
         "--no-lag-compensation",
         action="store_true",
         help="zero setpoint.rate_lead_s, thrust_lead_s and estimation.thrust_time_constant_s "
@@ -121,13 +141,21 @@ def run(args: argparse.Namespace) -> int:
         clock = MonotonicClock(args.speed)
     _schedule(args.cpu, args.realtime_priority)
     cfg, target = _what_to_fly(args)
+    left = None if args.fresh else OutputsWriter.in_progress(args.out, target.name)
+    if left is not None:
+        print(
+            f"etmav fly: a flight of {target.name} was left in phase {left} in {args.out}: joining "
+            "it from the vehicle's current state (--fresh starts over)",
+            file=sys.stderr,
+        )
+    target = dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
     sysid = _system_id(args)
     # Everything slow is built before the socket opens: from then on it is read at once (the
     # kernel would drop what waits behind a slow start).
     executor, planner = AxisExecutor(cfg), AxisPlanner(cfg)
     try:
-        outputs = OutputsWriter(args.out, target.name)
-        tlog = TlogWriter(outputs.dir / f"{target.name}.tlog")
+        outputs = OutputsWriter(args.out, target.name, append=target.resume)
+        tlog = TlogWriter(outputs.dir / f"{target.name}.tlog", append=target.resume)
     except OSError as exc:
         raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
     gc.collect()

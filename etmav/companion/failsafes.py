@@ -1,0 +1,132 @@
+"""The failsafe rules: ``(phase, observation) -> the first rule it breaks``, checked before the
+phase's own transition on every step of the flight state machine.
+
+- ``autopilot_lost``: no valid frame of the autopilot (any message counts: a lossy link that
+  still carries telemetry is alive) for ``session.heartbeat_timeout_s``, or none at all while
+  the telemetry is stale; the flight state machine waits ``session.reconnect_window_s`` for it
+  before this is a failsafe;
+- ``mode_changed``: someone else (a pilot, a ground station, PX4's own failsafe) took the vehicle
+  out of OFFBOARD: let go, command nothing;
+- ``telemetry_stale``: the newest position or attitude sample is older than
+  ``telemetry.stale_after_s``;
+- ``bad_setpoint``: three setpoints in a row were rejected (non-finite or out of limits);
+- ``disarmed`` / ``landed``: the vehicle disarmed or landed while the controller flew it;
+- ``tilt``: the measured tilt beyond ``limits.max_tilt_deg`` + ``failsafes.tilt_margin_deg``;
+- ``divergence``: the position farther than ``failsafes.divergence_m`` from the plan for longer
+  than ``failsafes.divergence_s``;
+- ``latency``: the link's one-way delay estimate beyond ``failsafes.max_latency_s``.
+
+The last four are the flight's quality: they command ``failsafes.action`` (HOLD or LAND); the
+link's and the autopilot's command HOLD, or nothing where the autopilot already took over.
+Pure: values in, a verdict out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from etmav.companion.observation import Observation, Phase
+from etmav.core.daemon_config import DaemonConfig
+
+#: Rejected setpoints in a row that end the flight.
+REJECTED_IN_A_ROW_LIMIT = 3
+
+
+@dataclass(frozen=True)
+class FailsafeRule:
+    """A failsafe's verdict: which, why, and the mode to command (None: command nothing)."""
+
+    kind: str
+    detail: str
+    mode: str | None
+
+
+@dataclass
+class FailsafeMemory:
+    """What the rules remember between steps."""
+
+    last_mode: str | None = None
+    leaving: bool = False  # the daemon itself commanded the vehicle out of OFFBOARD
+    engaged_at: float = math.inf  # local time OFFBOARD was accepted
+    diverging_since: float | None = None
+
+
+def failsafe(
+    phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
+) -> FailsafeRule | None:
+    """The first failsafe rule that ``obs`` breaks in ``phase``, None if none does."""
+    if phase in (Phase.FAILED, Phase.DONE, Phase.CONNECT, Phase.ENDING, Phase.WAITING):
+        return None
+    rule = _link_rules(phase, obs, cfg, mem)
+    if rule is None and phase.controlled:
+        rule = _quality_rules(phase, obs, cfg, mem)
+    return rule
+
+
+def _link_rules(
+    phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
+) -> FailsafeRule | None:
+    # stale, and nothing else heard well after the last position: the autopilot is silent
+    silent = obs.telemetry_stale and (
+        obs.autopilot_age_s > obs.position_age_s - 0.5 * cfg.stale_after_s
+    )
+    if obs.autopilot and (silent or obs.autopilot_age_s > cfg.heartbeat_timeout_s):
+        # nothing at all from the autopilot (not just no position): it is gone, not blind
+        detail = f"no frame from the autopilot for {obs.autopilot_age_s:.1f} s"
+        return FailsafeRule("autopilot_lost", detail, "HOLD")
+    away = obs.mode is not None and obs.mode != "OFFBOARD"
+    # any heartbeat heard after OFFBOARD was accepted must show it (PX4 switches before it
+    # acknowledges): a change within the first second is caught too
+    heard_since_engaged = obs.now - obs.heartbeat_age_s > mem.engaged_at
+    if (
+        phase.streaming
+        and not mem.leaving
+        and away
+        and (mem.last_mode == "OFFBOARD" or (phase.controlled and heard_since_engaged))
+    ):
+        detail = f"mode changed to {obs.mode} by someone else: control relinquished"
+        return FailsafeRule("mode_changed", detail, None)
+    if phase.streaming and obs.hover_thrust_known and obs.telemetry_stale:
+        detail = f"newest position sample {obs.position_age_s:.2f} s old"
+        return FailsafeRule("telemetry_stale", detail, "HOLD")
+    if obs.rejected_in_row >= REJECTED_IN_A_ROW_LIMIT:
+        return FailsafeRule("bad_setpoint", obs.rejection, "HOLD")
+    lat = cfg.failsafes.max_latency_s
+    if phase.streaming and obs.latency_s > lat:
+        detail = (
+            f"the link's delay is {obs.latency_s * 1e3:.0f} ms one way (limit {lat * 1e3:.0f} ms)"
+        )
+        return FailsafeRule("latency", detail, _quality_mode(cfg))
+    return None
+
+
+def _quality_mode(cfg: DaemonConfig) -> str:
+    return "LAND" if cfg.failsafes.action == "land" else "HOLD"
+
+
+def _quality_rules(
+    phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
+) -> FailsafeRule | None:
+    fs = cfg.failsafes
+    heard_since_engaged = obs.now - obs.heartbeat_age_s > mem.engaged_at
+    if heard_since_engaged and not obs.armed:  # (a heartbeat from before arming says disarmed)
+        return FailsafeRule("disarmed", "the vehicle disarmed while the controller flew it", None)
+    if phase in (Phase.LAUNCH, Phase.FLYING) and obs.on_ground:
+        return FailsafeRule("landed", "the vehicle landed while the controller flew it", None)
+    limit = math.degrees(cfg.limits.max_tilt_rad) + fs.tilt_margin_deg
+    if obs.tilt_deg > limit:
+        detail = f"tilt {obs.tilt_deg:.1f} deg beyond {limit:.1f} deg"
+        return FailsafeRule("tilt", detail, _quality_mode(cfg))
+    if obs.divergence_m <= fs.divergence_m:
+        mem.diverging_since = None
+        return None
+    if mem.diverging_since is None:
+        mem.diverging_since = obs.now
+    if obs.now - mem.diverging_since >= fs.divergence_s:
+        detail = (
+            f"{obs.divergence_m:.2f} m from the plan for {obs.now - mem.diverging_since:.2f} s "
+            f"(limit {fs.divergence_m:g} m for {fs.divergence_s:g} s)"
+        )
+        return FailsafeRule("divergence", detail, _quality_mode(cfg))
+    return None
