@@ -99,6 +99,7 @@ class Daemon:
         self._stop: str | None = None
         self._abort = False
         self._next_flush = -math.inf
+        self._alarms_logged = 0
         self.flight.start(clock.now())
 
     # -- the loop -------------------------------------------------------------------------------
@@ -166,6 +167,13 @@ class Daemon:
             est = self.telemetry.estimator
             assert est is not None
             self.recorder.flush_trace(est.state())
+        est = self.telemetry.estimator
+        if est is not None and len(est.plausibility.alarms) > self._alarms_logged:
+            for kind, detail in est.plausibility.alarms[self._alarms_logged :]:
+                log.warning(
+                    "%s: implausible telemetry rejected (%s): %s", self.target.name, kind, detail
+                )
+            self._alarms_logged = len(est.plausibility.alarms)
         if now >= self._next_flush:
             self._next_flush = now + FLUSH_S
             if self.link.tlog is not None:

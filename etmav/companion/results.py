@@ -43,6 +43,10 @@ def flight_result(
             "alarms": [time_alarm_json(a, t0) for a in timebase.alarms],
         },
         estimator=dataclasses.asdict(est.counters) if est is not None else {},
+        plausibility={
+            "rejected": dict(est.plausibility.rejected) if est is not None else {},
+            "alarms": [{"kind": k, "detail": d} for k, d in est.plausibility.alarms] if est else [],
+        },
         outages=[{"lost_s": a, "back_s": b} for a, b in flight.outages],
         link=link_counters,
         statustext=statustexts,

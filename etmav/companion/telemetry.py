@@ -56,5 +56,6 @@ class VehicleTelemetry:
         if isinstance(m, wire.LocalPositionNed):
             return est.on_position(m.time_boot_ms * 1e-3, now, (m.x, m.y, m.z), (m.vx, m.vy, m.vz))
         if isinstance(m, wire.AttitudeQuaternion):
-            return est.on_attitude(m.time_boot_ms * 1e-3, now, (m.q1, m.q2, m.q3, m.q4))
+            q, rates = (m.q1, m.q2, m.q3, m.q4), (m.rollspeed, m.pitchspeed, m.yawspeed)
+            return est.on_attitude(m.time_boot_ms * 1e-3, now, q, rates)
         return est.on_imu(m.time_usec * 1e-6, now, (m.xacc, m.yacc, m.zacc))

@@ -15,6 +15,7 @@ from etmav.core.controller_config import controller_paths, read_controller
 from etmav.core.errors import AssumptionError, ParameterError, check_choice, check_number
 from etmav.vehicle.estimation import EstimatorConfig
 from etmav.vehicle.flatness import SetpointLimits, TransformConfig
+from etmav.vehicle.kalman import KalmanConfig
 
 #: PX4's offboard signal timeout COM_OF_LOSS_T (s) and the docs' minimum stream rate (Hz).
 PX4_OFFBOARD_LOSS_S = 1.0
@@ -91,6 +92,8 @@ class DaemonConfig:
     failsafes: FailsafeConfig = field(default_factory=FailsafeConfig)
     #: how long an autopilot that went quiet is waited for before it is a failsafe (0: never)
     reconnect_window_s: float = 10.0
+    #: the position/velocity filter (``estimation.filter: kalman``); None: raw samples
+    kalman: KalmanConfig | None = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
@@ -133,6 +136,7 @@ class DaemonConfig:
             linear_drag_1_s=self.linear_drag_1_s,
             stale_after_s=self.stale_after_s,
             thrust_time_constant_s=self.thrust_time_constant_s,
+            kalman=self.kalman,
         )
 
 
@@ -145,6 +149,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
     veh, sp, lim = (r.sub(k, optional=True) for k in ("vehicle", "setpoint", "limits"))
     est, tel, ses = (r.sub(k, optional=True) for k in ("estimation", "telemetry", "session"))
     limits = _read_limits(lim, d.limits)
+    kalman = _read_kalman(est)
     fs = r.sub("failsafes", optional=True)
     with fs.rules({k: (fs, k) for k in FAILSAFE_KEYS}):
         df = d.failsafes
@@ -181,6 +186,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             hover_thrust=None if hover_raw == "autopilot" else sp.float("hover_thrust"),
             limits=limits,
             failsafes=failsafes,
+            kalman=kalman,
             telemetry_rates_hz=tuple(rates.items()),
             stale_after_s=tel.float("stale_after_s", d.stale_after_s),
             unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
@@ -222,6 +228,23 @@ _LIMIT_KEYS = {
     "thrust_norm_min": "thrust_min",
     "thrust_norm_max": "thrust_max",
 }
+
+
+KALMAN_KEYS = ("position_std_m", "velocity_std_m_s", "acceleration_std_m_s2", "jerk_psd_m2_s5")
+FILTERS = ("kalman", "none")
+
+
+def _read_kalman(est: Reader) -> KalmanConfig | None:
+    with est.rules({"filter": (est, "filter")}):
+        kind = check_choice("filter", est.str("filter", "kalman"), FILTERS)
+    d = KalmanConfig()
+    if kind == "none":
+        for k in KALMAN_KEYS:
+            if est.has(k):
+                raise est.error(k, "is a Kalman filter's: set estimation.filter: kalman")
+        return None
+    with est.rules({k: (est, k) for k in KALMAN_KEYS}):
+        return KalmanConfig(**{k: est.float(k, getattr(d, k)) for k in KALMAN_KEYS})
 
 
 def _read_limits(lim: Reader, d: SetpointLimits) -> SetpointLimits:

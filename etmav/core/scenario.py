@@ -23,8 +23,10 @@ Every key is checked; a bad value is a :class:`etmav.core.errors.ConfigError` na
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -128,6 +130,11 @@ class Scenario:
     tolerance_m: float = 0.03
     tolerance_m_s: float = 0.03
     max_range_m: float = 50.0
+    #: the simulated world's network faults and sensor noise for `etmav sitl` (the keys of the
+    #: simulator's ``network.onboard.faults`` and ``physics.noise``, checked by the simulator's
+    #: own config reader when the run starts); the daemon does not read them
+    faults: Mapping[str, Any] | None = None
+    noise: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         check_number("duration_s", self.duration_s, gt=0, unit="s")
@@ -299,9 +306,19 @@ def read_scenario(r: Reader) -> Scenario:
             tolerance_m=sc.float("tolerance_m", 0.03),
             tolerance_m_s=sc.float("tolerance_m_s", 0.03),
             max_range_m=sc.float("max_range_m", 50.0),
+            faults=_world(r, "faults"),
+            noise=_world(r, "noise"),
         )
     r.done()
     return scenario.with_seed(scenario.seed)
+
+
+def _world(r: Reader, key: str) -> Mapping[str, Any] | None:
+    """A section for the simulated world, passed on whole (the simulator checks it)."""
+    value = r.raw(key, None)
+    if value is not None and not isinstance(value, Mapping):
+        raise r.error(key, f"must be a mapping, got {type(value).__name__}")
+    return value
 
 
 def load_scenario(config: str | Path) -> Scenario:

@@ -21,8 +21,10 @@ from typing import IO, Any
 import yaml
 
 from etmav.core import clock
-from etmav.core.errors import ParameterError, check_number
+from etmav.core.config_reader import Reader
+from etmav.core.errors import ConfigError, ParameterError, check_number
 from etmav.core.scenario import Scenario, VehicleSpec
+from sim.config import parse_config
 
 #: PX4 SITL's onboard ports of instance 0 (instance i adds i): the simulator binds 14580 and
 #: sends to 14540, where the companion listens.
@@ -80,12 +82,34 @@ def sim_config(scenario: Scenario, *, speed: float, ideal_rates: bool) -> dict[s
                     "accel_ned_m_s2": list(s.acceleration_ned_m_s2),
                 }
             )
-    return {
-        "physics": {"rate_loop_ideal": bool(ideal_rates)},
+    physics: dict[str, Any] = {"rate_loop_ideal": bool(ideal_rates)}
+    if scenario.noise is not None:
+        physics["noise"] = dict(scenario.noise)
+    out: dict[str, Any] = {
+        "physics": physics,
         "home": {"local_origin": "world"},
         "spawn": {"vehicles": spawns},
         "run": {"vehicles": len(spawns), "speed": float(speed), "seed": int(scenario.seed)},
     }
+    if scenario.faults is not None:
+        out["network"] = {"onboard": {"faults": dict(scenario.faults)}}
+    return out
+
+
+#: Where the scenario's world sections land in the simulator's config.
+_WORLD_PATHS = {"network.onboard.faults": "faults", "physics.noise": "noise"}
+
+
+def check_sim_config(cfg: dict[str, Any], source: str) -> None:
+    """The simulator's own reader on the run's config: a bad ``faults`` or ``noise`` key is a
+    ConfigError at its path in the scenario file, before anything starts."""
+    try:
+        parse_config(Reader(cfg, "", source))
+    except ConfigError as exc:
+        for inner, outer in _WORLD_PATHS.items():
+            if exc.path.startswith(inner):
+                raise ConfigError(outer + exc.path[len(inner) :], exc.rule, source=source) from None
+        raise
 
 
 class Children:
@@ -166,9 +190,9 @@ def fly_scenario(
     config = out / "scenario.yaml"  # what was flown, for the record and for the daemons
     config.write_text(config_text)
     sim_yaml = out / "sim.yaml"
-    sim_yaml.write_text(
-        yaml.safe_dump(sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates))
-    )
+    cfg = sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates)
+    check_sim_config(cfg, scenario.source)
+    sim_yaml.write_text(yaml.safe_dump(cfg))
     children = Children(out)
     codes: dict[str, int | None] = {}
     try:

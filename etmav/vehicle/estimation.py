@@ -26,6 +26,8 @@ import numpy as np
 
 from etmav.core.errors import check_choice, check_number
 from etmav.vehicle.flatness import STANDARD_GRAVITY_M_S2
+from etmav.vehicle.kalman import AxisKalman, KalmanConfig
+from etmav.vehicle.plausibility import PlausibilityCheck
 
 AXES = ("n", "e", "d")
 ACC_SOURCES = ("imu", "thrust_model", "complementary")
@@ -50,6 +52,8 @@ class EstimatorConfig:
     stale_after_s: float = 0.5
     extrapolate: bool = True
     thrust_time_constant_s: float = 0.0
+    #: filter position and velocity (and fuse the acceleration) per axis; None: raw samples
+    kalman: KalmanConfig | None = None
 
     def __post_init__(self) -> None:
         check_choice("acc_source", self.acc_source, ACC_SOURCES)
@@ -148,7 +152,7 @@ class StateEstimator:
         self.target_ned_m = np.asarray(target_ned_m, dtype=float).copy()
         self.aligner = aligner or TimeAligner()
         self.counters = EstimatorCounters()
-        self._last_vehicle: dict[str, float] = {}
+        self._last_vehicle: dict[str, tuple[float, float]] = {}  # (vehicle, local rx)
         # sample times on the vehicle's clock (the controller's time base) and local receive
         # times (for staleness)
         self._pos_t: float | None = None
@@ -172,19 +176,26 @@ class StateEstimator:
         # recent time, so that a sample is compared with the command that acted on it
         self._thrust_hist: deque[tuple[float, float, float]] = deque(maxlen=32)
         self._newest_t: float | None = None
+        self._kf: list[AxisKalman] | None = None
+        self._kf_pending = False  # a position sample not yet in the filter
+        self.plausibility = PlausibilityCheck()
+        self._q: tuple[float, float, float, float] | None = None  # the newest attitude
+        self._rate = 0.0  # |body rates| with it (rad/s)
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _accept(
-        self, kind: str, vehicle_s: float, local_rx_s: float, *values: float
-    ) -> float | None:
+    def _admissible(self, kind: str, vehicle_s: float, local_rx_s: float, *values: float) -> bool:
+        """Finite, in order, and on a believable clock (:mod:`etmav.vehicle.plausibility`)."""
         if not all(math.isfinite(v) for v in (vehicle_s, *values)):
             self.counters.non_finite += 1
-            return None
+            return False
         last = self._last_vehicle.get(kind)
-        if last is not None and vehicle_s <= last:
+        if last is not None and vehicle_s <= last[0]:
             self.counters.out_of_order += 1
-            return None
-        self._last_vehicle[kind] = vehicle_s
+            return False
+        return last is None or self.plausibility.timing(vehicle_s - last[0], local_rx_s - last[1])
+
+    def _commit(self, kind: str, vehicle_s: float, local_rx_s: float) -> float:
+        self._last_vehicle[kind] = (vehicle_s, local_rx_s)
         self.counters.samples[kind] += 1
         self.aligner.observe_sample(vehicle_s, local_rx_s)
         if self._newest_t is None or vehicle_s > self._newest_t:
@@ -199,24 +210,40 @@ class StateEstimator:
         pos_ned_m: Sequence[float],
         vel_ned_m_s: Sequence[float],
     ) -> bool:
-        t = self._accept("position", vehicle_s, local_rx_s, *pos_ned_m, *vel_ned_m_s)
-        if t is None:
+        if not self._admissible("position", vehicle_s, local_rx_s, *pos_ned_m, *vel_ned_m_s):
             return False
+        if not self.plausibility.position(pos_ned_m, vel_ned_m_s, self._predicted(vehicle_s)):
+            return False
+        t = self._commit("position", vehicle_s, local_rx_s)
         self._pos_t = t
         self._pos_rx = local_rx_s
         self._pos = [float(v) for v in pos_ned_m]
         self._vel = [float(v) for v in vel_ned_m_s]
+        self._kf_pending = self.config.kalman is not None  # filtered in state(), off the hot path
         return True
 
-    def on_attitude(self, vehicle_s: float, local_rx_s: float, q_wxyz: Sequence[float]) -> bool:
-        t = self._accept("attitude", vehicle_s, local_rx_s, *q_wxyz)
-        if t is None:
+    def on_attitude(
+        self,
+        vehicle_s: float,
+        local_rx_s: float,
+        q_wxyz: Sequence[float],
+        rates_frd_rad_s: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> bool:
+        """An attitude (body FRD to NED) and the body rates measured with it."""
+        if not self._admissible("attitude", vehicle_s, local_rx_s, *q_wxyz, *rates_frd_rad_s):
             return False
         w, x, y, z = (float(c) for c in q_wxyz)
         n2 = w * w + x * x + y * y + z * z
         if not n2 > 0 or not math.isfinite(n2):
             self.counters.non_finite += 1
             return False
+        rate = max(math.sqrt(sum(r * r for r in rates_frd_rad_s)), self._rate)
+        dt = 0.0 if self._att_t is None else vehicle_s - self._att_t
+        if not self.plausibility.attitude((w, x, y, z), self._q, rate, dt):
+            return False
+        self._q = (w, x, y, z)
+        self._rate = math.sqrt(sum(r * r for r in rates_frd_rad_s))
+        t = self._commit("attitude", vehicle_s, local_rx_s)
         if abs(n2 - 1.0) > 1e-12:
             inv = 1.0 / math.sqrt(n2)
             w, x, y, z = w * inv, x * inv, y * inv, z * inv
@@ -235,9 +262,12 @@ class StateEstimator:
     def on_imu(
         self, vehicle_s: float, local_rx_s: float, specific_force_frd_m_s2: Sequence[float]
     ) -> bool:
-        t = self._accept("imu", vehicle_s, local_rx_s, *specific_force_frd_m_s2)
-        if t is None:
+        f = specific_force_frd_m_s2
+        if not self._admissible("imu", vehicle_s, local_rx_s, *f):
             return False
+        if not self.plausibility.specific_force(f):
+            return False
+        t = self._commit("imu", vehicle_s, local_rx_s)
         fx, fy, fz = (float(v) for v in specific_force_frd_m_s2)
         g = STANDARD_GRAVITY_M_S2
         acc = [r[0] * fx + r[1] * fy + r[2] * fz for r in self._rot_t]
@@ -362,6 +392,34 @@ class StateEstimator:
     def yaw_rad(self) -> float:
         return math.atan2(float(self._rot[1, 0]), float(self._rot[0, 0]))
 
+    def _predicted(self, t: float) -> tuple[list[float], list[float]] | None:
+        """Where the newest position sample, its velocity and the acceleration put the vehicle
+        at vehicle time t (None before the first)."""
+        if self._pos_t is None:
+            return None
+        dt = t - self._pos_t
+        acc = self._acc(self._pos_t)
+        pos = [
+            p + v * dt + 0.5 * a * dt * dt
+            for p, v, a in zip(self._pos, self._vel, acc, strict=True)
+        ]
+        return pos, [v + a * dt for v, a in zip(self._vel, acc, strict=True)]
+
+    def _filter(self) -> None:
+        """The newest position sample into the Kalman filters (with the acceleration then)."""
+        self._kf_pending = False
+        cfg, t = self.config.kalman, self._pos_t
+        assert cfg is not None and t is not None
+        acc = self._acc(t)
+        if self._kf is None:
+            self._kf = [AxisKalman(cfg, (self._pos[i], self._vel[i], acc[i]), t) for i in range(3)]
+            return
+        for i, kf in enumerate(self._kf):
+            kf.predict(t)
+            kf.update(0, self._pos[i])
+            kf.update(1, self._vel[i])
+            kf.update(2, acc[i])
+
     def state(self, t_s: float | None = None) -> StateSample:
         """The state at vehicle time ``t_s`` (default: the newest sample's time).
 
@@ -373,10 +431,16 @@ class StateEstimator:
         t = self._newest_t if t_s is None else t_s
         assert t is not None
         acc = self._acc(t)
-        dt = t - self._pos_t if self.config.extrapolate else 0.0
-        h = 0.5 * dt * dt
-        pos = [p + v * dt + a * h for p, v, a in zip(self._pos, self._vel, acc, strict=True)]
-        vel = [v + a * dt for v, a in zip(self._vel, acc, strict=True)]
+        if self._kf_pending:
+            self._filter()
+        if self._kf is not None:
+            pv = [kf.state_at(t) for kf in self._kf]
+            pos, vel = [x[0] for x in pv], [x[1] for x in pv]
+        else:
+            dt = t - self._pos_t if self.config.extrapolate else 0.0
+            h = 0.5 * dt * dt
+            pos = [p + v * dt + a * h for p, v, a in zip(self._pos, self._vel, acc, strict=True)]
+            vel = [v + a * dt for v, a in zip(self._vel, acc, strict=True)]
         tgt = self.target_ned_m
         x = np.array([[pos[i] - float(tgt[i]), vel[i], acc[i]] for i in range(3)])
         return StateSample(
