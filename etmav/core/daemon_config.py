@@ -62,6 +62,22 @@ FAILSAFE_KEYS = ("action", "tilt_margin_deg", "divergence_m", "divergence_s", "m
 
 
 @dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 signing on the autopilot link (``session.signing``): the key file (64 hex
+    digits, mode 0600: ``etmav keygen``; a relative path is from the working directory) and
+    this end's link id."""
+
+    key_file: str
+    link_id: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.key_file:
+            raise ParameterError("key_file", "must name a file")
+        if not (isinstance(self.link_id, int) and 0 <= self.link_id <= 255):
+            raise ParameterError("link_id", f"must be in 0..255, got {self.link_id!r}")
+
+
+@dataclass(frozen=True)
 class DaemonConfig:
     """Everything the daemon needs besides the vehicle's target and spawn."""
 
@@ -94,6 +110,8 @@ class DaemonConfig:
     reconnect_window_s: float = 10.0
     #: the position/velocity filter (``estimation.filter: kalman``); None: raw samples
     kalman: KalmanConfig | None = field(default_factory=KalmanConfig)
+    #: MAVLink 2 signing on the autopilot link; None: unsigned
+    signing: SigningConfig | None = None
 
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
@@ -150,6 +168,11 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
     est, tel, ses = (r.sub(k, optional=True) for k in ("estimation", "telemetry", "session"))
     limits = _read_limits(lim, d.limits)
     kalman = _read_kalman(est)
+    signing = None
+    if ses.has("signing"):
+        sg = ses.sub("signing")
+        with sg.rules({"key_file": (sg, "key_file"), "link_id": (sg, "link_id")}):
+            signing = SigningConfig(sg.str("key_file"), sg.int("link_id", 1))
     fs = r.sub("failsafes", optional=True)
     with fs.rules({k: (fs, k) for k in FAILSAFE_KEYS}):
         df = d.failsafes
@@ -187,6 +210,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             limits=limits,
             failsafes=failsafes,
             kalman=kalman,
+            signing=signing,
             telemetry_rates_hz=tuple(rates.items()),
             stale_after_s=tel.float("stale_after_s", d.stale_after_s),
             unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),

@@ -28,6 +28,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from etmav.mav import wire
+from etmav.mav.signing import Verifier, sign_with
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.transport import Transport, open_transport
 from etmav.mav.url import parse_url
@@ -71,9 +72,12 @@ class Link:
         tlog: TlogWriter | None = None,
         wanted_ids: frozenset[int] | None = None,
         lean: bool = True,
+        signing: tuple[bytes, int, float] | None = None,
     ) -> None:
         """``wanted_ids``: the message ids decoded by pymavlink (None: all); the others are
-        logged and counted only. ``lean``: decode the hot samples with the wire module."""
+        logged and counted only. ``lean``: decode the hot samples with the wire module.
+        ``signing``: (key, link id, Unix time now): sign everything sent, accept only frames
+        signed with the key and newer than their stream (:mod:`etmav.mav.signing`)."""
         self.url = url
         self.endpoint = parse_url(url)
         self.tlog = tlog
@@ -82,13 +86,19 @@ class Link:
             _Sink(self._write), srcSystem=system_id, srcComponent=component_id
         )
         self.mav.robust_parsing = True
-        self._decoder = wire.Decoder(self.mav)
+        self._decoder = wire.Decoder()  # its own codec: it never checks signatures
+        self._verifier: Verifier | None = None
         self._wanted = wanted_ids
         self._lean = lean
         self.transport: Transport = open_transport(self.endpoint)
         self._framer = None if self.transport.datagrams else wire.StreamFramer()
         self._pinned = self.transport.peer is not None
         self.send_values: Callable[[wire.MessageSpec, tuple[Any, ...]], None] = self._send_lean
+        if signing is not None:  # the send path is chosen here, once
+            key, link_id, now_unix_s = signing
+            sign_with(self.mav, key, link_id, now_unix_s)
+            self._verifier = Verifier(key, now_unix_s)
+            self.send_values = self._send_signed
 
     # -- transport ------------------------------------------------------------------------------
     def fileno(self) -> int:
@@ -155,6 +165,13 @@ class Link:
         mav.total_bytes_sent += len(frame)
         self._write(frame)
 
+    def _send_signed(self, s: wire.MessageSpec, values: tuple[Any, ...]) -> None:
+        self.mav.send(s.message_class(**s.by_name(values)))
+
+    @property
+    def signed(self) -> bool:
+        return self._verifier is not None
+
     # -- receiving ------------------------------------------------------------------------------
     def recv_one(self) -> list[Any] | None:
         """The messages of the next datagram (non-blocking), None when nothing is waiting: lean
@@ -187,8 +204,13 @@ class Link:
 
     def _frame(self, frame: bytes) -> Any:
         c = self.counters
+        if self._verifier is not None:
+            rejection = self._unverified(frame, self._verifier)
+            if rejection is not None:
+                c.wire.count(rejection)
+                return None
         try:
-            m = wire.decode_lean(frame) if self._lean else None
+            m = wire.decode_lean(frame, signed=self.signed) if self._lean else None
             if m is None:
                 if self._wanted is not None and wire.message_id(frame) not in self._wanted:
                     c.skipped_in += 1
@@ -206,6 +228,13 @@ class Link:
         if self.tlog is not None:
             self.tlog.write(frame)
         return m
+
+    @staticmethod
+    def _unverified(frame: bytes, verifier: Verifier) -> str | None:
+        """Why a frame is refused on a signed link (None: it verifies)."""
+        if not wire.is_signed(frame):
+            return "unsigned"
+        return None if verifier.check(frame) else "bad_signature"
 
     def recv(self) -> list[Any]:
         """Every complete message that has arrived (non-blocking)."""

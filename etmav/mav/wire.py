@@ -13,9 +13,8 @@ hand. What is written here is only what pymavlink does slowly in Python on a hot
 - :func:`decode_lean`: the three telemetry samples behind every setpoint (LOCAL_POSITION_NED,
   ATTITUDE_QUATERNION, HIGHRES_IMU) into small frozen values after a checksum test.
 
-Everything else, signed frames and MAVLink 1 included, is decoded by pymavlink
-(:class:`Decoder`), whose exceptions are mapped onto the counter names of :class:`WireCounters`
-here and nowhere else.
+Everything else, MAVLink 1 included, is decoded by pymavlink (:class:`Decoder`), whose
+exceptions are mapped onto the counter names of :class:`WireCounters` here and nowhere else.
 
 Measured by ``python bench/wire.py`` (2-core VM, pymavlink 2.4.50, which already uses fastcrc):
 encoding 0.9-2.1 us a message against pymavlink's 2.7-4.1 us (2-3x); the lean decode 1.6-1.8 us
@@ -92,9 +91,17 @@ class MessageSpec:
     def size(self) -> int:  # the full (untrimmed) payload, in bytes
         return self.packer.size
 
+    def by_name(self, values: tuple[Any, ...] | list[Any]) -> dict[str, Any]:
+        """The packer's arguments (wire order, arrays flattened) as a mapping by field name."""
+        out: dict[str, Any] = {}
+        k = 0
+        for name, n in zip(self.fields, self.array_lengths, strict=True):
+            out[name] = list(values[k : k + n]) if n else values[k]
+            k += n or 1
+        return out
+
     def values(self, by_name: dict[str, Any]) -> list[Any]:
-        """A mapping of field values as the packer's arguments (wire order, arrays flattened,
-        text as bytes)."""
+        """Field values by name as the packer's arguments (wire order, arrays flattened)."""
         out: list[Any] = []
         for name, n, char in zip(self.fields, self.array_lengths, self.is_char, strict=True):
             v = by_name[name]
@@ -132,8 +139,7 @@ _ID_OF_NAME = {cls.msgname: i for i, cls in mavlink2.mavlink_map.items()}
 
 
 def frame_length(buf: bytes | bytearray | memoryview, i: int = 0) -> int | None:
-    """The length of the frame whose STX is at ``buf[i]`` (from its header), None if ``buf[i]``
-    is no STX or too little of the header is there to tell."""
+    """The length of the frame whose STX is at ``buf[i]``, None if there is none (yet)."""
     n = len(buf)
     if i + 3 > n:
         return None
@@ -178,15 +184,11 @@ def split_datagram(data: bytes) -> tuple[list[bytes], list[str]]:
 
 
 class StreamFramer:
-    """Whole frames out of a byte stream (a serial line, a tlog's frames without their stamps).
-
-    Bytes arrive in any pieces; :meth:`feed` returns the frames completed so far. A candidate
-    frame is only accepted when its checksum verifies with the CRC_EXTRA of its message id, so
-    that an STX byte inside noise cannot swallow the frames behind it: on a bad candidate the
-    framer skips one byte and searches again. ``crc_extra`` gives the CRC_EXTRA of a message id
-    (default: the common dialect's), None for an id it does not know; such a candidate cannot be
-    verified and is skipped like noise unless ``accept_unknown`` (then it is passed on whole).
-    """
+    """Whole frames out of a byte stream (a serial line, a tlog's frames without their stamps),
+    fed in any pieces. A candidate is accepted only if its checksum verifies with the CRC_EXTRA
+    of its id (``crc_extra``; default the common dialect's), so that an STX inside noise cannot
+    swallow the frames behind it: on a bad one the framer skips a byte and searches again. An
+    id it does not know is skipped like noise unless ``accept_unknown``."""
 
     def __init__(
         self,
@@ -206,8 +208,8 @@ class StreamFramer:
         return self._scan(final=False)
 
     def flush(self) -> list[bytes]:
-        """At the end of the stream: the frames still held behind a false start (a candidate
-        that claims more bytes than are left is noise); what remains after them is junk."""
+        """At the end: the frames held behind a false start (a candidate longer than what is
+        left is noise); the rest is junk."""
         out = self._scan(final=True)
         self.junk_bytes += len(self._buf)
         self._buf.clear()
@@ -242,8 +244,7 @@ class StreamFramer:
         return out
 
     @property
-    def pending(self) -> int:
-        """Bytes held back, waiting for the rest of a frame."""
+    def pending(self) -> int:  # bytes held back, waiting for the rest of a frame
         return len(self._buf)
 
     def _verifies(self, frame: bytes) -> bool:
@@ -409,10 +410,11 @@ _LEAN: dict[int, _LeanDecoder] = {
 LEAN_IDS = frozenset(_LEAN)
 
 
-def decode_lean(frame: bytes) -> Sample | None:
-    """A whole unsigned MAVLink 2 frame of a lean sample type into its value, None if it is not
-    one; raises :class:`FrameError` ``bad_crc`` when the checksum fails."""
-    if frame[0] != STX_V2 or frame[2] & IFLAG_SIGNED:
+def decode_lean(frame: bytes, *, signed: bool = False) -> Sample | None:
+    """A whole MAVLink 2 frame of a lean sample type into its value, None if it is not one;
+    raises :class:`FrameError` ``bad_crc`` when the checksum fails. A signed frame is decoded
+    only with ``signed`` (its signature verified by the caller)."""
+    if frame[0] != STX_V2 or (frame[2] & IFLAG_SIGNED and not signed):
         return None
     dec = _LEAN.get(frame[7] | frame[8] << 8 | frame[9] << 16)
     if dec is None:
@@ -436,7 +438,8 @@ def decode_lean(frame: bytes) -> Sample | None:
 
 
 #: The reasons a frame is not accepted: :class:`WireCounters`' rejection counters.
-REJECTIONS = ("junk", "truncated", "bad_crc", "bad_signature", "unknown_message", "malformed")
+REJECTIONS: tuple[str, ...] = ("junk", "truncated", "bad_crc", "unsigned", "bad_signature")
+REJECTIONS += ("unknown_message", "malformed")
 
 
 @dataclass
@@ -470,11 +473,11 @@ class FrameError(ValueError):
 
 
 class Decoder:
-    """Whole frames through pymavlink's ``MAVLink.decode`` (length, checksum, fields and, when
-    ``mav`` has signing set up, the signature), its exceptions turned into :class:`FrameError`."""
+    """Whole frames through pymavlink's ``MAVLink.decode`` (length, checksum, fields; signatures
+    are :mod:`etmav.mav.signing`'s), its exceptions turned into :class:`FrameError`."""
 
-    def __init__(self, mav: Any | None = None) -> None:
-        self.mav = mav if mav is not None else mavlink2.MAVLink(None)
+    def __init__(self) -> None:
+        self.mav = mavlink2.MAVLink(None)
         self.mav.robust_parsing = True
 
     def decode(self, frame: bytes) -> Any:
@@ -491,10 +494,7 @@ class Decoder:
 
 def _reason(text: str) -> str:
     low = text.lower()
-    if "crc" in low:
-        return "bad_crc"
-    if "signature" in low:
-        return "bad_signature"
-    if "unknown" in low:
-        return "unknown_message"
-    return "malformed"
+    for word, reason in (("crc", "bad_crc"), ("signature", "bad_signature")):
+        if word in low:
+            return reason
+    return "unknown_message" if "unknown" in low else "malformed"

@@ -35,6 +35,7 @@ _COMMANDS: dict[str, tuple[str, str]] = {
         "sweep the controller's parameters: messages per second against tracking error",
     ),
     "config": ("etmav.tools.config_cmd", "list, show or copy the default configs"),
+    "keygen": ("etmav.tools.keygen", "make a MAVLink 2 signing key file (mode 0600)"),
 }
 
 

@@ -38,11 +38,12 @@ from etmav.companion.executor import AxisExecutor
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import finite_json
-from etmav.core.clock import MonotonicClock
+from etmav.core.clock import MonotonicClock, wall_time
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
 from etmav.core.scenario import DaemonTarget, load_scenario
 from etmav.mav.link import Link
+from etmav.mav.signing import read_key
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.url import check_system_id, parse_url
 
@@ -63,6 +64,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="ID",
         help="the autopilot's MAVLink system id, 1..255 (default: ?sysid=N of --connect, else the "
         "first PX4 heard); only heartbeats of its component 1 count",
+    )
+    link.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="sign with this key and accept only frames signed with it (etmav keygen); "
+        "overrides session.signing.key_file",
     )
     link.add_argument(
         "--speed",
@@ -160,8 +167,9 @@ def run(args: argparse.Namespace) -> int:
         raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
     gc.collect()
     gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
+    signing = _signing(cfg, args.signing_key)
     try:
-        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS)
+        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS, signing=signing)
     except ProtocolError as exc:
         tlog.close()
         outputs.close()
@@ -193,6 +201,16 @@ def _what_to_fly(args: argparse.Namespace) -> tuple[DaemonConfig, DaemonTarget]:
             cfg, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
         )
     return cfg, target
+
+
+def _signing(cfg: DaemonConfig, key_file: str | None) -> tuple[bytes, int, float] | None:
+    """(key, link id, now) for a signed link, from --signing-key or session.signing."""
+    if key_file is not None:
+        return read_key(key_file, "--signing-key"), 1, wall_time()
+    if cfg.signing is None:
+        return None
+    key = read_key(cfg.signing.key_file, "session.signing.key_file")
+    return key, cfg.signing.link_id, wall_time()
 
 
 def _system_id(args: argparse.Namespace) -> int | None:

@@ -1,0 +1,121 @@
+"""MAVLink 2 signing: the key file, the signature check, and pymavlink's signer set up for a link.
+
+A signed frame carries 13 bytes after its checksum: the link id, a 48-bit timestamp (10 µs units
+since 2015-01-01 00:00:00 UTC) and the first 6 bytes of SHA-256(key + the frame up to the
+timestamp). A receiver keeps the newest timestamp per stream (link id, system, component) and
+accepts a frame only if its signature verifies and its timestamp is newer (a replay is not); a
+stream it has not seen must not be older than a minute behind its own clock.
+
+Outgoing frames are signed by pymavlink (``MAVLink.signing``, :func:`sign_with`). Incoming ones
+are checked here, by :class:`Verifier`, because pymavlink's ``check_signature`` records a
+stream's timestamp before it has verified the signature: one forged frame with a far-future
+timestamp would make it refuse every genuine frame of that stream from then on. This one
+verifies first and only then moves the stream on.
+
+The key is 32 bytes, kept in a file as 64 hex digits (:func:`write_key`, mode 0600; PX4 keeps
+it in its own file the same way); it never goes into a log, a tlog or a result.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import os
+import secrets
+import struct
+from pathlib import Path
+from typing import Any
+
+from etmav.core.errors import ConfigError
+
+KEY_BYTES = 32
+SIGNATURE_LEN = 13
+#: 2015-01-01 00:00:00 UTC in Unix seconds: MAVLink's signing epoch.
+EPOCH_UNIX_S = 1420070400
+#: A new stream may start at most this far behind the receiver's clock (10 µs units: 1 min).
+NEW_STREAM_BEHIND = 6_000_000
+_STAMP = struct.Struct("<IH")
+
+
+def timestamp(unix_s: float) -> int:
+    """MAVLink's signing timestamp of a Unix time: 10 µs units since 2015."""
+    return int((unix_s - EPOCH_UNIX_S) * 100_000)
+
+
+def write_key(path: str | Path, key: bytes | None = None) -> bytes:
+    """Write a key (a new random one by default) to ``path``, readable by its owner only."""
+    key = secrets.token_bytes(KEY_BYTES) if key is None else key
+    if len(key) != KEY_BYTES:
+        raise ValueError(f"a signing key has {KEY_BYTES} bytes, got {len(key)}")
+    p = Path(path)
+    fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(key.hex() + "\n")
+    os.chmod(p, 0o600)  # also when the file was there before
+    return key
+
+
+def read_key(path: str | Path, option: str) -> bytes:
+    """The key in ``path`` (64 hex digits); errors name ``option``, never the key."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="ascii").strip()
+    except (OSError, UnicodeError) as exc:
+        raise ConfigError(option, f"cannot read the signing key file {p}: {exc}") from exc
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != KEY_BYTES:
+        raise ConfigError(
+            option, f"{p} must hold {KEY_BYTES} bytes as {2 * KEY_BYTES} hex digits (etmav keygen)"
+        )
+    if p.stat().st_mode & 0o077:
+        raise ConfigError(option, f"{p} is readable by others: chmod 600 it")
+    return key
+
+
+class Verifier:
+    """Checks signed frames of every stream against one key; counts what it rejects."""
+
+    def __init__(self, key: bytes, now_unix_s: float) -> None:
+        self._key = key
+        self._streams: dict[tuple[int, int, int], int] = {}
+        self._clock = timestamp(now_unix_s)
+        self.replayed = 0
+        self.bad = 0
+
+    def __repr__(self) -> str:  # no key in a log or a traceback
+        return f"Verifier(streams={len(self._streams)})"
+
+    def check(self, frame: bytes) -> bool:
+        """Whether a whole signed MAVLink 2 frame verifies and is newer than its stream."""
+        if len(frame) < 12 + SIGNATURE_LEN:
+            self.bad += 1
+            return False
+        link_id = frame[-13]
+        lo, hi = _STAMP.unpack_from(frame, len(frame) - 12)
+        stamp = lo | hi << 32
+        expected = hashlib.sha256(self._key + frame[:-6]).digest()[:6]
+        if not hmac.compare_digest(expected, frame[-6:]):
+            self.bad += 1
+            return False
+        key = (link_id, frame[5], frame[6])  # link id, system, component
+        last = self._streams.get(key)
+        if (last is not None and stamp <= last) or (
+            last is None and stamp + NEW_STREAM_BEHIND < self._clock
+        ):
+            self.replayed += 1
+            return False
+        self._streams[key] = stamp
+        self._clock = max(self._clock, stamp)
+        return True
+
+
+def sign_with(mav: Any, key: bytes, link_id: int, now_unix_s: float) -> None:
+    """Make pymavlink's ``mav`` sign what it sends (and reject nothing itself: :class:`Verifier`
+    checks what comes in)."""
+    mav.signing.secret_key = key
+    mav.signing.link_id = link_id
+    mav.signing.timestamp = timestamp(now_unix_s)
+    mav.signing.sign_outgoing = True

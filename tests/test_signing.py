@@ -1,0 +1,108 @@
+"""MAVLink 2 signing: key files kept private, signatures checked before a stream moves on (a
+forged far-future frame cannot lock a stream out, which pymavlink's own check allows), replays
+and wrong keys refused, and a signed link that sends only signed frames and hears only them."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from etmav.core.errors import ConfigError
+from etmav.mav import wire
+from etmav.mav.link import Link
+from etmav.mav.signing import Verifier, read_key, sign_with, write_key
+
+KEY = bytes(range(32))
+
+
+def _signer(key: bytes, now: float, sysid: int = 1, link_id: int = 2) -> Any:
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    sign_with(mav, key, link_id, now)
+    return mav
+
+
+def _frame(mav: Any, k: int = 0) -> bytes:
+    buf = bytes(mav.heartbeat_encode(2, 12, 29, k, 3).pack(mav))
+    mav.seq = (mav.seq + 1) % 256
+    return buf
+
+
+def test_a_key_file_is_private_and_its_errors_never_show_the_key(tmp_path: Path) -> None:
+    path = tmp_path / "k"
+    key = write_key(path)
+    assert os.stat(path).st_mode & 0o777 == 0o600 and read_key(path, "--signing-key") == key
+    path.chmod(0o644)
+    with pytest.raises(ConfigError, match="readable by others") as err:
+        read_key(path, "--signing-key")
+    assert key.hex() not in str(err.value)
+    path.write_text("not hex\n")
+    path.chmod(0o600)
+    with pytest.raises(ConfigError, match="64 hex digits"):
+        read_key(path, "--signing-key")
+
+
+def test_the_verifier_takes_pymavlinks_signatures_and_refuses_replays_and_other_keys() -> None:
+    now = time.time()
+    tx, v = _signer(KEY, now), Verifier(KEY, now)
+    frames = [_frame(tx, k) for k in range(5)]
+    assert all(v.check(f) for f in frames)
+    assert not any(v.check(f) for f in frames)  # replayed
+    assert v.replayed == 5
+    other = _frame(_signer(bytes(32), now))
+    tampered = bytearray(_frame(tx))
+    tampered[12] ^= 1
+    assert not v.check(other) and not v.check(bytes(tampered)) and v.bad == 2
+    stale = _frame(_signer(KEY, now - 600.0, sysid=7))  # a new stream ten minutes old
+    assert not v.check(stale)
+
+
+def test_a_forged_far_future_frame_does_not_lock_the_stream_out() -> None:
+    now = time.time()
+    genuine, v = _signer(KEY, now), Verifier(KEY, now)
+    forger = _signer(bytes(32), now + 3600.0 * 24 * 365)  # the same stream, a wrong key
+    assert not v.check(_frame(forger))
+    assert v.check(_frame(genuine))  # pymavlink's check_signature would refuse this one
+    rx = mavlink2.MAVLink(None)
+    rx.signing.secret_key = KEY
+    rx.signing.timestamp = genuine.signing.timestamp
+    rx.check_signature(bytearray(_frame(forger)), 1, 1)
+    assert not rx.check_signature(bytearray(_frame(genuine)), 1, 1)  # why we check ourselves
+
+
+@pytest.mark.sitl
+def test_a_signed_link_sends_signed_and_hears_only_signed_frames() -> None:
+    now = time.time()
+    link = Link("udpin:127.0.0.1:0", signing=(KEY, 3, now), wanted_ids=frozenset({0}))
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.connect(("127.0.0.1", link.local_port))
+    ap = _signer(KEY, now)
+    unsigned = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    pos = bytes(ap.local_position_ned_encode(1000, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0).pack(ap))
+    peer.send(pos)
+    peer.send(
+        bytes(unsigned.local_position_ned_encode(1001, 9.0, 9.0, 9.0, 0, 0, 0).pack(unsigned))
+    )
+    peer.send(pos)  # the same signed frame again: a replay
+    got = []
+    for _ in range(3):
+        assert link.wait(2.0)
+        got.extend(link.recv_one() or [])
+    assert [type(m) for m in got] == [wire.LocalPositionNed] and got[0].x == 1.0
+    c = link.counters.wire
+    assert c.unsigned == 1 and c.bad_signature == 1
+    link.pin_peer(peer.getsockname())
+    spec = wire.spec("SET_ATTITUDE_TARGET")
+    link.send_values(spec, (5, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.5, 1, 1, 128))
+    data = peer.recv(512)
+    assert wire.is_signed(data) and Verifier(KEY, now).check(data)
+    decoded = mavlink2.MAVLink(None).decode(bytearray(data))
+    assert decoded.get_type() == "SET_ATTITUDE_TARGET" and decoded.thrust == pytest.approx(0.5)
+    link.close()
+    peer.close()
