@@ -174,3 +174,14 @@ def test_a_stop_request_holds_and_exits_4() -> None:
     res = d.result()
     assert res["stop_reason"] == "SIGINT" and res["failsafes"] == []
     assert ap.mode_commands() == ["OFFBOARD", "HOLD"] and setpoints_after_last_mode_command(ap) == 0
+
+
+@pytest.mark.parametrize("period_s", [0.1, 0.02])
+def test_periodic_mpc_replans_every_period_on_every_axis(period_s: float) -> None:
+    ctl = dataclasses.replace(CFG.controller, trigger="periodic", period_s=period_s)
+    d, _ = make(dataclasses.replace(CFG, controller=ctl))
+    assert d.run() == 0
+    reports = d.result()["plan_link"]["event_reports"]["messages"]
+    expected = 3 * TARGET.duration_s / period_s  # three axes, one report a period
+    assert abs(reports - expected) <= 0.05 * expected + 6, (reports, expected)
+    assert {e["reason"] for e in d.result()["events"]} == {"timer"}

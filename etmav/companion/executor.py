@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from etmav.companion.plan_link import PlanLink
-from etmav.control.controller import EventReport, dual_mode_triple_integrator
+from etmav.control.controller import EventReport, make_trigger
 from etmav.control.plan_eval import PlanEvaluator, Reference
 from etmav.control.quintic import QuinticReference
 from etmav.control.trigger import DELTA, TIMER, Trigger
@@ -31,6 +31,9 @@ from etmav.vehicle.estimation import StateSample
 
 #: The reason of the report that asks for the first plan of a leg (not an event).
 START = "start"
+#: Samples arrive on the autopilot's clock with its jitter: a periodic trigger fires on the
+#: sample within this of the period (so a 20 ms period at 50 Hz fires on every sample).
+PERIODIC_SLACK_S = 1e-3
 #: The reference before any plan: hover, level.
 HOVER: tuple[Reference, ...] = ((0.0, 0.0, 0.0, 0.0),) * 3
 
@@ -43,8 +46,9 @@ class AxisExecutor:
     """Plans in, reference and event reports out. ``model``: ``per_axis`` or ``full``."""
 
     def __init__(self, cfg: DaemonConfig) -> None:
-        _, trigger = dual_mode_triple_integrator(cfg.controller, cfg.max_jerk_m_s3[0])
-        self.trigger: Trigger = trigger
+        self.trigger = make_trigger(cfg.controller)
+        #: periodic MPC re-plans on the sample at the period: a sample a little early counts
+        self._slack_s = PERIODIC_SLACK_S if cfg.controller.trigger == "periodic" else 0.0
         self.full = cfg.vehicle_model == "full"
         self.evaluators: list[PlanEvaluator | None] = [None, None, None]
         self.awaiting: set[int] = set()  # axes whose report the planner has not answered
@@ -133,7 +137,8 @@ class AxisExecutor:
             assert ev is not None
             p, v, a, _ = ev.at(st.t_s)
             x = st.x[axis]
-            reason = self.trigger.check(st.t_s - ev.t0, ev.eta, x, np.array([p, v, a]))
+            tau = st.t_s - ev.t0 + self._slack_s
+            reason = self.trigger.check(tau, ev.eta, x, np.array([p, v, a]))
             if reason is not None:
                 link.send_report(axis, _report(ev.plan.seq, st.t_s, x, reason))
                 self.awaiting.add(axis)
@@ -149,11 +154,12 @@ class AxisExecutor:
         w = self.trigger.weights or (1.0, 1.0, 1.0)
         evs = [ev for ev in self.evaluators if ev is not None]
         for axis, ev in enumerate(evs):
-            if st.t_s - ev.t0 >= ev.eta:
+            if self.trigger.timer_function(st.t_s - ev.t0 + self._slack_s, ev.eta) >= 0:
                 reason = TIMER
             ref = ev.at(st.t_s)
             err2 += sum(w[k] * (float(st.x[axis, k]) - ref[k]) ** 2 for k in range(3))
-        if reason is None and math.sqrt(err2) >= self.trigger.delta:
+        delta = isinstance(self.trigger, Trigger) and math.sqrt(err2) >= self.trigger.delta
+        if reason is None and delta:
             reason = DELTA
         if reason is None:
             return 0

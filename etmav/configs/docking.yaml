@@ -32,6 +32,11 @@ estimation:
   acc_source: complementary     # thrust model corrected by HIGHRES_IMU
   acc_filter_tau_s: 0.3
   thrust_time_constant_s: 0.05  # rotors' lag in the thrust model (PX4 SIH: 0.05 s)
+  filter: kalman                # p, v (and the fused a) filtered per axis; none: raw samples
+  position_std_m: 0.005         # the autopilot's estimate's noise, and the filter's trust in it
+  velocity_std_m_s: 0.01
+  acceleration_std_m_s2: 0.05
+  jerk_psd_m2_s5: 0.3           # how far the real jerk strays from the plan's (per Hz)
 telemetry:
   rates_hz: {LOCAL_POSITION_NED: 50, ATTITUDE_QUATERNION: 50, HIGHRES_IMU: 50, EXTENDED_SYS_STATE: 5}
   stale_after_s: 0.5            # older position/attitude -> stop streaming, HOLD

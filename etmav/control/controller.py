@@ -22,7 +22,7 @@ import numpy as np
 from etmav.control.lqr import LqrGain, lqr
 from etmav.control.modes import DualModeSets, Mode, ModeGraph
 from etmav.control.ocp import LqrSolver, MinTimeSolver, OcpSolver, Trajectory
-from etmav.control.trigger import Trigger
+from etmav.control.trigger import PeriodicTrigger, Trigger
 from etmav.core.errors import AssumptionError, ParameterError, check_choice, check_number
 
 TRIPLE_INTEGRATOR_A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
@@ -31,6 +31,7 @@ MODE_MINTIME = 1
 MODE_LQR = 2
 PAPER_Q = ((1.0, 0.0, 0.0), (0.0, 1e-2, 0.0), (0.0, 0.0, 1e-4))
 JUMP_RULES = ("deterministic", "random")
+TRIGGER_KINDS = ("event", "periodic")
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,10 @@ class ControllerConfig:
     jump_rule: str = "deterministic"
     seed: int = 0
     trigger_weights: tuple[float, float, float] | None = None
+    #: ``event`` (the paper's send-on-delta and timer) or ``periodic`` (re-plan every
+    #: ``period_s``: the time-triggered MPC the paper contrasts with)
+    trigger: str = "event"
+    period_s: float = 0.1
 
     def __post_init__(self) -> None:
         q = np.asarray(self.Q, dtype=float)
@@ -64,6 +69,8 @@ class ControllerConfig:
             )
         check_number("timer_margin_s", self.timer_margin_s, ge=0)
         check_choice("jump_rule", self.jump_rule, JUMP_RULES)
+        check_choice("trigger", self.trigger, TRIGGER_KINDS)
+        check_number("period_s", self.period_s, gt=0, le=10, unit="s")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ParameterError("seed", f"must be an integer >= 0, got {self.seed!r}")
         if self.trigger_weights is not None:
@@ -330,3 +337,10 @@ def sufficient_conditions(cfg: ControllerConfig) -> dict[str, float]:
         "theorem1_delta_max": (math.sqrt(cfg.eps_bar) - math.sqrt(cfg.eps))
         / math.sqrt(float(np.max(lam_p))),
     }
+
+
+def make_trigger(cfg: ControllerConfig) -> Trigger | PeriodicTrigger:
+    """The executor's trigger of the configuration: send-on-delta and timer, or periodic."""
+    if cfg.trigger == "periodic":
+        return PeriodicTrigger(cfg.period_s, cfg.trigger_weights)
+    return Trigger(cfg.delta, cfg.trigger_weights)

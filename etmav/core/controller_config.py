@@ -47,6 +47,8 @@ CONTROLLER_KEYS = (
     "jump_rule",
     "seed",
     "trigger_weights",
+    "trigger",
+    "period_s",
 )
 
 
@@ -73,6 +75,8 @@ def read_controller(r: Reader) -> ControllerConfig:
             jump_rule=r.str("jump_rule", d.jump_rule),
             seed=r.int("seed", d.seed),
             trigger_weights=(weights[0], weights[1], weights[2]) if weights else None,
+            trigger=r.str("trigger", d.trigger),
+            period_s=r.float("period_s", d.period_s),
         )
     return cfg
 

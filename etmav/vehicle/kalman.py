@@ -26,7 +26,9 @@ class KalmanConfig:
     position_std_m: float = 0.005
     velocity_std_m_s: float = 0.01
     acceleration_std_m_s2: float = 0.05
-    jerk_psd_m2_s5: float = 2.0  # E[jerk noise^2] per Hz (m^2/s^6 * s)
+    #: the jerk's deviation from the plan, per Hz (m^2/s^5). 0.3 measured best of {0.3, 2} on
+    #: the docking with motion-capture noise, seeds 1..10 (delta events 80 against 108)
+    jerk_psd_m2_s5: float = 0.3
 
     def __post_init__(self) -> None:
         check_number("position_std_m", self.position_std_m, gt=0, unit="m")
