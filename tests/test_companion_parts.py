@@ -197,3 +197,38 @@ def test_recorder_streams_rows_to_the_sink_and_returns_a_frozen_result(tmp_path:
     out.write_result(res)
     out.close()
     assert (tmp_path / "v.json").exists() and not (tmp_path / "v.json.tmp").exists()
+
+
+def test_the_delay_prediction_turns_the_attitude_by_the_rates_sent_as_scipy_does() -> None:
+    from scipy.spatial.transform import Rotation
+
+    comp = SetpointComposer(DaemonConfig(hover_thrust=0.5), 0.5)
+    rng = np.random.default_rng(4)
+    start = Rotation.from_rotvec(rng.normal(size=3) * 0.3)
+    rates = [tuple(float(v) for v in rng.normal(size=3)) for _ in range(10)]
+    for k, w in enumerate(rates):
+        comp.sent(1.0 + 0.02 * k, w)  # type: ignore[arg-type]
+    rows = tuple(tuple(float(v) for v in r) for r in start.as_matrix())
+    got = np.array(comp.predicted(rows, 1.05, 1.17))  # from inside the 3rd hold to the 9th
+    want = start
+    for k, w in enumerate(rates):
+        t0, t1 = max(1.0 + 0.02 * k, 1.05), min(1.0 + 0.02 * (k + 1), 1.17)
+        if t1 > t0:
+            want = want * Rotation.from_rotvec(np.array(w) * (t1 - t0))
+    np.testing.assert_allclose(got, want.as_matrix(), atol=1e-12)
+    # before the first setpoint nothing was sent: nothing turns
+    assert np.array(comp.predicted(rows, 0.5, 0.9)).tolist() == np.array(rows).tolist()
+
+
+def test_below_the_threshold_a_delay_changes_nothing() -> None:
+    comp = SetpointComposer(DaemonConfig(hover_thrust=0.5), 0.5)
+    comp.sent(0.99, (0.5, -0.3, 0.1))
+
+    def ref(t: float) -> list[tuple[float, float, float, float]]:
+        return [(0.0, 0.0, 0.3 * t, 0.2)] * 3
+
+    a = comp.compose(ref, 1.0, 0.995, LEVEL, 0.0)
+    b = comp.compose(ref, 1.0, 0.995, LEVEL, 0.0, delay_s=0.001)
+    assert isinstance(a, Composed) and isinstance(b, Composed) and a.setpoint == b.setpoint
+    c = comp.compose(ref, 1.0, 0.995, LEVEL, 0.0, delay_s=0.1)
+    assert isinstance(c, Composed) and c.setpoint != a.setpoint

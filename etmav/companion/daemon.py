@@ -335,12 +335,14 @@ class Daemon:
         assert est is not None and comp is not None and v is not None
         vt = self._vt(now)
         controlled = self.flight.phase.controlled
+        one_way = self.timebase.one_way_delay_s
         res = comp.compose(
             self.executor.reference if controlled else _hover,
             vt,
             est.attitude_t_s,
             est.rot_rows,
             tel.yaw_ref_rad,
+            delay_s=0.0 if one_way is None else 2.0 * one_way,
         )
         c = self.setpoints
         if isinstance(res, Rejected):
@@ -356,6 +358,7 @@ class Daemon:
         )
         c.sent += 1
         c.rejected_in_row = 0
+        comp.sent(vt, sp.rates_frd_rad_s)
         self.pacer.sent(now, est.newest_sample_t_s, deadline=deadline)
         est.on_thrust_command(sp.thrust_norm, vt)
         if controlled:

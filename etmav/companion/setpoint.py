@@ -12,6 +12,8 @@ A non-finite or out-of-limit result is never sent. Pure: no I/O, no clock.
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -25,6 +27,10 @@ TYPE_MASK_RATES_THRUST = 128
 #: Ignored under type_mask 128, but a valid quaternion (MAVSDK sends zeros).
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 SET_ATTITUDE_TARGET = wire.spec("SET_ATTITUDE_TARGET")
+#: A round trip shorter than this is not compensated (a loopback's is a fraction of it).
+MIN_DELAY_S = 0.005
+#: Setpoints remembered for the prediction (1.3 s at 50 Hz: more than a round trip ever is).
+RATE_HISTORY = 64
 
 
 @dataclass
@@ -49,12 +55,38 @@ class Rejected:
 
 
 class SetpointComposer:
-    """One vehicle's composer; ``transform`` counts the clips it makes."""
+    """One vehicle's composer; ``transform`` counts the clips it makes.
+
+    Link delay: a setpoint composed now acts one round trip D later than the attitude it is
+    composed from was measured (the sample's trip down, the setpoint's trip up). With D measured
+    (TIMESYNC), the measured attitude is carried forward by the body rates this composer has
+    sent and that have not acted on the measurement yet (a Smith predictor on the rate loop),
+    and the plan is taken at the time the setpoint acts; below ``MIN_DELAY_S`` nothing changes.
+    """
 
     def __init__(self, cfg: DaemonConfig, hover_thrust: float) -> None:
         self.cfg = cfg
         self.period_s = 1.0 / cfg.setpoint_rate_hz
         self.transform = InputTransform(cfg.transform_config(hover_thrust))
+        self._sent: deque[tuple[float, tuple[float, float, float]]] = deque(maxlen=RATE_HISTORY)
+
+    def sent(self, vehicle_t: float, rates_frd_rad_s: tuple[float, float, float]) -> None:
+        """A setpoint with these body rates went out at vehicle time ``vehicle_t``."""
+        self._sent.append((vehicle_t, rates_frd_rad_s))
+
+    def predicted(
+        self, rot_rows: tuple[tuple[float, ...], ...], since: float, until: float
+    ) -> tuple[tuple[float, ...], ...]:
+        """``rot_rows`` turned by the rates sent from vehicle time ``since`` to ``until``, each
+        held until the next (body-frame rates: R <- R exp(S(w) dt))."""
+        rot = rot_rows
+        sent = list(self._sent)
+        for k, (t, w) in enumerate(sent):
+            end = sent[k + 1][0] if k + 1 < len(sent) else until
+            dt = min(end, until) - max(t, since)
+            if dt > 0:
+                rot = _turned(rot, w, dt)
+        return rot
 
     def compose(
         self,
@@ -63,14 +95,21 @@ class SetpointComposer:
         attitude_t: float | None,
         rot_rows: tuple[tuple[float, ...], ...],
         yaw_ref_rad: float | None,
+        delay_s: float = 0.0,
     ) -> Composed | Rejected:
         """The setpoint sent at vehicle time ``vehicle_t`` for ``reference(t)`` (per axis
-        (p, v, a, jerk)), with the attitude ``rot_rows`` measured at ``attitude_t``."""
+        (p, v, a, jerk)), with the attitude ``rot_rows`` measured at ``attitude_t``, over a
+        link whose round trip is ``delay_s``."""
         cfg = self.cfg
         hold = 0.5 * self.period_s
-        ref = reference(attitude_t if attitude_t is not None else vehicle_t)
-        ref_r = reference(vehicle_t + hold + cfg.rate_lead_s)
-        ref_t = reference(vehicle_t + hold + cfg.thrust_lead_s)
+        d = delay_s if delay_s >= MIN_DELAY_S else 0.0
+        if d > 0.0 and attitude_t is not None:
+            rot_rows = self.predicted(rot_rows, attitude_t - d, vehicle_t)
+            ref = reference(vehicle_t + d)
+        else:
+            ref = reference(attitude_t if attitude_t is not None else vehicle_t)
+        ref_r = reference(vehicle_t + d + hold + cfg.rate_lead_s)
+        ref_t = reference(vehicle_t + d + hold + cfg.thrust_lead_s)
         c = cfg.linear_drag_1_s
         try:
             sp = self.transform(
@@ -94,6 +133,25 @@ class SetpointComposer:
         if not ok:
             return Rejected(f"setpoint out of limits or not finite: {sp}")
         return Composed(sp, tuple(ref))
+
+
+def _turned(
+    rot: tuple[tuple[float, ...], ...], w: tuple[float, float, float], dt: float
+) -> tuple[tuple[float, ...], ...]:
+    """R exp(S(w) dt) by Rodrigues' formula, in plain floats."""
+    wx, wy, wz = w[0] * dt, w[1] * dt, w[2] * dt
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 < 1e-24:
+        return rot
+    th = math.sqrt(th2)
+    a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    # E = I + a S + b S^2 with S = S(wx, wy, wz)
+    e = (
+        (1.0 - b * (wy * wy + wz * wz), -a * wz + b * wx * wy, a * wy + b * wx * wz),
+        (a * wz + b * wx * wy, 1.0 - b * (wx * wx + wz * wz), -a * wx + b * wy * wz),
+        (-a * wy + b * wx * wz, a * wx + b * wy * wz, 1.0 - b * (wx * wx + wy * wy)),
+    )
+    return tuple(tuple(sum(r[k] * e[k][j] for k in range(3)) for j in range(3)) for r in rot)
 
 
 def wire_values(
