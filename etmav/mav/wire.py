@@ -26,6 +26,7 @@ against pymavlink's ``decode`` 3.9-6.3 us (2.4-3.6x) and its ``parse_buffer`` 6.
 from __future__ import annotations
 
 import struct
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -471,30 +472,29 @@ class FrameError(ValueError):
 
 class Decoder:
     """Whole frames through pymavlink's ``MAVLink.decode`` (length, checksum, fields and, when
-    ``mav`` has signing set up, the signature), its exceptions turned into :class:`FrameError`."""
+    ``mav`` has signing set up, the signature), its exceptions turned into :class:`FrameError`;
+    ``mav`` of any generated dialect (its module's ``MAVError`` and ``MAVLink_unknown``)."""
 
     def __init__(self, mav: Any | None = None) -> None:
         self.mav = mav if mav is not None else mavlink2.MAVLink(None)
         self.mav.robust_parsing = True
+        self._dialect = sys.modules.get(type(self.mav).__module__, mavlink2)
 
     def decode(self, frame: bytes) -> Any:
         try:
             msg = self.mav.decode(bytearray(frame))
-        except mavlink2.MAVError as exc:
+        except self._dialect.MAVError as exc:
             raise FrameError(_reason(str(exc)), str(exc)) from exc
         except (struct.error, ValueError, TypeError, IndexError, UnicodeError) as exc:
             raise FrameError("malformed", f"{type(exc).__name__}: {exc}") from exc
-        if msg.get_type() == "UNKNOWN" or isinstance(msg, mavlink2.MAVLink_unknown):
+        if msg.get_type() == "UNKNOWN" or isinstance(msg, self._dialect.MAVLink_unknown):
             raise FrameError("unknown_message", f"message id {message_id(frame)}")
         return msg
 
 
+_REASON_WORDS = (("crc", "bad_crc"), ("signature", "bad_signature"), ("unknown", "unknown_message"))
+
+
 def _reason(text: str) -> str:
     low = text.lower()
-    if "crc" in low:
-        return "bad_crc"
-    if "signature" in low:
-        return "bad_signature"
-    if "unknown" in low:
-        return "unknown_message"
-    return "malformed"
+    return next((reason for word, reason in _REASON_WORDS if word in low), "malformed")
