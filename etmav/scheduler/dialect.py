@@ -16,7 +16,8 @@ parser): built into the wheel it would go stale when pymavlink is upgraded under
 cached in the user's cache directory (``$ETMAV_CACHE_DIR``, else ``$XDG_CACHE_HOME/etmav``, else
 ``~/.cache/etmav``; the system's temporary directory if none is writable) under a name keyed by the
 XML's SHA-256 and pymavlink's version, so an edited XML or another pymavlink regenerates and
-several processes starting at once share one file (written to a temporary name, then renamed).
+several processes starting at once share one file (written to a temporary name, then renamed),
+with its bytecode beside it.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import importlib.metadata
 import importlib.util
 import io
 import os
+import py_compile
 import shutil
 import sys
 import tempfile
@@ -134,6 +136,12 @@ def load() -> ModuleType:
     path = cache_dir() / f"{cache_key()}.py"
     if not path.exists():
         generate(path)
+    compiled = Path(importlib.util.cache_from_source(str(path)))
+    if not compiled.exists():
+        # Compiling 1.8 MB of generated source costs ~70 MB of memory that the process keeps;
+        # the bytecode loads in ~10 MB. py_compile writes it even under PYTHONDONTWRITEBYTECODE
+        # (atomically), and the import below reads it.
+        py_compile.compile(str(path), cfile=str(compiled), doraise=True)
     module_name = f"etmav_dialect_{NAME}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     if spec is None or spec.loader is None:
