@@ -34,6 +34,10 @@ _COMMANDS: dict[str, tuple[str, str]] = {
         "etmav.tools.sweep",
         "sweep the controller's parameters: messages per second against tracking error",
     ),
+    "rates": (
+        "etmav.tools.rates",
+        "message rates of tlogs: per type, sender and direction; gaps, losses, bytes on the wire",
+    ),
 }
 
 
