@@ -8,6 +8,7 @@ import collections
 import os
 import re
 import selectors
+import shutil
 import signal
 import struct
 import subprocess
@@ -34,10 +35,19 @@ def _etmav(*args: str) -> list[str]:
     return [sys.executable, "-m", "etmav", *args]
 
 
+def _script(name: str) -> list[str]:
+    """A console script of this environment (pymavlink's tools, MAVProxy), run by its Python."""
+    here = Path(sys.executable).parent / name
+    found = here if here.exists() else shutil.which(name)
+    if found is None:
+        pytest.fail(f"{name} is not installed: pip install -e '.[test]'")
+    return [sys.executable, str(found)]
+
+
 def _mavloss(path: Path) -> dict[tuple[int, int], tuple[int, int]]:
     """pymavlink's mavloss.py table: (system, component) -> (packets, lost)."""
     out = subprocess.run(
-        ["mavloss.py", "--dialect", "all", str(path)],
+        [*_script("mavloss.py"), "--dialect", "all", str(path)],
         capture_output=True,
         text=True,
         check=True,
@@ -99,7 +109,7 @@ def test_mavproxy_tlog(tmp_path: Path, port_offset: int) -> None:
     with _simulator(port_offset):
         mp = subprocess.Popen(
             [
-                "mavproxy.py",
+                *_script("mavproxy.py"),
                 "--master",
                 f"udpin:127.0.0.1:{GCS_SEND + port_offset}",
                 "--logfile",
@@ -146,7 +156,7 @@ def test_pymavlink_tlogs(tmp_path: Path, port_offset: int) -> None:
     _assert_like_pymavlink(log)
     again = tmp_path / "mavlogdump.tlog"
     subprocess.run(
-        ["mavlogdump.py", "--quiet", "--dialect", "all", "-o", str(again), str(log)],
+        [*_script("mavlogdump.py"), "--quiet", "--dialect", "all", "-o", str(again), str(log)],
         check=True,
         timeout=120,
         capture_output=True,
