@@ -182,6 +182,24 @@ def test_framing_equals_the_sequential_definition_with_lookalike_payloads(seed: 
         assert damage.offset == end
 
 
+def test_framing_follows_stamps_that_change_their_top_bytes() -> None:
+    from etmav.tools.rates_scan import _Candidates, frame_buffer
+
+    recs = tf.traffic(21, 600, plan=False)
+    jumps = [0 if i < 300 else 1 << 41 for i in range(len(recs))]  # 25 days on, midway
+    jumps[0] = -recs[0].stamp_us  # and a first record stamped 0
+    data = b"".join(
+        (r.stamp_us + j).to_bytes(8, "big") + r.frame for r, j in zip(recs, jumps, strict=True)
+    )
+    expected, end = _naive_starts(data)
+    starts, stop, damage = frame_buffer(data, at_end=True)
+    assert starts.tolist() == expected and len(expected) == len(recs)
+    assert stop == end == len(data) and damage is None
+    # the first record's prefix finds nothing; candidates found anew find the rest
+    assert len(_Candidates(np.frombuffer(data, np.uint8)).starts) < 10
+    assert len(_Candidates(np.frombuffer(data, np.uint8), expected[40]).starts) >= 250
+
+
 def test_a_truncated_file_is_read_up_to_the_cut(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

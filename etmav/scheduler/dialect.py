@@ -138,9 +138,9 @@ def load() -> ModuleType:
         generate(path)
     compiled = Path(importlib.util.cache_from_source(str(path)))
     if not compiled.exists():
-        # Compiling 1.8 MB of generated source costs ~70 MB of memory that the process keeps;
-        # the bytecode loads in ~10 MB. py_compile writes it even under PYTHONDONTWRITEBYTECODE
-        # (atomically), and the import below reads it.
+        # Importing from source would compile the whole generated module (1.8 MB) in every
+        # process and keep the compiler's memory; py_compile writes the bytecode once, even
+        # under PYTHONDONTWRITEBYTECODE (atomically), and the import below reads it.
         py_compile.compile(str(path), cfile=str(compiled), doraise=True)
     module_name = f"etmav_dialect_{NAME}"
     spec = importlib.util.spec_from_file_location(module_name, path)

@@ -6,15 +6,18 @@ where its frame ends, and the frame's length is in its header. Following the sta
 a stamp, then a header, then jumping by the frame's length, is unambiguous; searching the bytes
 for STX instead (:class:`etmav.mav.wire.StreamFramer`, right for a serial line) is not, because a
 stamp or a payload may hold 0xFD or 0xFE, and it costs a checksum per candidate to resynchronise.
-Following the stamps one record at a time in Python costs about 0.5 us a record, which is most of
-the budget, so the common case is done in numpy: the *candidate* record starts are the positions
-with an STX byte 8 bytes on whose first 3 bytes equal those of the chunk's first stamp (stamps of
-one file share their top 24 bits for 12.7 days); each candidate's successor is candidate + 8 +
-the frame length its header gives; and where the candidates link up, each one's successor being
-the next, they *are* the records a sequential reader would find. Only where the links break (a
-payload that happens to look like a record start, a stamp from another day, damage) does a plain
-Python loop take over, record by record, until it lands on a candidate again. The framing is thus
-exactly the sequential one, at numpy's speed.
+Following the stamps one record at a time in Python would be most of the run time, so the common
+case is done in numpy: the *candidate* record starts are the positions with an STX byte 8 bytes on
+whose first 3 bytes equal those of the chunk's first stamp (stamps of one file share their top 24
+bits for 12.7 days); each candidate's successor is candidate + 8 + the frame length its header
+gives; and where the candidates link up, each one's successor being the next, they *are* the
+records a sequential reader would find. Only where the links break (a payload that happens to
+look like a record start, a stamp from another day, damage) does a plain Python loop take over,
+record by record, until it lands on a candidate again (after a few dozen records it looks for
+candidates anew with the stamps it has reached). The framing is thus exactly the sequential one,
+at numpy's speed: ``python bench/rates.py`` measured 200 MB of a daemon's tlog read, framed,
+checked and counted in 4.8 s, 22.6 times faster than ``mavlogdump.py`` reading it (2 shared
+cores), with a peak of 135 MB.
 
 Whether a record holds a message is decided as pymavlink decides it (``MAVLink.decode`` in the
 generated dialects): a known message id whose checksum (with its CRC_EXTRA) verifies and whose
@@ -49,6 +52,9 @@ _FIXED_V2 = STAMP_LEN + 10 + CHECKSUM_LEN
 _FIXED_V1 = STAMP_LEN + 6 + CHECKSUM_LEN
 #: Stamp bytes a candidate record start must share with the chunk's first stamp.
 _PREFIX = 3
+#: Records read one by one before the candidates are found again from there (their stamps no
+#: longer share the prefix: a new day of 2^40 us, or stamps out of line).
+_REBUILD_AFTER = 32
 #: What pymavlink makes of a record.
 MESSAGE, UNKNOWN, BAD = 0, 1, 2
 CHUNK_BYTES = 4 << 20
@@ -143,16 +149,17 @@ def _record_lengths(d: np.ndarray, starts: np.ndarray) -> np.ndarray:
 class _Candidates:
     """The candidate record starts of one buffer and how they link (see the module docstring)."""
 
-    def __init__(self, d: np.ndarray) -> None:
+    def __init__(self, d: np.ndarray, origin: int = 0) -> None:
+        """Candidates at positions >= ``origin`` (a record start, whose stamp gives the prefix)."""
         n = len(d)
-        if n < _HEAD:
+        if n - origin < _HEAD:
             self.starts = np.zeros(0, dtype=np.int64)
         else:
-            stx = d[STAMP_LEN : n - 2]  # positions p with p + _HEAD <= n
-            c = np.flatnonzero((stx == STX_V2) | (stx == STX_V1))
+            stx = d[origin + STAMP_LEN : n - 2]  # positions p with p + _HEAD <= n
+            c = np.flatnonzero((stx == STX_V2) | (stx == STX_V1)) + origin
             ok = np.ones(len(c), dtype=bool)
             for k in range(_PREFIX):
-                ok &= d[c + k] == d[k]
+                ok &= d[c + k] == d[origin + k]
             self.starts = c[ok]
         self.next = self.starts + _record_lengths(d, self.starts)
         succ = np.searchsorted(self.starts, self.next)
@@ -176,10 +183,14 @@ def frame_buffer(buf: bytes, *, at_end: bool) -> tuple[np.ndarray, int, Damage |
     d = np.frombuffer(buf, dtype=np.uint8)
     cand = _Candidates(d)
     pieces: list[np.ndarray] = []
-    pos, n = 0, len(buf)
+    pos, n, slow = 0, len(buf), 0
     while pos < n:
         k = cand.index(pos)
+        if k < 0 and slow >= _REBUILD_AFTER:  # the stamps moved on: new candidates from here
+            cand, slow = _Candidates(d, pos), 0
+            k = cand.index(pos)
         if k >= 0:  # a run of linked candidates from k
+            slow = 0
             j = int(cand.breaks[np.searchsorted(cand.breaks, k)])
             if cand.next[j] <= n:
                 pieces.append(cand.starts[k : j + 1])
@@ -196,6 +207,7 @@ def frame_buffer(buf: bytes, *, at_end: bool) -> tuple[np.ndarray, int, Damage |
             break
         pieces.append(np.array([pos], dtype=np.int64))
         pos += step
+        slow += 1
     return _join(pieces), pos, None
 
 
