@@ -15,9 +15,9 @@ records a sequential reader would find. Only where the links break (a payload th
 look like a record start, a stamp from another day, damage) does a plain Python loop take over,
 record by record, until it lands on a candidate again (after a few dozen records it looks for
 candidates anew with the stamps it has reached). The framing is thus exactly the sequential one,
-at numpy's speed: ``python bench/rates.py`` measured 200 MB of a daemon's tlog read, framed,
-checked and counted in 4.8 s, 22.6 times faster than ``mavlogdump.py`` reading it (2 shared
-cores), with a peak of 135 MB.
+at numpy's speed: ``python bench/rates.py`` measured 200 MB of a daemon's tlog (3.6 million
+records) read, framed, checked and counted in 3.4-4.8 s, 22.6-25.3 times faster than
+``mavlogdump.py`` reading it, with a peak of 134-135 MB (two runs on 2 shared cores, load 2-4).
 
 Whether a record holds a message is decided as pymavlink decides it (``MAVLink.decode`` in the
 generated dialects): a known message id whose checksum (with its CRC_EXTRA) verifies and whose
