@@ -14,6 +14,10 @@ pymavlink's: a record holds a message when pymavlink decodes it (checksum with C
     etmav rates a.tlog b.tlog --compare --metric rate_hz --csv rates.csv
     etmav rates flight.tlog --plot rates.png --window 0.5
 
+--type keeps the rows of the matching types (the file's totals stay those of every message);
+--since/--until keep the records in a time window, and everything (losses included) is counted
+over it.
+
 The file streams through in chunks of a few MB (memory flat in its size, a progress bar on long
 files on a terminal). A truncated or corrupted file is read up to the damage, with a warning that
 names the byte offset. Exit status: 0 when every file was analysed (warnings or not), 2 for a bad
