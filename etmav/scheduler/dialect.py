@@ -164,6 +164,7 @@ def register_with_pymavlink() -> ModuleType:
     return module
 
 
+@functools.cache
 def message_class(name: str) -> Any:
     """The generated class of a message of the dialect, by upper-case name."""
     module = load()
