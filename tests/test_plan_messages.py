@@ -40,6 +40,7 @@ from etmav.scheduler.messages import (
 
 CFG = ControllerConfig()
 KEY = bytes(range(32))
+NOW = 1.7e9  # the signing clock of both ends (Unix s)
 
 
 def _planner_end(max_jerk: float = 1.0) -> tuple[Planner, PlanLinkCodec]:
@@ -76,7 +77,7 @@ def _assert_same_evaluation(a: Plan, b: Plan) -> None:
 
 
 def _round_trip(plan: Plan, *, signed: bool = False) -> Plan:
-    kw = {"key": KEY} if signed else {}
+    kw = {"key": KEY, "now_unix_s": NOW} if signed else {}
     sender = PlanLinkCodec(GainBook.for_controller(CFG), 245, 190, **kw)  # type: ignore[arg-type]
     frame = sender.pack(PlanMessage(2, 1, plan))
     item = _executor_end(**kw).unpack(frame)
@@ -183,20 +184,29 @@ def test_wire_sizes_include_framing_and_signature() -> None:
     # a plan whose last payload byte is not zero has the full size on the wire
     item = PlanMessage(3, 2, _mintime_plan((-2.0, 0.0, 0.0), 1.0))  # +1, -1, +1: jerk_sign[2] = 1
     assert len(_executor_end().pack(item)) == max_frame_size(dialect.PLAN_MINTIME)
-    assert len(_executor_end(key=KEY).pack(item)) == max_frame_size(
+    assert len(_executor_end(key=KEY, now_unix_s=NOW).pack(item)) == max_frame_size(
         dialect.PLAN_MINTIME, signed=True
     )
 
 
-def test_signed_links_accept_only_frames_signed_with_their_key() -> None:
+def test_signed_links_accept_only_fresh_frames_signed_with_their_key() -> None:
     item = ReportMessage(1, 0, EventReport(3, 1.0, (0.0, 0.0, 1.0), "timer"))
-    signed = _executor_end(key=KEY)
-    receiver = PlanLinkCodec(GainBook.for_controller(CFG), 245, 190, key=KEY)
-    assert receiver.unpack(signed.pack(item)) == item
-    for frame in (_executor_end().pack(item), _executor_end(key=bytes(32)).pack(item)):
+    sender = _executor_end(key=KEY, now_unix_s=NOW)
+    receiver = PlanLinkCodec(GainBook.for_controller(CFG), 245, 190, key=KEY, now_unix_s=NOW)
+    frame = sender.pack(item)
+    assert receiver.unpack(frame) == item
+    assert receiver.unpack(sender.pack(item)) == item
+    cases = [
+        (_executor_end().pack(item), "unsigned"),
+        (_executor_end(key=bytes(32), now_unix_s=NOW).pack(item), "bad_signature"),
+        (frame, "replayed"),
+    ]
+    for bad, reason in cases:
         with pytest.raises(PlanDecodeError) as err:
-            receiver.unpack(frame)
-        assert err.value.reason == "bad_signature"
+            receiver.unpack(bad)
+        assert err.value.reason == reason
+    with pytest.raises(ParameterError, match="now_unix_s"):
+        _executor_end(key=KEY)
 
 
 def _message(name: str, **fields: object) -> object:

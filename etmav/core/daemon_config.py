@@ -15,6 +15,7 @@ from etmav.core.controller_config import controller_paths, read_controller
 from etmav.core.errors import AssumptionError, ParameterError, check_choice, check_number
 from etmav.vehicle.estimation import EstimatorConfig
 from etmav.vehicle.flatness import SetpointLimits, TransformConfig
+from etmav.vehicle.kalman import KalmanConfig
 
 #: PX4's offboard signal timeout COM_OF_LOSS_T (s) and the docs' minimum stream rate (Hz).
 PX4_OFFBOARD_LOSS_S = 1.0
@@ -31,6 +32,49 @@ DEFAULT_RATES_HZ = {
     "HIGHRES_IMU": 50.0,
     "EXTENDED_SYS_STATE": 5.0,
 }
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """When the daemon ends a flight for its quality (the ``failsafes`` section), and how.
+
+    ``action``: what to command (hold | land). ``tilt_margin_deg``: tilt beyond
+    ``limits.max_tilt_deg`` plus this. ``divergence_m`` / ``divergence_s``: the position farther
+    than this from the plan for longer than that. ``max_latency_s``: the measured one-way delay
+    of the link (half the TIMESYNC round trip, or the telemetry's queueing) beyond this.
+    """
+
+    action: str = "hold"
+    tilt_margin_deg: float = 15.0
+    divergence_m: float = 0.5
+    divergence_s: float = 0.5
+    max_latency_s: float = 0.15
+
+    def __post_init__(self) -> None:
+        check_choice("action", self.action, END_ACTIONS)
+        check_number("tilt_margin_deg", self.tilt_margin_deg, ge=0, le=60, unit="deg")
+        check_number("divergence_m", self.divergence_m, gt=0, unit="m")
+        check_number("divergence_s", self.divergence_s, ge=0, unit="s")
+        check_number("max_latency_s", self.max_latency_s, gt=0, le=PX4_OFFBOARD_LOSS_S, unit="s")
+
+
+FAILSAFE_KEYS = ("action", "tilt_margin_deg", "divergence_m", "divergence_s", "max_latency_s")
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 signing on the autopilot link (``session.signing``): the key file (64 hex
+    digits, mode 0600: ``etmav keygen``; a relative path is from the working directory) and
+    this end's link id."""
+
+    key_file: str
+    link_id: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.key_file:
+            raise ParameterError("key_file", "must name a file")
+        if not (isinstance(self.link_id, int) and 0 <= self.link_id <= 255):
+            raise ParameterError("link_id", f"must be in 0..255, got {self.link_id!r}")
 
 
 @dataclass(frozen=True)
@@ -61,6 +105,13 @@ class DaemonConfig:
     takeoff_tolerance_m: float = 0.1
     takeoff_timeout_s: float = 30.0
     unused_streams_off: bool = True
+    failsafes: FailsafeConfig = field(default_factory=FailsafeConfig)
+    #: how long an autopilot that went quiet is waited for before it is a failsafe (0: never)
+    reconnect_window_s: float = 10.0
+    #: the position/velocity filter (``estimation.filter: kalman``); None: raw samples
+    kalman: KalmanConfig | None = field(default_factory=KalmanConfig)
+    #: MAVLink 2 signing on the autopilot link; None: unsigned
+    signing: SigningConfig | None = None
 
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
@@ -87,6 +138,7 @@ class DaemonConfig:
         for name in ("heartbeat_timeout_s", "connect_timeout_s", "takeoff_tolerance_m"):
             check_number(name, getattr(self, name), gt=0)
         check_number("takeoff_timeout_s", self.takeoff_timeout_s, gt=0)
+        check_number("reconnect_window_s", self.reconnect_window_s, ge=0, unit="s")
         check_number("prestream_s", self.prestream_s, ge=1.0, unit="s (PX4's docs)")
         check_choice("end_action", self.end_action, END_ACTIONS)
         check_choice("signal_action", self.signal_action, END_ACTIONS)
@@ -102,6 +154,7 @@ class DaemonConfig:
             linear_drag_1_s=self.linear_drag_1_s,
             stale_after_s=self.stale_after_s,
             thrust_time_constant_s=self.thrust_time_constant_s,
+            kalman=self.kalman,
         )
 
 
@@ -114,6 +167,19 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
     veh, sp, lim = (r.sub(k, optional=True) for k in ("vehicle", "setpoint", "limits"))
     est, tel, ses = (r.sub(k, optional=True) for k in ("estimation", "telemetry", "session"))
     limits = _read_limits(lim, d.limits)
+    kalman = _read_kalman(est)
+    signing = None
+    if ses.has("signing"):
+        sg = ses.sub("signing")
+        with sg.rules({"key_file": (sg, "key_file"), "link_id": (sg, "link_id")}):
+            signing = SigningConfig(sg.str("key_file"), sg.int("link_id", 1))
+    fs = r.sub("failsafes", optional=True)
+    with fs.rules({k: (fs, k) for k in FAILSAFE_KEYS}):
+        df = d.failsafes
+        failsafes = FailsafeConfig(
+            action=fs.str("action", df.action),
+            **{k: fs.float(k, getattr(df, k)) for k in FAILSAFE_KEYS if k != "action"},
+        )
     hover_raw = sp.raw("hover_thrust", "autopilot")
     rates_r = tel.sub("rates_hz", optional=True)
     rates = dict(DEFAULT_RATES_HZ)
@@ -142,6 +208,9 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             setpoint_rate_hz=sp.float("rate_hz", d.setpoint_rate_hz),
             hover_thrust=None if hover_raw == "autopilot" else sp.float("hover_thrust"),
             limits=limits,
+            failsafes=failsafes,
+            kalman=kalman,
+            signing=signing,
             telemetry_rates_hz=tuple(rates.items()),
             stale_after_s=tel.float("stale_after_s", d.stale_after_s),
             unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
@@ -173,6 +242,7 @@ _SESSION_KEYS = (
     "signal_action",
     "takeoff_tolerance_m",
     "takeoff_timeout_s",
+    "reconnect_window_s",
 )
 #: SetpointLimits' fields by YAML key of ``limits`` (angles in degrees there)
 _LIMIT_KEYS = {
@@ -182,6 +252,23 @@ _LIMIT_KEYS = {
     "thrust_norm_min": "thrust_min",
     "thrust_norm_max": "thrust_max",
 }
+
+
+KALMAN_KEYS = ("position_std_m", "velocity_std_m_s", "acceleration_std_m_s2", "jerk_psd_m2_s5")
+FILTERS = ("kalman", "none")
+
+
+def _read_kalman(est: Reader) -> KalmanConfig | None:
+    with est.rules({"filter": (est, "filter")}):
+        kind = check_choice("filter", est.str("filter", "kalman"), FILTERS)
+    d = KalmanConfig()
+    if kind == "none":
+        for k in KALMAN_KEYS:
+            if est.has(k):
+                raise est.error(k, "is a Kalman filter's: set estimation.filter: kalman")
+        return None
+    with est.rules({k: (est, k) for k in KALMAN_KEYS}):
+        return KalmanConfig(**{k: est.float(k, getattr(d, k)) for k in KALMAN_KEYS})
 
 
 def _read_limits(lim: Reader, d: SetpointLimits) -> SetpointLimits:

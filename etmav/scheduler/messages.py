@@ -46,7 +46,7 @@ from etmav.control.mintime import MinTimeSolution
 from etmav.control.ocp import LqrTrajectory, MinTimeTrajectory
 from etmav.control.trigger import DELTA, TIMER
 from etmav.core.errors import EtmavError, ParameterError, check_number
-from etmav.mav import wire
+from etmav.mav import signing, wire
 from etmav.scheduler import dialect
 
 #: The report that asks for the first plan of a leg (the executor's ``START``).
@@ -284,8 +284,10 @@ def _finite(name: str, values: Sequence[float]) -> Any:
 class PlanLinkCodec:
     """Plan-link values to whole MAVLink 2 frames and back, for one sender.
 
-    ``key`` (32 bytes) signs every frame sent (pymavlink's signing, ``link_id``, timestamps from
-    ``timestamp`` up) and makes :meth:`unpack` accept only frames signed with it.
+    With a ``key`` (32 bytes) the link is signed like the autopilot link (:mod:`etmav.mav.signing`):
+    pymavlink signs every frame sent (``link_id``, timestamps from ``now_unix_s`` on), and
+    :meth:`unpack` accepts only frames whose signature :class:`~etmav.mav.signing.Verifier`
+    checks and whose timestamp is newer than their stream's.
     """
 
     def __init__(
@@ -296,20 +298,20 @@ class PlanLinkCodec:
         *,
         key: bytes | None = None,
         link_id: int = 0,
-        timestamp: int = 1,
+        now_unix_s: float | None = None,
     ) -> None:
         module = dialect.load()
         self.gains = gains
         self.mav = module.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self.mav.robust_parsing = True
+        self._decoder = wire.Decoder(module)  # never checks signatures: the verifier does
+        self._verifier: signing.Verifier | None = None
         if key is not None:
-            if len(key) != 32:
-                raise ParameterError("key", f"must be 32 bytes, got {len(key)}")
-            self.mav.signing.secret_key = key
-            self.mav.signing.link_id = link_id
-            self.mav.signing.timestamp = timestamp
-            self.mav.signing.sign_outgoing = True
-        self._decoder = wire.Decoder(self.mav)
+            if len(key) != signing.KEY_BYTES:
+                raise ParameterError("key", f"must be {signing.KEY_BYTES} bytes, got {len(key)}")
+            if now_unix_s is None:
+                raise ParameterError("now_unix_s", "must be given with a key (the signing clock)")
+            signing.sign_with(self.mav, key, link_id, now_unix_s)
+            self._verifier = signing.Verifier(key, now_unix_s)
 
     def pack(self, item: PlanLinkMessage) -> bytes:
         """The next frame (sequence number and, when signing, timestamp advance)."""
@@ -318,7 +320,17 @@ class PlanLinkCodec:
         return frame
 
     def unpack(self, frame: bytes) -> PlanLinkMessage:
-        """A whole frame back into its value; :class:`PlanDecodeError` if it is not accepted."""
+        """A whole frame back into its value; :class:`PlanDecodeError` if it is not accepted
+        (reasons: ``unsigned``, ``bad_signature``, ``replayed`` on a signed link, the wire's,
+        and :func:`decode`'s)."""
+        v = self._verifier
+        if v is not None:
+            if not wire.is_signed(frame):
+                raise PlanDecodeError("unsigned", "an unsigned frame on a signed link")
+            replayed = v.replayed
+            if not v.check(frame):
+                reason = "replayed" if v.replayed > replayed else "bad_signature"
+                raise PlanDecodeError(reason, "the frame's signature is not accepted")
         try:
             msg = self._decoder.decode(frame)
         except wire.FrameError as exc:

@@ -10,6 +10,15 @@ HOLD (or LAND, ``session.signal_action``). Every MAVLink packet in and out goes 
 
 This daemon targets PX4: SET_ATTITUDE_TARGET's thrust is a normalised collective thrust there
 (ArduPilot reads it as a climb rate unless GUID_OPTIONS bit 3 is set).
+
+Started again with the same --out after it died in flight, it joins the flight from the
+vehicle's current state (no second take-off or launch), out of HOLD (or --take-over), never out
+of PX4's own RETURN or LAND.
+
+Exit codes: 0 flown, within the scenario's tolerance at its end; 1 a failsafe ended the flight
+(or the autopilot refused it, or an I/O error); 2 bad usage or config, nothing flown; 3 flown
+to the end, outside the tolerance; 4 interrupted by SIGINT/SIGTERM (the vehicle left in HOLD or
+LAND).
 """
 
 from __future__ import annotations
@@ -29,11 +38,12 @@ from etmav.companion.executor import AxisExecutor
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import finite_json
-from etmav.core.clock import MonotonicClock
+from etmav.core.clock import MonotonicClock, wall_time
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
 from etmav.core.scenario import DaemonTarget, load_scenario
 from etmav.mav.link import Link
+from etmav.mav.signing import read_key
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.url import check_system_id, parse_url
 
@@ -56,6 +66,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "first PX4 heard); only heartbeats of its component 1 count",
     )
     link.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="sign with this key and accept only frames signed with it (etmav keygen); "
+        "overrides session.signing.key_file",
+    )
+    link.add_argument(
         "--speed",
         type=float,
         default=1.0,
@@ -73,6 +89,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     what.add_argument("--vehicle", metavar="NAME", help="which vehicle (default: the first)")
     what.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
     what.add_argument("--seed", type=int, help="override scenario.seed (random spawns)")
+    what.add_argument(
+        "--take-over",
+        action="store_true",
+        help="join a flight in progress (this daemon's own, left unfinished in --out) out of any "
+        "mode but PX4's RETURN and LAND; without it only out of HOLD",
+    )
+    what.add_argument(
+        "--fresh",
+        action="store_true",
+        help="ignore a flight left unfinished in --out: start the scenario from its beginning",
+    )
     what.add_argument(
         "--no-lag-compensation",
         action="store_true",
@@ -121,19 +148,28 @@ def run(args: argparse.Namespace) -> int:
         clock = MonotonicClock(args.speed)
     _schedule(args.cpu, args.realtime_priority)
     cfg, target = _what_to_fly(args)
+    left = None if args.fresh else OutputsWriter.in_progress(args.out, target.name)
+    if left is not None:
+        print(
+            f"etmav fly: a flight of {target.name} was left in phase {left} in {args.out}: joining "
+            "it from the vehicle's current state (--fresh starts over)",
+            file=sys.stderr,
+        )
+    target = dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
     sysid = _system_id(args)
     # Everything slow is built before the socket opens: from then on it is read at once (the
     # kernel would drop what waits behind a slow start).
     executor, planner = AxisExecutor(cfg), AxisPlanner(cfg)
     try:
-        outputs = OutputsWriter(args.out, target.name)
-        tlog = TlogWriter(outputs.dir / f"{target.name}.tlog")
+        outputs = OutputsWriter(args.out, target.name, append=target.resume)
+        tlog = TlogWriter(outputs.dir / f"{target.name}.tlog", append=target.resume)
     except OSError as exc:
         raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
     gc.collect()
     gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
+    signing = _signing(cfg, args.signing_key)
     try:
-        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS)
+        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS, signing=signing)
     except ProtocolError as exc:
         tlog.close()
         outputs.close()
@@ -165,6 +201,16 @@ def _what_to_fly(args: argparse.Namespace) -> tuple[DaemonConfig, DaemonTarget]:
             cfg, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
         )
     return cfg, target
+
+
+def _signing(cfg: DaemonConfig, key_file: str | None) -> tuple[bytes, int, float] | None:
+    """(key, link id, now) for a signed link, from --signing-key or session.signing."""
+    if key_file is not None:
+        return read_key(key_file, "--signing-key"), 1, wall_time()
+    if cfg.signing is None:
+        return None
+    key = read_key(cfg.signing.key_file, "session.signing.key_file")
+    return key, cfg.signing.link_id, wall_time()
 
 
 def _system_id(args: argparse.Namespace) -> int | None:
