@@ -440,6 +440,7 @@ def decode_lean(frame: bytes, *, signed: bool = False) -> Sample | None:
 #: The reasons a frame is not accepted: :class:`WireCounters`' rejection counters.
 REJECTIONS: tuple[str, ...] = ("junk", "truncated", "bad_crc", "unsigned", "bad_signature")
 REJECTIONS += ("unknown_message", "malformed")
+_REASON_WORDS = (("crc", "bad_crc"), ("signature", "bad_signature"), ("unknown", "unknown_message"))
 
 
 @dataclass
@@ -473,28 +474,26 @@ class FrameError(ValueError):
 
 
 class Decoder:
-    """Whole frames through pymavlink's ``MAVLink.decode`` (length, checksum, fields; signatures
-    are :mod:`etmav.mav.signing`'s), its exceptions turned into :class:`FrameError`."""
+    """pymavlink's ``MAVLink.decode`` of ``dialect`` (default common; signatures are
+    :mod:`etmav.mav.signing`'s) on whole frames, its exceptions turned into :class:`FrameError`."""
 
-    def __init__(self) -> None:
-        self.mav = mavlink2.MAVLink(None)
+    def __init__(self, dialect: Any = mavlink2) -> None:
+        self._dialect = dialect
+        self.mav = dialect.MAVLink(None)
         self.mav.robust_parsing = True
 
     def decode(self, frame: bytes) -> Any:
         try:
             msg = self.mav.decode(bytearray(frame))
-        except mavlink2.MAVError as exc:
+        except self._dialect.MAVError as exc:
             raise FrameError(_reason(str(exc)), str(exc)) from exc
         except (struct.error, ValueError, TypeError, IndexError, UnicodeError) as exc:
             raise FrameError("malformed", f"{type(exc).__name__}: {exc}") from exc
-        if msg.get_type() == "UNKNOWN" or isinstance(msg, mavlink2.MAVLink_unknown):
+        if msg.get_type() == "UNKNOWN" or isinstance(msg, self._dialect.MAVLink_unknown):
             raise FrameError("unknown_message", f"message id {message_id(frame)}")
         return msg
 
 
 def _reason(text: str) -> str:
     low = text.lower()
-    for word, reason in (("crc", "bad_crc"), ("signature", "bad_signature")):
-        if word in low:
-            return reason
-    return "unknown_message" if "unknown" in low else "malformed"
+    return next((reason for word, reason in _REASON_WORDS if word in low), "malformed")
