@@ -12,7 +12,7 @@ import pytest
 from etmav.companion.executor import START, AxisExecutor
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
-from etmav.companion.plan_link import InProcessPlanLink
+from etmav.scheduler.plan_link import InProcessPlanLink
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import TRACE_COLUMNS, Recorder
 from etmav.companion.setpoint import Composed, Rejected, SetpointComposer

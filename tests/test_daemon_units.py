@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from etmav.companion.plan_link import InProcessPlanLink
+from etmav.scheduler.plan_link import InProcessPlanLink
 from etmav.control.controller import EventTriggeredController
 from etmav.control.plan_eval import PlanEvaluator
 from etmav.control.quintic import QuinticReference, launch_start_ned_m, quintic_coefficients

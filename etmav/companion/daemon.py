@@ -35,7 +35,6 @@ from etmav.companion.flight import FlightStateMachine
 from etmav.companion.observation import NEEDS_POSITION, Observation, Phase, observe
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
-from etmav.companion.plan_link import InProcessPlanLink, PlanLink
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import FlightResult, Recorder
 from etmav.companion.results import flight_result
@@ -48,6 +47,7 @@ from etmav.core.scenario import DaemonTarget
 from etmav.mav import wire
 from etmav.mav.link import Link
 from etmav.mav.session import Command, Px4Session
+from etmav.scheduler.plan_link import InProcessPlanLink, PlanLink
 
 log = logging.getLogger("etmav.companion.daemon")
 
@@ -237,12 +237,14 @@ class Daemon:
         ex.check(st, self.plan_link)
 
     def _serve_planner(self) -> None:
+        """The in-process planner's turn (if it is here), then the executor takes the plans;
+        an answered delta or timer report in the scenario is an event for the record."""
         if self.planner is not None:
-            t0 = self.flight.scenario_t0
-            for ev in self.planner.serve(self.plan_link):
-                if self.flight.phase == Phase.FLYING and t0 is not None:
-                    self.recorder.on_event(ev, t0)
-        self.executor.accept(self.plan_link)
+            self.planner.serve(self.plan_link)
+        t0 = self.flight.scenario_t0
+        for answered in self.executor.accept(self.plan_link):
+            if self.flight.phase == Phase.FLYING and t0 is not None:
+                self.recorder.on_event(answered, t0)
 
     # -- the state machine's view and actions ---------------------------------------------------
     def _vt(self, now: float) -> float:

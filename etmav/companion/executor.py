@@ -18,15 +18,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.companion.plan_link import PlanLink
-from etmav.control.controller import EventReport, make_trigger
+from etmav.control.controller import (
+    MODE_LQR,
+    EventReport,
+    Plan,
+    dual_mode_triple_integrator,
+    make_trigger,
+)
 from etmav.control.plan_eval import PlanEvaluator, Reference
 from etmav.control.quintic import QuinticReference
 from etmav.control.trigger import DELTA, TIMER, Trigger
 from etmav.core.daemon_config import DaemonConfig
+from etmav.scheduler.plan_link import PlanLink
 from etmav.vehicle.estimation import StateSample
 
 #: The reason of the report that asks for the first plan of a leg (not an event).
@@ -36,6 +43,16 @@ START = "start"
 PERIODIC_SLACK_S = 1e-3
 #: The reference before any plan: hover, level.
 HOVER: tuple[Reference, ...] = ((0.0, 0.0, 0.0, 0.0),) * 3
+
+
+@dataclass(frozen=True)
+class Answered:
+    """A report the planner answered: the axis, the report, the mode before, the plan."""
+
+    axis: int
+    report: EventReport
+    mode_before: int
+    plan: Plan
 
 
 def _report(seq: int, t: float, x: Sequence[float], reason: str) -> EventReport:
@@ -51,7 +68,16 @@ class AxisExecutor:
         self._slack_s = PERIODIC_SLACK_S if cfg.controller.trigger == "periodic" else 0.0
         self.full = cfg.vehicle_model == "full"
         self.evaluators: list[PlanEvaluator | None] = [None, None, None]
-        self.awaiting: set[int] = set()  # axes whose report the planner has not answered
+        #: axes whose report the planner has not answered, and that report
+        self.awaiting: dict[int, EventReport] = {}
+        # the paper's terminal mode, to hold the target with when the planner is silent
+        self._hold = [
+            dual_mode_triple_integrator(cfg.controller, jerk)[0].solver(MODE_LQR, MODE_LQR)
+            for jerk in cfg.max_jerk_m_s3
+        ]
+        self._planner_timeout_s = cfg.planner_timeout_s
+        #: plans made here because the planner did not answer (the outage's record)
+        self.local_holds: list[tuple[float, int]] = []  # (vehicle time, axis)
         self._launch: list[QuinticReference] | None = None
         #: |p - p*| over the axes at the newest checked sample (m)
         self.divergence_m = 0.0
@@ -62,17 +88,22 @@ class AxisExecutor:
         self._launch = None
         self.divergence_m = 0.0
         for axis in range(3):
-            link.send_report(axis, _report(0, t, x[axis], START))
-            self.awaiting.add(axis)
+            self._send(link, axis, _report(0, t, x[axis], START))
 
-    def accept(self, link: PlanLink) -> bool:
-        """Take every plan that arrived; True if any did."""
-        got = False
+    def _send(self, link: PlanLink, axis: int, report: EventReport) -> None:
+        link.send_report(axis, report)
+        self.awaiting[axis] = report
+
+    def accept(self, link: PlanLink) -> list[Answered]:
+        """Take every plan that arrived: what each answered (the events, for the record)."""
+        out = []
         for axis, plan in link.plans_for_executor():
+            old = self.evaluators[axis]
+            report = self.awaiting.pop(axis, None)
             self.evaluators[axis] = PlanEvaluator(plan)
-            self.awaiting.discard(axis)
-            got = True
-        return got
+            if report is not None:
+                out.append(Answered(axis, report, 0 if old is None else old.plan.q, plan))
+        return out
 
     def launch(
         self,
@@ -131,19 +162,33 @@ class AxisExecutor:
             return self._check_full(st, link)
         sent = 0
         for axis in range(3):
-            if axis in self.awaiting:
-                continue
             ev = self.evaluators[axis]
             assert ev is not None
+            if axis in self.awaiting:
+                self._hold_if_silent(axis, ev, st)
+                continue
             p, v, a, _ = ev.at(st.t_s)
             x = st.x[axis]
             tau = st.t_s - ev.t0 + self._slack_s
             reason = self.trigger.check(tau, ev.eta, x, np.array([p, v, a]))
             if reason is not None:
-                link.send_report(axis, _report(ev.plan.seq, st.t_s, x, reason))
-                self.awaiting.add(axis)
+                self._send(link, axis, _report(ev.plan.seq, st.t_s, x, reason))
                 sent += 1
         return sent
+
+    def _hold_if_silent(self, axis: int, ev: PlanEvaluator, st: StateSample) -> None:
+        """A report the planner has not answered for ``session.planner_timeout_s``: fly the
+        current plan to its end, then hold the target with the LQR law (the paper's terminal
+        mode) from the state now; the next trigger asks the planner again."""
+        silent = st.t_s - self.awaiting[axis].t > self._planner_timeout_s
+        if not silent or st.t_s - ev.t0 < ev.eta:
+            return
+        x = st.x[axis]
+        trajectory = self._hold[axis].solve(np.array([float(x[0]), float(x[1]), float(x[2])]))
+        local = Plan(-(len(self.local_holds) + 1), float(st.t_s), MODE_LQR, MODE_LQR, trajectory)
+        self.evaluators[axis] = PlanEvaluator(local)
+        self.awaiting.pop(axis)
+        self.local_holds.append((float(st.t_s), axis))
 
     def _check_full(self, st: StateSample, link: PlanLink) -> int:
         """The 9-state trigger: the weighted error over all axes, the earliest timer."""
@@ -164,6 +209,5 @@ class AxisExecutor:
         if reason is None:
             return 0
         for axis, ev in enumerate(evs):
-            link.send_report(axis, _report(ev.plan.seq, st.t_s, st.x[axis], reason))
-            self.awaiting.add(axis)
+            self._send(link, axis, _report(ev.plan.seq, st.t_s, st.x[axis], reason))
         return 3

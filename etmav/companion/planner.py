@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.companion.plan_link import PlanLink
 from etmav.control.controller import EventReport, Plan, Planner, dual_mode_triple_integrator
 from etmav.core.daemon_config import DaemonConfig
+from etmav.scheduler.plan_link import PlanLink
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from etmav.companion.actions import Failsafe
-from etmav.companion.planner import PlannedEvent
+from etmav.companion.executor import Answered
 from etmav.companion.setpoint import Composed
 from etmav.companion.timebase import TimeAlarm
 from etmav.control.plan_eval import PlanEvaluator
@@ -176,7 +176,7 @@ class Recorder:
         if flying:
             self.max_tilt_flying_deg = max(self.max_tilt_flying_deg, tilt)
 
-    def on_event(self, ev: PlannedEvent, scenario_t0: float) -> None:
+    def on_event(self, ev: Answered, scenario_t0: float) -> None:
         if ev.report.reason not in (DELTA, TIMER):
             return
         row = {

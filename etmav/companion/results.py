@@ -7,11 +7,11 @@ import dataclasses
 from typing import Any
 
 from etmav.companion.flight import FlightStateMachine
-from etmav.companion.plan_link import PlanLink
 from etmav.companion.recorder import FlightResult, Recorder, time_alarm_json
 from etmav.companion.setpoint import SetpointCounters
 from etmav.companion.telemetry import VehicleTelemetry
 from etmav.companion.timebase import TimeBaseMonitor
+from etmav.scheduler.plan_link import PlanLink
 
 
 def flight_result(

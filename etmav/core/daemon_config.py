@@ -112,6 +112,9 @@ class DaemonConfig:
     kalman: KalmanConfig | None = field(default_factory=KalmanConfig)
     #: MAVLink 2 signing on the autopilot link; None: unsigned
     signing: SigningConfig | None = None
+    #: a report the planner has not answered for this long (vehicle s) makes the executor hold
+    #: the target with its own LQR law once the current plan ends (a planner elsewhere)
+    planner_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
@@ -139,6 +142,7 @@ class DaemonConfig:
             check_number(name, getattr(self, name), gt=0)
         check_number("takeoff_timeout_s", self.takeoff_timeout_s, gt=0)
         check_number("reconnect_window_s", self.reconnect_window_s, ge=0, unit="s")
+        check_number("planner_timeout_s", self.planner_timeout_s, gt=0, le=10, unit="s")
         check_number("prestream_s", self.prestream_s, ge=1.0, unit="s (PX4's docs)")
         check_choice("end_action", self.end_action, END_ACTIONS)
         check_choice("signal_action", self.signal_action, END_ACTIONS)
@@ -243,6 +247,7 @@ _SESSION_KEYS = (
     "takeoff_tolerance_m",
     "takeoff_timeout_s",
     "reconnect_window_s",
+    "planner_timeout_s",
 )
 #: SetpointLimits' fields by YAML key of ``limits`` (angles in degrees there)
 _LIMIT_KEYS = {
