@@ -3,9 +3,10 @@ UDP in the plan link's MAVLink dialect (:mod:`etmav.scheduler.messages`), signed
 autopilot link when a key is given.
 
 It has the shape of :class:`~etmav.scheduler.plan_link.PlanLink` on the executor's side:
-``send_report`` packs and sends at once, ``plans_for_executor`` takes what has arrived; it never blocks (a planner that is gone costs the setpoint stream
-nothing: the executor holds with its own LQR law, :mod:`etmav.companion.executor`). It accounts
-for every message with its exact wire bytes, and counts what it refuses by reason.
+``send_report`` packs and sends at once, ``plans_for_executor`` takes what has arrived; it
+never blocks (a planner that is gone costs the setpoint stream nothing: the executor holds with
+its own LQR law, :mod:`etmav.companion.executor`). It accounts for every message with its exact
+wire bytes, and counts what it refuses by reason.
 """
 
 from __future__ import annotations
