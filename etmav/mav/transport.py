@@ -95,10 +95,12 @@ class UdpTransport:
 
     def write(self, frame: bytes) -> bool:
         """Send one datagram to the peer; False when there is none yet or the send failed."""
-        if self.peer is None:
-            return False
+        return self.peer is not None and self.write_to(frame, self.peer)
+
+    def write_to(self, frame: bytes, address: tuple[str, int]) -> bool:
+        """Send one datagram to ``address`` (a server's answer to one of its clients)."""
         try:
-            self.sock.sendto(frame, self.peer)
+            self.sock.sendto(frame, address)
         except OSError:
             return False
         return True

@@ -36,6 +36,10 @@ _COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "config": ("etmav.tools.config_cmd", "list, show or copy the default configs"),
     "keygen": ("etmav.tools.keygen", "make a MAVLink 2 signing key file (mode 0600)"),
+    "planner": (
+        "etmav.tools.planner",
+        "serve the plan links of any number of vehicles (a planner process)",
+    ),
     "rates": (
         "etmav.tools.rates",
         "message rates of tlogs: per type, sender and direction; gaps, losses, bytes on the wire",

@@ -46,6 +46,8 @@ from etmav.mav.link import Link
 from etmav.mav.signing import read_key
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.url import check_system_id, parse_url
+from etmav.scheduler.messages import GainBook
+from etmav.scheduler.remote_link import RemotePlanLink
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -70,6 +72,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="sign with this key and accept only frames signed with it (etmav keygen); "
         "overrides session.signing.key_file",
+    )
+    link.add_argument(
+        "--planner",
+        metavar="URL",
+        help="the planner in another process (etmav planner): udpout:HOST:PORT; the plan link "
+        "is signed like the autopilot link (default: the planner runs in this process)",
     )
     link.add_argument(
         "--speed",
@@ -159,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
     sysid = _system_id(args)
     # Everything slow is built before the socket opens: from then on it is read at once (the
     # kernel would drop what waits behind a slow start).
-    executor, planner = AxisExecutor(cfg), AxisPlanner(cfg)
+    executor = AxisExecutor(cfg)
+    planner = AxisPlanner(cfg) if args.planner is None else None
     try:
         outputs = OutputsWriter(args.out, target.name, append=target.resume)
         tlog = TlogWriter(outputs.dir / f"{target.name}.tlog", append=target.resume)
@@ -169,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
     gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
     signing = _signing(cfg, args.signing_key)
     try:
+        plan_link = _plan_link(args.planner, sysid, cfg, signing)
         link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS, signing=signing)
     except ProtocolError as exc:
         tlog.close()
@@ -182,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
         clock,
         executor=executor,
         planner=planner,
+        plan_link=plan_link,
         outputs=outputs,
         target_system=sysid,
     )
@@ -201,6 +212,22 @@ def _what_to_fly(args: argparse.Namespace) -> tuple[DaemonConfig, DaemonTarget]:
             cfg, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
         )
     return cfg, target
+
+
+def _plan_link(
+    url: str | None, sysid: int | None, cfg: DaemonConfig, signing: tuple[bytes, int, float] | None
+) -> RemotePlanLink | None:
+    """The plan link to a planner elsewhere (None: in process); it keys this vehicle by the
+    autopilot's system id, which must then be given."""
+    if url is None:
+        return None
+    if sysid is None:
+        raise ConfigError("--planner", "needs the autopilot's --system-id (the planner's key)")
+    gains = GainBook.for_controller(cfg.controller)
+    try:
+        return RemotePlanLink(url, sysid, gains, signing=signing)
+    except ValueError as exc:
+        raise ConfigError("--planner", str(exc)) from exc
 
 
 def _signing(cfg: DaemonConfig, key_file: str | None) -> tuple[bytes, int, float] | None:
