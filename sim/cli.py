@@ -140,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     # deferred: importing the server pulls in the physics and sockets
-    from sim.server import SimServer, banner, default_processes, run_processes
+    from sim.processes import banner, default_processes, run_processes
+    from sim.server import SimServer
 
     try:
         cfg = build_config(args)

@@ -16,12 +16,13 @@ from typing import Any
 
 from etmav.core.config_reader import Reader
 from etmav.core.errors import ConfigError
-from sim.airframe import Airframe
-from sim.faults import PERFECT, FaultSpec
 from etmav.mav.wire import spec
-from sim.mav.endpoint import GeoReference
-from sim.params import PX4_PARAMS, ParamError, ParamStore
-from sim.vehicle import SensorNoise, Wind
+from sim.airframe import Airframe
+from sim.environment import SensorNoise, Wind
+from sim.faults import PERFECT, FaultSpec
+from sim.geo import GeoReference
+from sim.params import ParamError, ParamStore
+from sim.px4_params import PX4_PARAMS
 
 # PX4 SITL ports of instance 0 (instance i adds i): mavlink_main / px4-rc.mavlink
 ONBOARD_BIND_PORT = 14580
@@ -47,6 +48,7 @@ ONBOARD_RATES_HZ: dict[str, float] = {
     "SYSTEM_TIME": 1.0,
     "HOME_POSITION": 0.5,
     "BATTERY_STATUS": 0.5,
+    "MISSION_CURRENT": 1.0,  # PX4's mission manager; also sent whenever it changes
 }
 # PX4's "normal" profile (ground station link)
 GCS_RATES_HZ: dict[str, float] = {
@@ -66,6 +68,7 @@ GCS_RATES_HZ: dict[str, float] = {
     "SYSTEM_TIME": 1.0,
     "HOME_POSITION": 0.5,
     "BATTERY_STATUS": 0.5,
+    "MISSION_CURRENT": 1.0,
 }
 STREAMABLE = tuple(ONBOARD_RATES_HZ)
 MAX_STREAM_HZ = 1000.0

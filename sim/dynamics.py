@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 
 from sim.airframe import Airframe
+from sim.rotation import ned_to_frd
 
 _LEVEL_EPS = 1e-12
 #: The ground keeps carrying the vehicle until the net upward acceleration exceeds this: a thrust
@@ -248,98 +249,6 @@ class QuadDynamics:
     # ------------------------------------------------------------------ derived quantities
     def specific_force_frd(self) -> tuple[float, float, float]:
         """R^T (a - g): what an ideal accelerometer reads."""
-        return rotate_ned_to_frd(
+        return ned_to_frd(
             (self.qw, self.qx, self.qy, self.qz), (self.an, self.ae, self.ad - self._g)
         )
-
-
-def rotate_frd_to_ned(
-    q: tuple[float, float, float, float], v: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """R(q) v."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    return (
-        (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
-        2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
-        2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz,
-    )
-
-
-def rotate_ned_to_frd(
-    q: tuple[float, float, float, float], v: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """R(q)^T v."""
-    w, x, y, z = q
-    return rotate_frd_to_ned((w, -x, -y, -z), v)
-
-
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """Body FRD -> NED quaternion from ZYX Euler angles (radians)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
-def euler_from_quat(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
-    """ZYX Euler angles (roll, pitch, yaw) of a body FRD -> NED quaternion."""
-    w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def quat_from_body_z(
-    z_ned: tuple[float, float, float], yaw: float
-) -> tuple[float, float, float, float]:
-    """The attitude whose body z axis (down) is the unit vector ``z_ned`` and whose heading is ``yaw``.
-
-    The body x axis lies in the vertical plane of the heading (perpendicular to the horizontal
-    vector ``(-sin yaw, cos yaw, 0)``), so the ZYX yaw of the result is ``yaw`` exactly whenever
-    the body is less than 90 degrees from level.
-    """
-    zx, zy, zz = z_ned
-    hx, hy = -math.sin(yaw), math.cos(yaw)
-    # x_b = h x z_b
-    xx = hy * zz
-    xy = -hx * zz
-    xz = hx * zy - hy * zx
-    n = math.sqrt(xx * xx + xy * xy + xz * xz)
-    if n < 1e-9:  # body z horizontal, across the heading: any body x in the plane will do
-        xx, xy, xz = 0.0, 0.0, -1.0
-    else:
-        xx, xy, xz = xx / n, xy / n, xz / n
-    # y_b = z_b x x_b
-    yx = zy * xz - zz * xy
-    yy = zz * xx - zx * xz
-    yz = zx * xy - zy * xx
-    return quat_from_matrix(((xx, yx, zx), (xy, yy, zy), (xz, yz, zz)))
-
-
-def quat_from_matrix(r: tuple[tuple[float, ...], ...]) -> tuple[float, float, float, float]:
-    """Unit quaternion (w >= 0) of a rotation matrix (rows), by Shepperd's method."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
-    tr = r00 + r11 + r22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
-    elif r00 > r11 and r00 > r22:
-        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
-        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
-    elif r11 > r22:
-        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
-        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
-        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    return w / n, x / n, y / n, z / n

@@ -16,6 +16,9 @@ import random
 from dataclasses import dataclass, field
 from typing import Any
 
+from sim.counts import Counts
+from sim.sim_time import is_due
+
 
 @dataclass(frozen=True)
 class FaultSpec:
@@ -54,21 +57,12 @@ PERFECT = FaultSpec()
 
 
 @dataclass
-class FaultCounters:
-    submitted: int = 0
-    dropped_random: int = 0
-    dropped_burst: int = 0
-    duplicated: int = 0
-    delivered: int = 0
-
-
-@dataclass
 class FaultChannel:
     """Applies a :class:`FaultSpec` to packets; delayed ones wait in a heap until released."""
 
     spec: FaultSpec
     rng: random.Random
-    counters: FaultCounters = field(default_factory=FaultCounters)
+    counters: Counts = field(default_factory=Counts)
     _bad: bool = False
     _heap: list[tuple[float, int, Any]] = field(default_factory=list)
     _seq: int = 0
@@ -77,7 +71,7 @@ class FaultChannel:
         """Offer a packet at ``now_s``; returns the copies to deliver now (delayed ones are kept)."""
         spec = self.spec
         c = self.counters
-        c.submitted += 1
+        c.add("submitted")
         rnd = self.rng.random
         if spec.burst_enter:
             if self._bad:
@@ -86,14 +80,14 @@ class FaultChannel:
             elif rnd() < spec.burst_enter:
                 self._bad = True
             if self._bad:
-                c.dropped_burst += 1
+                c.add("dropped_burst")
                 return []
         if spec.loss and rnd() < spec.loss:
-            c.dropped_random += 1
+            c.add("dropped_random")
             return []
         copies = 2 if (spec.duplicate and rnd() < spec.duplicate) else 1
         if copies == 2:
-            c.duplicated += 1
+            c.add("duplicated")
         out: list[Any] = []
         for _ in range(copies):
             delay = spec.delay_s
@@ -104,7 +98,7 @@ class FaultChannel:
             else:
                 self._seq += 1
                 heapq.heappush(self._heap, (now_s + delay, self._seq, packet))
-        c.delivered += len(out)
+        c.add("delivered", len(out))
         return out
 
     def next_release_s(self) -> float:
@@ -114,7 +108,8 @@ class FaultChannel:
         """Delayed packets whose time has come, in release order."""
         out: list[Any] = []
         heap = self._heap
-        while heap and heap[0][0] <= now_s:
+        while heap and is_due(heap[0][0], now_s):
             out.append(heapq.heappop(heap)[2])
-        self.counters.delivered += len(out)
+        if out:
+            self.counters.add("delivered", len(out))
         return out

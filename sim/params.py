@@ -1,6 +1,5 @@
-"""The autopilot's parameters, as PX4 names, types and defaults them, served over the parameter protocol.
-
-Only parameters the simulated commander actually uses are listed (plus MAV_SYS_ID). PX4 sends an
+"""The autopilot's parameter store: PX4's names, types, defaults and ranges (the table is
+:mod:`sim.px4_params`), values checked on every set. PX4 sends an
 INT32 parameter's bits in PARAM_VALUE's float field ("byte-wise" encoding, which MAVSDK and QGC expect
 from PX4); :func:`wire_value` and :func:`from_wire` do that conversion on raw bytes, so no float NaN
 canonicalisation can touch the bits.
@@ -11,72 +10,12 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
 
-MAV_PARAM_TYPE_INT32 = 6  # MAVLink MAV_PARAM_TYPE
-MAV_PARAM_TYPE_REAL32 = 9
+from sim.px4_params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, PX4_PARAMS, ParamSpec
+
+__all__ = ["MAV_PARAM_TYPE_INT32", "MAV_PARAM_TYPE_REAL32", "PX4_PARAMS", "ParamSpec"]
+
 PARAM_ID_LEN = 16
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: PX4 name, INT32 or REAL32, default and allowed range (inclusive)."""
-
-    name: str
-    is_int: bool
-    default: float
-    minimum: float
-    maximum: float
-    description: str
-
-    @property
-    def mav_type(self) -> int:
-        return MAV_PARAM_TYPE_INT32 if self.is_int else MAV_PARAM_TYPE_REAL32
-
-
-def _f(name: str, default: float, lo: float, hi: float, text: str) -> ParamSpec:
-    return ParamSpec(name, False, default, lo, hi, text)
-
-
-def _i(name: str, default: int, lo: int, hi: int, text: str) -> ParamSpec:
-    return ParamSpec(name, True, float(default), float(lo), float(hi), text)
-
-
-# Defaults from PX4's parameter definitions (commander, navigator, mc_pos_control, mavlink).
-PX4_PARAMS: tuple[ParamSpec, ...] = (
-    _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "offboard signal timeout before the failsafe, s"),
-    _f("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "hold delay before a failsafe's action, s"),
-    _i(
-        "COM_OBL_RC_ACT",
-        0,
-        0,
-        7,
-        "offboard loss action: 0 Position, 1 Altitude, 2 Manual, "
-        "3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm",
-    ),
-    _i(
-        "NAV_RCL_ACT",
-        2,
-        0,
-        6,
-        "manual control loss action: 1 Hold, 2 Return, 3 Land, "
-        "5 Terminate, 6 Disarm (used when a fallback needs the absent RC)",
-    ),
-    _f("MPC_THR_HOVER", 0.5, 0.1, 0.8, "hover thrust (normalised); set from the airframe"),
-    _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "auto-disarm this long after landing, s (<=0 off)"),
-    _f(
-        "COM_DISARM_PRFLT",
-        10.0,
-        -1.0,
-        20.0,
-        "auto-disarm if no take-off this long after arming, s (<=0 off)",
-    ),
-    _i("MAV_SYS_ID", 1, 1, 250, "MAVLink system id (takes effect at restart)"),
-    _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0, "take-off altitude above home, m"),
-    _f("MPC_LAND_SPEED", 0.7, 0.3, 2.0, "landing descent speed, m/s"),
-    _f("MPC_TKO_SPEED", 1.5, 1.0, 5.0, "take-off climb speed, m/s"),
-    _i("COM_RC_IN_MODE", 4, 0, 4, "manual control input: 4 = none (simulator has no RC)"),
-)
 
 
 class ParamError(ValueError):
@@ -86,7 +25,11 @@ class ParamError(ValueError):
 class ParamStore:
     """Current parameter values, in PX4's order (sorted by name, like PX4's index)."""
 
-    def __init__(self, specs: Iterable[ParamSpec] = PX4_PARAMS, values: Mapping[str, float] = {}):
+    def __init__(
+        self, specs: Iterable[ParamSpec] | None = None, values: Mapping[str, float] | None = None
+    ) -> None:
+        specs = PX4_PARAMS if specs is None else specs
+        values = {} if values is None else values
         self._specs = {s.name: s for s in sorted(specs, key=lambda s: s.name)}
         self._names = list(self._specs)
         self._values: dict[str, float] = {n: s.default for n, s in self._specs.items()}

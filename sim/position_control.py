@@ -1,20 +1,30 @@
-"""Outer loops: attitude P (quaternion error) and the cascaded position/velocity controller.
+"""The cascaded position / velocity / acceleration controller, as PX4's ``mc_pos_control`` flies a
+trajectory setpoint (written from scratch after PX4's ``PositionControl``).
 
-Behaviour follows PX4's ``mc_att_control`` and ``mc_pos_control``, written from scratch:
+A :class:`TrajectorySetpoint` carries, per axis, a position, a velocity and an acceleration, each
+NaN where it is not given, plus a yaw or a yaw rate: what PX4 calls ``trajectory_setpoint`` and
+what SET_POSITION_TARGET_* becomes. Per axis:
 
-* attitude: a reduced-attitude step first tilts the thrust axis the shortest way, then the yaw
-  error is added with weight ``yaw_p / roll_p`` (roll and pitch win over yaw); the rate setpoint
-  is ``P * 2 sign(q_e.w) q_e.xyz`` with ``q_e = q^-1 q_sp``, plus an optional yaw-rate
-  feed-forward about the NED down axis, clipped to the rate limits;
-* position: ``v_sp = P_pos (p_sp - p)`` (or a given velocity), limited to the horizontal and
-  vertical speed limits; velocity PID with the acceleration as the derivative
-  ``a_sp = P (v_sp - v) + I int(v_sp - v) - D a``; the acceleration becomes a thrust direction
-  (body z along ``-(a_sp - g)``, tilt limited) and a collective thrust that keeps the vertical
-  acceleration (vertical priority), scaled by the hover thrust; integrators are frozen while the
-  tilt or the thrust saturates or the vehicle rests on the ground (anti-windup);
-* a drag feed-forward ``(c_d / m) v_sp`` (the simulator knows its own airframe; PX4 leaves drag
-  to the integrator) makes velocity tracking in still air exact, and entering in flight preloads
-  the integrators with the thrust acting at that moment, so switching modes does not bump.
+* position given: ``v_sp = P_pos (p_sp - p)`` plus the velocity as feed-forward if also given;
+  only a velocity: ``v_sp`` is that velocity; neither: the axis is not velocity-controlled;
+* ``v_sp`` is limited to the mode's horizontal and vertical speed limits (:class:`MotionLimits`);
+* velocity-controlled axes: ``a_sp = P (v_sp - v) + I int(v_sp - v) - D a`` plus the acceleration
+  feed-forward; other axes fly the given acceleration alone (no integrator, as PX4);
+* the acceleration becomes a thrust direction (body z along ``-(a_sp - g)``, tilt limited) and a
+  collective thrust that keeps the vertical acceleration (vertical priority), scaled by the hover
+  thrust; integrators are frozen while the tilt or the thrust saturates or the vehicle rests on
+  the ground (anti-windup).
+
+PX4's input rule (``PositionControl::_inputValid``) is :meth:`TrajectorySetpoint.problem`: every
+axis needs some setpoint, and north and east come in pairs.
+
+Two things PX4 does elsewhere are done here: in the auto modes (``MotionLimits.smooth``) the
+velocity setpoint is slew-limited (MPC_ACC_HOR, MPC_ACC_UP_MAX, MPC_ACC_DOWN_MAX) and smoothed by
+a critically damped second-order filter whose rate is fed forward, standing in for PX4's
+jerk-limited auto trajectories; offboard setpoints are flown unsmoothed, as in PX4. And a drag
+feed-forward ``(c_d / m) v_sp`` (the simulator knows its own airframe; PX4 leaves drag to the
+integrator) makes velocity tracking in still air exact; entering in flight preloads the
+integrators with the thrust acting at that moment, so switching modes does not bump.
 """
 
 from __future__ import annotations
@@ -22,24 +32,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sim.dynamics import quat_from_body_z
+from sim.rotation import Quat, Vec3, quat_from_body_z
 
-
-@dataclass(frozen=True)
-class AttitudeGains:
-    """PX4 defaults: MC_ROLL_P = MC_PITCH_P = 6.5, MC_YAW_P = 2.8; rate limits 220 / 200 deg/s."""
-
-    p_1_s: tuple[float, float, float] = (6.5, 6.5, 2.8)
-    max_rate_rad_s: tuple[float, float, float] = (
-        math.radians(220.0),
-        math.radians(220.0),
-        math.radians(200.0),
-    )
+NAN = math.nan
+NAN3: Vec3 = (NAN, NAN, NAN)
 
 
 @dataclass(frozen=True)
 class PositionGains:
-    """PX4-like defaults (MPC_XY_P, MPC_Z_P, MPC_XY_VEL_*_ACC, MPC_Z_VEL_*_ACC, MPC_TILTMAX_AIR)."""
+    """PX4-like defaults (MPC_XY_P, MPC_Z_P, MPC_XY_VEL_*_ACC, MPC_Z_VEL_*_ACC) and the limits the
+    vehicle flies within unless a mode gives its own (:class:`MotionLimits`)."""
 
     pos_p_xy_1_s: float = 0.95
     pos_p_z_1_s: float = 1.0
@@ -65,77 +67,94 @@ class PositionGains:
     smoothing_1_s: float = 8.0
 
 
-def attitude_rates(
-    q: tuple[float, float, float, float],
-    q_sp: tuple[float, float, float, float],
-    gains: AttitudeGains,
-    yaw_rate_ff_rad_s: float = 0.0,
-) -> tuple[float, float, float]:
-    """Body-rate setpoint (FRD, rad/s) that turns attitude ``q`` towards ``q_sp``."""
-    w, x, y, z = q
-    dw, dx, dy, dz = q_sp
-    # body z axes (third columns of R) of the current and desired attitude, in NED
-    ezx = 2.0 * (x * z + w * y)
-    ezy = 2.0 * (y * z - w * x)
-    ezz = 1.0 - 2.0 * (x * x + y * y)
-    fzx = 2.0 * (dx * dz + dw * dy)
-    fzy = 2.0 * (dy * dz - dw * dx)
-    fzz = 1.0 - 2.0 * (dx * dx + dy * dy)
-    # shortest rotation taking e_z to f_z (NED): (1 + e.f, e x f), normalised
-    cw = 1.0 + ezx * fzx + ezy * fzy + ezz * fzz
-    cx = ezy * fzz - ezz * fzy
-    cy = ezz * fzx - ezx * fzz
-    cz = ezx * fzy - ezy * fzx
-    yaw_w = gains.p_1_s[2] / gains.p_1_s[0] if gains.p_1_s[0] > 0 else 1.0
-    yaw_w = min(yaw_w, 1.0)
-    n2 = cw * cw + cx * cx + cy * cy + cz * cz
-    if cw > 1e-6 and n2 > 1e-12:
-        n = 1.0 / math.sqrt(n2)
-        cw, cx, cy, cz = cw * n, cx * n, cy * n, cz * n
-        # reduced setpoint: current attitude with the thrust axis tilted onto the desired one
-        rw = cw * w - cx * x - cy * y - cz * z
-        rx = cw * x + cx * w + cy * z - cz * y
-        ry = cw * y - cx * z + cy * w + cz * x
-        rz = cw * z + cx * y - cy * x + cz * w
-        # remaining rotation about the body z axis: m = r^-1 q_sp
-        mw = rw * dw + rx * dx + ry * dy + rz * dz
-        mz = rw * dz - rx * dy + ry * dx - rz * dw
-        if mw < 0.0:
-            mw, mz = -mw, -mz
-        ang = math.atan2(mz, mw) * yaw_w
-        sw, sz = math.cos(ang), math.sin(ang)
-        # q_sp' = r * (cos, 0, 0, sin)
-        dw, dx, dy, dz = (
-            rw * sw - rz * sz,
-            rx * sw + ry * sz,
-            ry * sw - rx * sz,
-            rz * sw + rw * sz,
+@dataclass(frozen=True)
+class MotionLimits:
+    """What a flight mode flies within (PX4's vehicle constraints): speed limits, the tilt limit,
+    and, when ``smooth``, the slew limits of the velocity setpoint."""
+
+    speed_xy_m_s: float
+    speed_up_m_s: float
+    speed_down_m_s: float
+    tilt_rad: float
+    accel_xy_m_s2: float
+    accel_up_m_s2: float
+    accel_down_m_s2: float
+    smooth: bool = True
+
+    @classmethod
+    def of_gains(cls, g: PositionGains) -> MotionLimits:
+        return cls(
+            g.max_speed_xy_m_s,
+            g.max_speed_up_m_s,
+            g.max_speed_down_m_s,
+            g.max_tilt_rad,
+            g.max_accel_xy_m_s2,
+            g.max_accel_up_m_s2,
+            g.max_accel_down_m_s2,
         )
-    # error quaternion q^-1 q_sp
-    ew = w * dw + x * dx + y * dy + z * dz
-    ex = w * dx - x * dw - y * dz + z * dy
-    ey = w * dy + x * dz - y * dw - z * dx
-    ez = w * dz - x * dy + y * dx - z * dw
-    sgn = 2.0 if ew >= 0.0 else -2.0
-    kx, ky, kz = gains.p_1_s
-    rx_sp = sgn * ex * kx
-    ry_sp = sgn * ey * ky
-    rz_sp = sgn * ez * kz / yaw_w if yaw_w > 0 else sgn * ez * kz
-    if yaw_rate_ff_rad_s:
-        # NED down axis in body: third row of R
-        rx_sp += yaw_rate_ff_rad_s * 2.0 * (x * z - w * y)
-        ry_sp += yaw_rate_ff_rad_s * 2.0 * (y * z + w * x)
-        rz_sp += yaw_rate_ff_rad_s * ezz
-    lx, ly, lz = gains.max_rate_rad_s
-    return (
-        lx if rx_sp > lx else (max(rx_sp, -lx)),
-        ly if ry_sp > ly else (max(ry_sp, -ly)),
-        lz if rz_sp > lz else (max(rz_sp, -lz)),
-    )
+
+    def problem(self) -> str | None:
+        """Why these limits cannot be flown, or None."""
+        for name in ("speed_xy_m_s", "speed_up_m_s", "speed_down_m_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                return f"MotionLimits.{name} must be finite and > 0, got {v!r}"
+        if not 0.0 < self.tilt_rad < math.pi / 2:
+            return f"MotionLimits.tilt_rad must be in (0, pi/2), got {self.tilt_rad!r}"
+        return None
+
+
+@dataclass(frozen=True)
+class TrajectorySetpoint:
+    """Position (m), velocity (m/s), acceleration (m/s^2), NED, NaN per axis where not given;
+    yaw (rad, NaN: keep the heading) and yaw rate (rad/s, NaN: none)."""
+
+    pos_ned_m: Vec3 = NAN3
+    vel_ned_m_s: Vec3 = NAN3
+    accel_ned_m_s2: Vec3 = NAN3
+    yaw_rad: float = NAN
+    yaw_rate_rad_s: float = NAN
+
+    def problem(self) -> str | None:
+        """PX4's rule for a setpoint its position controller can fly (``_inputValid``), or None."""
+        names = ("north", "east", "down")
+        for i in range(3):
+            if not any(
+                math.isfinite(v[i]) for v in (self.pos_ned_m, self.vel_ned_m_s, self.accel_ned_m_s2)
+            ):
+                return f"no position, velocity or acceleration for the {names[i]} axis"
+        for what, v in (
+            ("position", self.pos_ned_m),
+            ("velocity", self.vel_ned_m_s),
+            ("acceleration", self.accel_ned_m_s2),
+        ):
+            if math.isfinite(v[0]) != math.isfinite(v[1]):
+                return f"north and east {what} must both be given or both be absent"
+        for name in ("yaw_rad", "yaw_rate_rad_s"):
+            if math.isinf(getattr(self, name)):
+                return f"{name} must be finite or NaN, got {getattr(self, name)!r}"
+        return None
+
+
+def hold_position(pos_ned_m: Vec3, yaw_rad: float = NAN) -> TrajectorySetpoint:
+    return TrajectorySetpoint(pos_ned_m=pos_ned_m, yaw_rad=yaw_rad)
+
+
+def fly_velocity(vel_ned_m_s: Vec3, yaw_rad: float = NAN) -> TrajectorySetpoint:
+    return TrajectorySetpoint(vel_ned_m_s=vel_ned_m_s, yaw_rad=yaw_rad)
+
+
+def _clip(v: float, lim: float) -> float:
+    return lim if v > lim else (max(v, -lim))
+
+
+def _ff(x: float) -> float:
+    """A feed-forward term: NaN (not given) contributes nothing."""
+    return x if x == x else 0.0  # x == x is False only for NaN
 
 
 class PositionController:
-    """Position P -> velocity PID -> acceleration -> (attitude, normalised thrust)."""
+    """Trajectory setpoint -> velocity PID -> acceleration -> (attitude, normalised thrust)."""
 
     def __init__(
         self,
@@ -153,98 +172,128 @@ class PositionController:
         self.drag = drag_per_mass_1_s
         self.reset()
 
-    def reset(self, vel: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+    def reset(self, vel: Vec3 = (0.0, 0.0, 0.0)) -> None:
         """Zero the velocity integrators (on the ground, before a take-off); the smoothed
         velocity setpoint starts at ``vel``."""
-        self.int_n = self.int_e = self.int_d = 0.0
+        self.integral = [0.0, 0.0, 0.0]
         self._start_reference(vel)
 
-    def _start_reference(self, vel: tuple[float, float, float]) -> None:
-        self.ref_n, self.ref_e, self.ref_d = vel
-        self.fv_n, self.fv_e, self.fv_d = vel
-        self.fa_n = self.fa_e = self.fa_d = 0.0
+    def _start_reference(self, vel: Vec3) -> None:
+        self.ref = list(vel)  # slew-limited velocity setpoint
+        self.filtered = list(vel)  # smoothed velocity setpoint
+        self.filtered_rate = [0.0, 0.0, 0.0]  # its rate (fed forward)
 
-    def initialise(
-        self, thrust_accel_ned: tuple[float, float, float], vel: tuple[float, float, float]
-    ) -> None:
+    def initialise(self, thrust_accel_ned: Vec3, vel: Vec3) -> None:
         """Bumpless entry in flight: preload the integrators so that, with zero velocity error,
         the output is the thrust acting now (``thrust_accel_ned``: rotor thrust / mass, NED)."""
         lim = self.gains.integral_limit_m_s2
         k = self.drag
         self._start_reference(vel)
-        self.int_n = _clip(thrust_accel_ned[0] - k * vel[0], lim)
-        self.int_e = _clip(thrust_accel_ned[1] - k * vel[1], lim)
-        self.int_d = _clip(thrust_accel_ned[2] + self.g - k * vel[2], lim)
+        self.integral = [
+            _clip(thrust_accel_ned[0] - k * vel[0], lim),
+            _clip(thrust_accel_ned[1] - k * vel[1], lim),
+            _clip(thrust_accel_ned[2] + self.g - k * vel[2], lim),
+        ]
 
-    def velocity_setpoint(
-        self, pos_sp: tuple[float, float, float], pos: tuple[float, float, float]
-    ) -> tuple[float, float, float]:
+    def velocity_setpoint(self, sp: TrajectorySetpoint, pos: Vec3, lim: MotionLimits) -> Vec3:
+        """The velocity each axis flies (NaN: not velocity-controlled), within the speed limits."""
         g = self.gains
-        return (
-            g.pos_p_xy_1_s * (pos_sp[0] - pos[0]),
-            g.pos_p_xy_1_s * (pos_sp[1] - pos[1]),
-            g.pos_p_z_1_s * (pos_sp[2] - pos[2]),
-        )
-
-    def update(
-        self,
-        vel_sp: tuple[float, float, float],
-        vel: tuple[float, float, float],
-        accel: tuple[float, float, float],
-        yaw_sp: float,
-        freeze_integral: bool,
-    ) -> tuple[tuple[float, float, float, float], float]:
-        """Velocity setpoint (NED) -> (attitude setpoint quaternion, normalised thrust)."""
-        g = self.gains
-        vn, ve, vd = vel_sp
+        out = [NAN, NAN, NAN]
+        for i, kp in enumerate((g.pos_p_xy_1_s, g.pos_p_xy_1_s, g.pos_p_z_1_s)):
+            p, v = sp.pos_ned_m[i], sp.vel_ned_m_s[i]
+            if p == p:
+                out[i] = kp * (p - pos[i]) + _ff(v)
+            elif v == v:
+                out[i] = v
+        vn, ve, vd = out
         h = math.hypot(vn, ve)
-        if h > g.max_speed_xy_m_s:
-            k = g.max_speed_xy_m_s / h
-            vn *= k
-            ve *= k
-        if vd < -g.max_speed_up_m_s:
-            vd = -g.max_speed_up_m_s
-        elif vd > g.max_speed_down_m_s:
-            vd = g.max_speed_down_m_s
-        # slew-limited reference velocity and its rate (fed forward)
+        if h > lim.speed_xy_m_s:  # False for NaN
+            vn *= lim.speed_xy_m_s / h
+            ve *= lim.speed_xy_m_s / h
+        if vd < -lim.speed_up_m_s:
+            vd = -lim.speed_up_m_s
+        elif vd > lim.speed_down_m_s:
+            vd = lim.speed_down_m_s
+        return vn, ve, vd
+
+    def _smooth(self, vel_sp: Vec3, vel: Vec3, lim: MotionLimits) -> tuple[Vec3, Vec3]:
+        """The slew-limited, smoothed velocity setpoint and its rate; uncontrolled axes follow the
+        measured velocity so that taking them over later does not bump."""
+        ref, fv, fa = self.ref, self.filtered, self.filtered_rate
         dt = self.dt
-        dn, de = vn - self.ref_n, ve - self.ref_e
-        step_h = g.max_accel_xy_m_s2 * dt
+        for i in range(3):
+            if vel_sp[i] != vel_sp[i]:
+                ref[i] = fv[i] = vel[i]
+                fa[i] = 0.0
+        dn, de = _ff(vel_sp[0] - ref[0]), _ff(vel_sp[1] - ref[1])
+        step_h = lim.accel_xy_m_s2 * dt
         h = math.hypot(dn, de)
         if h > step_h:
             dn *= step_h / h
             de *= step_h / h
-        dd = vd - self.ref_d
-        if dd > g.max_accel_down_m_s2 * dt:
-            dd = g.max_accel_down_m_s2 * dt
-        elif dd < -g.max_accel_up_m_s2 * dt:
-            dd = -g.max_accel_up_m_s2 * dt
-        self.ref_n += dn
-        self.ref_e += de
-        self.ref_d += dd
+        dd = max(-lim.accel_up_m_s2 * dt, min(lim.accel_down_m_s2 * dt, _ff(vel_sp[2] - ref[2])))
+        ref[0] += dn
+        ref[1] += de
+        ref[2] += dd
         # critically damped second-order smoothing of the slewed reference rounds the corners
         # (so the lagging vehicle does not overshoot the speed limits); its rate is fed forward
-        w = g.smoothing_1_s
+        w = self.gains.smoothing_1_s
         k1 = w * w * dt
         k2 = 2.0 * w * dt
-        fa_n = self.fa_n + k1 * (self.ref_n - self.fv_n) - k2 * self.fa_n
-        fa_e = self.fa_e + k1 * (self.ref_e - self.fv_e) - k2 * self.fa_e
-        fa_d = self.fa_d + k1 * (self.ref_d - self.fv_d) - k2 * self.fa_d
-        self.fa_n, self.fa_e, self.fa_d = fa_n, fa_e, fa_d
-        vn = self.fv_n = self.fv_n + fa_n * dt
-        ve = self.fv_e = self.fv_e + fa_e * dt
-        vd = self.fv_d = self.fv_d + fa_d * dt
-        en, ee, ed = vn - vel[0], ve - vel[1], vd - vel[2]
-        k = self.drag
-        an = g.vel_p_xy_1_s * en + self.int_n - g.vel_d_xy * accel[0] + k * vn + fa_n
-        ae = g.vel_p_xy_1_s * ee + self.int_e - g.vel_d_xy * accel[1] + k * ve + fa_e
-        ad = g.vel_p_z_1_s * ed + self.int_d - g.vel_d_z * accel[2] + k * vd + fa_d
-        # thrust direction: body z along -(a - g); keep some positive vertical thrust
+        for i in range(3):
+            fa[i] += k1 * (ref[i] - fv[i]) - k2 * fa[i]
+            fv[i] += fa[i] * dt
+        return (fv[0], fv[1], fv[2]), (fa[0], fa[1], fa[2])
+
+    def update(
+        self,
+        sp: TrajectorySetpoint,
+        lim: MotionLimits,
+        pos: Vec3,
+        vel: Vec3,
+        accel: Vec3,
+        yaw_sp: float,
+        freeze_integral: bool,
+    ) -> tuple[Quat, float]:
+        """One position-loop step: (attitude setpoint quaternion, normalised thrust)."""
+        vel_sp = self.velocity_setpoint(sp, pos, lim)
+        if lim.smooth:
+            vel_sp, rate = self._smooth(vel_sp, vel, lim)
+        else:
+            rate = (0.0, 0.0, 0.0)
+        g = self.gains
+        acc = [0.0, 0.0, 0.0]
+        err = [0.0, 0.0, 0.0]
+        controlled = [False, False, False]
+        for i, (kp, kd) in enumerate(
+            ((g.vel_p_xy_1_s, g.vel_d_xy), (g.vel_p_xy_1_s, g.vel_d_xy), (g.vel_p_z_1_s, g.vel_d_z))
+        ):
+            a_ff = _ff(sp.accel_ned_m_s2[i])
+            v = vel_sp[i]
+            if v == v:
+                controlled[i] = True
+                err[i] = v - vel[i]
+                acc[i] = kp * err[i] + self.integral[i] - kd * accel[i] + self.drag * v
+                acc[i] += rate[i] + a_ff
+            else:
+                acc[i] = a_ff
+        q, thrust, tilt_limited, thrust_limited = self._thrust(acc, yaw_sp, lim.tilt_rad)
+        if not freeze_integral:
+            self._integrate(err, controlled, tilt_limited, thrust_limited)
+        return q, thrust
+
+    def _thrust(
+        self, acc: list[float], yaw_sp: float, max_tilt: float
+    ) -> tuple[Quat, float, bool, bool]:
+        """Acceleration setpoint -> (attitude, thrust, tilt limited, thrust limited); body z along
+        ``-(a - g)`` with some positive vertical thrust kept (vertical priority)."""
+        g = self.gains
+        an, ae, ad = acc
         up = self.g - ad
-        min_up = self.g * g.thrust_min_norm / self.hover * math.cos(g.max_tilt_rad)
+        min_up = self.g * g.thrust_min_norm / self.hover * math.cos(max_tilt)
         up = max(up, min_up)
         horiz = math.hypot(an, ae)
-        max_h = up * math.tan(g.max_tilt_rad)
+        max_h = up * math.tan(max_tilt)
         tilt_limited = horiz > max_h
         if tilt_limited:
             k = max_h / horiz
@@ -261,15 +310,18 @@ class PositionController:
         elif thrust < g.thrust_min_norm:
             thrust = g.thrust_min_norm
             thrust_limited = True
-        if not freeze_integral:
-            lim = g.integral_limit_m_s2
-            if not tilt_limited:
-                self.int_n = _clip(self.int_n + g.vel_i_xy_1_s2 * en * dt, lim)
-                self.int_e = _clip(self.int_e + g.vel_i_xy_1_s2 * ee * dt, lim)
-            if not thrust_limited:
-                self.int_d = _clip(self.int_d + g.vel_i_z_1_s2 * ed * dt, lim)
-        return quat_from_body_z((zn, ze, zd), yaw_sp), thrust
+        return quat_from_body_z((zn, ze, zd), yaw_sp), thrust, tilt_limited, thrust_limited
 
-
-def _clip(v: float, lim: float) -> float:
-    return lim if v > lim else (max(v, -lim))
+    def _integrate(
+        self, err: list[float], controlled: list[bool], tilt_limited: bool, thrust_limited: bool
+    ) -> None:
+        g = self.gains
+        lim = g.integral_limit_m_s2
+        dt = self.dt
+        it = self.integral
+        if not tilt_limited:
+            for i in (0, 1):
+                if controlled[i]:
+                    it[i] = _clip(it[i] + g.vel_i_xy_1_s2 * err[i] * dt, lim)
+        if not thrust_limited and controlled[2]:
+            it[2] = _clip(it[2] + g.vel_i_z_1_s2 * err[2] * dt, lim)

@@ -3,9 +3,11 @@
 The public surface used by the MAVLink endpoint and the commander:
 
 * :class:`SimVehicle` with ``spawn_on_ground`` / ``spawn_airborne``, one active control input
-  (``command_motors_off``, ``command_rates``, ``command_attitude``, ``command_position``,
-  ``command_velocity``; the last call wins and stays), ``step(n)``, ``state`` and ``imu_sample``;
-* :class:`VehicleState`, :class:`Wind`, :class:`SensorNoise` (frozen dataclasses).
+  (``command_motors_off``, ``command_rates``, ``command_attitude``, ``command_trajectory`` and
+  its shorthands ``command_position`` / ``command_velocity``; the last call wins and stays),
+  ``step(n)``, ``state`` and ``imu_sample``;
+* :class:`VehicleState` here, :class:`~sim.environment.Wind` and
+  :class:`~sim.environment.SensorNoise` (frozen dataclasses).
 
 Frames NED / FRD, SI units, radians. The quaternion rotates body FRD into NED. Rotor numbering
 and the yaw-torque sign: :mod:`sim.airframe`. Loop rates: the rate controller runs at every
@@ -24,14 +26,22 @@ import random
 from dataclasses import dataclass
 
 from sim.airframe import Airframe
-from sim.dynamics import (
-    QuadDynamics,
-    euler_from_quat,
-    quat_from_body_z,
-    quat_from_euler,
+from sim.attitude_control import AttitudeGains, attitude_rates
+from sim.checks import check_finite, clipped_thrust, vec3, vec4
+from sim.dynamics import QuadDynamics
+from sim.environment import SensorNoise, Wind
+from sim.position_control import (
+    MotionLimits,
+    PositionController,
+    PositionGains,
+    TrajectorySetpoint,
+    fly_velocity,
+    hold_position,
 )
-from sim.position_control import AttitudeGains, PositionController, PositionGains, attitude_rates
 from sim.rate_control import RateController, RateGains
+from sim.rotation import body_z_ned, quat_from_body_z, quat_from_euler, yaw_from_quat
+
+__all__ = ["SensorNoise", "SimVehicle", "VehicleState", "Wind"]
 
 PHYSICS_HZ_MIN = 200.0
 PHYSICS_HZ_MAX = 2000.0
@@ -44,7 +54,7 @@ POSITION_LOOP_HZ = 100.0
 #: The SIH quadrotor (a frozen dataclass: safe to share as a default).
 DEFAULT_AIRFRAME = Airframe()
 
-_OFF, _RATES, _ATTITUDE, _VELOCITY, _POSITION = 0, 1, 2, 3, 4
+_OFF, _RATES, _ATTITUDE, _TRAJECTORY = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -62,41 +72,6 @@ class VehicleState:
     thrust_norm: float
     landed: bool
     on_ground: bool
-
-
-@dataclass(frozen=True)
-class Wind:
-    """Mean wind (NED, m/s) plus seeded first-order (Gauss-Markov) gusts per axis."""
-
-    mean_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_std_m_s: float = 0.0
-    gust_time_constant_s: float = 2.0
-
-    def __post_init__(self) -> None:
-        if len(self.mean_ned_m_s) != 3:
-            raise ValueError(f"Wind.mean_ned_m_s must have 3 components, got {self.mean_ned_m_s!r}")
-        for i, v in enumerate(self.mean_ned_m_s):
-            _check_finite(f"Wind.mean_ned_m_s[{i}]", v)
-        _check_nonneg("Wind.gust_std_m_s", self.gust_std_m_s)
-        _check_finite("Wind.gust_time_constant_s", self.gust_time_constant_s)
-        if not self.gust_time_constant_s > 0:
-            raise ValueError(
-                f"Wind.gust_time_constant_s must be > 0, got {self.gust_time_constant_s!r}"
-            )
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Standard deviations of white Gaussian sensor noise."""
-
-    accel_std_m_s2: float = 0.0
-    gyro_std_rad_s: float = 0.0
-    pos_std_m: float = 0.0
-    vel_std_m_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("accel_std_m_s2", "gyro_std_rad_s", "pos_std_m", "vel_std_m_s"):
-            _check_nonneg(f"SensorNoise.{name}", getattr(self, name))
 
 
 class SimVehicle:
@@ -120,12 +95,12 @@ class SimVehicle:
             raise ValueError(  # noqa: TRY004
                 f"airframe must be an Airframe, got {type(airframe).__name__}"
             )
-        _check_finite("physics_hz", physics_hz)
+        check_finite("physics_hz", physics_hz)
         if not PHYSICS_HZ_MIN <= physics_hz <= PHYSICS_HZ_MAX:
             raise ValueError(
                 f"physics_hz must be in [{PHYSICS_HZ_MIN:g}, {PHYSICS_HZ_MAX:g}], got {physics_hz!r}"
             )
-        _check_finite("ground_altitude_m", ground_altitude_m)
+        check_finite("ground_altitude_m", ground_altitude_m)
         self.airframe = airframe
         self.physics_hz = float(physics_hz)
         self._dt = 1.0 / self.physics_hz
@@ -147,6 +122,7 @@ class SimVehicle:
             position_gains,
             drag_per_mass_1_s=airframe.linear_drag_n_s_m / airframe.mass_kg,
         )
+        self._default_limits = MotionLimits.of_gains(self._pc.gains)
         self._thrust_scale = 4.0 * airframe.max_thrust_per_rotor_n
         self._landed_steps = max(1, math.ceil(LANDED_HYSTERESIS_S * self.physics_hz - 1e-9))
         # seeded random streams: one for the wind, one for the sensors, independent of each other
@@ -168,8 +144,8 @@ class SimVehicle:
     def spawn_on_ground(self, pos_ned_m: tuple[float, float, float], yaw_rad: float = 0.0) -> None:
         """Rest on the ground at (north, east) of ``pos_ned_m`` (its down value is replaced by the
         ground plane), level, motors off, landed."""
-        pos = _vec3("pos_ned_m", pos_ned_m)
-        _check_finite("yaw_rad", yaw_rad)
+        pos = vec3("pos_ned_m", pos_ned_m)
+        check_finite("yaw_rad", yaw_rad)
         self._dyn.reset(
             (pos[0], pos[1], self._ground_down), (0.0, 0.0, 0.0), quat_from_euler(0.0, 0.0, yaw_rad)
         )
@@ -194,10 +170,10 @@ class SimVehicle:
         ``command_rates((0, 0, 0), matching thrust)``, so the acceleration holds at the start.
         Raises ValueError if that thrust exceeds the rotors' maximum.
         """
-        pos = _vec3("pos_ned_m", pos_ned_m)
-        vel = _vec3("vel_ned_m_s", vel_ned_m_s)
-        acc = _vec3("accel_ned_m_s2", accel_ned_m_s2)
-        _check_finite("yaw_rad", yaw_rad)
+        pos = vec3("pos_ned_m", pos_ned_m)
+        vel = vec3("vel_ned_m_s", vel_ned_m_s)
+        acc = vec3("accel_ned_m_s2", accel_ned_m_s2)
+        check_finite("yaw_rad", yaw_rad)
         if not pos[2] < self._ground_down:
             raise ValueError(
                 f"spawn_airborne: pos_ned_m[2] must be above the ground (< {self._ground_down!r}), "
@@ -232,8 +208,8 @@ class SimVehicle:
         self._rates_sp = (0.0, 0.0, 0.0)
         self._att_sp = (d.qw, d.qx, d.qy, d.qz)
         self._yaw_rate_ff = 0.0
-        self._pos_sp = (d.pn, d.pe, d.pd)
-        self._vel_sp = (0.0, 0.0, 0.0)
+        self._traj = hold_position((d.pn, d.pe, d.pd))
+        self._limits = self._default_limits
         self._yaw_sp = 0.0
         self._att_countdown = 0
         self._pos_countdown = 0
@@ -314,8 +290,8 @@ class SimVehicle:
         self, rates_frd_rad_s: tuple[float, float, float], thrust_norm: float
     ) -> None:
         """Body-rate setpoint (FRD, rad/s) and normalised collective thrust (clipped to [0, 1])."""
-        r = _vec3("rates_frd_rad_s", rates_frd_rad_s)
-        t = _thrust("thrust_norm", thrust_norm)
+        r = vec3("rates_frd_rad_s", rates_frd_rad_s)
+        t = clipped_thrust("thrust_norm", thrust_norm)
         self._enter(_RATES)
         self._rates_sp = r
         self._thrust_norm = t
@@ -328,14 +304,14 @@ class SimVehicle:
     ) -> None:
         """Attitude setpoint (body FRD -> NED, normalised here), thrust, optional yaw-rate
         feed-forward about NED down."""
-        q = _vec4("quat_wxyz", quat_wxyz)
+        q = vec4("quat_wxyz", quat_wxyz)
         n = math.sqrt(sum(v * v for v in q))
         if not n > 1e-6:
             raise ValueError(f"quat_wxyz must have a non-zero norm, got {quat_wxyz!r}")
-        t = _thrust("thrust_norm", thrust_norm)
+        t = clipped_thrust("thrust_norm", thrust_norm)
         ff = 0.0
         if yaw_rate_rad_s is not None:
-            _check_finite("yaw_rate_rad_s", yaw_rate_rad_s)
+            check_finite("yaw_rate_rad_s", yaw_rate_rad_s)
             ff = float(yaw_rate_rad_s)
         if self._mode != _ATTITUDE:
             self._enter(_ATTITUDE)
@@ -348,27 +324,41 @@ class SimVehicle:
         self, pos_ned_m: tuple[float, float, float], yaw_rad: float | None = None
     ) -> None:
         """Fly to and hold a NED position; heading ``yaw_rad`` or, if None, the current one."""
-        p = _vec3("pos_ned_m", pos_ned_m)
-        yaw = self._yaw_target(yaw_rad)
-        self._enter_cascade(_POSITION)
-        self._pos_sp = p
-        self._yaw_sp = yaw
+        p = vec3("pos_ned_m", pos_ned_m)
+        self.command_trajectory(hold_position(p, self._yaw_target(yaw_rad)))
 
     def command_velocity(
         self, vel_ned_m_s: tuple[float, float, float], yaw_rad: float | None = None
     ) -> None:
         """Fly a NED velocity (limited to the speed limits); (0, 0, +0.7) descends and lands."""
-        v = _vec3("vel_ned_m_s", vel_ned_m_s)
-        yaw = self._yaw_target(yaw_rad)
-        self._enter_cascade(_VELOCITY)
-        self._vel_sp = v
-        self._yaw_sp = yaw
+        v = vec3("vel_ned_m_s", vel_ned_m_s)
+        self.command_trajectory(fly_velocity(v, self._yaw_target(yaw_rad)))
+
+    def command_trajectory(
+        self, sp: TrajectorySetpoint, limits: MotionLimits | None = None
+    ) -> None:
+        """Fly a trajectory setpoint (NaN per axis where not given; see
+        :mod:`sim.position_control`) within ``limits`` (default: the position gains' limits,
+        smoothed). A NaN yaw with a NaN yaw rate keeps the heading being flown."""
+        problem = sp.problem() or (limits.problem() if limits is not None else None)
+        if problem is not None:
+            raise ValueError(f"command_trajectory: {problem}")
+        entering = self._mode != _TRAJECTORY
+        self._enter_cascade()
+        self._traj = sp
+        self._limits = limits or self._default_limits
+        if sp.yaw_rad == sp.yaw_rad:
+            self._yaw_sp = float(sp.yaw_rad)
+        elif entering:
+            self._yaw_sp = self._yaw_target(None)
+        rate = sp.yaw_rate_rad_s
+        self._yaw_rate_ff = float(rate) if rate == rate else 0.0
 
     def _yaw_target(self, yaw_rad: float | None) -> float:
         if yaw_rad is None:
             d = self._dyn
-            return euler_from_quat((d.qw, d.qx, d.qy, d.qz))[2]
-        _check_finite("yaw_rad", yaw_rad)
+            return yaw_from_quat((d.qw, d.qx, d.qy, d.qz))
+        check_finite("yaw_rad", yaw_rad)
         return float(yaw_rad)
 
     def _enter(self, mode: int) -> None:
@@ -377,24 +367,18 @@ class SimVehicle:
             self._rc.reset((d.wx, d.wy, d.wz))
         self._mode = mode
 
-    def _enter_cascade(self, mode: int) -> None:
-        if self._mode not in (_POSITION, _VELOCITY):
+    def _enter_cascade(self) -> None:
+        if self._mode != _TRAJECTORY:
             d = self._dyn
             if d.contact or self._mode == _OFF:
                 self._pc.reset((d.vn, d.ve, d.vd))
             else:
                 f = -(d.t0 + d.t1 + d.t2 + d.t3) / self.airframe.mass_kg
-                self._pc.initialise(
-                    (
-                        f * 2.0 * (d.qx * d.qz + d.qw * d.qy),
-                        f * 2.0 * (d.qy * d.qz - d.qw * d.qx),
-                        f * (1.0 - 2.0 * (d.qx * d.qx + d.qy * d.qy)),
-                    ),
-                    (d.vn, d.ve, d.vd),
-                )
+                z = body_z_ned((d.qw, d.qx, d.qy, d.qz))
+                self._pc.initialise((f * z[0], f * z[1], f * z[2]), (d.vn, d.ve, d.vd))
             self._att_countdown = 0
             self._pos_countdown = 0
-        self._enter(mode)
+        self._enter(_TRAJECTORY)
 
     # ------------------------------------------------------------------ time
     def step(self, n: int = 1) -> None:
@@ -432,16 +416,21 @@ class SimVehicle:
 
     def _outer_loops(self, mode: int) -> None:
         d = self._dyn
-        if mode >= _VELOCITY:
+        if mode == _TRAJECTORY:
             self._pos_countdown -= 1
             if self._pos_countdown <= 0:
                 self._pos_countdown = self._pos_per_att
-                if mode == _POSITION:
-                    vel_sp = self._pc.velocity_setpoint(self._pos_sp, (d.pn, d.pe, d.pd))
-                else:
-                    vel_sp = self._vel_sp
+                sp = self._traj
+                if sp.yaw_rad != sp.yaw_rad and self._yaw_rate_ff:
+                    self._yaw_sp += self._yaw_rate_ff * self._pc.dt  # a yaw rate alone: integrate
                 self._att_sp, self._thrust_norm = self._pc.update(
-                    vel_sp, (d.vn, d.ve, d.vd), (d.an, d.ae, d.ad), self._yaw_sp, d.contact
+                    sp,
+                    self._limits,
+                    (d.pn, d.pe, d.pd),
+                    (d.vn, d.ve, d.vd),
+                    (d.an, d.ae, d.ad),
+                    self._yaw_sp,
+                    d.contact,
                 )
         self._rates_sp = attitude_rates(
             (d.qw, d.qx, d.qy, d.qz), self._att_sp, self._att_gains, self._yaw_rate_ff
@@ -480,52 +469,3 @@ def benchmark_steps(n: int = 20000, *, mode: str = "rates", physics_hz: float = 
     t0 = clock.wall()
     v.step(n)
     return (clock.wall() - t0) / n
-
-
-# ---------------------------------------------------------------------- validation helpers
-def _check_finite(name: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{name} must be a number, got {value!r}")  # noqa: TRY004
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-
-
-def _check_nonneg(name: str, value: object) -> None:
-    _check_finite(name, value)
-    if value < 0:  # type: ignore[operator]
-        raise ValueError(f"{name} must be >= 0, got {value!r}")
-
-
-def _floats(name: str, value: object, n: int) -> list[float]:
-    try:
-        items = list(value)  # type: ignore[call-overload]
-    except TypeError:
-        raise ValueError(f"{name} must be a sequence of {n} numbers, got {value!r}") from None
-    if len(items) != n:
-        raise ValueError(f"{name} must have {n} components, got {len(items)}: {value!r}")
-    out = []
-    for i, v in enumerate(items):
-        try:
-            f = float(v)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name}[{i}] must be a number, got {v!r}") from None
-        if not math.isfinite(f):
-            raise ValueError(f"{name}[{i}] must be finite, got {v!r}")
-        out.append(f)
-    return out
-
-
-def _vec3(name: str, value: object) -> tuple[float, float, float]:
-    a = _floats(name, value, 3)
-    return a[0], a[1], a[2]
-
-
-def _vec4(name: str, value: object) -> tuple[float, float, float, float]:
-    a = _floats(name, value, 4)
-    return a[0], a[1], a[2], a[3]
-
-
-def _thrust(name: str, value: object) -> float:
-    _check_finite(name, value)
-    t = float(value)  # type: ignore[arg-type]
-    return 0.0 if t < 0.0 else (min(t, 1.0))

@@ -55,6 +55,7 @@ network:
       SYSTEM_TIME: 1
       HOME_POSITION: 0.5
       BATTERY_STATUS: 0.5
+      MISSION_CURRENT: 1.0
     faults:                    # per direction: loss, burst_enter/burst_exit (Gilbert-Elliott),
       uplink:                  # delay_s, jitter_s (vehicle time), duplicate
         loss: 0.0
@@ -81,6 +82,7 @@ network:
       SYSTEM_TIME: 1
       HOME_POSITION: 0.5
       BATTERY_STATUS: 0.5
+      MISSION_CURRENT: 1.0
 
 params:                        # PX4 parameters at boot (MPC_THR_HOVER comes from the airframe,
   COM_OF_LOSS_T: 1.0           # MAV_SYS_ID is instance + 1)

@@ -1,140 +1,61 @@
-"""One MAVLink link of a simulated vehicle: a non-blocking UDP socket, its own sequence numbers,
-stream rates and faults, like one of PX4's mavlink instances.
+"""One MAVLink link of a simulated vehicle, like one of PX4's mavlink instances: its own sequence
+numbers, stream rates and faults, over a transport (a UDP socket; in tests, memory).
 
-PX4 SITL sends to a fixed port until it hears from a peer, then answers the address the peer last
-sent from. Socket errors (ICMP port unreachable before a client listens, a full buffer) are counted,
-never raised: the simulation loop must not die because nobody listens.
+Who the link answers. PX4 SITL sends to a fixed port (``-o``, 14540) until it hears from a peer;
+``MavlinkReceiver`` then takes the sender of the first datagram as its partner (any datagram,
+once: ``set_client_source_initialized``) and never changes it, while still handling what others
+send. The simulator does the same with one difference: the partner is learned from the first
+datagram that holds a *valid* frame (one that decodes, checksum and all), so garbage cannot
+capture a link; after that no datagram redirects it. Frames from other senders are still handled
+(as PX4 does) and counted under ``rx_other_sender``; the first datagram of each such sender is
+logged. See sim/README.md.
+
+Socket errors (ICMP port unreachable before a client listens, a full buffer) are counted, never
+raised: the simulation loop must not die because nobody listens.
 """
 
 from __future__ import annotations
 
 import errno
-import heapq
+import logging
 import math
 import random
 import socket
+from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Protocol
 
-from sim.faults import PERFECT, FaultChannel, FaultSpec
 from etmav.mav.wire import Encoder
+from sim.counts import Counts
+from sim.faults import PERFECT, FaultChannel, FaultSpec
+from sim.mav.streams import StreamTable
+
+log = logging.getLogger("sim.link")
+
+Address = tuple[str, int]
+Datagram = tuple[bytes, Address]
 
 MAX_DATAGRAM = 65535
+MAX_DATAGRAMS_PER_POLL = 4096  # bounded: a flood must not starve the physics
 _SOCKET_BUFFER_BYTES = 1 << 20
 
 
-@dataclass
-class LinkCounters:
-    tx_packets: int = 0
-    tx_bytes: int = 0
-    tx_errors: int = 0
-    tx_unreachable: int = 0
-    rx_datagrams: int = 0
-    rx_bytes: int = 0
-    rx_errors: int = 0
+class Transport(Protocol):
+    """Datagrams in and out: :class:`UdpTransport`, or :class:`MemoryTransport` in tests."""
+
+    def sendto(self, data: bytes, addr: Address) -> None: ...
+
+    def recv(self) -> Datagram | None: ...
+
+    def fileno(self) -> int: ...
+
+    def close(self) -> None: ...
 
 
-@dataclass
-class _Stream:
-    interval_s: float  # 0: off
-    default_interval_s: float
-    next_due_s: float = 0.0
-    generation: int = 0
+class UdpTransport:
+    """A bound, non-blocking UDP socket."""
 
-
-class StreamTable:
-    """Per-link message intervals with PX4's SET_MESSAGE_INTERVAL semantics (on vehicle time)."""
-
-    def __init__(self, rates_hz: Mapping[int, float]) -> None:
-        self._streams: dict[int, _Stream] = {}
-        self._heap: list[tuple[float, int, int]] = []
-        for msg_id, hz in rates_hz.items():
-            interval = 1.0 / hz if hz > 0 else 0.0
-            s = _Stream(interval, interval)
-            self._streams[msg_id] = s
-            if interval > 0:
-                heapq.heappush(self._heap, (0.0, msg_id, s.generation))
-
-    def known(self, msg_id: int) -> bool:
-        return msg_id in self._streams
-
-    def interval_s(self, msg_id: int) -> float:
-        """Current interval in seconds; 0 when off."""
-        return self._streams[msg_id].interval_s
-
-    def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> None:
-        """``interval_us``: -1 off, 0 default, > 0 the interval (PX4's SET_MESSAGE_INTERVAL)."""
-        s = self._streams[msg_id]
-        if interval_us < 0:
-            interval = 0.0
-        elif interval_us == 0:
-            interval = s.default_interval_s
-        else:
-            interval = interval_us * 1e-6
-        s.interval_s = interval
-        s.generation += 1
-        if interval > 0:
-            s.next_due_s = now_s
-            heapq.heappush(self._heap, (now_s, msg_id, s.generation))
-
-    def next_due_s(self) -> float:
-        heap = self._heap
-        while heap:
-            due, msg_id, gen = heap[0]
-            if self._streams[msg_id].generation == gen:
-                return due
-            heapq.heappop(heap)
-        return math.inf
-
-    def pop_due(self, now_s: float) -> list[int]:
-        """Message ids due at ``now_s``, each rescheduled one interval after its due time."""
-        out: list[int] = []
-        heap = self._heap
-        streams = self._streams
-        while heap and heap[0][0] <= now_s + 1e-9:
-            due, msg_id, gen = heapq.heappop(heap)
-            s = streams[msg_id]
-            if s.generation != gen or s.interval_s <= 0:
-                continue
-            out.append(msg_id)
-            nxt = due + s.interval_s
-            if nxt <= now_s:  # fell behind by more than one interval: do not burst
-                nxt = now_s + s.interval_s
-            heapq.heappush(heap, (nxt, msg_id, gen))
-        return out
-
-
-@dataclass
-class UdpLink:
-    """A bound UDP socket, a default destination, and this link's encoder, streams and faults."""
-
-    name: str
-    host: str
-    bind_port: int
-    send_port: int
-    system_id: int
-    rates_hz: Mapping[int, float]
-    uplink: FaultSpec = PERFECT
-    downlink: FaultSpec = PERFECT
-    seed: int = 0
-    counters: LinkCounters = field(default_factory=LinkCounters)
-
-    def __post_init__(self) -> None:
-        self.encoder = Encoder(self.system_id, 1)
-        self.streams = StreamTable(self.rates_hz)
-        self.peer: tuple[str, int] = (self.host, self.send_port)
-        self.peer_heard = False
-        self._down = (
-            FaultChannel(self.downlink, random.Random(f"sim-{self.seed}-{self.name}-down"))
-            if self.downlink.active
-            else None
-        )
-        self._up = (
-            FaultChannel(self.uplink, random.Random(f"sim-{self.seed}-{self.name}-up"))
-            if self.uplink.active
-            else None
-        )
+    def __init__(self, host: str, port: int) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _SOCKET_BUFFER_BYTES)
@@ -142,21 +63,23 @@ class UdpLink:
         except OSError:
             pass
         try:
-            sock.bind((self.host, self.bind_port))
+            sock.bind((host, port))
         except OSError:
             sock.close()
             raise
         sock.setblocking(False)
         self.sock = sock
 
-    @property
-    def fault_counters(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        if self._down is not None:
-            out["downlink"] = self._down.counters
-        if self._up is not None:
-            out["uplink"] = self._up.counters
-        return out
+    def sendto(self, data: bytes, addr: Address) -> None:
+        self.sock.sendto(data, addr)
+
+    def recv(self) -> Datagram | None:
+        """The next datagram, None when none waits (raises OSError for a socket error)."""
+        try:
+            data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+        except (BlockingIOError, InterruptedError):
+            return None
+        return data, (addr[0], addr[1])
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -164,69 +87,144 @@ class UdpLink:
     def close(self) -> None:
         self.sock.close()
 
+
+class MemoryTransport:
+    """A transport in memory: :meth:`inject` what arrives, read :attr:`sent` for what left."""
+
+    def __init__(self) -> None:
+        self.inbox: deque[Datagram] = deque()
+        self.sent: list[Datagram] = []
+
+    def inject(self, data: bytes, addr: Address = ("127.0.0.1", 14540)) -> None:
+        self.inbox.append((data, addr))
+
+    def sendto(self, data: bytes, addr: Address) -> None:
+        self.sent.append((data, addr))
+
+    def recv(self) -> Datagram | None:
+        return self.inbox.popleft() if self.inbox else None
+
+    def fileno(self) -> int:
+        return -1
+
+    def close(self) -> None:
+        self.inbox.clear()
+
+
+class Link:
+    """A transport, a default destination, and this link's encoder, streams, faults and peer."""
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        transport: Transport,
+        default_peer: Address,
+        system_id: int,
+        rates_hz: Mapping[int, float],
+        uplink: FaultSpec = PERFECT,
+        downlink: FaultSpec = PERFECT,
+        seed: int = 0,
+    ) -> None:
+        self.name = name
+        self.transport = transport
+        self.system_id = system_id
+        self.encoder = Encoder(system_id, 1)
+        self.streams = StreamTable(rates_hz)
+        self.counters = Counts()
+        self.peer: Address = default_peer
+        self.peer_heard = False
+        self._others_seen: set[Address] = set()
+        rng = f"sim-{seed}-{name}"
+        self._down = (
+            FaultChannel(downlink, random.Random(rng + "-down")) if downlink.active else None
+        )
+        self._up = FaultChannel(uplink, random.Random(rng + "-up")) if uplink.active else None
+
+    @property
+    def fault_counters(self) -> dict[str, Counts]:
+        out: dict[str, Counts] = {}
+        if self._down is not None:
+            out["downlink"] = self._down.counters
+        if self._up is not None:
+            out["uplink"] = self._up.counters
+        return out
+
+    def fileno(self) -> int:
+        return self.transport.fileno()
+
+    def close(self) -> None:
+        self.transport.close()
+
+    # -- the peer -------------------------------------------------------------------------------
+    def heard_valid_frame(self, addr: Address) -> None:
+        """A datagram from ``addr`` held a valid frame: the first one makes ``addr`` the peer."""
+        if not self.peer_heard:
+            self.peer = addr
+            self.peer_heard = True
+            log.info("%s link: partner %s:%d", self.name, addr[0], addr[1])
+        elif addr != self.peer:
+            self.counters.add("rx_other_sender")
+            if addr not in self._others_seen and len(self._others_seen) < 64:
+                self._others_seen.add(addr)
+                log.warning(
+                    "%s link: frames from %s:%d, not the partner %s:%d (handled, not answered)",
+                    self.name,
+                    addr[0],
+                    addr[1],
+                    self.peer[0],
+                    self.peer[1],
+                )
+
     # -- sending --------------------------------------------------------------------------------
     def send(self, frame: bytes, now_s: float) -> None:
         down = self._down
         if down is None:
             self._sendto(frame, self.peer)
         else:
-            for p in down.submit((frame, self.peer), now_s):
-                self._sendto(*p)
+            for data, addr in down.submit((frame, self.peer), now_s):
+                self._sendto(data, addr)
 
-    def _sendto(self, frame: bytes, addr: tuple[str, int]) -> None:
+    def _sendto(self, frame: bytes, addr: Address) -> None:
         try:
-            self.sock.sendto(frame, addr)
+            self.transport.sendto(frame, addr)
         except OSError as exc:
             # ECONNREFUSED: an ICMP port-unreachable from an earlier datagram (no listener yet)
-            if exc.errno == errno.ECONNREFUSED:
-                self.counters.tx_unreachable += 1
-            else:
-                self.counters.tx_errors += 1
+            self.counters.add("tx_unreachable" if exc.errno == errno.ECONNREFUSED else "tx_errors")
             return
-        c = self.counters
-        c.tx_packets += 1
-        c.tx_bytes += len(frame)
+        self.counters.add("tx_packets")
+        self.counters.add("tx_bytes", len(frame))
 
     # -- receiving ------------------------------------------------------------------------------
-    def receive(self, now_s: float) -> list[tuple[bytes, tuple[str, int]]]:
-        """Everything waiting on the socket (after uplink faults), plus delayed packets now due."""
-        out: list[tuple[bytes, tuple[str, int]]] = []
-        sock = self.sock
+    def receive(self, now_s: float) -> list[Datagram]:
+        """Everything waiting on the transport (after uplink faults), plus delayed datagrams due."""
+        out: list[Datagram] = []
         c = self.counters
         up = self._up
-        for _ in range(4096):  # bounded: a flood must not starve the physics
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                break
+                got = self.transport.recv()
             except OSError:
-                c.rx_errors += 1
+                c.add("rx_errors")
                 continue
-            c.rx_datagrams += 1
-            c.rx_bytes += len(data)
+            if got is None:
+                break
+            c.add("rx_datagrams")
+            c.add("rx_bytes", len(got[0]))
             if up is None:
-                out.append((data, addr))
+                out.append(got)
             else:
-                out.extend(up.submit((data, addr), now_s))
+                out.extend(up.submit(got, now_s))
         if up is not None:
             out.extend(up.due(now_s))
-        for _data, addr in out:
-            self.peer = (addr[0], addr[1])
-            self.peer_heard = True
         return out
 
-    def release_due(self, now_s: float) -> list[tuple[bytes, tuple[str, int]]]:
+    def release_due(self, now_s: float) -> list[Datagram]:
         """Delayed traffic due now: downlink frames are sent, uplink ones returned for handling."""
         if self._down is not None:
-            for p in self._down.due(now_s):
-                self._sendto(*p)
-        if self._up is None:
-            return []
-        out = self._up.due(now_s)
-        for _data, addr in out:
-            self.peer = (addr[0], addr[1])
-            self.peer_heard = True
-        return out
+            for data, addr in self._down.due(now_s):
+                self._sendto(data, addr)
+        return [] if self._up is None else self._up.due(now_s)
 
     def next_release_s(self) -> float:
         t = math.inf

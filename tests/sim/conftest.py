@@ -24,7 +24,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim.config import GCS_BIND_PORT, GCS_SEND_PORT, ONBOARD_BIND_PORT, ONBOARD_SEND_PORT
-from sim.server import start_subprocess
+from sim.processes import start_subprocess
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 245, 190  # MAVSDK's ground-station identity

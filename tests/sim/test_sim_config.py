@@ -18,7 +18,8 @@ from conftest import REPO, MavClient, SimProcess, free_port_offset
 from etmav.core.errors import ConfigError
 from sim import cli
 from sim.config import SimConfig, load_config, parse_config
-from sim.server import SimServer, VehicleRuntime
+from sim.runtime import VehicleRuntime
+from sim.server import SimServer
 
 pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket
 
@@ -216,7 +217,7 @@ def test_downlink_loss_and_duplication_are_applied() -> None:
         assert len(set(stamps)) < len(stamps)  # some duplicates
         lk = server.runtimes[0].links[0]
         fc = lk.fault_counters["downlink"]
-        assert fc.dropped_random > 0 and fc.duplicated > 0
+        assert fc["dropped_random"] > 0 and fc["duplicated"] > 0
         c.close()
     finally:
         server.stop()

@@ -7,14 +7,14 @@ import math
 import pytest
 
 from sim.airframe import Airframe
-from sim.dynamics import (
-    QuadDynamics,
+from sim.dynamics import QuadDynamics
+from sim.rotation import (
     euler_from_quat,
     quat_from_body_z,
     quat_from_euler,
-    rotate_frd_to_ned,
-    rotate_ned_to_frd,
 )
+from sim.rotation import frd_to_ned as rotate_frd_to_ned
+from sim.rotation import ned_to_frd as rotate_ned_to_frd
 from sim.vehicle import SensorNoise, SimVehicle, Wind
 
 G = 9.80665

@@ -1,7 +1,8 @@
 """Seeded fuzzing of the simulator's MAVLink receive path, at the unit level.
 
 Datagrams go straight into :meth:`VehicleEndpoint.handle_datagram` of a real vehicle (physics,
-commander, parameters, streams), without a client socket: random bytes; valid MAVLink 1 and 2 frames
+commander, navigator, parameters, missions, streams) whose links run on memory transports (no
+socket, no process: this runs in the fast test run): random bytes; valid MAVLink 1 and 2 frames
 cut short, bit-flipped, or mutated and re-checksummed; well-formed messages of every handled type
 with random, NaN, infinite and huge field values; messages for other systems and components; several
 frames and junk in one datagram. What must hold, whatever arrives:
@@ -9,8 +10,10 @@ frames and junk in one datagram. What must hold, whatever arrives:
 - no exception leaves the endpoint, and its last-resort handler guard never has to act
   (``rx_handler_errors`` stays 0: every bad input is refused by a rule, not by luck);
 - every kind of bad input moves its drop counter;
-- the vehicle never receives a non-finite command, and its state stays finite while it flies
-  whatever the fuzzed setpoints that passed validation asked for;
+- the vehicle never receives a non-finite command (a trajectory may leave an axis out with NaN, as
+  PX4's do, but carries no infinity and passes the position controller's input rule), and its
+  state stays finite while it flies whatever the fuzzed setpoints that passed validation asked
+  for;
 - afterwards the vehicle still answers: a COMMAND_ACK to a plain command, and its 1 Hz HEARTBEAT.
 
 Each case runs in well under 10 s; a failure prints the seed and packet index.
@@ -26,16 +29,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
-from conftest import GCS_COMPID, GCS_SYSID, free_port_offset
+from conftest import GCS_COMPID, GCS_SYSID
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sim.commander import Mode
-from sim.config import SimConfig
 from etmav.mav.wire import checksum
-from sim.server import VehicleRuntime
-
-pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket
+from sim.config import SimConfig
+from sim.mav.link import MemoryTransport
+from sim.modes import Mode
+from sim.position_control import TrajectorySetpoint
+from sim.runtime import VehicleRuntime
 
 # Messages the endpoint acts on (everything else is counted as ignored).
 HANDLED = (
@@ -49,8 +52,21 @@ HANDLED = (
     "PING",
     "MISSION_REQUEST_LIST",
     "HEARTBEAT",
+    "SET_POSITION_TARGET_LOCAL_NED",
+    "SET_POSITION_TARGET_GLOBAL_INT",
+    "SET_MODE",
+    "MISSION_COUNT",
+    "MISSION_ITEM_INT",
+    "MISSION_ITEM",
+    "MISSION_REQUEST_INT",
+    "MISSION_REQUEST",
+    "MISSION_CLEAR_ALL",
+    "MISSION_SET_CURRENT",
+    "MISSION_WRITE_PARTIAL_LIST",
+    "MISSION_ACK",
+    "FILE_TRANSFER_PROTOCOL",
 )
-COMMANDS = (20, 21, 22, 176, 400, 410, 510, 511, 512, 520, 183, 0, 65535)
+COMMANDS = (20, 21, 22, 34, 176, 178, 192, 224, 300, 400, 410, 510, 511, 512, 519, 520, 183, 0)
 FLOAT_SPECIALS = (
     math.nan,
     -math.nan,
@@ -105,9 +121,18 @@ class Harness:
 
     def feed(self, data: bytes) -> None:
         self.rt.endpoint.handle_datagram(self.link, data, ("127.0.0.1", 14540), self.rt.time_s)
+        self.collect()
+
+    def collect(self) -> None:
+        for link in self.rt.links:
+            t = link.transport
+            assert isinstance(t, MemoryTransport)
+            self.sent.extend(frame for frame, _addr in t.sent)
+            t.sent.clear()
 
     def fly(self, seconds: float) -> None:
         self.rt.advance_to(self.rt.time_s + seconds)
+        self.collect()
 
     def assert_state_finite(self, where: str) -> None:
         st = self.rt.vehicle.state
@@ -137,17 +162,30 @@ def _numbers(args: Any) -> Iterator[float]:
             yield from _numbers(a)
 
 
+def _numbers_of(args: Any) -> list[float]:
+    out: list[float] = []
+    for a in args:
+        if isinstance(a, TrajectorySetpoint):
+            if a.problem() is not None:
+                return [math.inf]  # the position controller's input rule broken
+            parts = (*a.pos_ned_m, *a.vel_ned_m_s, *a.accel_ned_m_s2, a.yaw_rad, a.yaw_rate_rad_s)
+            out.extend(0.0 if x != x else x for x in parts)  # NaN: not given, allowed
+        elif a is not None and hasattr(a, "speed_xy_m_s"):
+            out.extend(float(v) for v in vars(a).values())
+        else:
+            out.extend(_numbers(a))
+    return out
+
+
 def _harness() -> Harness:
-    cfg = SimConfig(params={"COM_DISARM_PRFLT": -1.0}).with_port_offset(free_port_offset(1))
-    h = Harness(VehicleRuntime(cfg, 0, boot_unix_s=0.0))
-    for link in h.rt.links:
-        link.send = lambda frame, now_s: h.sent.append(frame)  # type: ignore[method-assign]
+    cfg = SimConfig(params={"COM_DISARM_PRFLT": -1.0})
+    rt = VehicleRuntime(cfg, 0, boot_unix_s=0.0, transport_for=lambda lc, i: MemoryTransport())
+    h = Harness(rt)
     vehicle = h.rt.vehicle
     for name in (
         "command_rates",
         "command_attitude",
-        "command_position",
-        "command_velocity",
+        "command_trajectory",
         "command_motors_off",
     ):
         original = getattr(vehicle, name)
@@ -156,7 +194,7 @@ def _harness() -> Harness:
             *args: Any, _name: str = name, _orig: Callable[..., Any] = original, **kw: Any
         ) -> Any:
             h.actuator_calls += 1
-            if not all(math.isfinite(v) for v in _numbers((*args, *kw.values()))):
+            if not all(math.isfinite(v) for v in _numbers_of((*args, *kw.values()))):
                 h.nonfinite_commands.append((_name, args))
             return _orig(*args, **kw)
 
@@ -465,11 +503,20 @@ def test_foreign_addressed_messages_change_nothing(harness: Harness) -> None:
         version = 2 if k % 3 else 1
         cls = _cls(name, version)
         fields = _random_fields(cls, rng, addressed="foreign")
+        if fields.get("command") in (519, 520):  # PX4: for any component of our system
+            fields["target_system"] = 99
         harness.sent.clear()
         harness.feed(_pack(name, version, k, **fields))
-        assert not harness.sent, f"answered a message for {fields['target_system']}/" + str(
-            fields["target_component"]
-        )
+        answers = harness.decoded_sent()
+        if name.startswith("COMMAND_"):
+            # PX4 answers a command for someone else with COMMAND_ACK FAILED, and nothing more
+            assert [(m.get_type(), m.result, m.target_system) for m in answers] == [
+                ("COMMAND_ACK", 4, GCS_SYSID)
+            ], answers
+        else:
+            assert not answers, f"answered a message for {fields['target_system']}/" + str(
+                fields["target_component"]
+            )
         if k % 100 == 0:
             harness.fly(0.02)
     assert not cm.armed and cm.mode is Mode.HOLD and cm.setpoint is None

@@ -21,23 +21,23 @@ from conftest import NAN, MavClient, SimProcess, pack
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
+from etmav.mav.wire import Encoder, MessageSpec, split_datagram, x25_crc
+from etmav.mav.wire import spec as codec
 from sim.airframe import Airframe
-from sim.commander import (
+from sim.commander import Commander
+from sim.faults import FaultChannel, FaultSpec
+from sim.mav import telemetry as ep
+from sim.mav.link import StreamTable
+from sim.modes import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
     MAV_RESULT_FAILED,
     MAV_RESULT_TEMPORARILY_REJECTED,
     MAV_RESULT_UNSUPPORTED,
-    Commander,
     Mode,
-    validate_attitude_target,
 )
-from sim.faults import FaultChannel, FaultSpec
-from sim.mav import endpoint as ep
-from etmav.mav.wire import Encoder, MessageSpec, split_datagram, x25_crc
-from etmav.mav.wire import spec as codec
-from sim.mav.link import StreamTable
 from sim.params import MAV_PARAM_TYPE_INT32, ParamStore, from_wire, wire_value
+from sim.setpoints import validate_attitude_target
 
 pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket
 
@@ -65,11 +65,13 @@ class FakeActuator:
         assert all(math.isfinite(x) for x in q) and math.isfinite(thrust)
         self.calls.append(("attitude", (tuple(q), thrust, yaw_rate)))
 
-    def command_position(self, pos: Any, yaw: float | None = None) -> None:
-        self.calls.append(("position", (tuple(pos), yaw)))
-
-    def command_velocity(self, vel: Any, yaw: float | None = None) -> None:
-        self.calls.append(("velocity", (tuple(vel), yaw)))
+    def command_trajectory(self, sp: Any, limits: Any = None) -> None:
+        assert sp.problem() is None
+        # what the tests look at: a position hold, or a velocity (per axis, NaN = not given)
+        if all(math.isfinite(x) for x in sp.pos_ned_m):
+            self.calls.append(("position", (tuple(sp.pos_ned_m), sp.yaw_rad)))
+        else:
+            self.calls.append(("velocity", (tuple(sp.vel_ned_m_s), sp.yaw_rad)))
 
     @property
     def last(self) -> str:
@@ -112,12 +114,12 @@ def test_commander_boots_in_hold_disarmed_with_px4_heartbeat_fields() -> None:
         3,
     )
     for mode, custom, base in [
-        (Mode.MANUAL, 65536, 65),
-        (Mode.POSCTL, 196608, 81),
+        (Mode.MANUAL, 65536, 81),  # PX4: MANUAL_INPUT | STABILIZE on a multicopter
+        (Mode.POSCTL, 196608, 89),  # + GUIDED
         (Mode.TAKEOFF, 33816576, 29),
         (Mode.LAND, 100925440, 29),
         (Mode.RETURN, RETURN_CUSTOM, 29),
-        (Mode.OFFBOARD, OFFBOARD_CUSTOM, 1),
+        (Mode.OFFBOARD, OFFBOARD_CUSTOM, 29),  # PX4: AUTO | GUIDED | STABILIZE, as the auto modes
     ]:
         assert (mode.custom_mode, mode.base_flags) == (custom, base)
 
@@ -130,7 +132,7 @@ def test_offboard_refused_when_armed_without_signal_and_accepted_with_it() -> No
     assert _cmd(c, 176, 1, 6, 0, t=0.1, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
     assert [s.text for s in c.outbox][-1] == "Switching to Offboard is currently not available\t"
     assert c.mode is Mode.HOLD
-    c.on_attitude_target(_sp(0.2), st)
+    c.on_setpoint(_sp(0.2), st)
     assert _cmd(c, 176, 1, 6, 0, t=0.25, st=st) == MAV_RESULT_ACCEPTED
     assert c.mode is Mode.OFFBOARD and act.last == "rates"
 
@@ -158,13 +160,13 @@ def test_offboard_loss_holds_within_loss_time_then_fallback(loss_t: float) -> No
     act = FakeActuator()
     c = Commander(params, act)
     st = FakeState(landed=False, z=-3.0)
-    c.on_attitude_target(_sp(0.0), st)
+    c.on_setpoint(_sp(0.0), st)
     _cmd(c, 400, 1, t=0.0, st=st)
     _cmd(c, 176, 1, 6, t=0.0, st=st)
     t = 0.0
     while t < 1.0:  # 20 Hz stream
         t = _run(c, st, t, t + 0.05)
-        c.on_attitude_target(_sp(t), st)
+        c.on_setpoint(_sp(t), st)
     last = t
     while c.mode is Mode.OFFBOARD:
         t = _run(c, st, t, t + 0.01)
@@ -178,9 +180,12 @@ def test_offboard_loss_holds_within_loss_time_then_fallback(loss_t: float) -> No
         t = _run(c, st, t, t + 0.01)
     assert t - fs == pytest.approx(5.0, abs=0.011)
     assert c.mode is Mode.RETURN and c.user_mode is Mode.RETURN and c.system_status == 4
-    assert c.outbox[-1].text == "Failsafe activated\t"
+    assert [s.text for s in c.outbox][-2:] == [
+        "Failsafe activated\t",
+        "RTL: start return at 491 m (3 m above destination)\t",  # home 488 m AMSL, here 3 m
+    ]
     # the stream coming back does not undo a failsafe action that has run
-    c.on_attitude_target(_sp(t), st)
+    c.on_setpoint(_sp(t), st)
     _run(c, st, t, t + 0.1)
     assert c.mode is Mode.RETURN
 
@@ -188,12 +193,12 @@ def test_offboard_loss_holds_within_loss_time_then_fallback(loss_t: float) -> No
 def test_offboard_signal_back_during_hold_delay_resumes_offboard_and_user_mode_wins() -> None:
     c = Commander(ParamStore(), FakeActuator())
     st = FakeState(landed=False, z=-3.0)
-    c.on_attitude_target(_sp(0.0), st)
+    c.on_setpoint(_sp(0.0), st)
     _cmd(c, 400, 1, t=0.0, st=st)
     _cmd(c, 176, 1, 6, t=0.0, st=st)
     t = _run(c, st, 0.0, 1.5)
     assert c.mode is Mode.HOLD and c.failsafe is not None
-    c.on_attitude_target(_sp(t), st)
+    c.on_setpoint(_sp(t), st)
     assert c.mode is Mode.OFFBOARD and c.failsafe is None
     t = _run(c, st, t, t + 1.5)
     assert c.mode is Mode.HOLD
@@ -208,7 +213,7 @@ def test_fallback_parameters_are_honoured() -> None:
             ParamStore(values={"COM_OBL_RC_ACT": act_param, "COM_FAIL_ACT_T": 0.0}), FakeActuator()
         )
         st = FakeState(landed=False, z=-3.0)
-        c.on_attitude_target(_sp(0.0), st)
+        c.on_setpoint(_sp(0.0), st)
         _cmd(c, 400, 1, t=0.0, st=st)
         _cmd(c, 176, 1, 6, t=0.0, st=st)
         _run(c, st, 0.0, 1.1)
@@ -217,7 +222,7 @@ def test_fallback_parameters_are_honoured() -> None:
     for act_param in (7, 6):
         c = Commander(ParamStore(values={"COM_OBL_RC_ACT": act_param}), FakeActuator())
         st = FakeState(landed=False, z=-3.0)
-        c.on_attitude_target(_sp(0.0), st)
+        c.on_setpoint(_sp(0.0), st)
         _cmd(c, 400, 1, t=0.0, st=st)
         _cmd(c, 176, 1, 6, t=0.0, st=st)
         _run(c, st, 0.0, 1.011)
@@ -264,7 +269,8 @@ def test_forced_disarm_in_air_and_nan_params_never_crash() -> None:
     assert _cmd(c, 176, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED  # all NaN
     assert _cmd(c, 176, 1, NAN, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
     assert _cmd(c, 176, 1, 9, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # unknown main
-    assert _cmd(c, 176, 1, 4, 4, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # mission
+    assert _cmd(c, 176, 1, 4, 4, t=0.0, st=st) == MAV_RESULT_ACCEPTED  # disarmed: any mode
+    assert c.prearm_failure(0.0) == "No valid mission available"  # ... but no arming in it
     assert _cmd(c, 22, t=0.0, st=st) == MAV_RESULT_ACCEPTED  # NaN = default altitude
     assert _cmd(c, 183, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED
     c.arm(0.0, st, "Armed", in_air=True)
@@ -288,7 +294,6 @@ def test_statustexts_and_acks_in_px4s_words() -> None:
     # modes PX4 has but the simulator does not fly, and unknown AUTO sub modes
     for (main, sub), text in [
         ((2, 0), "Switching to Altitude is currently not available\t"),
-        ((4, 4), "Switching to Mission is currently not available\t"),
         ((7, 0), "Switching to Stabilized is currently not available\t"),
         ((4, 1), "Unsupported auto mode\t"),
         ((4, 10), "Unsupported auto mode\t"),
@@ -316,14 +321,15 @@ def test_statustexts_and_acks_in_px4s_words() -> None:
 def test_failsafe_without_hold_when_com_fail_act_t_is_zero() -> None:
     c = Commander(ParamStore(values={"COM_FAIL_ACT_T": 0.0}), FakeActuator())
     st = FakeState(landed=False, z=-3.0)
-    c.on_attitude_target(_sp(0.0), st)
+    c.on_setpoint(_sp(0.0), st)
     _cmd(c, 400, 1, t=0.0, st=st)
     _cmd(c, 176, 1, 6, t=0.0, st=st)
     t = 0.0
     while c.mode is Mode.OFFBOARD:
         t = _run(c, st, t, t + 0.01)
     assert c.mode is Mode.RETURN and t == pytest.approx(1.0, abs=0.011)  # straight to the action
-    assert [s.text for s in c.outbox][-1] == "Failsafe activated\t"
+    assert [s.text for s in c.outbox][-2].startswith("Failsafe activated\t")
+    assert [s.text for s in c.outbox][-1].startswith("RTL: start return at")
     assert not any("entering Hold" in s.text for s in c.outbox)
 
 
@@ -477,8 +483,9 @@ def test_telemetry_is_the_true_state_at_vehicle_time() -> None:
     from conftest import free_port_offset
 
     from sim.config import SimConfig, SpawnConfig
-    from sim.mav.endpoint import euler_of
-    from sim.server import VehicleRuntime
+    from sim.rotation import euler_from_quat as euler_of
+    from sim.rotation import ned_to_frd
+    from sim.runtime import VehicleRuntime
 
     spawn = SpawnConfig(
         pos_ned_m=(3.0, -2.0, -6.0),
@@ -497,7 +504,7 @@ def test_telemetry_is_the_true_state_at_vehicle_time() -> None:
         link = rt.links[0]
         mav = mavlink2.MAVLink(None)
         msgs = {}
-        for build in rt.endpoint._builders.values():
+        for build in rt.endpoint.telemetry.builders.values():
             c, args = build(rt.endpoint.state(), t)
             m = mav.decode(bytearray(link.encoder.frame(c, *args)))
             msgs[m.get_type()] = m
@@ -515,7 +522,7 @@ def test_telemetry_is_the_true_state_at_vehicle_time() -> None:
         od = msgs["ODOMETRY"]
         assert od.time_usec == int(t * 1e6) and (od.x, od.y, od.z) == pytest.approx(p, abs=tol)
         assert list(od.q) == pytest.approx(q, abs=tol)
-        vb = ep.ned_to_body(q, v)  # body-frame velocity (FRD), as PX4 sends it
+        vb = ned_to_frd(q, v)  # body-frame velocity (FRD), as PX4 sends it
         assert (od.vx, od.vy, od.vz) == pytest.approx(vb, abs=tol)
         assert (od.frame_id, od.child_frame_id) == (1, 12)
         imu = msgs["HIGHRES_IMU"]
@@ -553,7 +560,7 @@ def _recording_runtime() -> tuple[Any, list[bytes]]:
     from conftest import free_port_offset
 
     from sim.config import SimConfig
-    from sim.server import VehicleRuntime
+    from sim.runtime import VehicleRuntime
 
     rt = VehicleRuntime(SimConfig().with_port_offset(free_port_offset(1)), 0, boot_unix_s=0.0)
     sent: list[bytes] = []
@@ -685,10 +692,10 @@ def test_heartbeat_identity_and_mode_table(sim_process: Callable[..., SimProcess
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
     assert c.conn.WIRE_PROTOCOL_VERSION == "2.0"
     for main, sub, custom, base in [
-        (3, 0, 196608, 81),
+        (3, 0, 196608, 89),
         (4, 6, 100925440, 29),
-        (1, 0, 65536, 65),
-        (6, 0, OFFBOARD_CUSTOM, 1),
+        (1, 0, 65536, 81),
+        (6, 0, OFFBOARD_CUSTOM, 29),
         (4, 3, HOLD_CUSTOM, 29),
     ]:
         assert c.set_mode(main, sub).result == MAV_RESULT_ACCEPTED  # disarmed: any mode

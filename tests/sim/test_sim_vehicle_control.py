@@ -7,9 +7,9 @@ import math
 import pytest
 
 from sim.airframe import Airframe
-from sim.dynamics import euler_from_quat, quat_from_euler
 from sim.position_control import PositionGains
 from sim.rate_control import RateController
+from sim.rotation import euler_from_quat, quat_from_euler
 from sim.vehicle import SimVehicle, Wind, benchmark_steps
 
 NAN = float("nan")

@@ -1,0 +1,116 @@
+"""The simulator in several processes: ``--vehicles N`` spread over worker processes (both cores
+busy), and ``python -m sim`` started as a child process for tests.
+
+A worker never outlives its parent: it asks the kernel for SIGTERM when the parent dies
+(Linux's PR_SET_PDEATHSIG) and its loop checks the parent's pid twice a second, so a parent
+killed with SIGKILL leaves no simulator behind. A worker that does not stop on SIGTERM within
+:data:`STOP_GRACE_S` is killed.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+from sim.config import SimConfig
+from sim.server import SimServer
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+STOP_GRACE_S = 5.0
+WATCH_INTERVAL_S = 0.2
+
+
+def banner(config: SimConfig, speed: float) -> str:
+    n = config.vehicles
+    head = (
+        f"sim: {n} vehicle{'s' if n != 1 else ''}, speed {speed:g}x, seed {config.seed}, "
+        f"physics {config.physics_hz:g} Hz"
+    )
+    parts = [head]
+    for lc in (config.onboard, config.gcs):
+        if not lc.enabled:
+            continue
+        if n == 1:
+            parts.append(f"{lc.name} udp {config.host}:{lc.bind_port} -> {lc.send_port}")
+        else:
+            parts.append(
+                f"{lc.name} udp {config.host}:{lc.bind_port}..{lc.bind_port + n - 1} -> "
+                f"{lc.send_port}..{lc.send_port + n - 1}"
+            )
+    parts.append(f"system ids 1..{n}" if n > 1 else "system id 1")
+    return "; ".join(parts)
+
+
+def default_processes(vehicles: int) -> int:
+    return max(1, min(vehicles, os.cpu_count() or 1))
+
+
+def _die_with_parent() -> None:
+    """Linux: the kernel sends SIGTERM when the parent dies (prctl PR_SET_PDEATHSIG); elsewhere
+    the loop's parent check (:class:`~sim.server.SimServer` ``parent_pid``) does it alone."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def _worker(
+    config: SimConfig, indices: list[int], speed: float, log_level: int, parent_pid: int
+) -> None:
+    logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    _die_with_parent()
+    server = SimServer(config, vehicle_indices=indices, speed=speed, parent_pid=parent_pid)
+    signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
+    signal.signal(signal.SIGINT, lambda *_: server.request_stop())
+    try:
+        server.run()
+    finally:
+        server.close()
+
+
+def run_processes(config: SimConfig, speed: float, processes: int, stop: threading.Event) -> int:
+    """Run the vehicles spread over ``processes`` worker processes until ``stop`` is set."""
+    ctx = multiprocessing.get_context("spawn")
+    chunks = [list(range(config.vehicles))[k::processes] for k in range(processes)]
+    level = logging.getLogger().getEffectiveLevel()
+    procs = [
+        ctx.Process(
+            target=_worker, args=(config, c, speed, level, os.getpid()), name=f"sim-worker-{k}"
+        )
+        for k, c in enumerate(chunks)
+        if c
+    ]
+    for p in procs:
+        p.start()
+    rc = 0
+    try:
+        while not stop.is_set():
+            if any(not p.is_alive() for p in procs):
+                rc = 1 if any(p.exitcode not in (0, None) for p in procs) else 0
+                break
+            stop.wait(WATCH_INTERVAL_S)
+    finally:
+        for p in procs:
+            if p.is_alive() and p.pid is not None:
+                os.kill(p.pid, signal.SIGTERM)
+        for p in procs:
+            p.join(STOP_GRACE_S)
+            if p.is_alive():
+                p.kill()
+                p.join(1.0)
+    return rc
+
+
+def start_subprocess(args: Sequence[str], **popen: Any) -> subprocess.Popen[bytes]:
+    """Start ``python -m sim ARGS`` with this interpreter (stop it with SIGTERM or SIGINT)."""
+    return subprocess.Popen([sys.executable, "-m", "sim", *args], **popen)

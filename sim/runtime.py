@@ -1,0 +1,189 @@
+"""One simulated vehicle put together: physics, parameters, mission store, commander (with its
+navigator) and the MAVLink endpoint with its links, stepped event by event on the vehicle's time.
+
+:meth:`VehicleRuntime.advance_to` steps the physics to the next thing that must happen on vehicle
+time (a stream message due, a commander tick at 100 Hz, a delayed packet), serves it, and goes on
+until the target time. Every event time is compared with the vehicle's time through
+:func:`sim.sim_time.is_due`, so an event at a multiple of the physics step is served at that step;
+and a step that serves nothing and advances nothing is an error that names the event, never a
+silent livelock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from sim.commander import COMMANDER_TICK_S, Commander
+from sim.config import LinkConfig, SimConfig
+from sim.geo import Home
+from sim.mav.endpoint import VehicleEndpoint
+from sim.mav.link import Link, Transport, UdpTransport
+from sim.mission import MissionStore
+from sim.params import ParamStore
+from sim.sim_time import TIME_TOLERANCE_S, is_due
+from sim.vehicle import SimVehicle
+
+#: ``transport_for(link config, vehicle index)``: how a link reaches the world (UDP by default).
+TransportFactory = Callable[[LinkConfig, int], Transport]
+#: Iterations of :meth:`VehicleRuntime.advance_to` that may pass without the vehicle's time moving
+#: (each serves at least one event); more means an event that is never consumed.
+MAX_IDLE_ITERATIONS = 10000
+
+
+def udp_transports(config: SimConfig) -> TransportFactory:
+    return lambda lc, index: UdpTransport(config.host, lc.bind_port + index)
+
+
+class VehicleRuntime:
+    """One vehicle: physics, commander, parameters and its MAVLink endpoint with two links."""
+
+    def __init__(
+        self,
+        config: SimConfig,
+        index: int,
+        *,
+        boot_unix_s: float,
+        transport_for: TransportFactory | None = None,
+    ) -> None:
+        self.index = index
+        self.system_id = index + 1
+        self.name = f"vehicle {self.system_id}"
+        cfg = config
+        spawn = cfg.spawn_for(index)
+        self.vehicle = SimVehicle(
+            cfg.airframe,
+            physics_hz=cfg.physics_hz,
+            wind=cfg.wind,
+            noise=cfg.noise,
+            seed=cfg.seed * 1000 + index,
+            rate_loop_ideal=cfg.rate_loop_ideal,
+        )
+        yaw = math.radians(spawn.yaw_deg)
+        ground = (spawn.pos_ned_m[0], spawn.pos_ned_m[1], 0.0)
+        if spawn.airborne:
+            self.vehicle.spawn_airborne(
+                spawn.pos_ned_m, spawn.vel_ned_m_s, spawn.accel_ned_m_s2, yaw
+            )
+        else:
+            self.vehicle.spawn_on_ground(ground, yaw)
+        values = dict(cfg.params)
+        values["MPC_THR_HOVER"] = round(cfg.airframe.hover_thrust_norm, 6)
+        values["MAV_SYS_ID"] = self.system_id
+        self.params = ParamStore(values=values)
+        origin = ground if cfg.local_origin == "vehicle" else (0.0, 0.0, 0.0)
+        self.mission = MissionStore()
+        self.commander = Commander(
+            self.params,
+            self.vehicle,
+            home=Home(ground, cfg.geo.alt_amsl_m - ground[2]),
+            geo=cfg.geo,
+            mission=self.mission,
+            name=self.name,
+        )
+        self.links = self._open_links(cfg, index, transport_for or udp_transports(cfg))
+        self.endpoint = VehicleEndpoint(
+            vehicle=self.vehicle,
+            commander=self.commander,
+            params=self.params,
+            links=self.links,
+            system_id=self.system_id,
+            geo=cfg.geo,
+            local_origin_ned_m=origin,
+            home_ned_m=ground,
+            boot_unix_s=boot_unix_s,
+            name=self.name,
+            mission=self.mission,
+        )
+        if spawn.airborne:
+            st = self.vehicle.state
+            self.commander.arm(0.0, st, "Armed by spawn (airborne)", in_air=True)
+            self.commander.outbox.clear()
+        self.next_tick_s = 0.0
+
+    def _open_links(
+        self, cfg: SimConfig, index: int, transport_for: TransportFactory
+    ) -> list[Link]:
+        links: list[Link] = []
+        try:
+            for lc in (cfg.onboard, cfg.gcs):
+                if not lc.enabled:
+                    continue
+                links.append(
+                    Link(
+                        name=lc.name,
+                        transport=transport_for(lc, index),
+                        default_peer=(cfg.host, lc.send_port + index),
+                        system_id=self.system_id,
+                        rates_hz=lc.rates_by_id(),
+                        uplink=lc.uplink,
+                        downlink=lc.downlink,
+                        seed=cfg.seed * 1000 + index,
+                    )
+                )
+        except OSError:
+            for link in links:
+                link.close()
+            raise
+        return links
+
+    @property
+    def time_s(self) -> float:
+        return float(self.vehicle.time_s)
+
+    def next_event_s(self) -> float:
+        return min(self.next_tick_s, self.endpoint.next_event_s())
+
+    def advance_to(self, target_s: float) -> None:
+        """Step physics to ``target_s`` (within one step), serving every event on the way."""
+        v = self.vehicle
+        dt = v.dt_s
+        idle = 0
+        while True:
+            t = v.time_s
+            ev = self.next_event_s()
+            if ev > target_s + TIME_TOLERANCE_S:
+                n = int((target_s - t) / dt + 1e-9)
+                if n > 0:
+                    v.step(n)
+                return
+            n = 0 if is_due(ev, t) else max(1, math.ceil((ev - t) / dt - 1e-9))
+            if n > 0:
+                v.step(n)
+                idle = 0
+            else:
+                idle += 1
+                if idle > MAX_IDLE_ITERATIONS:
+                    raise RuntimeError(
+                        f"{self.name}: the event at t={ev!r} s is due at t={v.time_s!r} s but "
+                        "nothing consumes it (simulation would livelock)"
+                    )
+            self._serve(v.time_s)
+
+    def _serve(self, t: float) -> None:
+        cm, ep = self.commander, self.endpoint
+        if is_due(self.next_tick_s, t):
+            cm.tick(t, ep.state())
+            self.next_tick_s += COMMANDER_TICK_S
+            ep.tick(t)
+        ep.emit_due(t)
+
+    def receive(self, link: Link) -> None:
+        now = self.time_s
+        for data, addr in link.receive(now):
+            self.endpoint.handle_datagram(link, data, addr, now)
+
+    def close(self) -> None:
+        for link in getattr(self, "links", []):
+            link.close()
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "system_id": self.system_id,
+            "time_s": self.time_s,
+            "mode": self.commander.mode.name,
+            "armed": self.commander.armed,
+            "counters": dict(self.endpoint.counters),
+            "links": {lk.name: dict(lk.counters) for lk in self.links},
+        }
