@@ -22,7 +22,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from sim.config import SimConfig
-from sim.server import SimServer
+from sim.server import SimServer, default_processes
+
+__all__ = ["banner", "default_processes", "run_processes", "start_subprocess"]
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 STOP_GRACE_S = 5.0
@@ -48,10 +50,6 @@ def banner(config: SimConfig, speed: float) -> str:
             )
     parts.append(f"system ids 1..{n}" if n > 1 else "system id 1")
     return "; ".join(parts)
-
-
-def default_processes(vehicles: int) -> int:
-    return max(1, min(vehicles, os.cpu_count() or 1))
 
 
 def _die_with_parent() -> None:

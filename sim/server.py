@@ -37,6 +37,10 @@ PARENT_CHECK_S = 0.5  # wall seconds between checks that the parent process stil
 _RX_OK = {"rx_messages", "rx_commands", "rx_setpoints", "rx_heartbeats"}
 
 
+def default_processes(vehicles: int) -> int:
+    return max(1, min(vehicles, os.cpu_count() or 1))
+
+
 @dataclass
 class RunStats:
     wall_s: float = 0.0
