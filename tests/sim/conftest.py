@@ -1,4 +1,8 @@
-"""Fixtures that start the simulator on free loopback ports and talk to it with pymavlink.
+"""Fixtures that start the simulator on loopback ports and talk to it with pymavlink.
+
+Ports: every simulator gets a PX4-style port offset held by :func:`etmav.core.ports.reserve_offset`
+(a flock, kept until the test ends), so no two tests or etmav processes pick the same ports and
+nothing is probed and released.
 
 ``sim_process(...)`` runs ``python -m sim`` as a child process (robust: the test's own Python work
 cannot starve the simulator of the GIL); the in-process API (``SimServer(...).start()``) is used where
@@ -9,7 +13,6 @@ from __future__ import annotations
 
 import math
 import os
-import random
 import signal
 import socket
 import subprocess
@@ -23,38 +26,57 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sim.config import GCS_BIND_PORT, GCS_SEND_PORT, ONBOARD_BIND_PORT, ONBOARD_SEND_PORT
+from etmav.core.ports import PortReservation, reserve_offset
+from sim.config import GCS_SEND_PORT, ONBOARD_SEND_PORT
 from sim.processes import start_subprocess
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 245, 190  # MAVSDK's ground-station identity
 NAN = math.nan
 
+# PX4's "onboard" profile (PX4.md), plus the simulated GNSS at 5 Hz and the fixed 1 Hz heartbeat
+ONBOARD_HZ = {
+    "ATTITUDE": 100,
+    "ATTITUDE_QUATERNION": 50,
+    "HIGHRES_IMU": 50,
+    "GLOBAL_POSITION_INT": 50,
+    "LOCAL_POSITION_NED": 30,
+    "ODOMETRY": 30,
+    "ALTITUDE": 10,
+    "ATTITUDE_TARGET": 10,
+    "VFR_HUD": 10,
+    "TIMESYNC": 10,
+    "EXTENDED_SYS_STATE": 5,
+    "SYS_STATUS": 5,
+    "GPS_RAW_INT": 5,
+    "SYSTEM_TIME": 1,
+    "HOME_POSITION": 0.5,
+    "BATTERY_STATUS": 0.5,
+    "MISSION_CURRENT": 1,
+    "HEARTBEAT": 1,
+}
 
-def _udp_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
-
-def free_port_offset(vehicles: int = 1) -> int:
-    """An offset K such that every port of ``vehicles`` instances (+K) is free right now."""
-    rng = random.Random(os.getpid() ^ time.monotonic_ns())
-    for _ in range(200):
-        k = rng.randrange(1000, 40000, 10)
-        ports = [
-            base + k + i
-            for base in (ONBOARD_BIND_PORT, ONBOARD_SEND_PORT, GCS_BIND_PORT, GCS_SEND_PORT)
-            for i in range(vehicles)
-        ]
-        if all(_udp_free(p) for p in ports):
-            return k
-    raise RuntimeError("no free block of UDP ports found")
+GCS_HZ = {
+    "ATTITUDE": 15,
+    "GLOBAL_POSITION_INT": 5,
+    "VFR_HUD": 4,
+    "ATTITUDE_TARGET": 2,
+    "LOCAL_POSITION_NED": 1,
+    "ALTITUDE": 1,
+    "TIMESYNC": 10,
+    "EXTENDED_SYS_STATE": 1,
+    "SYS_STATUS": 1,
+    "GPS_RAW_INT": 1,
+    "SYSTEM_TIME": 1,
+    "HOME_POSITION": 0.5,
+    "BATTERY_STATUS": 0.5,
+    "MISSION_CURRENT": 1,
+    "HEARTBEAT": 1,
+    "ATTITUDE_QUATERNION": 0,
+    "HIGHRES_IMU": 0,
+    "ODOMETRY": 0,
+}
 
 
 @dataclass
@@ -203,9 +225,12 @@ class MavClient:
 def sim_process(tmp_path: Path) -> Iterator[Callable[..., SimProcess]]:
     """``sim_process(vehicles=1, speed=10, args=[...])`` starts a simulator; all stop at teardown."""
     started: list[SimProcess] = []
+    held: list[PortReservation] = []
 
     def start(vehicles: int = 1, speed: float = 10.0, args: list[str] | None = None) -> SimProcess:
-        offset = free_port_offset(vehicles)
+        reservation = reserve_offset(vehicles)
+        held.append(reservation)
+        offset = reservation.offset
         log_path = tmp_path / f"sim{len(started)}.log"
         env = dict(os.environ)
         env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
@@ -229,6 +254,8 @@ def sim_process(tmp_path: Path) -> Iterator[Callable[..., SimProcess]]:
     yield start
     for sp in started:
         sp.stop()
+    for r in held:
+        r.close()
 
 
 def pack(msg: Any, seq: int = 0, sysid: int = GCS_SYSID, compid: int = GCS_COMPID) -> bytes:

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import REPO, MavClient, SimProcess, free_port_offset
+from conftest import REPO, MavClient, SimProcess
 
 from etmav.core.errors import ConfigError
 from sim import cli
 from sim.config import SimConfig, load_config, parse_config
+from sim.mav.link import MemoryTransport
 from sim.runtime import VehicleRuntime
 from sim.server import SimServer
 
@@ -150,10 +151,9 @@ def test_multi_vehicle_process_split_stops_cleanly(sim_process: Callable[..., Si
     assert sim.proc.wait(15) == 0
 
 
-def _in_process(data: dict[str, object], **kw: object) -> tuple[SimServer, SimConfig]:
-    offset = free_port_offset(1)
+def _in_process(data: dict[str, object], offset: int) -> tuple[SimServer, SimConfig]:
     cfg = parse_config_dict(data).with_port_offset(offset)
-    return SimServer(cfg, **kw).start(), cfg  # type: ignore[arg-type]
+    return SimServer(cfg).start(), cfg
 
 
 def parse_config_dict(data: object) -> SimConfig:
@@ -162,7 +162,7 @@ def parse_config_dict(data: object) -> SimConfig:
     return parse_config(Reader(data))
 
 
-def test_airborne_spawn_is_armed_in_hold_with_consistent_state() -> None:
+def test_airborne_spawn_is_armed_in_hold_with_consistent_state(port_offset: int) -> None:
     server, cfg = _in_process(
         {
             "spawn": {
@@ -177,7 +177,8 @@ def test_airborne_spawn_is_armed_in_hold_with_consistent_state() -> None:
             },
             "run": {"speed": 2.0},
             "home": {"local_origin": "world"},
-        }
+        },
+        port_offset,
     )
     try:
         c = MavClient(cfg.onboard.send_port)
@@ -195,12 +196,13 @@ def test_airborne_spawn_is_armed_in_hold_with_consistent_state() -> None:
         server.stop()
 
 
-def test_downlink_loss_and_duplication_are_applied() -> None:
+def test_downlink_loss_and_duplication_are_applied(port_offset: int) -> None:
     server, cfg = _in_process(
         {
             "network": {"onboard": {"faults": {"downlink": {"loss": 0.5, "duplicate": 0.2}}}},
             "run": {"speed": 5.0, "seed": 3},
-        }
+        },
+        port_offset,
     )
     try:
         c = MavClient(cfg.onboard.send_port)
@@ -223,12 +225,13 @@ def test_downlink_loss_and_duplication_are_applied() -> None:
         server.stop()
 
 
-def test_uplink_delay_and_jitter_are_on_vehicle_time() -> None:
+def test_uplink_delay_and_jitter_are_on_vehicle_time(port_offset: int) -> None:
     server, cfg = _in_process(
         {
             "network": {"onboard": {"faults": {"uplink": {"delay_s": 0.5, "jitter_s": 0.05}}}},
             "run": {"speed": 5.0},
-        }
+        },
+        port_offset,
     )
     try:
         c = MavClient(cfg.onboard.send_port)
@@ -259,8 +262,8 @@ def test_runs_are_deterministic_for_a_seed() -> None:
     }
     results = []
     for _ in range(2):
-        cfg = parse_config_dict(data).with_port_offset(free_port_offset(1))
-        rt = VehicleRuntime(cfg, 0, boot_unix_s=0.0)
+        cfg = parse_config_dict(data)
+        rt = VehicleRuntime(cfg, 0, boot_unix_s=0.0, transport_for=lambda lc, i: MemoryTransport())
         try:
             rt.advance_to(3.0)
             results.append((rt.vehicle.state, rt.vehicle.imu_sample()))

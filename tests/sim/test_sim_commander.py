@@ -1,0 +1,337 @@
+"""PX4's commander rules as pure units: the commander with a fake actuator and hand-moved time.
+
+Timing assertions use the vehicle's own clock (time_boot_ms / time_usec / TIMESYNC), never the
+wall, so they hold on a loaded machine.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+from conftest import NAN
+
+from sim.commander import Commander
+from sim.modes import (
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_RESULT_UNSUPPORTED,
+    Mode,
+)
+from sim.params import ParamStore
+from sim.setpoints import validate_attitude_target
+
+HOLD_CUSTOM = 50593792
+OFFBOARD_CUSTOM = 393216
+RETURN_CUSTOM = 84148224
+
+
+# =================================================================================================
+# Units: commander
+
+
+class FakeActuator:
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, tuple[Any, ...]]] = []
+
+    def command_motors_off(self) -> None:
+        self.calls.append(("off", ()))
+
+    def command_rates(self, rates: Any, thrust: float) -> None:
+        assert all(math.isfinite(x) for x in rates) and math.isfinite(thrust)
+        self.calls.append(("rates", (tuple(rates), thrust)))
+
+    def command_attitude(self, q: Any, thrust: float, yaw_rate: float | None = None) -> None:
+        assert all(math.isfinite(x) for x in q) and math.isfinite(thrust)
+        self.calls.append(("attitude", (tuple(q), thrust, yaw_rate)))
+
+    def command_trajectory(self, sp: Any, limits: Any = None) -> None:
+        assert sp.problem() is None
+        # what the tests look at: a position hold, or a velocity (per axis, NaN = not given)
+        if all(math.isfinite(x) for x in sp.pos_ned_m):
+            self.calls.append(("position", (tuple(sp.pos_ned_m), sp.yaw_rad)))
+        else:
+            self.calls.append(("velocity", (tuple(sp.vel_ned_m_s), sp.yaw_rad)))
+
+    @property
+    def last(self) -> str:
+        return self.calls[-1][0]
+
+
+class FakeState:
+    def __init__(self, landed: bool = True, z: float = 0.0) -> None:
+        self.pos_ned_m = (0.0, 0.0, z)
+        self.quat_wxyz = (1.0, 0.0, 0.0, 0.0)
+        self.landed = landed
+
+
+def _cmd(c: Commander, command: int, *p: float, t: float, st: FakeState) -> int:
+    params = list(p) + [NAN] * (7 - len(p))
+    return c.handle_command(command, params, t, st).result
+
+
+def _sp(t: float, thrust: float = 0.6) -> Any:
+    sp = validate_attitude_target(t, 128, (0, 0, 0, 0), (0.0, 0.0, 0.0), thrust)
+    assert not isinstance(sp, str)
+    return sp
+
+
+def _run(c: Commander, st: FakeState, t0: float, t1: float, dt: float = 0.01) -> float:
+    t = t0
+    while t < t1 - 1e-12:
+        t = round(t + dt, 9)
+        c.tick(t, st)
+    return t
+
+
+def test_commander_boots_in_hold_disarmed_with_px4_heartbeat_fields() -> None:
+    c = Commander(ParamStore(), FakeActuator())
+    assert (c.mode, c.armed, c.custom_mode, c.base_mode, c.system_status) == (
+        Mode.HOLD,
+        False,
+        HOLD_CUSTOM,
+        29,
+        3,
+    )
+    for mode, custom, base in [
+        (Mode.MANUAL, 65536, 81),  # PX4: MANUAL_INPUT | STABILIZE on a multicopter
+        (Mode.POSCTL, 196608, 89),  # + GUIDED
+        (Mode.TAKEOFF, 33816576, 29),
+        (Mode.LAND, 100925440, 29),
+        (Mode.RETURN, RETURN_CUSTOM, 29),
+        (Mode.OFFBOARD, OFFBOARD_CUSTOM, 29),  # PX4: AUTO | GUIDED | STABILIZE, as the auto modes
+    ]:
+        assert (mode.custom_mode, mode.base_flags) == (custom, base)
+
+
+def test_offboard_refused_when_armed_without_signal_and_accepted_with_it() -> None:
+    act = FakeActuator()
+    c = Commander(ParamStore(), act)
+    st = FakeState()
+    assert _cmd(c, 400, 1, 0, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+    assert _cmd(c, 176, 1, 6, 0, t=0.1, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert [s.text for s in c.outbox][-1] == "Switching to Offboard is currently not available\t"
+    assert c.mode is Mode.HOLD
+    c.on_setpoint(_sp(0.2), st)
+    assert _cmd(c, 176, 1, 6, 0, t=0.25, st=st) == MAV_RESULT_ACCEPTED
+    assert c.mode is Mode.OFFBOARD and act.last == "rates"
+
+
+def test_setpoints_without_thrust_are_no_proof_of_life() -> None:
+    assert validate_attitude_target(0.0, 128 | 64, (0, 0, 0, 0), (0, 0, 0), 0.5) == "no_thrust"
+    assert (
+        validate_attitude_target(0.0, 128 | 1, (0, 0, 0, 0), (0, 0, 0), 0.5) == "rates_incomplete"
+    )
+    assert validate_attitude_target(0.0, 128, (0, 0, 0, 0), (NAN, 0, 0), 0.5) == "nonfinite"
+    assert validate_attitude_target(0.0, 128, (0, 0, 0, 0), (0, 0, 0), math.inf) == "nonfinite"
+    assert validate_attitude_target(0.0, 0, (NAN, 0, 0, 0), (0, 0, 0), 0.5) == "nonfinite"
+    assert validate_attitude_target(0.0, 0, (0, 0, 0, 0), (0, 0, 0), 0.5) == "bad_quaternion"
+    # ignored fields may hold anything, even NaN
+    sp = validate_attitude_target(0.0, 128 | 4, (NAN,) * 4, (0.1, 0.2, NAN), 2.0)
+    assert not isinstance(sp, str)
+    assert sp.rates_frd_rad_s == (0.1, 0.2, 0.0) and sp.thrust_norm == 1.0
+    sp = validate_attitude_target(0.0, 7, (1.2, 0, 0, 0), (NAN,) * 3, 0.5)
+    assert not isinstance(sp, str) and sp.quat_wxyz == (1.0, 0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("loss_t", [0.5, 1.0, 2.0])
+def test_offboard_loss_holds_within_loss_time_then_fallback(loss_t: float) -> None:
+    params = ParamStore(values={"COM_OF_LOSS_T": loss_t})
+    act = FakeActuator()
+    c = Commander(params, act)
+    st = FakeState(landed=False, z=-3.0)
+    c.on_setpoint(_sp(0.0), st)
+    _cmd(c, 400, 1, t=0.0, st=st)
+    _cmd(c, 176, 1, 6, t=0.0, st=st)
+    t = 0.0
+    while t < 1.0:  # 20 Hz stream
+        t = _run(c, st, t, t + 0.05)
+        c.on_setpoint(_sp(t), st)
+    last = t
+    while c.mode is Mode.OFFBOARD:
+        t = _run(c, st, t, t + 0.01)
+    assert loss_t <= t - last <= loss_t + 0.011
+    assert c.mode is Mode.HOLD and c.system_status == 5 and act.last == "position"
+    texts = [s.text for s in c.outbox]
+    assert texts[-1] == "Failsafe activated, entering Hold for 5 seconds\t"
+    # after COM_FAIL_ACT_T: NAV_RCL_ACT (Return), since the Position fallback needs RC
+    fs = t
+    while c.mode is Mode.HOLD:
+        t = _run(c, st, t, t + 0.01)
+    assert t - fs == pytest.approx(5.0, abs=0.011)
+    assert c.mode is Mode.RETURN and c.user_mode is Mode.RETURN and c.system_status == 4
+    assert [s.text for s in c.outbox][-2:] == [
+        "Failsafe activated\t",
+        "RTL: start return at 491 m (3 m above destination)\t",  # home 488 m AMSL, here 3 m
+    ]
+    # the stream coming back does not undo a failsafe action that has run
+    c.on_setpoint(_sp(t), st)
+    _run(c, st, t, t + 0.1)
+    assert c.mode is Mode.RETURN
+
+
+def test_offboard_signal_back_during_hold_delay_resumes_offboard_and_user_mode_wins() -> None:
+    c = Commander(ParamStore(), FakeActuator())
+    st = FakeState(landed=False, z=-3.0)
+    c.on_setpoint(_sp(0.0), st)
+    _cmd(c, 400, 1, t=0.0, st=st)
+    _cmd(c, 176, 1, 6, t=0.0, st=st)
+    t = _run(c, st, 0.0, 1.5)
+    assert c.mode is Mode.HOLD and c.failsafe is not None
+    c.on_setpoint(_sp(t), st)
+    assert c.mode is Mode.OFFBOARD and c.failsafe is None
+    t = _run(c, st, t, t + 1.5)
+    assert c.mode is Mode.HOLD
+    assert _cmd(c, 176, 1, 4, 6, t=t, st=st) == MAV_RESULT_ACCEPTED  # user: LAND
+    t = _run(c, st, t, t + 6.0)
+    assert c.mode is Mode.LAND and c.failsafe is None
+
+
+def test_fallback_parameters_are_honoured() -> None:
+    for act_param, expect in [(4, Mode.LAND), (5, Mode.HOLD), (3, Mode.RETURN)]:
+        c = Commander(
+            ParamStore(values={"COM_OBL_RC_ACT": act_param, "COM_FAIL_ACT_T": 0.0}), FakeActuator()
+        )
+        st = FakeState(landed=False, z=-3.0)
+        c.on_setpoint(_sp(0.0), st)
+        _cmd(c, 400, 1, t=0.0, st=st)
+        _cmd(c, 176, 1, 6, t=0.0, st=st)
+        _run(c, st, 0.0, 1.1)
+        assert c.mode is expect and c.user_mode is expect
+    # Disarm (7) and Terminate (6) are never delayed by a Hold (PX4's failsafe framework)
+    for act_param in (7, 6):
+        c = Commander(ParamStore(values={"COM_OBL_RC_ACT": act_param}), FakeActuator())
+        st = FakeState(landed=False, z=-3.0)
+        c.on_setpoint(_sp(0.0), st)
+        _cmd(c, 400, 1, t=0.0, st=st)
+        _cmd(c, 176, 1, 6, t=0.0, st=st)
+        _run(c, st, 0.0, 1.011)
+        assert not c.armed and c.mode is Mode.OFFBOARD  # the mode stays: PX4 disarms in it
+        assert [s.text for s in c.outbox][-2:] == ["Failsafe activated\t", "Disarmed by failsafe\t"]
+
+
+def test_auto_disarm_preflight_and_after_landing() -> None:
+    act = FakeActuator()
+    c = Commander(ParamStore(), act)
+    st = FakeState(landed=True)
+    _cmd(c, 400, 1, t=0.0, st=st)
+    t = 0.0
+    while c.armed:
+        t = _run(c, st, t, t + 0.01)
+    assert t == pytest.approx(11.0, abs=0.011)  # COM_DISARM_PRFLT 10 s + land detector 1 s
+    assert c.outbox[-1].text == "Disarmed by auto preflight disarming\t" and act.last == "off"
+
+    _cmd(c, 400, 1, t=t, st=st)
+    st.landed = False
+    t = _run(c, st, t, t + 3.0)
+    assert c.takeoff_detected
+    # disarm in the air: refused unless forced
+    assert _cmd(c, 400, 0, t=t, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.outbox[-1].text == "Disarming denied: not landed\t" and c.armed
+    assert _cmd(c, 21, t=t, st=st) == MAV_RESULT_ACCEPTED and act.last == "velocity"
+    t = _run(c, st, t, t + 2.0)
+    st.landed = True
+    landed_at = t
+    while c.armed:
+        t = _run(c, st, t, t + 0.01)
+    assert t - landed_at == pytest.approx(2.0, abs=0.021)
+    assert c.outbox[-1].text == "Disarmed by landing\t"
+
+
+def test_forced_disarm_in_air_and_nan_params_never_crash() -> None:
+    c = Commander(ParamStore(), FakeActuator())
+    st = FakeState(landed=False, z=-5.0)
+    # PX4: lroundf(param1) must be 0 or 1, else "Unsupported ARM_DISARM param" (UNSUPPORTED)
+    assert _cmd(c, 400, NAN, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED
+    assert _cmd(c, 400, 1.5, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED and not c.armed
+    assert c.outbox[-1].text == "Unsupported ARM_DISARM param: 1.500\t"
+    assert _cmd(c, 400, 0.4, t=0.0, st=st) == MAV_RESULT_ACCEPTED and not c.armed  # 0: disarm
+    assert _cmd(c, 176, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED  # all NaN
+    assert _cmd(c, 176, 1, NAN, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert _cmd(c, 176, 1, 9, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # unknown main
+    assert _cmd(c, 176, 1, 4, 4, t=0.0, st=st) == MAV_RESULT_ACCEPTED  # disarmed: any mode
+    assert c.prearm_failure(0.0) == "No valid mission available"  # ... but no arming in it
+    assert _cmd(c, 22, t=0.0, st=st) == MAV_RESULT_ACCEPTED  # NaN = default altitude
+    assert _cmd(c, 183, t=0.0, st=st) == MAV_RESULT_UNSUPPORTED
+    c.arm(0.0, st, "Armed", in_air=True)
+    assert _cmd(c, 400, 0, 21196, t=0.1, st=st) == MAV_RESULT_ACCEPTED and not c.armed
+
+
+def test_statustexts_and_acks_in_px4s_words() -> None:
+    """The texts of PX4's Commander / failsafe framework (tab-terminated: they are also events),
+    and its COMMAND_ACK results for the same requests."""
+    c = Commander(ParamStore(), FakeActuator())
+    st = FakeState()
+    texts = lambda: [s.text for s in c.outbox]
+    # arming in OFFBOARD without a signal: a failing check; PX4 names none in the STATUSTEXT
+    assert _cmd(c, 176, 1, 6, t=0.0, st=st) == MAV_RESULT_ACCEPTED  # disarmed: any mode
+    assert _cmd(c, 400, 1, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert texts()[-1] == "Arming denied: Resolve system health failures first\t"
+    for main, sub in ((4, 6), (4, 5)):  # Land and Return prevent arming
+        assert _cmd(c, 176, 1, main, sub, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+        assert _cmd(c, 400, 1, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED and not c.armed
+        assert c.prearm_failure(0.0) == "Mode not suitable for arming"
+    # modes PX4 has but the simulator does not fly, and unknown AUTO sub modes
+    for (main, sub), text in [
+        ((2, 0), "Switching to Altitude is currently not available\t"),
+        ((7, 0), "Switching to Stabilized is currently not available\t"),
+        ((4, 1), "Unsupported auto mode\t"),
+        ((4, 10), "Unsupported auto mode\t"),
+    ]:
+        assert _cmd(c, 176, 1, main, sub, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
+        assert texts()[-1] == text
+    n = len(c.outbox)
+    assert _cmd(c, 176, 1, 99, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # (PX4.md)
+    assert len(c.outbox) == n  # no words for it in PX4
+    assert _cmd(c, 176, 1, 4, 3, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+    assert len(c.outbox) == n  # PX4 says nothing about a mode change itself
+    assert _cmd(c, 400, 0.6, t=0.0, st=st) == MAV_RESULT_ACCEPTED and c.armed  # lroundf
+    assert texts()[-1] == "Armed by external command\t"
+    st.landed = False
+    _run(c, st, 0.0, 0.1)
+    assert texts()[-1] == "Takeoff detected\t"
+    assert _cmd(c, 21, t=0.1, st=st) == MAV_RESULT_ACCEPTED
+    assert texts()[-1] == "Landing at current position\t"
+    assert _cmd(c, 20, t=0.1, st=st) == MAV_RESULT_ACCEPTED
+    assert texts()[-1] == "Returning to launch\t"
+    assert _cmd(c, 400, 0, 21195.6, t=0.1, st=st) == MAV_RESULT_ACCEPTED and not c.armed
+    assert texts()[-1] == "Disarmed by external command\t"
+
+
+def test_failsafe_without_hold_when_com_fail_act_t_is_zero() -> None:
+    c = Commander(ParamStore(values={"COM_FAIL_ACT_T": 0.0}), FakeActuator())
+    st = FakeState(landed=False, z=-3.0)
+    c.on_setpoint(_sp(0.0), st)
+    _cmd(c, 400, 1, t=0.0, st=st)
+    _cmd(c, 176, 1, 6, t=0.0, st=st)
+    t = 0.0
+    while c.mode is Mode.OFFBOARD:
+        t = _run(c, st, t, t + 0.01)
+    assert c.mode is Mode.RETURN and t == pytest.approx(1.0, abs=0.011)  # straight to the action
+    assert [s.text for s in c.outbox][-2].startswith("Failsafe activated\t")
+    assert [s.text for s in c.outbox][-1].startswith("RTL: start return at")
+    assert not any("entering Hold" in s.text for s in c.outbox)
+
+
+def test_takeoff_climbs_to_mis_takeoff_alt_then_holds() -> None:
+    act = FakeActuator()
+    c = Commander(ParamStore(), act)
+    st = FakeState()
+    _cmd(c, 22, t=0.0, st=st)
+    _cmd(c, 400, 1, t=0.0, st=st)
+    assert c.mode is Mode.TAKEOFF and act.calls[-1] == ("position", ((0.0, 0.0, -2.5), 0.0))
+    st.landed, st.pos_ned_m = False, (0.0, 0.0, -2.45)
+    c.tick(1.0, st)
+    assert c.mode is Mode.HOLD and act.calls[-1] == ("position", ((0.0, 0.0, -2.5), 0.0))
+
+
+def test_posctl_and_manual_hold_position_like_hold() -> None:
+    act = FakeActuator()
+    c = Commander(ParamStore(), act)
+    st = FakeState(landed=False, z=-4.0)
+    c.arm(0.0, st, "Armed", in_air=True)
+    for main in (3, 1):
+        st.pos_ned_m = (1.0 * main, 2.0, -4.0)
+        assert _cmd(c, 176, 1, main, 0, t=0.1, st=st) == MAV_RESULT_ACCEPTED
+        assert act.calls[-1] == ("position", ((1.0 * main, 2.0, -4.0), 0.0))
