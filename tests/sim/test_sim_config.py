@@ -283,3 +283,40 @@ def test_python_m_sim_help() -> None:
         check=False,
     )
     assert out.returncode == 0 and "--port-offset" in out.stdout and "14540" in out.stdout
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has ended; only its exit status waits to be collected
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+def test_workers_end_when_the_parent_is_killed(sim_process: Callable[..., SimProcess]) -> None:
+    """SIGKILL of the parent of a multi-process run leaves no simulator worker behind."""
+    sim = sim_process(vehicles=2, speed=5, args=["--processes", "2"])
+    for i in range(2):
+        assert sim.client(sim.onboard_port(i)).target_system == i + 1  # both workers run
+    workers = [p for p in _children(sim.proc.pid) if _alive(p)]
+    assert len(workers) >= 2, workers
+    sim.proc.send_signal(signal.SIGKILL)
+    sim.proc.wait(5)
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end and any(_alive(p) for p in workers):
+        time.sleep(0.05)  # polling the condition (workers gone) until the deadline
+    assert not [p for p in workers if _alive(p)], "orphaned simulator workers"
