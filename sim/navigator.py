@@ -20,6 +20,7 @@ Return after a mission's RTL item), or None.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -337,6 +338,9 @@ class Navigator:
         target = (c[0] + r * math.cos(a), c[1] + r * math.sin(a), c[2])
         sign = 1.0 if o.radius_m > 0 else -1.0
         vel = (-o.speed_m_s * math.sin(a) * sign, o.speed_m_s * math.cos(a) * sign, 0.0)
+        centripetal = o.speed_m_s**2 / r  # towards the centre, fed forward
+        acc = (-centripetal * math.cos(a), -centripetal * math.sin(a), NAN)
         yaw = math.atan2(c[1] - target[1], c[0] - target[0]) if o.face_center else NAN
-        sp = TrajectorySetpoint(pos_ned_m=target, vel_ned_m_s=vel, yaw_rad=yaw)
-        self._fly(sp, auto_limits(self.params, max(abs(o.speed_m_s) * 1.5, 1.0)))
+        sp = TrajectorySetpoint(pos_ned_m=target, vel_ned_m_s=vel, accel_ned_m_s2=acc, yaw_rad=yaw)
+        limits = auto_limits(self.params, max(abs(o.speed_m_s) * 1.5, 1.0))
+        self._fly(sp, dataclasses.replace(limits, smooth=False))  # the circle is smooth already
