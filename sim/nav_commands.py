@@ -82,16 +82,14 @@ def handle_nav_command(
     if command == MAV_CMD_NAV_TAKEOFF:
         c.navigator.set_takeoff_altitude(float(p[6]) if _given(p[6]) else None)
         return c.user_mode_change(Mode.TAKEOFF, now_s, state)
-    if command == MAV_CMD_NAV_LAND:
-        outcome = c.user_mode_change(Mode.LAND, now_s, state)
-        if outcome.result == MAV_RESULT_ACCEPTED:
+    if command in (MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH):
+        # Land and Return are always accepted (no requirement can fail); PX4's commander says
+        # so before its navigator starts the mode and says how
+        if command == MAV_CMD_NAV_LAND:
             c.say(MAV_SEVERITY_INFO, "Landing at current position")
-        return outcome
-    if command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
-        outcome = c.user_mode_change(Mode.RETURN, now_s, state)
-        if outcome.result == MAV_RESULT_ACCEPTED:
-            c.say(MAV_SEVERITY_INFO, "Returning to launch")
-        return outcome
+            return c.user_mode_change(Mode.LAND, now_s, state)
+        c.say(MAV_SEVERITY_INFO, "Returning to launch")
+        return c.user_mode_change(Mode.RETURN, now_s, state)
     handler = _HANDLERS.get(command)
     return None if handler is None else handler(c, p, now_s, state, frame)
 

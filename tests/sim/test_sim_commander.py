@@ -15,6 +15,7 @@ from conftest import NAN
 from sim.commander import Commander
 from sim.modes import (
     MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
     MAV_RESULT_TEMPORARILY_REJECTED,
     MAV_RESULT_UNSUPPORTED,
     Mode,
@@ -294,7 +295,10 @@ def test_statustexts_and_acks_in_px4s_words() -> None:
     assert _cmd(c, 21, t=0.1, st=st) == MAV_RESULT_ACCEPTED
     assert texts()[-1] == "Landing at current position\t"
     assert _cmd(c, 20, t=0.1, st=st) == MAV_RESULT_ACCEPTED
-    assert texts()[-1] == "Returning to launch\t"
+    assert texts()[-2:] == [
+        "Returning to launch\t",
+        "RTL: start return at 488 m (0 m above destination)\t",  # on the ground, at home
+    ]
     assert _cmd(c, 400, 0, 21195.6, t=0.1, st=st) == MAV_RESULT_ACCEPTED and not c.armed
     assert texts()[-1] == "Disarmed by external command\t"
 
@@ -335,3 +339,146 @@ def test_posctl_and_manual_hold_position_like_hold() -> None:
         st.pos_ned_m = (1.0 * main, 2.0, -4.0)
         assert _cmd(c, 176, 1, main, 0, t=0.1, st=st) == MAV_RESULT_ACCEPTED
         assert act.calls[-1] == ("position", ((1.0 * main, 2.0, -4.0), 0.0))
+
+
+# =================================================================================================
+# Units: after landing, around take-off, Return, reposition (PX4's commander and navigator)
+
+HOME_AMSL = 488.0  # the default GeoReference: the ground at the NED origin
+
+
+def _texts(c: Commander) -> list[str]:
+    return [s.text for s in c.outbox]
+
+
+def test_a_vehicle_that_landed_in_land_or_return_arms_again() -> None:
+    """PX4's UserModeIntention::onDisarm: disarming goes back to the last mode chosen that
+    allows arming (Hold at boot), so Land and Return do not lock the vehicle on the ground."""
+    for mode_cmd in (21, 20):  # NAV_LAND, NAV_RETURN_TO_LAUNCH
+        c = Commander(ParamStore(), FakeActuator())
+        st = FakeState(landed=True)
+        _cmd(c, 400, 1, t=0.0, st=st)
+        st.landed, st.pos_ned_m = False, (0.0, 0.0, -3.0)
+        t = _run(c, st, 0.0, 1.0)
+        assert _cmd(c, mode_cmd, t=t, st=st) == MAV_RESULT_ACCEPTED
+        st.landed, st.pos_ned_m = True, (0.0, 0.0, 0.0)
+        t = _run(c, st, t, t + 2.5)
+        assert not c.armed and c.mode is Mode.HOLD and c.user_mode is Mode.HOLD
+        assert _cmd(c, 400, 1, t=t, st=st) == MAV_RESULT_ACCEPTED and c.armed
+    # the intention is the last mode chosen that allows arming, not always Hold
+    c = Commander(ParamStore(), FakeActuator())
+    st = FakeState(landed=True)
+    c.on_setpoint(_sp(0.0), st)
+    _cmd(c, 176, 1, 6, t=0.0, st=st)  # OFFBOARD
+    _cmd(c, 176, 1, 4, 6, t=0.0, st=st)  # then LAND, which prevents arming
+    _cmd(c, 400, 1, t=0.0, st=st)  # refused in LAND
+    assert c.mode_after_disarm is Mode.OFFBOARD
+
+
+def test_takeoff_altitude_is_one_shot_with_px4s_texts() -> None:
+    act = FakeActuator()
+    c = Commander(ParamStore(), act)
+    st = FakeState()
+    _cmd(c, 400, 1, t=0.0, st=st)
+    assert _cmd(c, 22, *[NAN] * 6, HOME_AMSL + 6.0, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+    assert act.calls[-1][1][0] == (0.0, 0.0, -6.0) and not _texts(c)[-1].startswith("Using")
+    st.landed, st.pos_ned_m = False, (0.0, 0.0, -5.95)
+    t = _run(c, st, 0.0, 0.05)
+    assert c.mode is Mode.HOLD and act.calls[-1] == ("position", ((0.0, 0.0, -6.0), 0.0))
+    # the next take-off without an altitude: the default, not the 6 m of the last one
+    st.pos_ned_m = (0.0, 0.0, -1.0)
+    _cmd(c, 22, t=t, st=st)
+    assert act.calls[-1][1][0] == (0.0, 0.0, -2.5)
+    assert _texts(c)[-1] == "Using default takeoff altitude: 2.50 m\t"
+    # below MIS_TAKEOFF_ALT (MAVProxy's "takeoff 5" sends 5 m AMSL): the minimum
+    _cmd(c, 22, *[NAN] * 6, 5.0, t=t, st=st)
+    assert _texts(c)[-1] == "Using minimum takeoff altitude: 2.50 m\t"
+    # already above it: stay there
+    st.pos_ned_m = (0.0, 0.0, -8.0)
+    _cmd(c, 22, t=t, st=st)
+    assert _texts(c)[-2:] == [
+        "Using default takeoff altitude: 2.50 m\t",
+        "Already higher than takeoff altitude\t",
+    ]
+    assert act.calls[-1][1][0] == (0.0, 0.0, -8.0)
+
+
+def test_return_climbs_flies_home_and_lands_there() -> None:
+    act = FakeActuator()
+    params = ParamStore(values={"RTL_RETURN_ALT": 20.0, "RTL_DESCEND_ALT": 10.0})
+    c = Commander(params, act)
+    st = FakeState(landed=False, z=-5.0)
+    c.arm(0.0, st, "Armed", in_air=True)
+    st.pos_ned_m = (30.0, 40.0, -5.0)  # 50 m from home: beyond RTL_MIN_DIST, no cone
+    assert _cmd(c, 20, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+    assert _texts(c)[-2:] == [
+        "Returning to launch\t",
+        "RTL: start return at 508 m (20 m above destination)\t",
+    ]
+    assert act.calls[-1][1][0] == (30.0, 40.0, -20.0)  # climb where it is
+    st.pos_ned_m = (30.0, 40.0, -19.5)
+    t = _run(c, st, 0.0, 0.02)
+    kind, (target, yaw) = act.calls[-1]
+    assert target == (0.0, 0.0, -20.0) and yaw == pytest.approx(math.atan2(-40.0, -30.0))
+    st.pos_ned_m = (0.5, 0.5, -20.0)  # over home: descend to RTL_DESCEND_ALT
+    t = _run(c, st, t, t + 0.02)
+    assert act.calls[-1][1][0] == (0.0, 0.0, -10.0)
+    st.pos_ned_m = (0.1, 0.0, -10.2)
+    t = _run(c, st, t, t + 0.03)  # RTL_LAND_DELAY 0: land at once, at home
+    assert _texts(c)[-1] == "RTL: land at destination\t"
+    kind, (vel, _yaw) = act.calls[-1]
+    assert kind == "velocity" and vel[2] == 1.5  # MPC_Z_V_AUTO_DN above MPC_LAND_ALT1
+    nav = c.navigator
+    assert nav.return_phase is not None and nav.return_phase.name == "LAND"
+
+
+@pytest.mark.parametrize(
+    ("xy", "alt", "want"),
+    [
+        ((0.0, 0.0), 5.0, 5.0),  # at home: no climb (2 x distance)
+        ((3.0, 4.0), 5.0, 10.0),  # within NAV_ACC_RAD: 2 x 5 m
+        ((8.0, 6.0), 1.0, 20.0),  # 10 m, inside the 45 deg cone: 10 m, at least 2 x NAV_ACC_RAD
+        ((60.0, 80.0), 5.0, 60.0),  # far: RTL_RETURN_ALT
+        ((60.0, 80.0), 70.0, 70.0),  # never below the current altitude
+    ],
+)
+def test_return_altitude_is_px4s_cone(xy: tuple[float, float], alt: float, want: float) -> None:
+    c = Commander(ParamStore(), FakeActuator())
+    st = FakeState(landed=False, z=-alt)
+    st.pos_ned_m = (xy[0], xy[1], -alt)
+    assert -c.navigator.return_altitude_down(st) == pytest.approx(want)
+
+
+def test_reposition_and_change_speed_as_px4_answers_them() -> None:
+    act = FakeActuator()
+    c = Commander(ParamStore(), act)
+    st = FakeState(landed=False, z=-5.0)
+    c.arm(0.0, st, "Armed", in_air=True)
+    geo = c.geo
+    lat, lon, _ = geo.to_global((20.0, -10.0, 0.0))
+    # PX4 supports only "change mode" in param 2
+    assert _cmd(c, 192, -1, 0, 0, NAN, lat, lon, HOME_AMSL + 7.0, t=0.0, st=st) == 3
+    assert _cmd(c, 192, -1, 1, 0, NAN, lat, lon, HOME_AMSL + 7.0, t=0.0, st=st) == 0
+    (n, e, d), _yaw = act.calls[-1][1]
+    assert (n, e, d) == pytest.approx((20.0, -10.0, -7.0), abs=1e-6) and c.mode is Mode.HOLD
+    # NaN position: here; only the altitude changes
+    assert _cmd(c, 192, 3.0, 1, 0, NAN, NAN, NAN, HOME_AMSL + 9.0, t=0.0, st=st) == 0
+    assert act.calls[-1][1][0] == pytest.approx((0.0, 0.0, -9.0))
+    assert c.navigator.cruise_m_s == 3.0  # param 1: the speed to fly there
+    assert _cmd(c, 178, 1, 7.5, -1, t=0.0, st=st) == 0 and c.navigator.cruise_m_s == 7.5
+    assert _cmd(c, 178, 1, -2, -1, t=0.0, st=st) == 0 and c.navigator.cruise_m_s is None
+    assert _cmd(c, 178, 1, NAN, -1, t=0.0, st=st) == MAV_RESULT_DENIED
+
+
+def test_mission_start_arms_and_orbit_needs_a_flying_vehicle() -> None:
+    from sim.mission import MissionItem
+
+    c = Commander(ParamStore(), FakeActuator())
+    st = FakeState()
+    assert _cmd(c, 300, 0, 0, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # no mission
+    wp = MissionItem(0, 6, 16, 0, 1, 0.0, 0.0, 0.0, NAN, 473977420, 85455940, 10.0)
+    c.mission.replace(0, (wp,))
+    assert _cmd(c, 300, 0, 0, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+    assert c.armed and c.mode is Mode.MISSION  # PX4: MISSION_START arms if needed
+    assert _cmd(c, 34, 5.0, 1.0, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # landed
+    assert _texts(c)[-1] == "Switching to Orbit is currently not available\t"

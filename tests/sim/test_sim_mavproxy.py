@@ -15,6 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from conftest import SimProcess
@@ -29,11 +30,6 @@ pytestmark = [
 #: MAVProxy's FTP client gives up on an unanswered request only after about ten retries; the
 #: whole parameter download without it takes well under this.
 FETCH_LIMIT_S = 3.0
-
-
-def _mode(name: str) -> Callable[[str], bool]:
-    """MAVProxy shows a mode as "Mode NAME" or, when it is busy printing, only in its prompt."""
-    return lambda line: f"Mode {name}" in line or line.startswith(f"{name}>")
 
 
 class MavProxy:
@@ -68,7 +64,9 @@ class MavProxy:
         self.proc.stdin.write(command + "\n")
         self.proc.stdin.flush()
 
-    def expect(self, pred: Callable[[str], bool] | str, timeout_s: float = 10.0) -> tuple[float, str]:
+    def expect(
+        self, pred: Callable[[str], bool] | str, timeout_s: float = 10.0
+    ) -> tuple[float, str]:
         """The first line (from now) that contains ``pred`` or satisfies it, and when it came."""
         test = (lambda s: pred in s) if isinstance(pred, str) else pred
         end = time.monotonic() + timeout_s
@@ -124,16 +122,21 @@ def test_mavproxy_fetches_params_without_ftp_timeout_arms_takes_off_and_returns(
     mp.send("arm throttle")
     mp.expect("COMPONENT_ARM_DISARM: ACCEPTED", 5.0)
     mp.expect("ARMED", 5.0)
+    watch = sim.client()  # the modes, read from the heartbeat on the onboard link
+
+    def in_mode(main: int, sub: int) -> Callable[[Any], bool]:
+        custom = (main << 16) | (sub << 24)
+        return lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == custom
+
     mp.send("long DO_SET_MODE 1 4 2")  # PX4 AUTO.TAKEOFF
     mp.expect("DO_SET_MODE: ACCEPTED", 5.0)
     mp.expect("Using default takeoff altitude: 2.50 m", 5.0)
-    mp.expect(_mode("TAKEOFF"), 5.0)
-    mp.expect(_mode("LOITER"), 20.0)  # take-off done: PX4 holds (MAVProxy calls Hold LOITER)
+    mp.expect("Takeoff detected", 5.0)
+    watch.wait(in_mode(4, 3), 20.0, what="Hold after the take-off")
     mp.send("long DO_SET_MODE 1 4 5")  # AUTO.RTL
     mp.expect("DO_SET_MODE: ACCEPTED", 5.0)
-    mp.expect(_mode("RTL"), 5.0)
+    mp.expect("RTL: start return at", 5.0)
     mp.expect("DISARMED", 40.0)  # landed at home, auto-disarmed
-    # PX4: back to the last mode chosen that allows arming (Hold), seen on the onboard link
-    hold = (4 << 16) | (3 << 24)
-    sim.client().wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == hold, 5.0)
+    # PX4: back to the last mode chosen that allows arming (Hold)
+    watch.wait(in_mode(4, 3), 5.0, what="Hold after disarming")
     assert sim.proc.poll() is None
