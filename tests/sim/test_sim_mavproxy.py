@@ -117,7 +117,7 @@ def test_mavproxy_fetches_params_without_ftp_timeout_arms_takes_off_and_returns(
     got, line = mp.expect("parameters", 10.0)
     assert f"Received {n} parameters" in line and got - asked < FETCH_LIMIT_S
     mp.send("param show MIS_TAKEOFF_ALT")
-    mp.expect(lambda s: s.startswith("MIS_TAKEOFF_ALT") and "2.5" in s, 5.0)
+    mp.expect(lambda s: "MIS_TAKEOFF_ALT" in s and s.split()[-1] == "2.5", 5.0)
 
     mp.send("arm throttle")
     mp.expect("COMPONENT_ARM_DISARM: ACCEPTED", 5.0)
