@@ -51,7 +51,7 @@ class Airframe:
                         f"Airframe.inertia_kg_m2 must be a tuple of 3 floats (Ixx, Iyy, Izz), "
                         f"got {value!r}"
                     )
-                for axis, v in zip("xyz", value):
+                for axis, v in zip("xyz", value, strict=False):
                     _check_positive(f"inertia_kg_m2[{axis}]", v)
             elif f.name in _MAY_BE_ZERO:
                 _check_positive(f.name, value, allow_zero=True)

@@ -33,7 +33,7 @@ def attitude_rates(
 ) -> tuple[float, float, float]:
     """Body-rate setpoint (FRD, rad/s) that turns attitude ``q`` towards ``q_sp``.
 
-    A numerical kernel written out in scalars (about 70 lines): it runs at the attitude-loop rate
+    Written out: a numerical kernel in scalars (about 70 lines); it runs at the attitude-loop rate
     of every simulated vehicle, where tuples and helper calls would cost more than the arithmetic.
     """
     w, x, y, z = q

@@ -1,4 +1,4 @@
-"""Argument checks shared by the simulator's value types: each error names the value and the rule."""
+"""Argument checks shared by the simulator's value types; each error names the value and rule."""
 
 from __future__ import annotations
 

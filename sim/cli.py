@@ -89,6 +89,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def build_config(args: argparse.Namespace) -> SimConfig:
     """The config file with the command line's overrides applied (raises ConfigError)."""
     cfg = load_config(args.config)
+    changes: dict[str, object] = {**_run_changes(args), **_link_changes(args, cfg)}
+    if args.param:
+        params = dict(cfg.params)
+        for text in args.param:
+            name, value = parse_param_override(text)
+            params[name] = value
+        changes["params"] = params
+    cfg = cfg.with_overrides(**changes)
+    if args.port_offset:
+        cfg = cfg.with_port_offset(args.port_offset)
+    top = cfg.vehicles - 1
+    for lc in (cfg.onboard, cfg.gcs):
+        for port in (lc.bind_port, lc.send_port):
+            if not 1 <= port <= 65535 - top:
+                raise ConfigError(f"{lc.name} port", f"{port} (+{top}) is not a valid UDP port")
+    return cfg
+
+
+def _run_changes(args: argparse.Namespace) -> dict[str, object]:
     changes: dict[str, object] = {}
     if args.vehicles is not None:
         if not 1 <= args.vehicles <= 64:
@@ -104,34 +123,27 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         changes["seed"] = args.seed
     if args.host is not None:
         changes["host"] = args.host
-    if args.param:
-        params = dict(cfg.params)
-        for text in args.param:
-            name, value = parse_param_override(text)
-            params[name] = value
-        changes["params"] = params
+    return changes
+
+
+def _link_changes(args: argparse.Namespace, cfg: SimConfig) -> dict[str, object]:
     onboard, gcs = cfg.onboard, cfg.gcs
-    if args.onboard_bind is not None:
-        onboard = dataclasses.replace(onboard, bind_port=args.onboard_bind)
-    if args.onboard_send is not None:
-        onboard = dataclasses.replace(onboard, send_port=args.onboard_send)
-    if args.gcs_bind is not None:
-        gcs = dataclasses.replace(gcs, bind_port=args.gcs_bind)
-    if args.gcs_send is not None:
-        gcs = dataclasses.replace(gcs, send_port=args.gcs_send)
+    ports = (
+        ("onboard", "bind_port", args.onboard_bind),
+        ("onboard", "send_port", args.onboard_send),
+        ("gcs", "bind_port", args.gcs_bind),
+        ("gcs", "send_port", args.gcs_send),
+    )
+    for link, key, value in ports:
+        if value is None:
+            continue
+        if link == "onboard":
+            onboard = dataclasses.replace(onboard, **{key: value})
+        else:
+            gcs = dataclasses.replace(gcs, **{key: value})
     if args.no_gcs:
         gcs = dataclasses.replace(gcs, enabled=False)
-    changes["onboard"] = onboard
-    changes["gcs"] = gcs
-    cfg = cfg.with_overrides(**changes)
-    if args.port_offset:
-        cfg = cfg.with_port_offset(args.port_offset)
-    top = cfg.vehicles - 1
-    for lc in (cfg.onboard, cfg.gcs):
-        for port in (lc.bind_port, lc.send_port):
-            if not 1 <= port <= 65535 - top:
-                raise ConfigError(f"{lc.name} port", f"{port} (+{top}) is not a valid UDP port")
-    return cfg
+    return {"onboard": onboard, "gcs": gcs}
 
 
 def run(args: argparse.Namespace) -> int:

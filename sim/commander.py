@@ -1,7 +1,8 @@
 """A PX4-like commander: modes, arming and its checks, auto-disarm, the offboard signal rule and the
-offboard-loss failsafe. Pure logic: time is passed in (the vehicle's simulated time), the vehicle is
-an injected :class:`~sim.actuator.Actuator`, and everything said to the ground is queued as
-:class:`StatusText`. What the vehicle flies outside OFFBOARD is the :class:`~sim.navigator.Navigator`'s.
+offboard-loss failsafe. Pure logic: time is passed in (the vehicle's simulated time), the vehicle
+is an injected :class:`~sim.actuator.Actuator`, and everything said to the ground is queued as
+:class:`StatusText`. What the vehicle flies outside OFFBOARD is the
+:class:`~sim.navigator.Navigator`'s.
 
 Behaviour follows PX4's commander and failsafe framework as described in ``PX4.md``:
 
@@ -228,18 +229,22 @@ class Commander:
             self.say(MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p1:.3f}")
             return CommandOutcome(MAV_RESULT_UNSUPPORTED, "param1 must be 0 or 1")
         if action == 1:
-            if self.armed:
-                return CommandOutcome(MAV_RESULT_ACCEPTED)
-            failure = self.prearm_failure(now_s)
-            if failure is not None:
-                # PX4 names no check in the STATUSTEXT (the reasons go out as events)
-                self.say(
-                    MAV_SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first"
-                )
-                self.log.info("%s: arming denied: %s", self.name, failure)
-                return CommandOutcome(MAV_RESULT_TEMPORARILY_REJECTED, failure)
-            self.arm(now_s, state, "Armed by external command")
+            return self._arm_request(now_s, state)
+        return self._disarm_request(now_s, state, force)
+
+    def _arm_request(self, now_s: float, state: StateView) -> CommandOutcome:
+        if self.armed:
             return CommandOutcome(MAV_RESULT_ACCEPTED)
+        failure = self.prearm_failure(now_s)
+        if failure is not None:
+            # PX4 names no check in the STATUSTEXT (the reasons go out as events)
+            self.say(MAV_SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first")
+            self.log.info("%s: arming denied: %s", self.name, failure)
+            return CommandOutcome(MAV_RESULT_TEMPORARILY_REJECTED, failure)
+        self.arm(now_s, state, "Armed by external command")
+        return CommandOutcome(MAV_RESULT_ACCEPTED)
+
+    def _disarm_request(self, now_s: float, state: StateView, force: bool) -> CommandOutcome:
         if not self.armed:
             return CommandOutcome(MAV_RESULT_ACCEPTED)
         if not state.landed and not force:

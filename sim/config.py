@@ -160,7 +160,7 @@ class SimConfig:
         )
 
     def ports(self, index: int) -> dict[str, tuple[int, int]]:
-        """``{"onboard": (bind, send), "gcs": (bind, send)}`` of vehicle ``index`` (enabled links)."""
+        """``{"onboard": (bind, send), "gcs": (bind, send)}`` of vehicle ``index`` (enabled)."""
         out = {}
         for link in (self.onboard, self.gcs):
             if link.enabled:
@@ -173,7 +173,7 @@ class SimConfig:
 
 
 def load_config(path: str | Path | None) -> SimConfig:
-    """Read a YAML config (None: all defaults). Raises ConfigError with the YAML path of a bad key."""
+    """Read a YAML config (None: all defaults); ConfigError names the YAML path of a bad key."""
     if path is None:
         return SimConfig()
     return parse_config(Reader.from_file(path))

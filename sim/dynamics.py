@@ -39,7 +39,7 @@ _CONTACT_TOLERANCE_M = 1e-9
 
 
 class QuadDynamics:
-    """The plant: state in plain float attributes, advanced by :meth:`step` or :meth:`step_ideal`."""
+    """The plant: state in plain float attributes, advanced by :meth:`step` / :meth:`step_ideal`."""
 
     __slots__ = (
         "_alpha",
@@ -162,7 +162,15 @@ class QuadDynamics:
         self.wz = wz
         self._translate(thrust_total_n, 0.0, 0.0, 0.0, True)
 
-    def _translate(self, f: float, dwx: float, dwy: float, dwz: float, ideal: bool) -> None:
+    def _translate(  # noqa: PLR0915 - a numerical kernel, see its docstring
+        self, f: float, dwx: float, dwy: float, dwz: float, ideal: bool
+    ) -> None:
+        """Translation, ground contact and the attitude update of one step.
+
+        Written out: a numerical kernel in scalars (about 80 lines); it runs at every physics step
+        of every vehicle, where tuples, helper calls and attribute lookups in a loop would cost
+        more than the arithmetic (see the module docstring).
+        """
         qw = self.qw
         qx = self.qx
         qy = self.qy

@@ -1,12 +1,11 @@
 """Network faults for one link direction: random and burst loss, delay, jitter, duplication.
 
-A :class:`FaultChannel` sits between a sender and the socket (downlink: vehicle -> client) or between
-the socket and the receiver (uplink). Times are the vehicle's simulated seconds, so a sped-up run sees
-the same delays relative to its own timers (COM_OF_LOSS_T...). Burst loss is the Gilbert-Elliott
-model: a packet moves the channel good -> bad with ``burst_enter`` and bad -> good with
-``burst_exit``; in the bad state every packet is lost. Random numbers come from one seeded
-``random.Random`` per channel, so a run is reproducible apart from network timing.
-"""
+A :class:`FaultChannel` sits between a sender and the socket (downlink: vehicle -> client) or
+between the socket and the receiver (uplink). Times are the vehicle's simulated seconds, so a sped-
+up run sees the same delays relative to its own timers (COM_OF_LOSS_T...). Burst loss is the
+Gilbert-Elliott model: a packet moves the channel good -> bad with ``burst_enter`` and bad -> good
+with ``burst_exit``; in the bad state every packet is lost. Random numbers come from one seeded
+``random.Random`` per channel, so a run is reproducible apart from network timing."""
 
 from __future__ import annotations
 
@@ -68,7 +67,7 @@ class FaultChannel:
     _seq: int = 0
 
     def submit(self, packet: Any, now_s: float) -> list[Any]:
-        """Offer a packet at ``now_s``; returns the copies to deliver now (delayed ones are kept)."""
+        """Offer a packet at ``now_s``; the copies to deliver now (delayed ones are kept)."""
         spec = self.spec
         c = self.counters
         c.add("submitted")

@@ -142,24 +142,25 @@ def from_float_item(
 
 def check_item(item: MissionItem) -> int:
     """MAV_MISSION_ACCEPTED, or the MAV_MISSION_RESULT PX4's mission manager answers for it
-    (``parse_mavlink_mission_item``): local frames UNSUPPORTED_FRAME, an unknown command
-    UNSUPPORTED, non-finite coordinates INVALID."""
+    (``parse_mavlink_mission_item``): local frames UNSUPPORTED_FRAME, another unknown frame
+    ERROR, an unknown command UNSUPPORTED, a non-finite altitude INVALID, a negative loiter time
+    INVALID_PARAM1; geofence and rally lists take only their own item kinds."""
     t = item.mission_type
-    if t == MAV_MISSION_TYPE_FENCE:
-        return MAV_MISSION_ACCEPTED if item.command in FENCE_COMMANDS else MAV_MISSION_UNSUPPORTED
-    if t == MAV_MISSION_TYPE_RALLY:
-        return MAV_MISSION_ACCEPTED if item.command in RALLY_COMMANDS else MAV_MISSION_UNSUPPORTED
-    if item.frame in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_ENU):
-        return MAV_MISSION_UNSUPPORTED_FRAME
-    if item.frame not in GLOBAL_FRAMES and item.frame != MAV_FRAME_MISSION:
-        return MAV_MISSION_ERROR
-    if item.command not in NAV_COMMANDS and item.command not in DO_COMMANDS:
-        return MAV_MISSION_UNSUPPORTED
-    if item.command in NAV_COMMANDS and item.frame in GLOBAL_FRAMES and not math.isfinite(item.z):
-        return MAV_MISSION_INVALID
-    if item.command == MAV_CMD_NAV_LOITER_TIME and not item.param1 >= 0.0:
-        return MAV_MISSION_INVALID_PARAM1
-    return MAV_MISSION_ACCEPTED
+    if t in (MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_RALLY):
+        kinds = FENCE_COMMANDS if t == MAV_MISSION_TYPE_FENCE else RALLY_COMMANDS
+        return MAV_MISSION_ACCEPTED if item.command in kinds else MAV_MISSION_UNSUPPORTED
+    nav = item.command in NAV_COMMANDS
+    rules = (
+        (item.frame in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_ENU), MAV_MISSION_UNSUPPORTED_FRAME),
+        (item.frame not in GLOBAL_FRAMES and item.frame != MAV_FRAME_MISSION, MAV_MISSION_ERROR),
+        (not nav and item.command not in DO_COMMANDS, MAV_MISSION_UNSUPPORTED),
+        (nav and item.frame in GLOBAL_FRAMES and not math.isfinite(item.z), MAV_MISSION_INVALID),
+        (
+            item.command == MAV_CMD_NAV_LOITER_TIME and not item.param1 >= 0.0,
+            MAV_MISSION_INVALID_PARAM1,
+        ),
+    )
+    return next((result for broken, result in rules if broken), MAV_MISSION_ACCEPTED)
 
 
 @dataclass

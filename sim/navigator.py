@@ -181,7 +181,7 @@ class Navigator:
         )
 
     def _face(self, target: Vec3, state: StateView, yaw: float) -> float:
-        if yaw == yaw:
+        if not math.isnan(yaw):
             return yaw
         p = state.pos_ned_m
         if math.hypot(target[0] - p[0], target[1] - p[1]) < FACE_TARGET_MIN_DISTANCE_M:
@@ -190,7 +190,7 @@ class Navigator:
 
     # -- take-off ------------------------------------------------------------------------------
     def _takeoff_down(self, state: StateView) -> float:
-        """The take-off target as world NED down, with PX4's texts (Takeoff::set_takeoff_position)."""
+        """The take-off target as world NED down, with PX4's texts (set_takeoff_position)."""
         home_alt = self.home.alt_amsl_m
         min_alt = home_alt + self.params["MIS_TAKEOFF_ALT"]
         wanted, self._takeoff_alt_amsl = self._takeoff_alt_amsl, None  # one-shot

@@ -1,9 +1,8 @@
 """The autopilot's parameter store: PX4's names, types, defaults and ranges (the table is
-:mod:`sim.px4_params`), values checked on every set. PX4 sends an
-INT32 parameter's bits in PARAM_VALUE's float field ("byte-wise" encoding, which MAVSDK and QGC expect
-from PX4); :func:`wire_value` and :func:`from_wire` do that conversion on raw bytes, so no float NaN
-canonicalisation can touch the bits.
-"""
+:mod:`sim.px4_params`), values checked on every set. PX4 sends an INT32 parameter's bits in
+PARAM_VALUE's float field ("byte-wise" encoding, which MAVSDK and QGC expect from PX4);
+:func:`wire_value` and :func:`from_wire` do that conversion on raw bytes, so no float NaN
+canonicalisation can touch the bits."""
 
 from __future__ import annotations
 
@@ -90,7 +89,7 @@ class ParamStore:
 
 
 def wire_value(store: ParamStore, name: str) -> bytes:
-    """PARAM_VALUE's 4 value bytes: IEEE float for REAL32, the int32's bits for INT32 (PX4 style)."""
+    """PARAM_VALUE's 4 value bytes: IEEE float for REAL32, the int32's bits for INT32 (PX4)."""
     spec = store.spec(name)
     value = store.get(name)
     if spec.is_int:
@@ -100,7 +99,7 @@ def wire_value(store: ParamStore, name: str) -> bytes:
 
 def from_wire(raw4: bytes, mav_type: int) -> float:
     """Decode PARAM_SET's 4 value bytes by the sender's declared type."""
-    if mav_type in (MAV_PARAM_TYPE_REAL32,):
+    if mav_type == MAV_PARAM_TYPE_REAL32:
         return float(struct.unpack("<f", raw4)[0])
     fmt = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}.get(mav_type)
     if fmt is None:

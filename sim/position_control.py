@@ -150,7 +150,7 @@ def _clip(v: float, lim: float) -> float:
 
 def _ff(x: float) -> float:
     """A feed-forward term: NaN (not given) contributes nothing."""
-    return x if x == x else 0.0  # x == x is False only for NaN
+    return 0.0 if math.isnan(x) else x
 
 
 class PositionController:
@@ -201,9 +201,9 @@ class PositionController:
         out = [NAN, NAN, NAN]
         for i, kp in enumerate((g.pos_p_xy_1_s, g.pos_p_xy_1_s, g.pos_p_z_1_s)):
             p, v = sp.pos_ned_m[i], sp.vel_ned_m_s[i]
-            if p == p:
+            if not math.isnan(p):
                 out[i] = kp * (p - pos[i]) + _ff(v)
-            elif v == v:
+            elif not math.isnan(v):
                 out[i] = v
         vn, ve, vd = out
         h = math.hypot(vn, ve)
@@ -270,7 +270,7 @@ class PositionController:
         ):
             a_ff = _ff(sp.accel_ned_m_s2[i])
             v = vel_sp[i]
-            if v == v:
+            if not math.isnan(v):
                 controlled[i] = True
                 err[i] = v - vel[i]
                 acc[i] = kp * err[i] + self.integral[i] - kd * accel[i] + self.drag * v

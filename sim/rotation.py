@@ -105,7 +105,7 @@ def yaw_from_quat(q: Quat | tuple[float, ...]) -> float:
 
 
 def quat_from_body_z(z_ned: Vec3, yaw: float) -> Quat:
-    """The attitude whose body z axis (down) is the unit vector ``z_ned`` and whose heading is ``yaw``.
+    """The attitude whose body z axis (down) is the unit vector ``z_ned``, with heading ``yaw``.
 
     The body x axis lies in the vertical plane of the heading (perpendicular to the horizontal
     vector ``(-sin yaw, cos yaw, 0)``), so the ZYX yaw of the result is ``yaw`` exactly whenever

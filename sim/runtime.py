@@ -52,22 +52,8 @@ class VehicleRuntime:
         self.name = f"vehicle {self.system_id}"
         cfg = config
         spawn = cfg.spawn_for(index)
-        self.vehicle = SimVehicle(
-            cfg.airframe,
-            physics_hz=cfg.physics_hz,
-            wind=cfg.wind,
-            noise=cfg.noise,
-            seed=cfg.seed * 1000 + index,
-            rate_loop_ideal=cfg.rate_loop_ideal,
-        )
-        yaw = math.radians(spawn.yaw_deg)
+        self.vehicle = self._spawn(cfg, index)
         ground = (spawn.pos_ned_m[0], spawn.pos_ned_m[1], 0.0)
-        if spawn.airborne:
-            self.vehicle.spawn_airborne(
-                spawn.pos_ned_m, spawn.vel_ned_m_s, spawn.accel_ned_m_s2, yaw
-            )
-        else:
-            self.vehicle.spawn_on_ground(ground, yaw)
         values = dict(cfg.params)
         values["MPC_THR_HOVER"] = round(cfg.airframe.hover_thrust_norm, 6)
         values["MAV_SYS_ID"] = self.system_id
@@ -101,6 +87,24 @@ class VehicleRuntime:
             self.commander.arm(0.0, st, "Armed by spawn (airborne)", in_air=True)
             self.commander.outbox.clear()
         self.next_tick_s = 0.0
+
+    @staticmethod
+    def _spawn(cfg: SimConfig, index: int) -> SimVehicle:
+        spawn = cfg.spawn_for(index)
+        vehicle = SimVehicle(
+            cfg.airframe,
+            physics_hz=cfg.physics_hz,
+            wind=cfg.wind,
+            noise=cfg.noise,
+            seed=cfg.seed * 1000 + index,
+            rate_loop_ideal=cfg.rate_loop_ideal,
+        )
+        yaw = math.radians(spawn.yaw_deg)
+        if spawn.airborne:
+            vehicle.spawn_airborne(spawn.pos_ned_m, spawn.vel_ned_m_s, spawn.accel_ned_m_s2, yaw)
+        else:
+            vehicle.spawn_on_ground((spawn.pos_ned_m[0], spawn.pos_ned_m[1], 0.0), yaw)
+        return vehicle
 
     def _open_links(
         self, cfg: SimConfig, index: int, transport_for: TransportFactory

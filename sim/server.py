@@ -1,12 +1,13 @@
 """Running the simulator: vehicles, their links, and the loop that keeps simulated time at ``speed``
 times wall time.
 
-One thread drives all vehicles of a process with a ``selectors`` loop over non-blocking sockets. The
-loop advances each vehicle in physics steps to the next thing that must happen on vehicle time (a
-stream message due, a commander tick at 100 Hz, a delayed packet), never further than ``speed`` x wall
-time, and sleeps in ``select`` until then. Every vehicle-side timer therefore runs on simulated time
-and stamps (time_boot_ms, time_usec) come from it. If the machine cannot keep up, the simulation
-runs flat out and slips (it never bursts to catch up by more than :data:`MAX_LAG_S`).
+One thread drives all vehicles of a process with a ``selectors`` loop over non-blocking sockets.
+The loop advances each vehicle in physics steps to the next thing that must happen on vehicle time
+(a stream message due, a commander tick at 100 Hz, a delayed packet), never further than ``speed``
+x wall time, and sleeps in ``select`` until then. Every vehicle-side timer therefore runs on
+simulated time and stamps (time_boot_ms, time_usec) come from it. If the machine cannot keep up,
+the simulation runs flat out and slips (it never bursts to catch up by more than
+:data:`MAX_LAG_S`).
 
 :class:`SimServer` runs in-process: ``start()`` runs it on a thread, ``stop()`` ends it;
 ``run()`` on the caller's thread. Worker processes and ``python -m sim`` as a child:
@@ -15,6 +16,7 @@ runs flat out and slips (it never bursts to catch up by more than :data:`MAX_LAG
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -124,10 +126,8 @@ class SimServer:
     def close(self) -> None:
         for rt in self.runtimes:
             rt.close()
-        try:
+        with contextlib.suppress(OSError, RuntimeError):
             self._selector.close()
-        except (OSError, RuntimeError):
-            pass
 
     def __enter__(self) -> Self:
         return self.start()

@@ -138,10 +138,23 @@ def validate_attitude_target(
     """
     if type_mask & ATT_IGNORE_THRUST:
         return "no_thrust"
-    if not math.isfinite(thrust):
-        return "nonfinite"
-    use_rates = bool(type_mask & ATT_IGNORE_ATTITUDE)
+    r = _body_rates(type_mask, rates) if math.isfinite(thrust) else "nonfinite"
+    if isinstance(r, str):
+        return r
+    thrust_norm = max(0.0, min(1.0, float(thrust)))
     yaw_given = not (type_mask & ATT_IGNORE_YAW_RATE)
+    if type_mask & ATT_IGNORE_ATTITUDE:  # rates mode
+        if type_mask & (ATT_IGNORE_ROLL_RATE | ATT_IGNORE_PITCH_RATE):
+            return "rates_incomplete"
+        return AttitudeTarget(time_s, type_mask, None, r, thrust_norm, yaw_given)
+    quat = _unit_quaternion(q)
+    if isinstance(quat, str):
+        return quat
+    return AttitudeTarget(time_s, type_mask, quat, r, thrust_norm, yaw_given)
+
+
+def _body_rates(type_mask: int, rates: Sequence[float]) -> Vec3 | str:
+    """The given body rates, clamped (ignored ones 0), or ``nonfinite``."""
     r = [0.0, 0.0, 0.0]
     for i, bit in enumerate((ATT_IGNORE_ROLL_RATE, ATT_IGNORE_PITCH_RATE, ATT_IGNORE_YAW_RATE)):
         if not (type_mask & bit):
@@ -149,19 +162,18 @@ def validate_attitude_target(
             if not math.isfinite(v):
                 return "nonfinite"
             r[i] = max(-MAX_BODY_RATE_RAD_S, min(MAX_BODY_RATE_RAD_S, v))
-    thrust_norm = max(0.0, min(1.0, float(thrust)))
-    if use_rates:
-        if type_mask & (ATT_IGNORE_ROLL_RATE | ATT_IGNORE_PITCH_RATE):
-            return "rates_incomplete"
-        return AttitudeTarget(time_s, type_mask, None, (r[0], r[1], r[2]), thrust_norm, yaw_given)
+    return r[0], r[1], r[2]
+
+
+def _unit_quaternion(q: Sequence[float]) -> Quat | str:
+    """``q`` normalised, or why not: ``nonfinite``, ``bad_quaternion`` (norm far from 1)."""
     qq = [float(x) for x in q]
     if not all(math.isfinite(x) for x in qq):
         return "nonfinite"
     norm = math.sqrt(sum(x * x for x in qq))
     if not 0.5 < norm < 1.5:
         return "bad_quaternion"
-    quat = (qq[0] / norm, qq[1] / norm, qq[2] / norm, qq[3] / norm)
-    return AttitudeTarget(time_s, type_mask, quat, (r[0], r[1], r[2]), thrust_norm, yaw_given)
+    return qq[0] / norm, qq[1] / norm, qq[2] / norm, qq[3] / norm
 
 
 def _used(values: Sequence[float], bits: Sequence[int], type_mask: int) -> list[float] | None:
@@ -174,7 +186,7 @@ def _bad(v: list[float] | None, limit: float) -> str | None:
     if v is None:
         return None
     for x in v:
-        if x == x and not math.isfinite(x):
+        if math.isinf(x):
             return "nonfinite"
         if abs(x) > limit:  # False for NaN
             return "out_of_range"
@@ -185,16 +197,40 @@ def _rotated(v: list[float] | None, yaw: float) -> list[float] | None:
     """A heading-frame vector in NED; ignored horizontal components count as zero."""
     if v is None:
         return None
-    if v[0] == v[0] or v[1] == v[1]:
-        n, e, _ = heading_to_ned(
-            yaw, (v[0] if v[0] == v[0] else 0.0, v[1] if v[1] == v[1] else 0.0, 0.0)
-        )
-        return [n, e, v[2]]
-    return v
+    if math.isnan(v[0]) and math.isnan(v[1]):
+        return v
+    n, e, _ = heading_to_ned(yaw, (_zero_if_nan(v[0]), _zero_if_nan(v[1]), 0.0))
+    return [n, e, v[2]]
+
+
+def _zero_if_nan(x: float) -> float:
+    return 0.0 if math.isnan(x) else x
 
 
 def _vec(v: list[float] | None) -> Vec3:
     return (NAN, NAN, NAN) if v is None else (v[0], v[1], v[2])
+
+
+def _problem(
+    type_mask: int,
+    pos: list[float] | None,
+    vel: list[float] | None,
+    acc: list[float] | None,
+    yaw: float,
+    rate: float,
+) -> str | None:
+    """Why these fields are no setpoint, or None."""
+    for v, limit in ((pos, MAX_POSITION_M), (vel, MAX_SPEED_M_S), (acc, MAX_ACCEL_M_S2)):
+        bad = _bad(v, limit)
+        if bad is not None:
+            return bad
+    if pos is None and vel is None and acc is None:
+        return "no_setpoint"
+    if acc is not None and type_mask & FORCE_SET:
+        return "force"
+    if math.isinf(yaw) or math.isinf(rate):
+        return "nonfinite"
+    return "out_of_range" if abs(rate) > MAX_YAW_RATE_RAD_S else None  # False for NaN
 
 
 def _finish(
@@ -206,20 +242,11 @@ def _finish(
     acc: list[float] | None,
     yaw_yawrate: tuple[float, float],
 ) -> PositionTarget | str:
-    for v, limit in ((pos, MAX_POSITION_M), (vel, MAX_SPEED_M_S), (acc, MAX_ACCEL_M_S2)):
-        bad = _bad(v, limit)
-        if bad is not None:
-            return bad
-    if pos is None and vel is None and acc is None:
-        return "no_setpoint"
-    if acc is not None and type_mask & FORCE_SET:
-        return "force"
     yaw = NAN if type_mask & YAW_IGNORE else float(yaw_yawrate[0])
     rate = NAN if type_mask & YAW_RATE_IGNORE else float(yaw_yawrate[1])
-    if any(x == x and not math.isfinite(x) for x in (yaw, rate)):
-        return "nonfinite"
-    if abs(rate) > MAX_YAW_RATE_RAD_S:  # False for NaN
-        return "out_of_range"
+    problem = _problem(type_mask, pos, vel, acc, yaw, rate)
+    if problem is not None:
+        return problem
     traj = TrajectorySetpoint(_vec(pos), _vec(vel), _vec(acc), yaw, rate)
     if traj.problem() is not None:
         return "invalid_combination"

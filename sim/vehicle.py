@@ -77,7 +77,7 @@ class VehicleState:
 class SimVehicle:
     """A quad-X multirotor with PX4-like rate, attitude and position control."""
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - the airframe and keyword-only options
         self,
         airframe: Airframe = DEFAULT_AIRFRAME,
         *,
@@ -98,7 +98,8 @@ class SimVehicle:
         check_finite("physics_hz", physics_hz)
         if not PHYSICS_HZ_MIN <= physics_hz <= PHYSICS_HZ_MAX:
             raise ValueError(
-                f"physics_hz must be in [{PHYSICS_HZ_MIN:g}, {PHYSICS_HZ_MAX:g}], got {physics_hz!r}"
+                f"physics_hz must be in [{PHYSICS_HZ_MIN:g}, {PHYSICS_HZ_MAX:g}], "
+                f"got {physics_hz!r}"
             )
         check_finite("ground_altitude_m", ground_altitude_m)
         self.airframe = airframe
@@ -125,7 +126,13 @@ class SimVehicle:
         self._default_limits = MotionLimits.of_gains(self._pc.gains)
         self._thrust_scale = 4.0 * airframe.max_thrust_per_rotor_n
         self._landed_steps = max(1, math.ceil(LANDED_HYSTERESIS_S * self.physics_hz - 1e-9))
-        # seeded random streams: one for the wind, one for the sensors, independent of each other
+        self._seed_environment()
+        self._steps = 0
+        self._t0 = 0.0
+        self.spawn_on_ground((0.0, 0.0, self._ground_down))
+
+    def _seed_environment(self) -> None:
+        """Seeded random streams: one for the wind, one for the sensors, independent."""
         self._rng_wind = random.Random(f"etmav-sim-wind-{self.seed}")
         self._rng_sensor = random.Random(f"etmav-sim-sensor-{self.seed}")
         self._gust = [0.0, 0.0, 0.0]
@@ -135,10 +142,7 @@ class SimVehicle:
             self._gust_sigma = w.gust_std_m_s * math.sqrt(1.0 - self._gust_phi**2)
             self._gust = [self._rng_wind.gauss(0.0, w.gust_std_m_s) for _ in range(3)]
         self._gusty = w.gust_std_m_s > 0.0
-        self._steps = 0
-        self._t0 = 0.0
         self._apply_wind()
-        self.spawn_on_ground((0.0, 0.0, self._ground_down))
 
     # ------------------------------------------------------------------ spawning
     def spawn_on_ground(self, pos_ned_m: tuple[float, float, float], yaw_rad: float = 0.0) -> None:
@@ -347,12 +351,12 @@ class SimVehicle:
         self._enter_cascade()
         self._traj = sp
         self._limits = limits or self._default_limits
-        if sp.yaw_rad == sp.yaw_rad:
+        if not math.isnan(sp.yaw_rad):
             self._yaw_sp = float(sp.yaw_rad)
         elif entering:
             self._yaw_sp = self._yaw_target(None)
         rate = sp.yaw_rate_rad_s
-        self._yaw_rate_ff = float(rate) if rate == rate else 0.0
+        self._yaw_rate_ff = 0.0 if math.isnan(rate) else float(rate)
 
     def _yaw_target(self, yaw_rad: float | None) -> float:
         if yaw_rad is None:
@@ -421,7 +425,7 @@ class SimVehicle:
             if self._pos_countdown <= 0:
                 self._pos_countdown = self._pos_per_att
                 sp = self._traj
-                if sp.yaw_rad != sp.yaw_rad and self._yaw_rate_ff:
+                if math.isnan(sp.yaw_rad) and self._yaw_rate_ff:
                     self._yaw_sp += self._yaw_rate_ff * self._pc.dt  # a yaw rate alone: integrate
                 self._att_sp, self._thrust_norm = self._pc.update(
                     sp,

@@ -253,7 +253,7 @@ class StreamFramer:
         if extra is None:
             return self._accept_unknown
         end = frame_payload_end(frame)
-        return checksum(frame[1:end], extra) == _CHECKSUM.unpack_from(frame, end)[0]
+        return bool(checksum(frame[1:end], extra) == _CHECKSUM.unpack_from(frame, end)[0])
 
 
 def _next_stx(buf: bytearray, i: int) -> int:

@@ -59,7 +59,7 @@ MAV_SEVERITY_CRITICAL = 2
 class VehicleEndpoint:
     """All links of one vehicle: streams out, commands / setpoints / parameters / missions in."""
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - keyword-only wiring of one vehicle's parts
         self,
         *,
         vehicle: SimVehicle,
@@ -98,10 +98,18 @@ class VehicleEndpoint:
         self._statustext_ids: dict[str, int] = {}
         self._mission_current: tuple[Any, ...] | None = None
         self._setpoint_text_at: dict[str, float] = {}
-        store = mission if mission is not None else commander.mission
-        common = {"system_id": system_id, "send": self.send, "counters": self.counters}
+        self._handlers = self._protocols(mission if mission is not None else commander.mission)
+
+    def _protocols(self, store: MissionStore) -> dict[str, Handler]:
+        """The protocol handlers, and which message reaches which."""
+        name = self.name
+        common: dict[str, Any] = {
+            "system_id": self.system_id,
+            "send": self.send,
+            "counters": self.counters,
+        }
         self.commands = CommandHandler(
-            commander=commander,
+            commander=self.commander,
             telemetry=self.telemetry,
             state=self.state,
             send_built=self.send_built,
@@ -109,11 +117,11 @@ class VehicleEndpoint:
             **common,
         )
         self.param_protocol = ParamProtocol(
-            params, current_frame=lambda: self._frame, name=name, **common
+            self.params, current_frame=lambda: self._frame, name=name, **common
         )
         self.mission_protocol = MissionProtocol(store, name=name, **common)
         self.ftp = FtpServer(**common)
-        self._handlers: dict[str, Handler] = {
+        return {
             "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target_local,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_position_target_global,
@@ -154,7 +162,7 @@ class VehicleEndpoint:
         return t
 
     def emit_due(self, now_s: float) -> None:
-        """Send every stream message due at ``now_s`` on every link, and released delayed traffic."""
+        """Every stream message due at ``now_s`` out on every link; delayed traffic released."""
         builders = self.telemetry.builders
         for link in self.links:
             due = link.streams.pop_due(now_s)
@@ -257,8 +265,8 @@ class VehicleEndpoint:
             self.counters.add("rx_foreign")
             return
         custom = msg.custom_mode
-        p = (float(msg.base_mode), float((custom >> 16) & 0xFF), float((custom >> 24) & 0xFF))
-        p = (*p, *(math.nan,) * 4)
+        mode = (float(msg.base_mode), float((custom >> 16) & 0xFF), float((custom >> 24) & 0xFF))
+        p = (*mode, *(math.nan,) * 4)
         outcome = self.commander.handle_command(MAV_CMD_DO_SET_MODE, p, now_s, self.state())
         self.commands.ack(link, msg, MAV_CMD_DO_SET_MODE, outcome.result, now_s)
 

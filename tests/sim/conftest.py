@@ -4,13 +4,14 @@ Ports: every simulator gets a PX4-style port offset held by :func:`etmav.core.po
 (a flock, kept until the test ends), so no two tests or etmav processes pick the same ports and
 nothing is probed and released.
 
-``sim_process(...)`` runs ``python -m sim`` as a child process (robust: the test's own Python work
-cannot starve the simulator of the GIL); the in-process API (``SimServer(...).start()``) is used where
-a test needs to look inside.
+``sim_process(...)`` runs ``python -m sim`` as a child process (robust: the test's own Python
+work cannot starve the simulator of the GIL); the in-process API (``SimServer(...).start()``) is
+used where a test needs to look inside.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -105,10 +106,8 @@ class SimProcess:
 
     def stop(self) -> int:
         for c in self.clients:
-            try:
+            with contextlib.suppress(OSError):
                 c.close()
-            except OSError:
-                pass
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:
@@ -159,7 +158,10 @@ class MavClient:
         """The first message satisfying ``pred`` (or of that type) within ``timeout`` wall s."""
         if isinstance(pred, str):
             name = pred
-            pred = lambda m: m.get_type() == name
+
+            def pred(m: Any) -> bool:
+                return bool(m.get_type() == name)
+
             what = what or name
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -223,7 +225,8 @@ class MavClient:
 
 @pytest.fixture
 def sim_process(tmp_path: Path) -> Iterator[Callable[..., SimProcess]]:
-    """``sim_process(vehicles=1, speed=10, args=[...])`` starts a simulator; all stop at teardown."""
+    """``sim_process(vehicles=1, speed=10, args=[...])`` starts a simulator; all stop at the
+    test's end."""
     started: list[SimProcess] = []
     held: list[PortReservation] = []
 

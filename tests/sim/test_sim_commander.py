@@ -264,7 +264,10 @@ def test_statustexts_and_acks_in_px4s_words() -> None:
     and its COMMAND_ACK results for the same requests."""
     c = Commander(ParamStore(), FakeActuator())
     st = FakeState()
-    texts = lambda: [s.text for s in c.outbox]
+
+    def texts() -> list[str]:
+        return [s.text for s in c.outbox]
+
     # arming in OFFBOARD without a signal: a failing check; PX4 names none in the STATUSTEXT
     assert _cmd(c, 176, 1, 6, t=0.0, st=st) == MAV_RESULT_ACCEPTED  # disarmed: any mode
     assert _cmd(c, 400, 1, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED

@@ -96,7 +96,7 @@ def test_hover_equilibrium_at_hover_thrust() -> None:
     v.command_rates((0.0, 0.0, 0.0), hover)
     v.step(2000)  # 5 s
     s = v.state
-    assert max(abs(p - q) for p, q in zip(s.pos_ned_m, (0.0, 0.0, -10.0))) < 1e-6
+    assert max(abs(p - q) for p, q in zip(s.pos_ned_m, (0.0, 0.0, -10.0), strict=False)) < 1e-6
     assert max(abs(a) for a in s.accel_ned_m_s2) < 1e-9
 
 
@@ -295,7 +295,7 @@ def test_drop_touchdown_no_sinking_then_landed_with_hysteresis() -> None:
     touchdown = None
     landed_at = None
     deepest = -math.inf
-    for k in range(2000):
+    for _k in range(2000):
         v.step()
         s = v.state
         deepest = max(deepest, s.pos_ned_m[2])

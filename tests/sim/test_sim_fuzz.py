@@ -169,7 +169,7 @@ def _numbers_of(args: Any) -> list[float]:
             if a.problem() is not None:
                 return [math.inf]  # the position controller's input rule broken
             parts = (*a.pos_ned_m, *a.vel_ned_m_s, *a.accel_ned_m_s2, a.yaw_rad, a.yaw_rate_rad_s)
-            out.extend(0.0 if x != x else x for x in parts)  # NaN: not given, allowed
+            out.extend(0.0 if math.isnan(x) else x for x in parts)  # NaN: not given, allowed
         elif a is not None and hasattr(a, "speed_xy_m_s"):
             out.extend(float(v) for v in vars(a).values())
         else:
@@ -232,18 +232,20 @@ def _pack(name: str, version: int, seq: int = 0, /, **fields: Any) -> bytes:
     return bytes(cls(**fields).pack(_mav(version, seq)))
 
 
-def _random_fields(cls: Any, rng: random.Random, *, addressed: str) -> dict[str, Any]:
-    """Every field of ``cls``: floats often special, ids and enums often meaningful.
-
-    ``addressed``: ``"us"`` (target 1/0, component 1/0), ``"foreign"`` (another system or
-    component) or ``"any"``.
-    """
+def _likely(addressed: str) -> dict[str, list[int]]:
+    """Field values that reach deep into the handlers."""
     likely: dict[str, list[int]] = {
         "command": list(COMMANDS),
-        "type_mask": [0, 4, 7, 64, 128, 132, 129, 131, 255],
+        # attitude masks, and position-target masks: MAVSDK's, force, everything ignored
+        "type_mask": [0, 4, 7, 64, 128, 132, 129, 131, 255, 3576, 3527, 1479, 3135, 512, 4095],
+        "coordinate_frame": [1, 7, 8, 9, 12, 5, 6, 0, 3],
         "param_type": [6, 9, 9, 1, 2, 3, 4, 5, 10, 0],
         "param_index": [-1, -1, 0, 3, 11, 12, 400],
         "tc1": [0, 0, 1],
+        "mission_type": [0, 0, 1, 2, 255, 7],
+        "seq": [0, 1, 2, 0, 65535],
+        "count": [0, 1, 3, 600],
+        "frame": [6, 3, 0, 5, 2, 1, 4],
     }
     if addressed == "us":
         likely["target_system"] = [SYSID, 0]
@@ -251,9 +253,19 @@ def _random_fields(cls: Any, rng: random.Random, *, addressed: str) -> dict[str,
     elif addressed == "foreign":
         likely["target_system"] = [2, 99, 255]
         likely["target_component"] = [2, 190, 250]
-    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    return likely
+
+
+def _random_fields(cls: Any, rng: random.Random, *, addressed: str) -> dict[str, Any]:
+    """Every field of ``cls``: floats often special, ids and enums often meaningful.
+
+    ``addressed``: ``"us"`` (target 1/0, component 1/0), ``"foreign"`` (another system or
+    component) or ``"any"``.
+    """
+    likely = _likely(addressed)
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=False))
     out: dict[str, Any] = {}
-    for name, typ in zip(cls.fieldnames, cls.fieldtypes):
+    for name, typ in zip(cls.fieldnames, cls.fieldtypes, strict=False):
         n = lengths[name]
 
         def one(typ: str = typ, name: str = name) -> Any:

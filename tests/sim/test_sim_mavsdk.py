@@ -16,14 +16,14 @@ from typing import Any
 import pytest
 
 mavsdk = pytest.importorskip("mavsdk")
-from conftest import MavClient
-from mavsdk import ComponentType, Configuration, Mavsdk
-from mavsdk.plugins.action import Action
-from mavsdk.plugins.offboard import AttitudeRate, Offboard, OffboardError
-from mavsdk.plugins.param import Param
-from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+from conftest import MavClient  # noqa: E402 - after the importorskip
+from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402 - after the importorskip
+from mavsdk.plugins.action import Action  # noqa: E402 - after the importorskip
+from mavsdk.plugins.offboard import AttitudeRate, Offboard, OffboardError  # noqa: E402 - after the importorskip
+from mavsdk.plugins.param import Param  # noqa: E402 - after the importorskip
+from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402 - after the importorskip
 
-from sim.airframe import Airframe
+from sim.airframe import Airframe  # noqa: E402 - after the importorskip
 
 pytestmark = pytest.mark.sitl
 
@@ -121,7 +121,7 @@ def test_mavsdk_offboard_start_refused_without_setpoints(drone: tuple[Any, Any])
 
 
 def test_mavsdk_takeoff_return_and_params(drone: tuple[Any, Any]) -> None:
-    """Action's takeoff (MIS_TAKEOFF_ALT, then HOLD) and return (flown as land-in-place)."""
+    """Action's takeoff (MIS_TAKEOFF_ALT, then HOLD) and return (at home: lands where it is)."""
     _, system = drone
     tel, act, par = Telemetry(system), Action(system), Param(system)
     _until(tel.health_all_ok, 15.0, "health_all_ok")

@@ -188,8 +188,20 @@ def _square(d: Drone, side_m: float, alt_m: float) -> list[MissionItem]:
     corners = [(dlat, 0.0), (dlat, dlon), (0.0, dlon), (0.0, 0.0)]
     return [
         MissionItem(
-            lat0 + a, lon0 + b, alt_m, 5.0, True, NAN, NAN, MissionItem.CameraAction.NONE,
-            NAN, NAN, NAN, NAN, NAN, MissionItem.VehicleAction.NONE,
+            lat0 + a,
+            lon0 + b,
+            alt_m,
+            5.0,
+            True,
+            NAN,
+            NAN,
+            MissionItem.CameraAction.NONE,
+            NAN,
+            NAN,
+            NAN,
+            NAN,
+            NAN,
+            MissionItem.VehicleAction.NONE,
         )  # fmt: skip
         for a, b in corners
     ]

@@ -122,7 +122,7 @@ def test_ftp_is_answered_with_px4s_naks(v: Vehicle) -> None:
     assert _ftp(v, 4, target=9) == []  # for another system
 
 
-# -- missions ----------------------------------------------------------------------------------------
+# -- missions ------------------------------------------------------------------------------------
 
 
 def _item(seq: int, command: int = 16, frame: int = 6, z: float = 10.0, t: int = 0) -> Any:
@@ -244,7 +244,7 @@ def test_set_mode_message_becomes_do_set_mode(v: Vehicle) -> None:
     assert _of(v.send(mavlink2.MAVLink_set_mode_message(2, 1, rtl)), "COMMAND_ACK") == []
 
 
-# -- the link's partner ------------------------------------------------------------------------------
+# -- the link's partner --------------------------------------------------------------------------
 
 
 def test_the_partner_is_learned_from_a_valid_frame_and_never_redirected(v: Vehicle) -> None:

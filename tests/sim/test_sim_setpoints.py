@@ -146,7 +146,12 @@ def test_global_frames() -> None:
     assert math.isnan(_ok(t).pos_ned_m[0]) and _ok(t).vel_ned_m_s == FIELDS[3:6]
     assert (
         position_target_global(
-            0.0, MAV_FRAME_LOCAL_NED, VEL | ACC, (0, 0), fields, to_ned=to_ned,
+            0.0,
+            MAV_FRAME_LOCAL_NED,
+            VEL | ACC,
+            (0, 0),
+            fields,
+            to_ned=to_ned,
             home_alt_amsl_m=0.0,
         )  # fmt: skip
         == "unsupported_global_frame"

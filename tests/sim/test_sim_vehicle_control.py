@@ -38,9 +38,9 @@ def test_rate_tracking_settles(hz: float) -> None:
     for _ in range(n):
         v.step()
         r = v.state.rates_frd_rad_s
-        peak = [max(p, abs(x)) for p, x in zip(peak, r)]
+        peak = [max(p, abs(x)) for p, x in zip(peak, r, strict=False)]
     assert v.state.rates_frd_rad_s == pytest.approx(sp, rel=0.02)
-    for p, s in zip(peak, sp):
+    for p, s in zip(peak, sp, strict=False):
         assert p < 1.25 * abs(s)  # damped: little overshoot
     v.step(n)
     assert v.state.rates_frd_rad_s == pytest.approx(sp, rel=5e-3)
@@ -84,7 +84,7 @@ def test_mixer_saturation_prioritises_roll_pitch_over_yaw() -> None:
 
 
 def test_hover_at_hover_thrust_holds_altitude_after_maneuver() -> None:
-    """The project's must-reach: from a steady hover, rates (0,0,0) at hover thrust hold altitude."""
+    """The project's must-reach: from a steady hover, rates 0 at hover thrust hold altitude."""
     v = SimVehicle()
     v.command_position((2.0, -1.0, -5.0), yaw_rad=0.7)  # take off, fly, settle
     v.step(round(12.0 / v.dt_s))

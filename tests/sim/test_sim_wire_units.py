@@ -52,8 +52,8 @@ def _random_fields(cls: Any, rng: random.Random) -> dict[str, Any]:
         "int64_t": (-(2**63), 2**63 - 1),
     }
     out: dict[str, Any] = {}
-    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
-    for name, typ in zip(cls.fieldnames, cls.fieldtypes):
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=False))
+    for name, typ in zip(cls.fieldnames, cls.fieldtypes, strict=False):
         n = lengths[name]
 
         def one(typ: str = typ) -> Any:
@@ -168,7 +168,7 @@ def test_fault_channel_loss_burst_delay_duplicate_are_seeded() -> None:
     assert ch.due(1.061) == ["a"]
 
 
-def test_telemetry_is_the_true_state_at_vehicle_time() -> None:
+def test_telemetry_is_the_true_state_at_vehicle_time() -> None:  # noqa: PLR0915 - one state, every message
     """Every streamed message, decoded by pymavlink, carries the vehicle's true state (noise-free
     config) stamped with its simulated time, in PX4's units and frames."""
     from sim.config import SimConfig, SpawnConfig
