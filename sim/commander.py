@@ -37,6 +37,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from sim.actuator import Actuator, StateView
+from sim.flight_context import FlightContext
 from sim.flight_limits import offboard_limits
 from sim.geo import GeoReference, Home
 from sim.mission import MissionStore
@@ -117,12 +118,9 @@ class Commander:
         self.log = logger or logging.getLogger("sim.commander")
         self.outbox: list[StatusText] = []
         self.navigator = Navigator(
-            params,
+            FlightContext(params, self.geo, self.home, self.say),
             actuator,
-            home=self.home,
-            geo=self.geo,
-            mission=self.mission,
-            say=self.say,
+            self.mission,
             name=name,
             logger=self.log,
         )

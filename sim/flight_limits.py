@@ -19,39 +19,34 @@ from sim.params import ParamStore
 from sim.position_control import MotionLimits
 
 
-def _tilt(params: ParamStore) -> float:
-    return math.radians(params["MPC_TILTMAX_AIR"])
-
-
-def offboard_limits(params: ParamStore) -> MotionLimits:
+def _limits(
+    params: ParamStore, speed_xy: float, speed_up: float, speed_down: float, smooth: bool
+) -> MotionLimits:
     return MotionLimits(
-        speed_xy_m_s=params["MPC_XY_VEL_MAX"],
-        speed_up_m_s=params["MPC_Z_VEL_MAX_UP"],
-        speed_down_m_s=params["MPC_Z_VEL_MAX_DN"],
-        tilt_rad=_tilt(params),
+        speed_xy_m_s=speed_xy,
+        speed_up_m_s=speed_up,
+        speed_down_m_s=speed_down,
+        tilt_rad=math.radians(params["MPC_TILTMAX_AIR"]),
         accel_xy_m_s2=params["MPC_ACC_HOR"],
         accel_up_m_s2=params["MPC_ACC_UP_MAX"],
         accel_down_m_s2=params["MPC_ACC_DOWN_MAX"],
-        smooth=False,
+        smooth=smooth,
     )
+
+
+def offboard_limits(params: ParamStore) -> MotionLimits:
+    xy, up, down = params["MPC_XY_VEL_MAX"], params["MPC_Z_VEL_MAX_UP"], params["MPC_Z_VEL_MAX_DN"]
+    return _limits(params, xy, up, down, smooth=False)
 
 
 def auto_limits(
     params: ParamStore, cruise_m_s: float | None = None, *, up_m_s: float | None = None
 ) -> MotionLimits:
     """The auto modes' limits; ``cruise_m_s`` overrides MPC_XY_CRUISE, ``up_m_s`` the climb."""
-    xy_max = params["MPC_XY_VEL_MAX"]
     cruise = params["MPC_XY_CRUISE"] if cruise_m_s is None else cruise_m_s
-    return MotionLimits(
-        speed_xy_m_s=max(0.1, min(cruise, xy_max)),
-        speed_up_m_s=params["MPC_Z_V_AUTO_UP"] if up_m_s is None else up_m_s,
-        speed_down_m_s=params["MPC_Z_V_AUTO_DN"],
-        tilt_rad=_tilt(params),
-        accel_xy_m_s2=params["MPC_ACC_HOR"],
-        accel_up_m_s2=params["MPC_ACC_UP_MAX"],
-        accel_down_m_s2=params["MPC_ACC_DOWN_MAX"],
-        smooth=True,
-    )
+    xy = max(0.1, min(cruise, params["MPC_XY_VEL_MAX"]))
+    up = params["MPC_Z_V_AUTO_UP"] if up_m_s is None else up_m_s
+    return _limits(params, xy, up, params["MPC_Z_V_AUTO_DN"], smooth=True)
 
 
 def takeoff_limits(params: ParamStore) -> MotionLimits:

@@ -17,11 +17,10 @@ as PX4 inserts it. After the last item the vehicle holds there ("Mission finishe
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 from sim.actuator import StateView
-from sim.geo import GeoReference, Home
+from sim.flight_context import FlightContext
 from sim.mission import (
     RELATIVE_ALT_FRAMES,
     MissionItem,
@@ -37,7 +36,6 @@ from sim.modes import (
     MAV_CMD_NAV_WAYPOINT,
     MAV_SEVERITY_INFO,
 )
-from sim.params import ParamStore
 from sim.rotation import Vec3
 
 # MISSION_STATE (MISSION_CURRENT.mission_state)
@@ -62,20 +60,9 @@ class Leg:
 class MissionRunner:
     """The mission's progress: current item, hold timer, reached reports."""
 
-    def __init__(
-        self,
-        store: MissionStore,
-        params: ParamStore,
-        *,
-        geo: GeoReference,
-        home: Home,
-        say: Callable[[int, str], None],
-    ) -> None:
+    def __init__(self, store: MissionStore, ctx: FlightContext) -> None:
         self.store = store
-        self.params = params
-        self.geo = geo
-        self.home = home
-        self.say = say
+        self.params, self.geo, self.home, self.say = ctx.params, ctx.geo, ctx.home, ctx.say
         self.reached: list[int] = []  # MISSION_ITEM_REACHED outbox (seq)
         self.finished = False
         self.active = False

@@ -23,17 +23,15 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
 from sim.actuator import Actuator, StateView
+from sim.flight_context import FlightContext
 from sim.flight_limits import auto_limits, landing_speed, takeoff_limits
-from sim.geo import GeoReference, Home
 from sim.mission import MissionStore
 from sim.mission_runner import Leg, MissionRunner
 from sim.modes import HOLD_LIKE, MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, Mode
-from sim.params import ParamStore
 from sim.position_control import NAN, MotionLimits, TrajectorySetpoint
 from sim.rotation import Vec3, yaw_from_quat
 
@@ -73,24 +71,18 @@ class Navigator:
 
     def __init__(
         self,
-        params: ParamStore,
+        ctx: FlightContext,
         actuator: Actuator,
-        *,
-        home: Home,
-        geo: GeoReference,
         mission: MissionStore,
-        say: Callable[[int, str], None],
+        *,
         name: str = "vehicle 1",
         logger: logging.Logger | None = None,
     ) -> None:
-        self.params = params
+        self.params, self.geo, self.home, self.say = ctx.params, ctx.geo, ctx.home, ctx.say
         self.actuator = actuator
-        self.home = home
-        self.geo = geo
-        self.say = say
         self.name = name
         self.log = logger or logging.getLogger("sim.navigator")
-        self.mission = MissionRunner(mission, params, geo=geo, home=home, say=say)
+        self.mission = MissionRunner(mission, ctx)
         self.cruise_m_s: float | None = None  # DO_CHANGE_SPEED / DO_REPOSITION
         self._takeoff_alt_amsl: float | None = None  # one-shot NAV_TAKEOFF param 7
         self._hold: tuple[Vec3, float] | None = None

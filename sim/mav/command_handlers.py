@@ -21,9 +21,14 @@ from typing import Any
 from etmav.mav.wire import spec as codec
 from sim.actuator import StateView
 from sim.commander import Commander
-from sim.counts import Counts
 from sim.mav.link import Link
-from sim.mav.protocol import MAV_COMP_ID_ALL, MAV_COMP_ID_AUTOPILOT1, Handler, Send
+from sim.mav.protocol import (
+    MAV_COMP_ID_ALL,
+    MAV_COMP_ID_AUTOPILOT1,
+    Handler,
+    ProtocolContext,
+    ProtocolHandler,
+)
 from sim.mav.telemetry import Telemetry
 from sim.modes import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED
 
@@ -66,29 +71,23 @@ def msg_id_param(x: float) -> int | None:
     return v if 0 <= v <= MAX_MSG_ID else None
 
 
-class CommandHandler:
+class CommandHandler(ProtocolHandler):
     """COMMAND_LONG and COMMAND_INT of one vehicle."""
 
     def __init__(
         self,
+        ctx: ProtocolContext,
         *,
         commander: Commander,
         telemetry: Telemetry,
         state: Callable[[], StateView],
-        system_id: int,
-        send: Send,
         send_built: Callable[[Link, Any, Sequence[Any], float], None],
-        counters: Counts,
-        name: str,
     ) -> None:
-        self.send_built = send_built
+        super().__init__(ctx)
         self.commander = commander
         self.telemetry = telemetry
         self.state = state
-        self.system_id = system_id
-        self.send = send
-        self.counters = counters
-        self.name = name
+        self.send_built = send_built
 
     def handlers(self) -> dict[str, Handler]:
         return {"COMMAND_LONG": self.on_command_long, "COMMAND_INT": self.on_command_int}

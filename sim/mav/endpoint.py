@@ -29,7 +29,7 @@ from sim.mav.ftp import FtpServer
 from sim.mav.link import Address, Link
 from sim.mav.mission_protocol import MissionProtocol
 from sim.mav.param_protocol import ParamProtocol
-from sim.mav.protocol import Handler, for_us
+from sim.mav.protocol import Handler, ProtocolContext, for_us
 from sim.mav.telemetry import C_MISSION_CURRENT, Telemetry
 from sim.mission import MissionStore
 from sim.modes import MAV_CMD_DO_SET_MODE
@@ -102,25 +102,17 @@ class VehicleEndpoint:
 
     def _protocols(self, store: MissionStore) -> dict[str, Handler]:
         """The protocol handlers, and which message reaches which."""
-        name = self.name
-        common: dict[str, Any] = {
-            "system_id": self.system_id,
-            "send": self.send,
-            "counters": self.counters,
-        }
+        ctx = ProtocolContext(self.system_id, self.name, self.send, self.counters)
         self.commands = CommandHandler(
+            ctx,
             commander=self.commander,
             telemetry=self.telemetry,
             state=self.state,
             send_built=self.send_built,
-            name=name,
-            **common,
         )
-        self.param_protocol = ParamProtocol(
-            self.params, current_frame=lambda: self._frame, name=name, **common
-        )
-        self.mission_protocol = MissionProtocol(store, name=name, **common)
-        self.ftp = FtpServer(**common)
+        self.param_protocol = ParamProtocol(ctx, self.params, lambda: self._frame)
+        self.mission_protocol = MissionProtocol(ctx, store)
+        self.ftp = FtpServer(ctx)
         return {
             "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target_local,

@@ -18,9 +18,8 @@ import struct
 from typing import Any
 
 from etmav.mav.wire import spec as codec
-from sim.counts import Counts
 from sim.mav.link import Link
-from sim.mav.protocol import MAV_COMP_ID_ALL, MAV_COMP_ID_AUTOPILOT1, Handler, Send
+from sim.mav.protocol import MAV_COMP_ID_ALL, MAV_COMP_ID_AUTOPILOT1, Handler, ProtocolHandler
 
 C_FTP = codec("FILE_TRANSFER_PROTOCOL")
 PAYLOAD_LEN = 251
@@ -77,13 +76,8 @@ def reply_data(opcode: int) -> tuple[int, bytes]:
     return RSP_NAK, bytes((ERR_UNKNOWN_COMMAND,))
 
 
-class FtpServer:
+class FtpServer(ProtocolHandler):
     """FILE_TRANSFER_PROTOCOL requests for the autopilot component."""
-
-    def __init__(self, *, system_id: int, send: Send, counters: Counts) -> None:
-        self.system_id = system_id
-        self.send = send
-        self.counters = counters
 
     def handlers(self) -> dict[str, Handler]:
         return {"FILE_TRANSFER_PROTOCOL": self.on_request}

@@ -26,9 +26,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from etmav.mav.wire import spec as codec
-from sim.counts import Counts
 from sim.mav.link import Link
-from sim.mav.protocol import Handler, Send, for_us
+from sim.mav.protocol import Handler, ProtocolContext, ProtocolHandler, for_us
 from sim.mission import (
     GLOBAL_FRAMES,
     MAV_MISSION_ACCEPTED,
@@ -70,17 +69,12 @@ class _Upload:
         return self.start + len(self.items)
 
 
-class MissionProtocol:
+class MissionProtocol(ProtocolHandler):
     """Upload, download, clear and set-current of one link's mission manager."""
 
-    def __init__(
-        self, store: MissionStore, *, system_id: int, send: Send, counters: Counts, name: str
-    ) -> None:
+    def __init__(self, ctx: ProtocolContext, store: MissionStore) -> None:
+        super().__init__(ctx)
         self.store = store
-        self.system_id = system_id
-        self.send = send
-        self.counters = counters
-        self.name = name
         self._uploads: dict[str, _Upload] = {}  # by link name
         self._last_done: dict[str, tuple[tuple[int, int], int, int]] = {}  # re-ack a lost ACK
 

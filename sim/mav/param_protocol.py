@@ -23,9 +23,8 @@ from typing import Any
 
 from etmav.mav.wire import frame_payload
 from etmav.mav.wire import spec as codec
-from sim.counts import Counts
 from sim.mav.link import Link
-from sim.mav.protocol import Handler, Send, for_us
+from sim.mav.protocol import Handler, ProtocolContext, ProtocolHandler, for_us
 from sim.params import (
     ParamError,
     ParamStore,
@@ -57,25 +56,15 @@ def param_hash(params: ParamStore) -> int:
     return crc
 
 
-class ParamProtocol:
+class ParamProtocol(ProtocolHandler):
     """PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET of one vehicle."""
 
     def __init__(
-        self,
-        params: ParamStore,
-        *,
-        system_id: int,
-        send: Send,
-        counters: Counts,
-        current_frame: Callable[[], bytes],
-        name: str,
+        self, ctx: ProtocolContext, params: ParamStore, current_frame: Callable[[], bytes]
     ) -> None:
+        super().__init__(ctx)
         self.params = params
-        self.system_id = system_id
-        self.send = send
-        self.counters = counters
         self.current_frame = current_frame
-        self.name = name
 
     def handlers(self) -> dict[str, Handler]:
         return {

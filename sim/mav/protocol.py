@@ -4,9 +4,11 @@ reply function the endpoint gives them, and PX4's rule for which messages are me
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from etmav.mav.wire import MessageSpec
+from sim.counts import Counts
 from sim.mav.link import Link
 
 MAV_COMP_ID_AUTOPILOT1 = 1
@@ -25,3 +27,36 @@ def for_us(target_system: int, target_component: int, system_id: int) -> bool:
         MAV_COMP_ID_ALL,
         MAV_COMP_ID_AUTOPILOT1,
     )
+
+
+@dataclass(frozen=True)
+class ProtocolContext:
+    """What every protocol handler of one vehicle is given: its system id and name, the reply
+    function, and the endpoint's counters."""
+
+    system_id: int
+    name: str
+    send: Send
+    counters: Counts
+
+
+class ProtocolHandler:
+    """Base of the protocol handlers: the shared context, read through properties."""
+
+    def __init__(self, ctx: ProtocolContext) -> None:
+        self.ctx = ctx
+
+    @property
+    def system_id(self) -> int:
+        return self.ctx.system_id
+
+    @property
+    def name(self) -> str:
+        return self.ctx.name
+
+    @property
+    def counters(self) -> Counts:
+        return self.ctx.counters
+
+    def send(self, link: Link, spec: MessageSpec, fields: Mapping[str, Any], now_s: float) -> None:
+        self.ctx.send(link, spec, fields, now_s)
