@@ -97,6 +97,8 @@ class VehicleEndpoint:
         self._frame = b""
         self._statustext_ids: dict[str, int] = {}
         self._mission_current: tuple[Any, ...] | None = None
+        self._mission_key: tuple[int, int, bool, bool] | None = None
+        self._mission_mode: object = None
         self._setpoint_text_at: dict[str, float] = {}
         self._handlers = self._protocols(mission if mission is not None else commander.mission)
 
@@ -200,6 +202,11 @@ class VehicleEndpoint:
         for seq in reached:
             self._broadcast(C_MISSION_ITEM_REACHED, (seq,), now_s)
         reached.clear()
+        runner, store = self.commander.navigator.mission, self.commander.mission
+        key = (store.generation, store.current_seq, runner.finished, runner.active)
+        if key == self._mission_key and self.commander.mode is self._mission_mode:
+            return  # nothing MISSION_CURRENT shows has changed (checked at 100 Hz: keep it cheap)
+        self._mission_key, self._mission_mode = key, self.commander.mode
         spec, args = self.telemetry.builders[C_MISSION_CURRENT.msg_id](self.state(), now_s)
         if args != self._mission_current:
             if self._mission_current is not None:

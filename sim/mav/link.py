@@ -192,8 +192,9 @@ class Link:
             # ECONNREFUSED: an ICMP port-unreachable from an earlier datagram (no listener yet)
             self.counters.add("tx_unreachable" if exc.errno == errno.ECONNREFUSED else "tx_errors")
             return
-        self.counters.add("tx_packets")
-        self.counters.add("tx_bytes", len(frame))
+        c = self.counters  # the hot path: two dict updates, no method calls
+        c["tx_packets"] = c.get("tx_packets", 0) + 1
+        c["tx_bytes"] = c.get("tx_bytes", 0) + len(frame)
 
     # -- receiving ------------------------------------------------------------------------------
     def receive(self, now_s: float) -> list[Datagram]:
