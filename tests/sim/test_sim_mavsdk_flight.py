@@ -25,6 +25,7 @@ from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action, OrbitYawBehavior  # noqa: E402
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
 from mavsdk.plugins.offboard import (  # noqa: E402
+    Attitude,
     Offboard,
     PositionNedYaw,
     VelocityBodyYawspeed,
@@ -123,6 +124,7 @@ def _drone(sim_process: Callable[..., SimProcess], speed: float) -> Iterator[Dro
         d.until(d.tel.health_all_ok, 15.0, "health_all_ok")
         yield d
         name, took = d.slowest_call()
+        print(f"slowest MAVSDK call: {name} {took * 1000:.1f} ms of {len(d.calls)}")
         assert took < MAX_CALL_S, f"MAVSDK {name} took {took:.2f} s"
     finally:
         m.destroy()
@@ -174,6 +176,14 @@ def test_offboard_position_velocity_and_both(drone5: Drone) -> None:
     d.until(lambda: abs(d.tel.attitude_euler().yaw_deg - 90.0) < 2.0, 5.0, "facing east")
     d.off.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 0.0))
     d.until(lambda: math.dist(d.vel(), (0.0, 1.0, 0.0)) < 0.1, 5.0, "body forward = east")
+
+    # an attitude (SET_ATTITUDE_TARGET with a quaternion) at the hover thrust: level, facing -45
+    hover = d.call(d.par.get_param_float, "MPC_THR_HOVER")
+    d.off.set_attitude(Attitude(0.0, 0.0, -45.0, hover))
+    d.until(lambda: abs(d.tel.attitude_euler().yaw_deg + 45.0) < 2.0, 5.0, "attitude yaw -45")
+    assert (
+        abs(d.tel.attitude_euler().roll_deg) < 2.0 and abs(d.tel.attitude_euler().pitch_deg) < 2.0
+    )
 
     d.call(d.off.stop)
     d.until(lambda: d.tel.flight_mode() == FlightMode.HOLD, 3.0, "HOLD after offboard.stop()")
@@ -242,7 +252,8 @@ def test_goto_location_orbit_and_return_home(drone10: Drone) -> None:
     d.call(d.par.set_param_float, "RTL_RETURN_ALT", 8.0)
     d.call(d.act.arm)
     d.call(d.act.takeoff)
-    d.until(lambda: d.tel.flight_mode() == FlightMode.HOLD and d.tel.in_air(), 20.0, "took off")
+    d.until(lambda: d.tel.flight_mode() == FlightMode.TAKEOFF, 3.0, "Takeoff")
+    d.until(lambda: d.tel.flight_mode() == FlightMode.HOLD, 20.0, "Hold after the take-off")
     assert "Using default takeoff altitude: 2.50 m\t" in d.watch.texts
     home = d.tel.home()
     north, east = 15.0, 10.0
@@ -290,7 +301,8 @@ def test_land_disarm_arm_again_and_take_off_again(drone10: Drone) -> None:
     # ... and a landed vehicle arms again at once; the next take-off uses the default
     d.call(d.act.arm)
     d.call(d.act.takeoff)
-    d.until(lambda: d.tel.flight_mode() == FlightMode.HOLD and d.tel.in_air(), 20.0, "again")
+    d.until(lambda: d.tel.flight_mode() == FlightMode.TAKEOFF, 3.0, "Takeoff again")
+    d.until(lambda: d.tel.flight_mode() == FlightMode.HOLD, 20.0, "Hold after the take-off")
     assert -d.ned()[2] == pytest.approx(2.5, abs=0.3)
     assert d.watch.texts.count("Using default takeoff altitude: 2.50 m\t") == 1
     d.call(d.act.land)
