@@ -6,6 +6,7 @@ Connect MAVSDK with udpin://127.0.0.1:14540, pymavlink with udpin:127.0.0.1:1454
 
 Examples:
   etmav sim --config configs/sim/quad.yaml
+  etmav sim --serial pty --baud 921600        # the onboard link on a new pseudo-terminal
   python -m sim --vehicles 2 --speed 10 --seed 3 --port-offset 1000
 """
 
@@ -19,8 +20,13 @@ import sys
 import threading
 from collections.abc import Sequence
 
+from etmav.core.clock import MonotonicClock
 from etmav.core.errors import ConfigError
-from sim.config import SimConfig, load_config, parse_param_override
+from sim.config import LinkConfig, SimConfig, load_config, parse_param_override
+from sim.mav.link import Transport
+from sim.mav.serial_link import BAUD_RATES, SerialTransport, open_pty, open_tty
+from sim.runtime import TransportFactory, udp_transports
+from sim.server import SimServer
 
 log = logging.getLogger("sim")
 
@@ -80,6 +86,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="P",
         help="worker processes for "
         "--vehicles N (default: min(N, CPUs)); 1 runs all in this process",
+    )
+    parser.add_argument(
+        "--serial",
+        metavar="PATH",
+        help="serve the onboard link on a serial line instead of UDP: a tty PATH (a port, one end "
+        "of a socat pair), or 'pty' for a pseudo-terminal the simulator creates and prints "
+        "(one vehicle)",
+    )
+    parser.add_argument(
+        "--baud",
+        type=int,
+        default=921600,
+        metavar="B",
+        help="the serial line's rate, enforced on the bytes sent (default 921600, 8N1)",
     )
     parser.add_argument(
         "--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
@@ -153,7 +173,6 @@ def run(args: argparse.Namespace) -> int:
     )
     # deferred: importing the server pulls in the physics and sockets
     from sim.processes import banner, default_processes, run_processes
-    from sim.server import SimServer
 
     try:
         cfg = build_config(args)
@@ -175,31 +194,58 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    if processes == 1 or cfg.vehicles == 1:
+    if processes == 1 or cfg.vehicles == 1 or args.serial is not None:
         try:
-            server = SimServer(cfg)
+            server = SimServer(cfg, transport_for=_serial_transports(args, cfg))
         except OSError as exc:
-            print(f"sim: cannot bind the simulator's ports: {exc}", file=sys.stderr)
+            print(f"sim: cannot open the simulator's links: {exc}", file=sys.stderr)
             return 1
         log.info("%s", banner(cfg, cfg.speed))
-        if stop.is_set():
-            server.close()
-            return 0
-        try:
-            stats = server.run()
-        finally:
-            server.close()
-        log.info(
-            "sim: stopped after %.1f s simulated in %.1f s wall (%.1fx)",
-            stats.sim_s,
-            stats.wall_s,
-            stats.realtime_factor,
-        )
-        return 0
+        return _run_here(server, stop)
     log.info("%s (%d processes)", banner(cfg, cfg.speed), processes)
     rc = run_processes(cfg, cfg.speed, processes, stop)
     log.info("sim: stopped")
     return rc
+
+
+def _run_here(server: SimServer, stop: threading.Event) -> int:
+    if stop.is_set():
+        server.close()
+        return 0
+    try:
+        stats = server.run()
+    finally:
+        server.close()
+    log.info(
+        "sim: stopped after %.1f s simulated in %.1f s wall (%.1fx)",
+        stats.sim_s,
+        stats.wall_s,
+        stats.realtime_factor,
+    )
+    return 0
+
+
+def _serial_transports(args: argparse.Namespace, cfg: SimConfig) -> TransportFactory | None:
+    """With ``--serial``: the onboard link on that tty (or a new pty, whose path is printed)."""
+    if args.serial is None:
+        return None
+    if cfg.vehicles != 1:
+        raise ConfigError("--serial", f"serves one vehicle, got --vehicles {cfg.vehicles}")
+    if args.baud not in BAUD_RATES:
+        raise ConfigError("--baud", f"must be one of {sorted(BAUD_RATES)}, got {args.baud}")
+    if args.serial == "pty":
+        fd, path = open_pty()
+    else:
+        fd, path = open_tty(args.serial, args.baud), args.serial
+    print(f"sim: onboard link on serial {path} at {args.baud} baud", flush=True)
+    log.info("sim: onboard link on serial %s at %d baud", path, args.baud)
+    udp = udp_transports(cfg)
+    clock = MonotonicClock().now
+
+    def make(lc: LinkConfig, index: int) -> Transport:
+        return SerialTransport(fd, args.baud, clock) if lc.name == "onboard" else udp(lc, index)
+
+    return make
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,15 +11,18 @@ silent livelock.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from typing import Any
 
+from etmav.mav.wire import spec
 from sim.commander import COMMANDER_TICK_S, Commander
 from sim.config import LinkConfig, SimConfig
 from sim.geo import Home
 from sim.mav.endpoint import VehicleEndpoint
 from sim.mav.link import Link, Transport, UdpTransport
+from sim.mav.serial_link import stream_rate_scale
 from sim.mission import MissionStore
 from sim.params import ParamStore
 from sim.sim_time import TIME_TOLERANCE_S, is_due
@@ -30,6 +33,21 @@ TransportFactory = Callable[[LinkConfig, int], Transport]
 #: Iterations of :meth:`VehicleRuntime.advance_to` that may pass without the vehicle's time moving
 #: (each serves at least one event); more means an event that is never consumed.
 MAX_IDLE_ITERATIONS = 10000
+FRAME_OVERHEAD_BYTES = 12  # MAVLink 2 header and checksum (payloads are trimmed: an upper bound)
+log = logging.getLogger("sim")
+
+
+def _fit_line(link: Link, lc: LinkConfig, transport: Transport, speed: float) -> None:
+    """On a line with a byte rate (serial), slow the streams to fit it, as PX4 does."""
+    line = getattr(transport, "bytes_per_s", None)
+    if not isinstance(line, float):
+        return
+    rates = lc.rates_by_id()
+    sizes = {m: spec(m).size + FRAME_OVERHEAD_BYTES for m in rates}
+    factor = stream_rate_scale(rates, sizes, line, speed)
+    if factor < 1.0:
+        link.streams.slow_down(factor, keep=frozenset({spec("HEARTBEAT").msg_id}))
+        log.info("%s link: streams slowed to %.0f%% to fit the line", link.name, factor * 100)
 
 
 def udp_transports(config: SimConfig) -> TransportFactory:
@@ -114,10 +132,11 @@ class VehicleRuntime:
             for lc in (cfg.onboard, cfg.gcs):
                 if not lc.enabled:
                     continue
+                transport = transport_for(lc, index)
                 links.append(
                     Link(
                         name=lc.name,
-                        transport=transport_for(lc, index),
+                        transport=transport,
                         default_peer=(cfg.host, lc.send_port + index),
                         system_id=self.system_id,
                         rates_hz=lc.rates_by_id(),
@@ -126,6 +145,7 @@ class VehicleRuntime:
                         seed=cfg.seed * 1000 + index,
                     )
                 )
+                _fit_line(links[-1], lc, transport, cfg.speed)
         except OSError:
             for link in links:
                 link.close()

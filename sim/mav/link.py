@@ -131,7 +131,8 @@ class Link:
         self.system_id = system_id
         self.encoder = Encoder(system_id, 1)
         self.streams = StreamTable(rates_hz)
-        self.counters = Counts()
+        own = getattr(transport, "counters", None)  # a serial line counts overflows and junk
+        self.counters = own if isinstance(own, Counts) else Counts()
         self.peer: Address = default_peer
         self.peer_heard = False
         self._others_seen: set[Address] = set()

@@ -35,6 +35,16 @@ class StreamTable:
             if interval > 0:
                 heapq.heappush(self._heap, (0.0, msg_id, s.generation))
 
+    def slow_down(self, factor: float, keep: frozenset[int]) -> None:
+        """Every stream's interval (and default) divided by ``factor`` (0 < factor <= 1), those in
+        ``keep`` left alone: a slow link's rate scaling, at the link's start."""
+        if not 0.0 < factor <= 1.0:
+            raise ValueError(f"factor must be in (0, 1], got {factor!r}")
+        for msg_id, st in self._streams.items():
+            if msg_id not in keep and st.interval_s > 0:
+                st.interval_s /= factor
+                st.default_interval_s /= factor
+
     def known(self, msg_id: int) -> bool:
         return msg_id in self._streams
 
