@@ -27,6 +27,7 @@ from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E4
 from mavsdk.plugins.offboard import (  # noqa: E402
     Attitude,
     Offboard,
+    PositionGlobalYaw,
     PositionNedYaw,
     VelocityBodyYawspeed,
     VelocityNedYaw,
@@ -176,6 +177,14 @@ def test_offboard_position_velocity_and_both(drone5: Drone) -> None:
     d.until(lambda: abs(d.tel.attitude_euler().yaw_deg - 90.0) < 2.0, 5.0, "facing east")
     d.off.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 0.0))
     d.until(lambda: math.dist(d.vel(), (0.0, 1.0, 0.0)) < 0.1, 5.0, "body forward = east")
+
+    # a global position (SET_POSITION_TARGET_GLOBAL_INT, altitude above home)
+    home = d.tel.home()
+    lat = home.latitude_deg - 3.0 / M_PER_DEG_LAT
+    lon = home.longitude_deg + 2.0 / (M_PER_DEG_LAT * math.cos(math.radians(home.latitude_deg)))
+    rel = PositionGlobalYaw.AltitudeType.REL_HOME
+    d.off.set_position_global(PositionGlobalYaw(lat, lon, 6.0, 0.0, rel))
+    d.until(lambda: d.near((-3.0, 2.0, -6.0), 0.2), 15.0, "global position setpoint")
 
     # an attitude (SET_ATTITUDE_TARGET with a quaternion) at the hover thrust: level, facing -45
     hover = d.call(d.par.get_param_float, "MPC_THR_HOVER")
