@@ -120,7 +120,7 @@ class Navigator:
             self._hold = self._hold_next or ((p[0], p[1], p[2]), yaw)
             self._hold_next = None
         elif mode is Mode.TAKEOFF:
-            self._hold = ((p[0], p[1], self._takeoff_down(state)), yaw)
+            self._hold = None  # set when the take-off starts: PX4's navigator runs only armed
         elif mode is Mode.LAND:
             self._land_xy = (p[0], p[1])
         elif mode is Mode.RETURN:
@@ -135,7 +135,10 @@ class Navigator:
     def update(self, mode: Mode, now: float, state: StateView, dt: float) -> Mode | None:
         """Fly ``mode`` for one commander tick (armed); the mode to hand over to, or None."""
         if mode in HOLD_LIKE or mode is Mode.TAKEOFF:
-            if self._hold is None:
+            if self._hold is None and mode is Mode.TAKEOFF:
+                p, yaw = state.pos_ned_m, yaw_from_quat(state.quat_wxyz)
+                self._hold = ((p[0], p[1], self._takeoff_down(state)), yaw)
+            elif self._hold is None:
                 self.enter(mode, now, state)
             assert self._hold is not None
             limits = takeoff_limits(self.params) if mode is Mode.TAKEOFF else self._auto()

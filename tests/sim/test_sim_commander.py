@@ -406,6 +406,19 @@ def test_takeoff_altitude_is_one_shot_with_px4s_texts() -> None:
     assert act.calls[-1][1][0] == (0.0, 0.0, -8.0)
 
 
+def test_takeoff_altitude_given_while_disarmed_is_used_when_armed() -> None:
+    """QGC's order: take-off commanded first, arming after; PX4's navigator starts the take-off
+    (and says which altitude) only once armed."""
+    act = FakeActuator()
+    c = Commander(ParamStore(), act)
+    st = FakeState()
+    assert _cmd(c, 22, *[NAN] * 6, HOME_AMSL + 4.0, t=0.0, st=st) == MAV_RESULT_ACCEPTED
+    assert not any(t.startswith("Using") for t in _texts(c))
+    _cmd(c, 400, 1, t=0.0, st=st)
+    assert c.mode is Mode.TAKEOFF and act.calls[-1][1][0] == (0.0, 0.0, -4.0)
+    assert not any(t.startswith("Using") for t in _texts(c))
+
+
 def test_return_climbs_flies_home_and_lands_there() -> None:
     act = FakeActuator()
     params = ParamStore(values={"RTL_RETURN_ALT": 20.0, "RTL_DESCEND_ALT": 10.0})
