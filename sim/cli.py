@@ -50,6 +50,27 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="simulated time runs F times faster than wall time (config: run.speed, default 1)",
     )
     parser.add_argument("--seed", type=int, metavar="S", help="random seed (noise, wind, faults)")
+    _configure_links(parser)
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a PX4 parameter at boot (repeatable), e.g. COM_DISARM_PRFLT=-1",
+    )
+    parser.add_argument(
+        "--processes",
+        type=int,
+        metavar="P",
+        help="worker processes for "
+        "--vehicles N (default: min(N, CPUs)); 1 runs all in this process",
+    )
+    parser.add_argument(
+        "--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
+    )
+
+
+def _configure_links(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--host", metavar="ADDR", help="address to bind and send to (default 127.0.0.1)"
     )
@@ -74,20 +95,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-gcs", action="store_true", help="no ground-station link")
     parser.add_argument(
-        "--param",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="set a PX4 parameter at boot (repeatable), e.g. COM_DISARM_PRFLT=-1",
-    )
-    parser.add_argument(
-        "--processes",
-        type=int,
-        metavar="P",
-        help="worker processes for "
-        "--vehicles N (default: min(N, CPUs)); 1 runs all in this process",
-    )
-    parser.add_argument(
         "--serial",
         metavar="PATH",
         help="serve the onboard link on a serial line instead of UDP: a tty PATH (a port, one end "
@@ -100,9 +107,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=921600,
         metavar="B",
         help="the serial line's rate, enforced on the bytes sent (default 921600, 8N1)",
-    )
-    parser.add_argument(
-        "--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
     )
 
 

@@ -8,7 +8,8 @@ u = u*(τ; x̂, q, p). An event happens when ξ ∈ D = D_δ ∪ D_τ; the jump 
 - :class:`Executor` holds the current plan, evaluates the trigger on each sample and emits
   :class:`EventReport` values.
 - :class:`EventTriggeredController` joins them for one process; it does not read a clock: every
-  call carries its time ``t``, so it serves the exact hybrid simulation and the sampled daemon alike.
+  call carries its time ``t``, so it serves the exact hybrid simulation and the sampled daemon
+  alike.
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.control.lqr import lqr
+from etmav.control.lqr import LqrGain, lqr
 from etmav.control.modes import DualModeSets, Mode, ModeGraph
 from etmav.control.ocp import LqrSolver, MinTimeSolver, OcpSolver, Trajectory
-from etmav.control.trigger import Trigger
-from etmav.core.errors import AssumptionError
+from etmav.control.trigger import PeriodicTrigger, Trigger
+from etmav.core.errors import AssumptionError, ParameterError, check_choice, check_number
 
 TRIPLE_INTEGRATOR_A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
 TRIPLE_INTEGRATOR_B = np.array([[0.0], [0.0], [1.0]])
@@ -30,6 +31,7 @@ MODE_MINTIME = 1
 MODE_LQR = 2
 PAPER_Q = ((1.0, 0.0, 0.0), (0.0, 1e-2, 0.0), (0.0, 0.0, 1e-4))
 JUMP_RULES = ("deterministic", "random")
+TRIGGER_KINDS = ("event", "periodic")
 
 
 @dataclass(frozen=True)
@@ -44,26 +46,40 @@ class ControllerConfig:
     jump_rule: str = "deterministic"
     seed: int = 0
     trigger_weights: tuple[float, float, float] | None = None
+    #: ``event`` (the paper's send-on-delta and timer) or ``periodic`` (re-plan every
+    #: ``period_s``: the time-triggered MPC the paper contrasts with)
+    trigger: str = "event"
+    period_s: float = 0.1
 
     def __post_init__(self) -> None:
         q = np.asarray(self.Q, dtype=float)
         if q.shape != (3, 3) or not np.all(np.isfinite(q)):
-            raise ValueError(f"Q must be a finite 3x3 matrix, got {self.Q!r}")
-        if not np.allclose(q, q.T) or np.min(np.linalg.eigvalsh((q + q.T) / 2)) < 0:
-            raise ValueError(f"Q must be symmetric positive semidefinite, got {self.Q!r}")
+            raise ParameterError("Q", f"must be a finite 3x3 matrix, got {self.Q!r}")
+        if not np.allclose(q, q.T):
+            raise ParameterError("Q", "must be symmetric")
+        if np.min(np.linalg.eigvalsh((q + q.T) / 2)) < 0:
+            raise ParameterError("Q", "must be positive semidefinite")
         for name in ("R", "eps_bar", "eps", "delta", "tau_bar"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            check_number(name, getattr(self, name), gt=0)
         if not self.eps < self.eps_bar:
-            raise ValueError(
-                f"eps must be < eps_bar so that U1 ∪ U2 covers the space, got eps={self.eps!r}, "
-                f"eps_bar={self.eps_bar!r}"
+            raise ParameterError(
+                "eps",
+                f"must be < eps_bar = {self.eps_bar:g} (so that U1 ∪ U2 covers R³), "
+                f"got {self.eps:g}",
             )
-        if not (math.isfinite(self.timer_margin_s) and self.timer_margin_s >= 0):
-            raise ValueError(f"timer_margin_s must be >= 0, got {self.timer_margin_s!r}")
-        if self.jump_rule not in JUMP_RULES:
-            raise ValueError(f"jump_rule must be one of {JUMP_RULES}, got {self.jump_rule!r}")
+        check_number("timer_margin_s", self.timer_margin_s, ge=0)
+        check_choice("jump_rule", self.jump_rule, JUMP_RULES)
+        check_choice("trigger", self.trigger, TRIGGER_KINDS)
+        check_number("period_s", self.period_s, gt=0, le=10, unit="s")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ParameterError("seed", f"must be an integer >= 0, got {self.seed!r}")
+        if self.trigger_weights is not None:
+            if len(self.trigger_weights) != 3:
+                raise ParameterError(
+                    "trigger_weights", f"must be 3 numbers, got {self.trigger_weights!r}"
+                )
+            for i, w in enumerate(self.trigger_weights):
+                check_number(f"trigger_weights[{i}]", w, gt=0)
 
     @property
     def Q_matrix(self) -> np.ndarray:
@@ -254,9 +270,13 @@ class EventTriggeredController:
 
 
 def dual_mode_triple_integrator(
-    cfg: ControllerConfig, max_jerk: float = 1.0
+    cfg: ControllerConfig, max_jerk: float = 1.0, *, gain: LqrGain | None = None
 ) -> tuple[ModeGraph, Trigger]:
     """Mode graph and trigger of section IV-A.
+
+    ``gain``: the LQR solution for the triple integrator with cfg.Q and cfg.R, when the caller
+    has it already (a sweep builds many controllers with one Q and R); ValueError if its Q or R
+    differ from cfg's. None: solved here.
 
     Checked (AssumptionError with ``param``): the LQR gain stabilises (``Q``); the LQR input stays
     within max_jerk over U2 (the input constraint of IV-A, ``max_jerk``); the δ-ball around the end
@@ -267,10 +287,16 @@ def dual_mode_triple_integrator(
     figure-1 parameters break them (the rule asks τ̄ > 4e4 s for τ̄ = 1 s); see
     :func:`sufficient_conditions` for their values.
     """
-    try:
-        gain = lqr(TRIPLE_INTEGRATOR_A, TRIPLE_INTEGRATOR_B, cfg.Q_matrix, [[cfg.R]])
-    except ValueError as exc:
-        raise AssumptionError(str(exc), param="Q") from None
+    if gain is None:
+        try:
+            gain = lqr(TRIPLE_INTEGRATOR_A, TRIPLE_INTEGRATOR_B, cfg.Q_matrix, [[cfg.R]])
+        except ValueError as exc:
+            raise AssumptionError(str(exc), param="Q") from None
+    elif not (np.array_equal(gain.Q, cfg.Q_matrix) and np.array_equal(gain.R, [[cfg.R]])):
+        raise ValueError(
+            f"gain is the LQR solution of Q = {gain.Q.tolist()}, R = "
+            f"{gain.R.tolist()}, not of the config's Q = {cfg.Q!r}, R = {cfg.R!r}"
+        )
     sets = DualModeSets(gain.P, cfg.eps, cfg.eps_bar)
     try:
         gain.check_input_constraint(cfg.eps_bar, max_jerk)
@@ -311,3 +337,10 @@ def sufficient_conditions(cfg: ControllerConfig) -> dict[str, float]:
         "theorem1_delta_max": (math.sqrt(cfg.eps_bar) - math.sqrt(cfg.eps))
         / math.sqrt(float(np.max(lam_p))),
     }
+
+
+def make_trigger(cfg: ControllerConfig) -> Trigger | PeriodicTrigger:
+    """The executor's trigger of the configuration: send-on-delta and timer, or periodic."""
+    if cfg.trigger == "periodic":
+        return PeriodicTrigger(cfg.period_s, cfg.trigger_weights)
+    return Trigger(cfg.delta, cfg.trigger_weights)

@@ -1,24 +1,28 @@
-"""Clocks. This is the one module of etmav that reads the real time; everything else takes a clock."""
+"""Clocks. This is the one module of etmav that reads the real time; everything else takes a
+clock."""
 
 from __future__ import annotations
 
 import time
 from typing import Protocol
 
+from etmav.core.errors import check_number
+
 
 class Clock(Protocol):
-    """Monotonic seconds since an arbitrary origin."""
+    """What the daemon's shell takes: ``now()`` the seconds its timers run on (monotonic, maybe
+    sped up), ``wall()`` real seconds, for latency figures."""
 
     def now(self) -> float: ...
 
+    def wall(self) -> float: ...
+
 
 class MonotonicClock:
-    """Real monotonic time, optionally sped up by ``speed`` (for faster-than-real-time simulation)."""
+    """Real monotonic time, optionally sped up by ``speed`` (faster-than-real-time simulation)."""
 
     def __init__(self, speed: float = 1.0) -> None:
-        if not speed > 0:
-            raise ValueError(f"speed must be > 0, got {speed!r}")
-        self.speed = float(speed)
+        self.speed = check_number("speed", speed, gt=0)
         self._origin = time.monotonic()
 
     def now(self) -> float:
@@ -36,6 +40,9 @@ class ManualClock:
         self._t = float(start)
 
     def now(self) -> float:
+        return self._t
+
+    def wall(self) -> float:
         return self._t
 
     def advance(self, dt: float) -> None:

@@ -8,21 +8,24 @@ Usage::
     x0 = ctl.vector("x0", 3)
     r.done()                                     # raises ConfigError for keys nobody read
 
-Errors are :class:`etmav.core.errors.ConfigError` with the full YAML path (``controller.x0[2]``) and the rule.
+Errors are :class:`etmav.core.errors.ConfigError` with the full YAML path (``controller.x0[2]``)
+and the rule.
 """
 
 from __future__ import annotations
 
 import builtins
+import contextlib
 import math
-from collections.abc import Mapping, Sequence
+import re
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-from etmav.core.errors import ConfigError
+from etmav.core.errors import AssumptionError, ConfigError, ParameterError
 
 _MISSING = object()
 
@@ -34,10 +37,30 @@ def load_yaml(path: str | Path) -> Any:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError("", f"cannot read config file: {exc.strerror}", source=str(p)) from exc
+    return parse_yaml(text, str(p))
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's floats: ``1e9``, ``+1e3`` and ``-2E-3`` are numbers
+    (YAML 1.1, which PyYAML follows, reads them as strings because they lack a dot)."""
+
+
+_Loader.yaml_implicit_resolvers = {
+    k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """One YAML document from text; a syntax error becomes a ConfigError naming ``source``."""
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader
     except yaml.YAMLError as exc:
-        raise ConfigError("", f"not valid YAML: {exc}", source=str(p)) from exc
+        raise ConfigError("", f"not valid YAML: {exc}", source=source) from exc
 
 
 class Reader:
@@ -63,12 +86,33 @@ class Reader:
     def from_file(cls, path: builtins.str | Path) -> Reader:
         return cls(load_yaml(path), "", str(path))
 
+    @classmethod
+    def from_text(cls, text: builtins.str, source: builtins.str) -> Reader:
+        return cls(parse_yaml(text, source), "", source)
+
     # -- helpers -----------------------------------------------------------------------------
     def _join(self, key: builtins.str) -> builtins.str:
         return f"{self.path}.{key}" if self.path else key
 
     def error(self, key: builtins.str, message: builtins.str) -> ConfigError:
         return ConfigError(self._join(key) if key else self.path, message, source=self.source)
+
+    @contextlib.contextmanager
+    def rules(self, paths: Mapping[builtins.str, tuple[Reader, builtins.str]]) -> Iterator[None]:
+        """Build values inside this block: a :class:`ParameterError` (or AssumptionError) naming a
+        field of ``paths`` becomes a ConfigError at that field's (reader, key); one naming a
+        field not in ``paths`` a ConfigError at this reader's own path."""
+        try:
+            yield
+        except (ParameterError, AssumptionError) as exc:
+            rule = exc.rule if isinstance(exc, ParameterError) else builtins.str(exc)
+            param = exc.param or ""
+            base, bracket, index = param.partition("[")  # ``rhos[1]``: an element of a list
+            where = paths.get(base)
+            if where is None:
+                raise ConfigError(self.path, builtins.str(exc), source=self.source) from None
+            reader, key = where
+            raise reader.error(key + bracket + index, rule) from None
 
     def has(self, key: builtins.str) -> builtins.bool:
         return key in self._data
@@ -115,11 +159,6 @@ class Reader:
     ) -> builtins.float:
         value = self.raw(key, default)
         return _check_number(value, self._join(key), self.source, gt=gt, ge=ge, lt=lt, le=le)
-
-    def optional_float(self, key: builtins.str, **bounds: builtins.float) -> builtins.float | None:
-        if self.raw(key, None) is None:
-            return None
-        return self.float(key, **bounds)
 
     def int(
         self,

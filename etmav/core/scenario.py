@@ -1,7 +1,8 @@
 """Scenario configuration (``configs/docking.yaml``): the daemon's settings plus the vehicles, each
 with a spawn and a target (NED), and the scenario's length.
 
-Top-level keys: ``controller`` (see :mod:`etmav.core.controller_config`), ``vehicle`` (axes model and max jerk),
+Top-level keys: ``controller`` (see :mod:`etmav.core.controller_config`), ``vehicle`` (axes model
+and max jerk),
 ``setpoint``, ``limits``, ``estimation``, ``telemetry``, ``session`` (see
 :func:`etmav.companion.daemon.read_daemon_config`), ``scenario`` and ``vehicles``::
 
@@ -22,14 +23,18 @@ Every key is checked; a bad value is a :class:`etmav.core.errors.ConfigError` na
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from etmav.control.quintic import launch_start_ned_m
 from etmav.core.config_reader import Reader
 from etmav.core.daemon_config import DaemonConfig, read_daemon_config
+from etmav.core.defaults import resolve
+from etmav.core.errors import ConfigError, ParameterError, check_choice, check_number
 
 SPAWN_KINDS = ("airborne", "ground")
 
@@ -45,6 +50,19 @@ class Spawn:
     acceleration_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_ned_m: tuple[float, float, float] | None = None
 
+    def __post_init__(self) -> None:
+        check_choice("kind", self.kind, SPAWN_KINDS)
+        if self.kind == "airborne" and not self.position_ned_m[2] < 0:
+            raise ParameterError(
+                "position_ned_m",
+                f"an airborne spawn must be above the ground (d < 0), got {self.position_ned_m[2]}",
+            )
+        if self.kind == "ground" and (self.start_ned_m is None or not self.start_ned_m[2] < 0):
+            d = None if self.start_ned_m is None else self.start_ned_m[2]
+            raise ParameterError(
+                "start_ned_m", f"the start point must be above the ground (d < 0), got {d}"
+            )
+
 
 @dataclass(frozen=True)
 class VehicleSpec:
@@ -53,6 +71,50 @@ class VehicleSpec:
     target_ned_m: tuple[float, float, float]
     random_spawn: bool = False
     initial_state: tuple[tuple[float, float, float], ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier():
+            raise ParameterError(
+                "name", f"must be a simple name (letters, digits, _), got {self.name!r}"
+            )
+        if not self.target_ned_m[2] < 0:
+            raise ParameterError(
+                "target_ned_m",
+                f"the target must be above the ground (d < 0), got {self.target_ned_m[2]}",
+            )
+
+
+@dataclass(frozen=True)
+class DaemonTarget:
+    """What one daemon flies: the vehicle's name and target (NED), the scenario's length and how
+    it starts.
+
+    ``start_ned_m``: a ground spawn takes off to this point first. ``initial_state``: the
+    scenario starts at this (p, v, a) NED (rows p, v, a), reached by a launch of ``launch_s``
+    along a quintic from wherever the vehicle is when OFFBOARD engages (PX4 keeps a vehicle in
+    HOLD until then, so a moving initial state must be flown into).
+    """
+
+    name: str
+    target_ned_m: tuple[float, float, float]
+    start_ned_m: tuple[float, float, float] | None = None
+    duration_s: float = 12.0
+    initial_state: tuple[tuple[float, float, float], ...] | None = None
+    launch_s: float = 3.0
+    #: the vehicle must be this close to its target (m, m/s) at the end, or the flight failed
+    tolerance_m: float = 0.03
+    tolerance_m_s: float = 0.03
+    #: a target farther than this from the vehicle when it engages is refused (m)
+    max_range_m: float = 50.0
+    #: a flight of this daemon's was in progress: join it from the current state
+    resume: bool = False
+    #: join a flight in progress out of any mode but PX4's RETURN and LAND (else only HOLD)
+    take_over: bool = False
+
+    def __post_init__(self) -> None:
+        check_number("duration_s", self.duration_s, gt=0, unit="s")
+        _check_launch(self.launch_s)
+        _check_tolerances(self.tolerance_m, self.tolerance_m_s, self.max_range_m)
 
 
 @dataclass(frozen=True)
@@ -65,6 +127,36 @@ class Scenario:
     spawn_half_width: float
     launch_s: float = 3.0
     source: str = ""
+    tolerance_m: float = 0.03
+    tolerance_m_s: float = 0.03
+    max_range_m: float = 50.0
+    #: the simulated world's network faults and sensor noise for `etmav sitl` (the keys of the
+    #: simulator's ``network.onboard.faults`` and ``physics.noise``, checked by the simulator's
+    #: own config reader when the run starts); the daemon does not read them
+    faults: Mapping[str, Any] | None = None
+    noise: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        check_number("duration_s", self.duration_s, gt=0, unit="s")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ParameterError("seed", f"must be an integer >= 0, got {self.seed!r}")
+        check_number("spawn_half_width", self.spawn_half_width, ge=0)
+        _check_launch(self.launch_s)
+        if not self.vehicles:
+            raise ParameterError("vehicles", "must list at least one vehicle")
+        names = [v.name for v in self.vehicles]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ParameterError(f"vehicles[{i}]", f"duplicate vehicle name {name!r}")
+        _check_tolerances(self.tolerance_m, self.tolerance_m_s, self.max_range_m)
+        for i, v in enumerate(self.vehicles):
+            far = float(np.linalg.norm(np.subtract(v.target_ned_m, self.center_ned_m)))
+            if far > self.max_range_m:
+                raise ParameterError(
+                    f"vehicles[{i}]",
+                    f"target_ned_m {list(v.target_ned_m)} is {far:.6g} m from center_ned_m, "
+                    f"beyond scenario.max_range_m = {self.max_range_m:g} m",
+                )
 
     def vehicle(self, name: str | None) -> VehicleSpec:
         if name is None:
@@ -72,10 +164,25 @@ class Scenario:
         for v in self.vehicles:
             if v.name == name:
                 return v
-        from etmav.core.errors import ConfigError
-
         names = ", ".join(v.name for v in self.vehicles)
         raise ConfigError("--vehicle", f"no vehicle named {name!r} in the config (have: {names})")
+
+    def target(self, name: str | None, duration_s: float | None = None) -> DaemonTarget:
+        """What the daemon of vehicle ``name`` flies (``duration_s`` overrides the scenario's)."""
+        v = self.vehicle(name)
+        start = v.spawn.start_ned_m if v.spawn.kind == "ground" else None
+        duration = self.duration_s if duration_s is None else duration_s
+        return DaemonTarget(
+            v.name,
+            v.target_ned_m,
+            start,
+            duration,
+            v.initial_state,
+            self.launch_s,
+            self.tolerance_m,
+            self.tolerance_m_s,
+            self.max_range_m,
+        )
 
     def with_seed(self, seed: int) -> Scenario:
         """The same scenario with every random spawn drawn again from ``seed``."""
@@ -83,6 +190,27 @@ class Scenario:
             self.vehicles, seed, self.center_ned_m, self.spawn_half_width, self.launch_s
         )
         return replace(self, vehicles=vehicles, seed=seed)
+
+
+SCENARIO_KEYS = (
+    "duration_s",
+    "seed",
+    "spawn_half_width",
+    "launch_s",
+    "tolerance_m",
+    "tolerance_m_s",
+    "max_range_m",
+)
+
+
+def _check_tolerances(tolerance_m: float, tolerance_m_s: float, max_range_m: float) -> None:
+    check_number("tolerance_m", tolerance_m, gt=0, unit="m")
+    check_number("tolerance_m_s", tolerance_m_s, gt=0, unit="m/s")
+    check_number("max_range_m", max_range_m, gt=0, unit="m")
+
+
+def _check_launch(launch_s: float) -> float:
+    return check_number("launch_s", launch_s, gt=0, unit="s")
 
 
 def _vec3(v: tuple[float, ...]) -> tuple[float, float, float]:
@@ -119,68 +247,80 @@ def _read_spawn(r: Reader, key: str) -> tuple[Spawn | None, bool]:
     if raw == "random":
         return None, True
     s = r.sub(key)
-    if s.has("ground_ne_m"):
-        ne = s.vector("ground_ne_m", 2)
-        start = s.vector("start_ned_m", 3)
-        if not start[2] < 0:
-            raise s.error(
-                "start_ned_m", f"the start point must be above the ground (d < 0), got {start[2]}"
-            )
-        return Spawn("ground", (ne[0], ne[1], 0.0), start_ned_m=_vec3(start)), False
-    pos = s.vector("position_ned_m", 3)
-    if not pos[2] < 0:
-        raise s.error(
-            "position_ned_m", f"an airborne spawn must be above the ground (d < 0), got {pos[2]}"
-        )
-    return (
-        Spawn(
+    keys = ("ground_ne_m", "start_ned_m", "position_ned_m")
+    with s.rules({"position_ned_m": (s, "position_ned_m"), "start_ned_m": (s, "start_ned_m")}):
+        if s.has("ground_ne_m"):
+            ne = s.vector(keys[0], 2)
+            start = _vec3(s.vector(keys[1], 3))
+            return Spawn("ground", (ne[0], ne[1], 0.0), start_ned_m=start), False
+        spawn = Spawn(
             "airborne",
-            _vec3(pos),
+            _vec3(s.vector(keys[2], 3)),
             _vec3(s.vector("velocity_ned_m_s", 3, [0.0, 0.0, 0.0])),
             _vec3(s.vector("acceleration_ned_m_s2", 3, [0.0, 0.0, 0.0])),
-        ),
-        False,
-    )
+        )
+    return spawn, False
+
+
+def launched(v: VehicleSpec, launch_s: float) -> VehicleSpec:
+    """An airborne spawn's (p, v, a) made the scenario's initial state, flown into along the
+    launch like a drawn one: the vehicle spawns at rest where that launch begins."""
+    s = v.spawn
+    initial = np.array([s.position_ned_m, s.velocity_ned_m_s, s.acceleration_ned_m_s2])
+    start = launch_start_ned_m(initial, launch_s)
+    state = tuple(_vec3(tuple(row)) for row in initial)
+    return replace(v, spawn=Spawn("airborne", _vec3(tuple(start))), initial_state=state)
 
 
 def read_scenario(r: Reader) -> Scenario:
     daemon = read_daemon_config(r)
     sc = r.sub("scenario")
-    duration = sc.float("duration_s", gt=0)
-    seed = sc.int("seed", 0, ge=0)
+    with sc.rules({"launch_s": (sc, "launch_s")}):
+        launch_s = _check_launch(sc.float("launch_s", 3.0))
     center = _vec3(sc.vector("center_ned_m", 3, [0.0, 0.0, -5.0]))
-    half_width = sc.float("spawn_half_width", 1.0, ge=0)
-    launch_s = sc.float("launch_s", 3.0, gt=0)
     vehicles: list[VehicleSpec] = []
     readers = r.subs("vehicles")
-    if not readers:
-        raise r.error("vehicles", "must list at least one vehicle")
     for vr in readers:
-        name = vr.str("name")
-        if not name.isidentifier():
-            raise vr.error("name", f"must be a simple name (letters, digits, _), got {name!r}")
-        if any(v.name == name for v in vehicles):
-            raise vr.error("name", f"duplicate vehicle name {name!r}")
         spawn, random_spawn = _read_spawn(vr, "spawn")
-        target = _vec3(vr.vector("target_ned_m", 3))
-        if not target[2] < 0:
-            raise vr.error(
-                "target_ned_m", f"the target must be above the ground (d < 0), got {target[2]}"
+        with vr.rules({"name": (vr, "name"), "target_ned_m": (vr, "target_ned_m")}):
+            spec = VehicleSpec(
+                vr.str("name"),
+                spawn or Spawn("airborne", center),  # drawn below
+                _vec3(vr.vector("target_ned_m", 3)),
+                random_spawn,
             )
-        placeholder = Spawn("airborne", center)
-        vehicles.append(VehicleSpec(name, spawn or placeholder, target, random_spawn))
+        if spawn is not None and spawn.kind == "airborne":
+            spec = launched(spec, launch_s)
+        vehicles.append(spec)
+    paths = {k: (sc, k) for k in SCENARIO_KEYS} | {"vehicles": (r, "vehicles")}
+    with r.rules(paths):
+        scenario = Scenario(
+            daemon=daemon,
+            vehicles=tuple(vehicles),
+            duration_s=sc.float("duration_s"),
+            seed=sc.int("seed", 0),
+            center_ned_m=center,
+            spawn_half_width=sc.float("spawn_half_width", 1.0),
+            launch_s=launch_s,
+            source=r.source or "",
+            tolerance_m=sc.float("tolerance_m", 0.03),
+            tolerance_m_s=sc.float("tolerance_m_s", 0.03),
+            max_range_m=sc.float("max_range_m", 50.0),
+            faults=_world(r, "faults"),
+            noise=_world(r, "noise"),
+        )
     r.done()
-    return Scenario(
-        daemon=daemon,
-        vehicles=draw_spawns(tuple(vehicles), seed, center, half_width, launch_s),
-        duration_s=duration,
-        seed=seed,
-        center_ned_m=center,
-        spawn_half_width=half_width,
-        launch_s=launch_s,
-        source=r.source or "",
-    )
+    return scenario.with_seed(scenario.seed)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    return read_scenario(Reader.from_file(path))
+def _world(r: Reader, key: str) -> Mapping[str, Any] | None:
+    """A section for the simulated world, passed on whole (the simulator checks it)."""
+    value = r.raw(key, None)
+    if value is not None and not isinstance(value, Mapping):
+        raise r.error(key, f"must be a mapping, got {type(value).__name__}")
+    return value
+
+
+def load_scenario(config: str | Path) -> Scenario:
+    """A scenario from a file or a default config by name (``docking``)."""
+    return read_scenario(resolve(config).reader())

@@ -11,6 +11,10 @@ One signature convention, used everywhere:
   ``exact_flow(t0, xi0, ts) -> (N, n)``: the closed-form solution of ξ̇ = F(ξ) from (t0, ξ0) at
   the times ts >= t0, used wherever an exact expression exists; or
   ``flow_map(t, xi) -> (n,)``: F, integrated numerically by scipy's ``solve_ivp``.
+- optionally, with an exact flow: ``exact_jump_functions(t0, xi0, ts) -> (N, m)``, the g_i along
+  the exact flow, equal to ``jump_functions(ts, exact_flow(t0, xi0, ts))``; given where g has a
+  closed form along the flow that is cheaper than the flow itself (the event search evaluates g
+  far more often than it keeps samples).
 
 Events are located as roots of the jump-set functions, not at step granularity: the flow is
 sampled every ``max_step`` seconds, and the first sample where some g_i became positive brackets
@@ -36,6 +40,7 @@ from scipy.optimize import brentq, minimize_scalar
 JumpFunctions = Callable[[np.ndarray, np.ndarray], np.ndarray]
 JumpMap = Callable[[float, np.ndarray], np.ndarray]
 ExactFlow = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+ExactJumpFunctions = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 FlowMap = Callable[[float, np.ndarray], np.ndarray]
 
 # Samples per vectorised evaluation of an exact flow.
@@ -55,13 +60,27 @@ class HybridSystem:
     jump_map: JumpMap
     exact_flow: ExactFlow | None = None
     flow_map: FlowMap | None = None
+    exact_jump_functions: ExactJumpFunctions | None = None
 
     def __post_init__(self) -> None:
         if (self.exact_flow is None) == (self.flow_map is None):
             raise ValueError("give exactly one of exact_flow and flow_map")
+        if self.exact_jump_functions is not None and self.exact_flow is None:
+            raise ValueError("exact_jump_functions needs an exact_flow")
+
+    def g_along(
+        self, t0: float, xi0: np.ndarray, ts: np.ndarray, xis: np.ndarray | None
+    ) -> np.ndarray:
+        """g at the times ts of the exact flow from (t0, ξ0); ``xis`` = exact_flow(t0, xi0, ts),
+        needed only without ``exact_jump_functions``."""
+        if self.exact_jump_functions is not None:
+            return np.asarray(self.exact_jump_functions(t0, xi0, ts))
+        if xis is None:
+            raise ValueError("g along the flow needs the flow's samples xis")
+        return np.asarray(self.jump_functions(ts, xis))
 
     def g(self, t: float, xi: np.ndarray) -> np.ndarray:
-        return np.asarray(self.jump_functions(np.array([t]), xi[None, :]))[0]
+        return np.asarray(np.asarray(self.jump_functions(np.array([t]), xi[None, :]))[0])
 
 
 @dataclass(frozen=True)
@@ -86,7 +105,7 @@ class HybridSolution:
 
     @property
     def final(self) -> np.ndarray:
-        return self.xi[-1]
+        return np.asarray(self.xi[-1])
 
 
 def simulate(
@@ -102,103 +121,135 @@ def simulate(
     atol: float = 1e-12,
 ) -> HybridSolution:
     """Simulate H from ξ0 over t_span = (t0, tf), at most ``max_jumps`` jumps."""
-    if priority not in ("jump", "flow"):
-        raise ValueError(f"priority must be 'jump' or 'flow', got {priority!r}")
+    opts = _Options(max_jumps, priority, max_step, event_xtol, rtol, atol)
     t0, tf = (float(v) for v in t_span)
     if not (np.isfinite(t0) and np.isfinite(tf) and tf >= t0):
         raise ValueError(f"t_span must be finite with tf >= t0, got {t_span!r}")
-    if not (max_step > 0):
-        raise ValueError(f"max_step must be > 0, got {max_step!r}")
-    if max_jumps < 0:
-        raise ValueError(f"max_jumps must be >= 0, got {max_jumps!r}")
     xi = np.array(xi0, dtype=float)
     if xi.ndim != 1 or not np.all(np.isfinite(xi)):
         raise ValueError(f"xi0 must be a finite 1-D state, got {np.asarray(xi0).tolist()}")
-
-    ts: list[np.ndarray] = [np.array([t0])]
-    js: list[np.ndarray] = [np.array([0])]
-    xs: list[np.ndarray] = [xi[None, :]]
-    jumps: list[Jump] = []
+    rec = _Record(t0, xi)
     t, j = t0, 0
     located: tuple[int, ...] = ()  # jump-set functions whose root the flow just stopped at
+    while True:
+        g = system.g(t, xi)
+        in_c = bool(np.all(g <= 0))
+        if (bool(np.any(g >= 0)) or bool(located)) and (
+            opts.priority == "jump" or not in_c or bool(located)
+        ):
+            if j >= opts.max_jumps:
+                return rec.finish(STATUS_MAX_JUMPS, f"stopped after {j} jumps at t = {t:.6g}")
+            active = located or tuple(int(i) for i in np.flatnonzero(g >= 0))
+            xi_plus = np.array(system.jump_map(t, xi), dtype=float)
+            if xi_plus.shape != xi.shape or not np.all(np.isfinite(xi_plus)):
+                return rec.finish(
+                    STATUS_FAILED, f"jump map returned {xi_plus.tolist()} at t = {t:.6g}"
+                )
+            rec.jumps.append(Jump(t, j, active, xi.copy(), xi_plus.copy()))
+            j, xi, located = j + 1, xi_plus, ()
+            rec.add(np.array([t]), j, xi[None, :])
+            continue
+        if t >= tf:
+            return rec.finish(STATUS_HORIZON, f"reached t = {tf:.6g} after {j} jumps")
+        if not in_c:
+            return rec.finish(STATUS_STUCK, f"ξ is in neither C nor D at t = {t:.6g}")
+        seg = _flow(system, t, xi, g, tf, opts)
+        if seg is None:
+            return rec.finish(STATUS_FAILED, f"the flow failed at t = {t:.6g}")
+        seg_t, seg_x, located = seg
+        if seg_t.size == 0:
+            # the flow cannot leave (t, ξ) without leaving C: a root at the start of the interval
+            located = located or tuple(int(i) for i in np.flatnonzero(g >= 0))
+            located = located or (int(np.argmax(g)),)
+            continue
+        rec.add(seg_t, j, seg_x)
+        t, xi = float(seg_t[-1]), seg_x[-1].copy()
 
-    def finish(status: str, message: str) -> HybridSolution:
+
+@dataclass(frozen=True)
+class _Options:
+    max_jumps: int
+    priority: str
+    max_step: float
+    event_xtol: float
+    rtol: float
+    atol: float
+
+    def __post_init__(self) -> None:
+        if self.priority not in ("jump", "flow"):
+            raise ValueError(f"priority must be 'jump' or 'flow', got {self.priority!r}")
+        if not (self.max_step > 0):
+            raise ValueError(f"max_step must be > 0, got {self.max_step!r}")
+        if self.max_jumps < 0:
+            raise ValueError(f"max_jumps must be >= 0, got {self.max_jumps!r}")
+
+
+class _Record:
+    """The hybrid arc as it is built: pieces of (t, j, ξ) and the jumps."""
+
+    def __init__(self, t0: float, xi0: np.ndarray) -> None:
+        self.ts: list[np.ndarray] = [np.array([t0])]
+        self.js: list[np.ndarray] = [np.array([0])]
+        self.xs: list[np.ndarray] = [xi0[None, :]]
+        self.jumps: list[Jump] = []
+
+    def add(self, ts: np.ndarray, j: int, xs: np.ndarray) -> None:
+        self.ts.append(ts)
+        self.js.append(np.full(ts.size, j))
+        self.xs.append(xs)
+
+    def finish(self, status: str, message: str) -> HybridSolution:
         return HybridSolution(
-            np.concatenate(ts),
-            np.concatenate(js),
-            np.concatenate(xs),
-            tuple(jumps),
+            np.concatenate(self.ts),
+            np.concatenate(self.js),
+            np.concatenate(self.xs),
+            tuple(self.jumps),
             status,
             message,
         )
 
-    while True:
-        g = system.g(t, xi)
-        in_d = bool(np.any(g >= 0)) or bool(located)
-        in_c = bool(np.all(g <= 0))
-        must_jump = in_d and (priority == "jump" or not in_c or bool(located))
-        if must_jump:
-            if j >= max_jumps:
-                return finish(STATUS_MAX_JUMPS, f"stopped after {j} jumps at t = {t:.6g}")
-            active = located or tuple(int(i) for i in np.flatnonzero(g >= 0))
-            xi_plus = np.array(system.jump_map(t, xi), dtype=float)
-            if xi_plus.shape != xi.shape or not np.all(np.isfinite(xi_plus)):
-                return finish(STATUS_FAILED, f"jump map returned {xi_plus.tolist()} at t = {t:.6g}")
-            jumps.append(Jump(t, j, active, xi.copy(), xi_plus.copy()))
-            j += 1
-            xi = xi_plus
-            located = ()
-            ts.append(np.array([t]))
-            js.append(np.array([j]))
-            xs.append(xi[None, :])
-            continue
-        if t >= tf:
-            return finish(STATUS_HORIZON, f"reached t = {tf:.6g} after {j} jumps")
-        if not in_c:
-            return finish(STATUS_STUCK, f"ξ is in neither C nor D at t = {t:.6g}")
-        if system.exact_flow is not None:
-            seg = _flow_exact(system, t, xi, tf, max_step, event_xtol)
-        else:
-            seg = _flow_numeric(system, t, xi, tf, max_step, rtol, atol)
-        if seg is None:
-            return finish(STATUS_FAILED, f"the flow failed at t = {t:.6g}")
-        seg_t, seg_x, located = seg
-        if seg_t.size == 0:
-            # the flow cannot leave (t, ξ) without leaving C: a root at the start of the interval
-            located = (
-                located or tuple(int(i) for i in np.flatnonzero(g >= 0)) or (int(np.argmax(g)),)
-            )
-            continue
-        ts.append(seg_t)
-        js.append(np.full(seg_t.size, j))
-        xs.append(seg_x)
-        t, xi = float(seg_t[-1]), seg_x[-1].copy()
+
+def _flow(
+    system: HybridSystem, t: float, xi: np.ndarray, g: np.ndarray, tf: float, opts: _Options
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
+    if system.exact_flow is not None:
+        return _flow_exact(system, t, xi, g, tf, opts.max_step, opts.event_xtol)
+    return _flow_numeric(system, t, xi, tf, opts.max_step, opts.rtol, opts.atol)
 
 
 def _flow_exact(
-    system: HybridSystem, t0: float, xi0: np.ndarray, tf: float, max_step: float, xtol: float
+    system: HybridSystem,
+    t0: float,
+    xi0: np.ndarray,
+    g0: np.ndarray,
+    tf: float,
+    max_step: float,
+    xtol: float,
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]] | None:
-    """Flow from (t0, ξ0) until the first root of a jump-set function or tf."""
+    """Flow from (t0, ξ0), where g = g0, until the first root of a jump-set function or tf."""
     assert system.exact_flow is not None
     flow = system.exact_flow
+    g_flow = system.exact_jump_functions
 
     def g_at(s: float, i: int) -> float:
-        return float(
-            system.jump_functions(np.array([s]), np.asarray(flow(t0, xi0, np.array([s]))))[0, i]
-        )
+        ts = np.array([s])
+        if g_flow is not None:
+            return float(g_flow(t0, xi0, ts)[0, i])
+        return float(system.jump_functions(ts, np.asarray(flow(t0, xi0, ts)))[0, i])
 
     k0 = 0
     out_t: list[np.ndarray] = []
     out_x: list[np.ndarray] = []
     # the last samples before this chunk (at most two), to see local maxima across chunk borders
     back_t: list[float] = [t0]
-    back_g: list[np.ndarray] = [system.g(t0, xi0)]
+    back_g: list[np.ndarray] = [g0]
     while True:
         grid = t0 + max_step * np.arange(k0 + 1, k0 + _CHUNK + 1)
         grid = grid[grid < tf]
         grid = np.append(grid, tf) if grid.size < _CHUNK else grid
-        xis = np.asarray(flow(t0, xi0, grid))
-        gs = np.asarray(system.jump_functions(grid, xis))
+        # with g along the flow in closed form, the states wait until the event is known
+        xis = None if g_flow is not None else np.asarray(flow(t0, xi0, grid))
+        gs = system.g_along(t0, xi0, grid, xis)
         all_t = np.concatenate([back_t, grid])
         all_g = np.vstack([np.asarray(back_g), gs])
         nb = len(back_t)
@@ -207,14 +258,12 @@ def _flow_exact(
             t_event, active = hit
             if t_event <= t0:
                 return (np.empty(0), np.empty((0, xi0.size)), active)
-            keep = grid < t_event
-            out_t.append(grid[keep])
-            out_x.append(xis[keep])
-            out_t.append(np.array([t_event]))
-            out_x.append(np.asarray(flow(t0, xi0, np.array([t_event]))))
+            last = np.append(grid[grid < t_event], t_event)
+            out_t.append(last)
+            out_x.append(np.asarray(flow(t0, xi0, last)))
             return np.concatenate(out_t), np.concatenate(out_x), active
         out_t.append(grid)
-        out_x.append(xis)
+        out_x.append(np.asarray(flow(t0, xi0, grid)) if xis is None else xis)
         if grid[-1] >= tf:
             return np.concatenate(out_t), np.concatenate(out_x), ()
         back_t = [float(v) for v in all_t[-2:]]
@@ -259,7 +308,7 @@ def _first_event(
             vertex = b - (c - a) ** 2 / (8 * curv)
         # a parabola that stays more than its own curvature below 0 has no excursion into D
         near = (b > a) & (b >= c) & (b <= 0) & (curv < 0) & (vertex >= curv)
-        for kk, i in zip(*np.nonzero(near)):
+        for kk, i in zip(*np.nonzero(near), strict=True):
             k = k_lo + int(kk)
             lo, hi = float(ts[k - 1]), float(ts[k + 1])
             best = minimize_scalar(

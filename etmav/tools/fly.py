@@ -10,6 +10,15 @@ HOLD (or LAND, ``session.signal_action``). Every MAVLink packet in and out goes 
 
 This daemon targets PX4: SET_ATTITUDE_TARGET's thrust is a normalised collective thrust there
 (ArduPilot reads it as a climb rate unless GUID_OPTIONS bit 3 is set).
+
+Started again with the same --out after it died in flight, it joins the flight from the
+vehicle's current state (no second take-off or launch), out of HOLD (or --take-over), never out
+of PX4's own RETURN or LAND.
+
+Exit codes: 0 flown, within the scenario's tolerance at its end; 1 a failsafe ended the flight
+(or the autopilot refused it, or an I/O error); 2 bad usage or config, nothing flown; 3 flown
+to the end, outside the tolerance; 4 interrupted by SIGINT/SIGTERM (the vehicle left in HOLD or
+LAND).
 """
 
 from __future__ import annotations
@@ -22,19 +31,26 @@ import logging
 import os
 import signal
 import sys
-from pathlib import Path
 from typing import Any
 
-from etmav.companion.daemon import WANTED_IDS, Daemon, DaemonTarget, finite_json
-from etmav.core.clock import MonotonicClock
-from etmav.core.errors import ConfigError, ProtocolError
-from etmav.core.scenario import load_scenario
+from etmav.companion.daemon import WANTED_IDS, Daemon
+from etmav.companion.executor import AxisExecutor
+from etmav.companion.outputs import OutputsWriter
+from etmav.companion.planner import AxisPlanner
+from etmav.companion.recorder import finite_json
+from etmav.core.clock import MonotonicClock, wall_time
+from etmav.core.daemon_config import DaemonConfig
+from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
+from etmav.core.scenario import DaemonTarget, load_scenario
 from etmav.mav.link import Link
+from etmav.mav.signing import read_key
 from etmav.mav.tlog import TlogWriter
+from etmav.mav.url import check_system_id, parse_url
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
+    link = parser.add_argument_group("the autopilot")
+    link.add_argument(
         "--connect",
         required=True,
         metavar="URL",
@@ -42,52 +58,84 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "or a serial device /dev/ttyACM0[:BAUD]; any may end in ?sysid=N (the autopilot's "
         "system id, as --system-id)",
     )
-    parser.add_argument(
-        "--config", required=True, metavar="FILE", help="scenario YAML (configs/docking.yaml)"
-    )
-    parser.add_argument(
-        "--vehicle", metavar="NAME", help="which of the config's vehicles (default: the first)"
-    )
-    parser.add_argument(
+    link.add_argument(
         "--system-id",
         type=int,
         metavar="ID",
-        help="the autopilot's MAVLink system id (default: ?sysid=N of --connect, else the first "
-        "PX4 heard); only heartbeats of its component 1 count",
+        help="the autopilot's MAVLink system id, 1..255 (default: ?sysid=N of --connect, else the "
+        "first PX4 heard); only heartbeats of its component 1 count",
     )
-    parser.add_argument(
-        "--out", default="out/fly", metavar="DIR", help="tlog, events and result (default out/fly)"
+    link.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="sign with this key and accept only frames signed with it (etmav keygen); "
+        "overrides session.signing.key_file",
     )
-    parser.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
-    parser.add_argument("--seed", type=int, help="override scenario.seed (random spawns)")
-    parser.add_argument(
+    link.add_argument(
         "--speed",
         type=float,
         default=1.0,
         metavar="F",
         help="the autopilot's clock runs F times real time (a sped-up simulator only)",
     )
-    parser.add_argument(
+    what = parser.add_argument_group("what to fly")
+    what.add_argument(
+        "--config",
+        default="docking",
+        metavar="FILE|NAME",
+        help="scenario YAML, or the name of a default config (default: docking; see etmav "
+        "config list)",
+    )
+    what.add_argument("--vehicle", metavar="NAME", help="which vehicle (default: the first)")
+    what.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
+    what.add_argument("--seed", type=int, help="override scenario.seed (random spawns)")
+    what.add_argument(
+        "--take-over",
+        action="store_true",
+        help="join a flight in progress (this daemon's own, left unfinished in --out) out of any "
+        "mode but PX4's RETURN and LAND; without it only out of HOLD",
+    )
+    what.add_argument(
+        "--fresh",
+        action="store_true",
+        help="ignore a flight left unfinished in --out: start the scenario from its beginning",
+    )
+    what.add_argument(
         "--no-lag-compensation",
         action="store_true",
         help="zero setpoint.rate_lead_s, thrust_lead_s and estimation.thrust_time_constant_s "
         "(an autopilot whose rate loop and rotors have no lag: the simulator's ideal rate loop)",
     )
-    parser.add_argument(
+    _configure_process(parser)
+
+
+def _configure_process(parser: argparse.ArgumentParser) -> None:
+    proc = parser.add_argument_group("the process")
+    proc.add_argument(
+        "--out", default="out/fly", metavar="DIR", help="tlog, events and result (default out/fly)"
+    )
+    proc.add_argument(
         "--cpu",
         type=int,
         action="append",
         metavar="N",
         help="run on this CPU only (repeatable): keep the control loop off busy cores",
     )
-    parser.add_argument(
+    proc.add_argument(
         "--realtime-priority",
         type=int,
         metavar="P",
         help="SCHED_FIFO priority 1..99 for the loop (Linux; needs CAP_SYS_NICE), as PX4's own "
         "control tasks run: nothing of lower priority can delay a setpoint",
     )
-    parser.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
+    proc.add_argument(
+        "--ready-fd",
+        type=int,
+        metavar="FD",
+        help="write a line to this inherited file descriptor once the link is open (etmav sitl "
+        "starts the simulator after every daemon said so)",
+    )
+    proc.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -96,50 +144,93 @@ def run(args: argparse.Namespace) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
-    if not args.speed > 0:
-        raise ConfigError("--speed", f"must be > 0, got {args.speed}")
+    with options({"speed": "--speed"}):
+        clock = MonotonicClock(args.speed)
     _schedule(args.cpu, args.realtime_priority)
-    scenario = load_scenario(args.config)
-    if args.seed is not None:
-        scenario = scenario.with_seed(args.seed)
-    if args.no_lag_compensation:
-        daemon_cfg = dataclasses.replace(
-            scenario.daemon, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
+    cfg, target = _what_to_fly(args)
+    left = None if args.fresh else OutputsWriter.in_progress(args.out, target.name)
+    if left is not None:
+        print(
+            f"etmav fly: a flight of {target.name} was left in phase {left} in {args.out}: joining "
+            "it from the vehicle's current state (--fresh starts over)",
+            file=sys.stderr,
         )
-        scenario = dataclasses.replace(scenario, daemon=daemon_cfg)
-    spec = scenario.vehicle(args.vehicle)
-    duration = scenario.duration_s if args.duration is None else args.duration
-    if not duration > 0:
-        raise ConfigError("--duration", f"must be > 0, got {duration}")
-    start = spec.spawn.start_ned_m if spec.spawn.kind == "ground" else None
-    target = DaemonTarget(
-        spec.name, spec.target_ned_m, start, duration, spec.initial_state, scenario.launch_s
-    )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    tlog = TlogWriter(out / f"{spec.name}.tlog")
+    target = dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
+    sysid = _system_id(args)
+    # Everything slow is built before the socket opens: from then on it is read at once (the
+    # kernel would drop what waits behind a slow start).
+    executor, planner = AxisExecutor(cfg), AxisPlanner(cfg)
     try:
-        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS)
+        outputs = OutputsWriter(args.out, target.name, append=target.resume)
+        tlog = TlogWriter(outputs.dir / f"{target.name}.tlog", append=target.resume)
+    except OSError as exc:
+        raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
+    gc.collect()
+    gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
+    signing = _signing(cfg, args.signing_key)
+    try:
+        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS, signing=signing)
     except ProtocolError as exc:
         tlog.close()
+        outputs.close()
         print(f"etmav fly: {exc}", file=sys.stderr)
         return 1
-    sysid = args.system_id
-    url_sysid = link.endpoint.system_id
-    if url_sysid is not None:
-        if sysid is not None and sysid != url_sysid:
-            link.close()
-            raise ConfigError("--system-id", f"{sysid} contradicts ?sysid={url_sysid} of --connect")
-        sysid = url_sysid
     daemon = Daemon(
-        scenario.daemon,
+        cfg,
         target,
         link,
-        MonotonicClock(args.speed),
+        clock,
+        executor=executor,
+        planner=planner,
+        outputs=outputs,
         target_system=sysid,
-        out_dir=out,
     )
+    _notify_ready(args.ready_fd)
     return fly(daemon)
+
+
+def _what_to_fly(args: argparse.Namespace) -> tuple[DaemonConfig, DaemonTarget]:
+    scenario = load_scenario(args.config)
+    with options({"seed": "--seed", "duration_s": "--duration"}):
+        if args.seed is not None:
+            scenario = scenario.with_seed(args.seed)
+        target = scenario.target(args.vehicle, args.duration)
+    cfg = scenario.daemon
+    if args.no_lag_compensation:
+        cfg = dataclasses.replace(
+            cfg, rate_lead_s=0.0, thrust_lead_s=0.0, thrust_time_constant_s=0.0
+        )
+    return cfg, target
+
+
+def _signing(cfg: DaemonConfig, key_file: str | None) -> tuple[bytes, int, float] | None:
+    """(key, link id, now) for a signed link, from --signing-key or session.signing."""
+    if key_file is not None:
+        return read_key(key_file, "--signing-key"), 1, wall_time()
+    if cfg.signing is None:
+        return None
+    key = read_key(cfg.signing.key_file, "session.signing.key_file")
+    return key, cfg.signing.link_id, wall_time()
+
+
+def _system_id(args: argparse.Namespace) -> int | None:
+    """--system-id and ?sysid=N of --connect, which must agree."""
+    sysid = None if args.system_id is None else check_system_id(args.system_id, "--system-id")
+    url_sysid = parse_url(args.connect).system_id
+    if url_sysid is not None and sysid is not None and sysid != url_sysid:
+        raise ConfigError("--system-id", f"{sysid} contradicts ?sysid={url_sysid} of --connect")
+    return sysid if sysid is not None else url_sysid
+
+
+def _notify_ready(fd: int | None) -> None:
+    """Tell whoever started us (``etmav sitl``) that the socket is open and being read."""
+    if fd is None:
+        return
+    try:
+        os.write(fd, b"ready\n")
+        os.close(fd)
+    except OSError as exc:
+        raise ConfigError("--ready-fd", f"cannot write to file descriptor {fd}: {exc}") from exc
 
 
 def _schedule(cpus: list[int] | None, priority: int | None) -> None:
@@ -165,10 +256,6 @@ def fly(daemon: Daemon) -> int:
         daemon.request_stop(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    # Everything allocated so far (modules, config) is permanent: keep the collector's passes
-    # over it out of the control loop's latency.
-    gc.collect()
-    gc.freeze()
     try:
         code = daemon.run()
     finally:
@@ -190,7 +277,7 @@ def fly(daemon: Daemon) -> int:
     }
     brief["events"] = len(res["events"])
     brief["failsafes"] = [f["kind"] for f in res["failsafes"]]
-    if code != 0 and daemon.message:
-        print(f"etmav fly: {daemon.message}", file=sys.stderr)
+    if code != 0 and daemon.flight.message:
+        print(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", file=sys.stderr)
     print(json.dumps(finite_json(brief)))  # NaN (no final state) becomes null: valid JSON
     return code

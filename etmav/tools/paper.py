@@ -21,10 +21,8 @@ import numpy as np
 
 from etmav.control.controller import Planner, dual_mode_triple_integrator
 from etmav.core.controller_config import PaperConfig, load_paper
-from etmav.core.errors import ConfigError
+from etmav.core.errors import ConfigError, options
 from etmav.hybrid.closed_loop import I_X, ClosedLoop, ClosedLoopResult, Sinusoid
-
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
 
 
 def run_paper(cfg: PaperConfig, max_jumps: int = 10_000) -> list[tuple[float, ClosedLoopResult]]:
@@ -83,7 +81,7 @@ def plot_figure(
         series = [x[:, 0], x[:, 1], x[:, 2], err, V]
         ev_t = np.array([e.t for e in result.events])
         idx = np.searchsorted(sol.t, ev_t)
-        for ax, y in zip(axes, series):
+        for ax, y in zip(axes, series, strict=True):
             ax.plot(sol.t, y, color=c, lw=1.2, label=f"ρ = {rho:g}")
             if ev_t.size:
                 ax.plot(ev_t, y[np.clip(idx, 0, y.size - 1)], "*", color=c, ms=8)
@@ -97,7 +95,7 @@ def plot_figure(
         cfg.controller.eps, color="grey", ls="-.", lw=1, label=r"$\underline{\epsilon}$"
     )
     axes[4].set_yscale("log")
-    for ax, lab in zip(axes, labels):
+    for ax, lab in zip(axes, labels, strict=True):
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
@@ -117,11 +115,10 @@ def plot_figure(
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config",
-        type=Path,
-        default=DEFAULT_CONFIG,
-        metavar="FILE",
-        help="scenario YAML (default: the repository's configs/paper.yaml; the "
-        "built-in paper values where that file is absent)",
+        default="paper",
+        metavar="FILE|NAME",
+        help="scenario YAML, or the name of a default config (default: paper, the paper's "
+        "figure-1 values; see etmav config list)",
     )
     parser.add_argument(
         "--x0",
@@ -160,22 +157,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.config == DEFAULT_CONFIG and not DEFAULT_CONFIG.exists():
-        cfg = PaperConfig()  # installed without the repository's configs/: the same defaults
-    else:
-        cfg = load_paper(args.config)
-    if args.x0 is not None:
-        if not all(np.isfinite(args.x0)):
-            raise ConfigError("--x0", f"must be finite, got {args.x0}")
-        cfg = replace(cfg, x0=tuple(args.x0))
-    if args.rho is not None:
-        if not all(np.isfinite(r) and r >= 0 for r in args.rho):
-            raise ConfigError("--rho", f"every amplitude must be finite and >= 0, got {args.rho}")
-        cfg = replace(cfg, rhos=tuple(args.rho))
-    if args.horizon is not None:
-        if not (np.isfinite(args.horizon) and args.horizon > 0):
-            raise ConfigError("--horizon", f"must be > 0, got {args.horizon}")
-        cfg = replace(cfg, horizon_s=args.horizon)
+    cfg = load_paper(args.config)
+    names = {"x0": "--x0", "rhos": "--rho", "horizon_s": "--horizon"}
+    with options(names):  # the rules are PaperConfig's own
+        if args.x0 is not None:
+            cfg = replace(cfg, x0=tuple(args.x0))
+        if args.rho is not None:
+            cfg = replace(cfg, rhos=tuple(args.rho))
+        if args.horizon is not None:
+            cfg = replace(cfg, horizon_s=args.horizon)
     if args.max_jumps < 1:
         raise ConfigError("--max-jumps", f"must be >= 1, got {args.max_jumps}")
     graph, _ = dual_mode_triple_integrator(cfg.controller, cfg.max_jerk)
@@ -183,40 +173,16 @@ def run(args: argparse.Namespace) -> int:
     runs = run_paper(cfg, args.max_jumps)
     summaries = [summarise(cfg, rho, res, P) for rho, res in runs]
     failed = False
-    for s, (_, res) in zip(summaries, runs):
-        kinds = {"timer": 0, "delta": 0}
-        for e in s["events"]:
-            kinds[e["reason"]] += 1
-        first = next((e for e in res.events if e.mode_before != e.mode_after), None)
-        switch = (
-            f"first mode switch at t = {first.t:.4f} s ({first.reason})"
-            if first
-            else "no mode switch"
-        )
-        print(
-            f"rho = {s['rho']:<5g} events: {kinds['timer']} timer, {kinds['delta']} delta; {switch}; "
-            f"max |x - x*| = {s['max_tracking_error']:.3g}; final V = {s['final_V']:.3g} "
-            f"[{res.solution.status}]"
-        )
+    for s, (_, res) in zip(summaries, runs, strict=True):
+        print(_line(s, res))
         if res.solution.status != "horizon":
             print(
                 f"etmav paper: rho = {s['rho']:g}: the run ended early: {res.solution.message}",
                 file=sys.stderr,
             )
             failed = True
-    if args.json is not None:
-        try:
-            text = json.dumps({"runs": summaries}, indent=2, allow_nan=False)
-        except ValueError:
-            print(
-                "etmav paper: a run produced non-finite numbers (the state overflowed); "
-                "no JSON written",
-                file=sys.stderr,
-            )
-            return 1
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-        print(f"json: {args.json}")
+    if args.json is not None and not _write_json(args.json, summaries):
+        return 1
     if not args.no_plot:
         png = args.out / "figure1.png"
         try:
@@ -229,3 +195,34 @@ def run(args: argparse.Namespace) -> int:
             return 1
         print(f"figure: {png}")
     return 1 if failed else 0
+
+
+def _line(s: dict[str, Any], res: ClosedLoopResult) -> str:
+    kinds = {"timer": 0, "delta": 0}
+    for e in s["events"]:
+        kinds[e["reason"]] += 1
+    first = next((e for e in res.events if e.mode_before != e.mode_after), None)
+    switch = (
+        f"first mode switch at t = {first.t:.4f} s ({first.reason})" if first else "no mode switch"
+    )
+    return (
+        f"rho = {s['rho']:<5g} events: {kinds['timer']} timer, {kinds['delta']} delta; {switch}; "
+        f"max |x - x*| = {s['max_tracking_error']:.3g}; final V = {s['final_V']:.3g} "
+        f"[{res.solution.status}]"
+    )
+
+
+def _write_json(path: Path, summaries: list[dict[str, Any]]) -> bool:
+    try:
+        text = json.dumps({"runs": summaries}, indent=2, allow_nan=False)
+    except ValueError:
+        print(
+            "etmav paper: a run produced non-finite numbers (the state overflowed); "
+            "no JSON written",
+            file=sys.stderr,
+        )
+        return False
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text + "\n")
+    print(f"json: {path}")
+    return True

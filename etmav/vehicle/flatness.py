@@ -17,10 +17,12 @@ Pure mathematics: no I/O, no clock. Frames: inertial NED, body FRD; SI units and
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from etmav.core.errors import ParameterError, check_number
 
 #: Standard gravity (m/s^2); PX4's CONSTANTS_ONE_G has the same value.
 STANDARD_GRAVITY_M_S2 = 9.80665
@@ -119,15 +121,17 @@ class SetpointLimits:
     thrust_norm_max: float = 0.9
 
     def __post_init__(self) -> None:
-        if not 0 < self.max_tilt_rad < math.pi / 2:
-            raise ValueError(f"max_tilt_rad must be in (0, pi/2), got {self.max_tilt_rad!r}")
+        # angles are stated in degrees, as people (and the config files) give them
+        check_number("max_tilt_rad", math.degrees(self.max_tilt_rad), gt=0, lt=90, unit="deg")
         for name in ("max_roll_pitch_rate_rad_s", "max_yaw_rate_rad_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if not 0 <= self.thrust_norm_min < self.thrust_norm_max <= 1:
-            raise ValueError(
-                "need 0 <= thrust_norm_min < thrust_norm_max <= 1, got "
-                f"{self.thrust_norm_min!r}, {self.thrust_norm_max!r}"
+            check_number(name, math.degrees(getattr(self, name)), gt=0, unit="deg/s")
+        check_number("thrust_norm_min", self.thrust_norm_min, ge=0, lt=1)
+        check_number("thrust_norm_max", self.thrust_norm_max, gt=0, le=1)
+        if not self.thrust_norm_min < self.thrust_norm_max:
+            raise ParameterError(
+                "thrust_norm_min",
+                f"must be < thrust_norm_max = {self.thrust_norm_max:g}, "
+                f"got {self.thrust_norm_min:g}",
             )
 
 
@@ -145,12 +149,9 @@ class TransformConfig:
     limits: SetpointLimits = field(default_factory=SetpointLimits)
 
     def __post_init__(self) -> None:
-        if not 0 < self.hover_thrust < 1:
-            raise ValueError(f"hover_thrust must be in (0, 1), got {self.hover_thrust!r}")
-        if not self.attitude_gain_1_s >= 0:
-            raise ValueError(f"attitude_gain_1_s must be >= 0, got {self.attitude_gain_1_s!r}")
-        if not self.yaw_gain_1_s >= 0:
-            raise ValueError(f"yaw_gain_1_s must be >= 0, got {self.yaw_gain_1_s!r}")
+        check_number("hover_thrust", self.hover_thrust, gt=0, lt=1)
+        check_number("attitude_gain_1_s", self.attitude_gain_1_s, ge=0)
+        check_number("yaw_gain_1_s", self.yaw_gain_1_s, ge=0)
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,7 @@ class InputTransform:
         self.config = config or TransformConfig()
         self.clip_counts: dict[str, int] = {name: 0 for name in CLIP_NAMES}
 
-    def __call__(
+    def __call__(  # noqa: PLR0915 - a kernel, written out (see the docstring)
         self,
         acc_ned_m_s2: Sequence[float] | np.ndarray,
         jerk_ned_m_s3: Sequence[float] | np.ndarray,
@@ -201,7 +202,11 @@ class InputTransform:
     ) -> RateSetpoint:
         """``acc_ned_m_s2`` gives the thrust direction the feedback turns toward and M(mu)^+;
         ``thrust_acc_ned_m_s2`` (default: the same) the thrust magnitude, so that a caller can
-        evaluate it ahead of time to cover the rotors' lag."""
+        evaluate it ahead of time to cover the rotors' lag.
+
+        Written out: the closed form of (15) with the feedback, the heading hold and every limit
+        in plain floats, on the path from telemetry to setpoint (numpy's per-call cost would be
+        most of the latency budget); each step is commented where it happens."""
         # Plain floats: this runs for every setpoint, where numpy's per-call cost would dominate.
         # The closed forms below are (15) with r = (0, 0, -1): with w = R^T u,
         # mu_dot = r . w = -w_z and omega = (r x w) / mu = (w_y, -w_x, 0) / mu.
@@ -289,6 +294,3 @@ class InputTransform:
             mu_dot_m_s3=mu_dot,
             clipped=tuple(clipped),
         )
-
-    def clip_summary(self) -> Mapping[str, int]:
-        return dict(self.clip_counts)

@@ -1,0 +1,97 @@
+"""The outputs writer: one flight's files in ``OUT``, written as the flight goes.
+
+``NAME_trace.csv`` (one row per controlled setpoint, columns
+:data:`~etmav.companion.recorder.TRACE_COLUMNS`),
+``NAME_events.csv`` (one row per event), ``NAME_latency.csv`` (telemetry-to-setpoint seconds)
+are appended as rows come and flushed every :meth:`OutputsWriter.flush`; ``NAME.json`` (the
+:class:`~etmav.companion.recorder.FlightResult`) is written at the end. A killed daemon loses at
+most the rows since the last flush.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any, TextIO
+
+from etmav.companion.recorder import EVENT_COLUMNS, TRACE_COLUMNS, FlightResult
+
+#: The phases in which a flight is in progress: a daemon started again joins it.
+IN_PROGRESS = ("takeoff", "launch", "flying", "waiting")
+
+
+class OutputsWriter:
+    """``append``: a daemon started again on a flight in progress adds to the files."""
+
+    def __init__(self, out_dir: str | Path, name: str, *, append: bool = False) -> None:
+        self.dir = Path(out_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.name = name
+        self._append = append
+        self._files: list[TextIO] = []
+        self._trace = csv.writer(self._open("trace.csv", TRACE_COLUMNS))
+        self._events = csv.writer(self._open("events.csv", EVENT_COLUMNS))
+        self._latency = self._open("latency.csv", ("telemetry_to_setpoint_s",))
+
+    def _open(self, suffix: str, header: tuple[str, ...]) -> TextIO:
+        path = self.dir / f"{self.name}_{suffix}"
+        keep = self._append and path.exists()
+        f = open(path, "a" if keep else "w", newline="")  # noqa: SIM115 - closed in close()
+        if not keep:
+            f.write(",".join(header) + "\n")
+        self._files.append(f)
+        return f
+
+    # -- RecordSink -----------------------------------------------------------------------------
+    def trace(self, row: tuple[float, ...]) -> None:
+        self._trace.writerow([f"{x:.6g}" for x in row])
+
+    def event(self, row: tuple[Any, ...]) -> None:
+        t, axis, reason, before, mode, p, v, a = row
+        self._events.writerow(
+            [f"{t:.4f}", axis, reason, before, mode, f"{p:.5f}", f"{v:.5f}", f"{a:.5f}"]
+        )
+
+    def latency(self, seconds: float) -> None:
+        self._latency.write(f"{seconds:.7f}\n")
+
+    # -- the end --------------------------------------------------------------------------------
+    def flush(self) -> None:
+        for f in self._files:
+            f.flush()
+
+    def write_result(self, result: FlightResult) -> None:
+        self._write_json(self.dir / f"{self.name}.json", result.as_json())
+
+    def write_progress(self, phase: str, finished: bool) -> None:
+        """Where the flight is (``NAME.progress.json``): a daemon started again reads it."""
+        self._write_json(
+            self.progress_path(self.dir, self.name), {"phase": phase, "finished": finished}
+        )
+
+    @staticmethod
+    def progress_path(out_dir: Path, name: str) -> Path:
+        return out_dir / f"{name}.progress.json"
+
+    @classmethod
+    def in_progress(cls, out_dir: str | Path, name: str) -> str | None:
+        """The phase of a flight this daemon left unfinished in ``out_dir``, None if none."""
+        try:
+            p = json.loads(cls.progress_path(Path(out_dir), name).read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(p, dict) or p.get("finished", True) or p.get("phase") not in IN_PROGRESS:
+            return None
+        return str(p["phase"])
+
+    @staticmethod
+    def _write_json(path: Path, obj: object) -> None:
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(obj, indent=1) + "\n")
+        tmp.replace(path)  # a reader never sees half a file
+
+    def close(self) -> None:
+        for f in self._files:
+            f.close()
+        self._files.clear()

@@ -1,0 +1,72 @@
+# The paper's docking demonstration (figure 2), flown by two PX4 vehicles with the companion daemon:
+# `etmav sitl` starts the simulator and one `etmav fly` per vehicle.
+controller:                     # per axis: the paper's dual-mode MPC (REFERENCE.md)
+  Q: [[1, 0, 0], [0, 1.0e-2, 0], [0, 0, 1.0e-4]]
+  R: 1.0
+  eps_bar: 0.1                  # U2 = {x'Px < eps_bar}
+  eps: 0.05                     # U1 = {x'Px > eps}
+  delta: 0.05                   # send-on-delta threshold on |x - x*(tau)|_W
+  tau_bar: 1.0                  # LQR timer [s]
+  timer_margin_s: 1.0e-4
+  jump_rule: deterministic
+  trigger_weights: [1, 1, 1]    # weights of (p, v, a) in the trigger's norm
+vehicle:
+  model: per_axis               # three independent triple integrators (n, e, d)
+  max_jerk_m_s3: [1.0, 1.0, 1.0]
+setpoint:
+  rate_hz: 50                   # SET_ATTITUDE_TARGET stream (PX4 needs >= 2 Hz)
+  hover_thrust: autopilot       # MPC_THR_HOVER read from the autopilot, or a number in (0, 1)
+  attitude_gain_1_s: 12.0       # turns the thrust axis toward the planned one (0: feed-forward only)
+  yaw_gain_1_s: 2.0             # holds the heading
+  rate_lead_s: 0.07             # rate feed-forward taken this far ahead (the rate loop's lag)
+  thrust_lead_s: 0.04           # thrust magnitude taken this far ahead (the rotors' lag)
+                                # (both on top of half a setpoint period: a setpoint is held)
+  linear_drag_1_s: 1.0          # airframe drag / mass (PX4 SIH: 1 N/(m/s), 1 kg), compensated
+limits:
+  max_tilt_deg: 30
+  max_roll_pitch_rate_deg_s: 180
+  max_yaw_rate_deg_s: 60
+  thrust_min: 0.05
+  thrust_max: 0.9
+estimation:
+  acc_source: complementary     # thrust model corrected by HIGHRES_IMU
+  acc_filter_tau_s: 0.3
+  thrust_time_constant_s: 0.05  # rotors' lag in the thrust model (PX4 SIH: 0.05 s)
+  filter: kalman                # p, v (and the fused a) filtered per axis; none: raw samples
+  position_std_m: 0.005         # the autopilot's estimate's noise, and the filter's trust in it
+  velocity_std_m_s: 0.01
+  acceleration_std_m_s2: 0.05
+  jerk_psd_m2_s5: 0.3           # how far the real jerk strays from the plan's (per Hz)
+telemetry:
+  rates_hz: {LOCAL_POSITION_NED: 50, ATTITUDE_QUATERNION: 50, HIGHRES_IMU: 50, EXTENDED_SYS_STATE: 5}
+  stale_after_s: 0.5            # older position/attitude -> stop streaming, HOLD
+failsafes:                      # the flight's quality: each one ends it with `action`, exit 1
+  action: hold                  # hold | land
+  tilt_margin_deg: 15           # measured tilt beyond limits.max_tilt_deg + this
+  divergence_m: 0.5             # farther than this from the plan ...
+  divergence_s: 0.5             # ... for longer than this
+  max_latency_s: 0.15           # the link's one-way delay (half the TIMESYNC round trip)
+session:
+  prestream_s: 1.0              # setpoints streamed before OFFBOARD is requested
+  heartbeat_timeout_s: 3.0      # no frame at all from the autopilot for this long: it is lost
+  reconnect_window_s: 10.0      # ... and waited for this long before that is a failsafe
+  connect_timeout_s: 30.0
+  end_action: hold              # at the end of the scenario: hold | land
+  signal_action: hold           # on SIGINT/SIGTERM: hold | land
+scenario:
+  duration_s: 12.0              # the paper's figure 2 horizon; checked at its end
+  seed: 1                       # draws every `spawn: random`
+  center_ned_m: [0.0, 0.0, -5.0]   # common point 5 m above the ground
+  spawn_half_width: 1.0         # p - center, v, a uniform in [-1, 1] per component
+  launch_s: 3.0                 # PX4 holds a spawned vehicle still: the random (p, v, a) is
+                                # flown into along a quintic from rest before t = 0
+  tolerance_m: 0.03             # docked: within this of the target at the end ...
+  tolerance_m_s: 0.03           # ... and slower than this (else exit 3)
+  max_range_m: 50.0             # a target farther than this is refused
+vehicles:
+  - name: left
+    spawn: random
+    target_ned_m: [0.0, -0.08660254, -5.0]   # modules of side 0.1 m side by side: y = -0.1 sqrt(3)/2
+  - name: right
+    spawn: random
+    target_ned_m: [0.0, 0.08660254, -5.0]
