@@ -13,12 +13,14 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import REPO, MavClient, SimProcess, free_port_offset
+from conftest import REPO, MavClient, SimProcess
 
 from etmav.core.errors import ConfigError
 from sim import cli
 from sim.config import SimConfig, load_config, parse_config
-from sim.server import SimServer, VehicleRuntime
+from sim.mav.link import MemoryTransport
+from sim.runtime import VehicleRuntime
+from sim.server import SimServer
 
 pytestmark = pytest.mark.sitl  # every test here starts the simulator or binds a socket
 
@@ -149,10 +151,9 @@ def test_multi_vehicle_process_split_stops_cleanly(sim_process: Callable[..., Si
     assert sim.proc.wait(15) == 0
 
 
-def _in_process(data: dict[str, object], **kw: object) -> tuple[SimServer, SimConfig]:
-    offset = free_port_offset(1)
+def _in_process(data: dict[str, object], offset: int) -> tuple[SimServer, SimConfig]:
     cfg = parse_config_dict(data).with_port_offset(offset)
-    return SimServer(cfg, **kw).start(), cfg  # type: ignore[arg-type]
+    return SimServer(cfg).start(), cfg
 
 
 def parse_config_dict(data: object) -> SimConfig:
@@ -161,7 +162,7 @@ def parse_config_dict(data: object) -> SimConfig:
     return parse_config(Reader(data))
 
 
-def test_airborne_spawn_is_armed_in_hold_with_consistent_state() -> None:
+def test_airborne_spawn_is_armed_in_hold_with_consistent_state(port_offset: int) -> None:
     server, cfg = _in_process(
         {
             "spawn": {
@@ -176,7 +177,8 @@ def test_airborne_spawn_is_armed_in_hold_with_consistent_state() -> None:
             },
             "run": {"speed": 2.0},
             "home": {"local_origin": "world"},
-        }
+        },
+        port_offset,
     )
     try:
         c = MavClient(cfg.onboard.send_port)
@@ -194,12 +196,13 @@ def test_airborne_spawn_is_armed_in_hold_with_consistent_state() -> None:
         server.stop()
 
 
-def test_downlink_loss_and_duplication_are_applied() -> None:
+def test_downlink_loss_and_duplication_are_applied(port_offset: int) -> None:
     server, cfg = _in_process(
         {
             "network": {"onboard": {"faults": {"downlink": {"loss": 0.5, "duplicate": 0.2}}}},
             "run": {"speed": 5.0, "seed": 3},
-        }
+        },
+        port_offset,
     )
     try:
         c = MavClient(cfg.onboard.send_port)
@@ -216,18 +219,19 @@ def test_downlink_loss_and_duplication_are_applied() -> None:
         assert len(set(stamps)) < len(stamps)  # some duplicates
         lk = server.runtimes[0].links[0]
         fc = lk.fault_counters["downlink"]
-        assert fc.dropped_random > 0 and fc.duplicated > 0
+        assert fc["dropped_random"] > 0 and fc["duplicated"] > 0
         c.close()
     finally:
         server.stop()
 
 
-def test_uplink_delay_and_jitter_are_on_vehicle_time() -> None:
+def test_uplink_delay_and_jitter_are_on_vehicle_time(port_offset: int) -> None:
     server, cfg = _in_process(
         {
             "network": {"onboard": {"faults": {"uplink": {"delay_s": 0.5, "jitter_s": 0.05}}}},
             "run": {"speed": 5.0},
-        }
+        },
+        port_offset,
     )
     try:
         c = MavClient(cfg.onboard.send_port)
@@ -258,8 +262,8 @@ def test_runs_are_deterministic_for_a_seed() -> None:
     }
     results = []
     for _ in range(2):
-        cfg = parse_config_dict(data).with_port_offset(free_port_offset(1))
-        rt = VehicleRuntime(cfg, 0, boot_unix_s=0.0)
+        cfg = parse_config_dict(data)
+        rt = VehicleRuntime(cfg, 0, boot_unix_s=0.0, transport_for=lambda lc, i: MemoryTransport())
         try:
             rt.advance_to(3.0)
             results.append((rt.vehicle.state, rt.vehicle.imu_sample()))
@@ -279,3 +283,40 @@ def test_python_m_sim_help() -> None:
         check=False,
     )
     assert out.returncode == 0 and "--port-offset" in out.stdout and "14540" in out.stdout
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has ended; only its exit status waits to be collected
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+def test_workers_end_when_the_parent_is_killed(sim_process: Callable[..., SimProcess]) -> None:
+    """SIGKILL of the parent of a multi-process run leaves no simulator worker behind."""
+    sim = sim_process(vehicles=2, speed=5, args=["--processes", "2"])
+    for i in range(2):
+        assert sim.client(sim.onboard_port(i)).target_system == i + 1  # both workers run
+    workers = [p for p in _children(sim.proc.pid) if _alive(p)]
+    assert len(workers) >= 2, workers
+    sim.proc.send_signal(signal.SIGKILL)
+    sim.proc.wait(5)
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end and any(_alive(p) for p in workers):
+        time.sleep(0.05)  # polling the condition (workers gone) until the deadline
+    assert not [p for p in workers if _alive(p)], "orphaned simulator workers"
