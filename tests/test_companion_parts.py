@@ -12,13 +12,13 @@ import pytest
 from etmav.companion.executor import START, AxisExecutor
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
-from etmav.scheduler.plan_link import InProcessPlanLink
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import TRACE_COLUMNS, Recorder
 from etmav.companion.setpoint import Composed, Rejected, SetpointComposer
 from etmav.companion.timebase import TimeBaseMonitor
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.scenario import DaemonTarget
+from etmav.scheduler.plan_link import InProcessPlanLink
 from etmav.vehicle.estimation import StateSample
 
 LEVEL = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import yaml
 
-from etmav.scheduler.plan_link import InProcessPlanLink
 from etmav.control.controller import EventTriggeredController
 from etmav.control.plan_eval import PlanEvaluator
 from etmav.control.quintic import QuinticReference, launch_start_ned_m, quintic_coefficients
@@ -20,6 +19,7 @@ from etmav.core.errors import ConfigError
 from etmav.core.scenario import load_scenario, read_scenario
 from etmav.mav.link import parse_url
 from etmav.mav.session import PX4_MODES, custom_mode_of, mode_name
+from etmav.scheduler.plan_link import InProcessPlanLink
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKING = REPO / "configs" / "docking.yaml"

@@ -172,27 +172,10 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
     est, tel, ses = (r.sub(k, optional=True) for k in ("estimation", "telemetry", "session"))
     limits = _read_limits(lim, d.limits)
     kalman = _read_kalman(est)
-    signing = None
-    if ses.has("signing"):
-        sg = ses.sub("signing")
-        with sg.rules({"key_file": (sg, "key_file"), "link_id": (sg, "link_id")}):
-            signing = SigningConfig(sg.str("key_file"), sg.int("link_id", 1))
-    fs = r.sub("failsafes", optional=True)
-    with fs.rules({k: (fs, k) for k in FAILSAFE_KEYS}):
-        df = d.failsafes
-        failsafes = FailsafeConfig(
-            action=fs.str("action", df.action),
-            **{k: fs.float(k, getattr(df, k)) for k in FAILSAFE_KEYS if k != "action"},
-        )
+    signing = _read_signing(ses)
+    failsafes = _read_failsafes(r.sub("failsafes", optional=True), d.failsafes)
     hover_raw = sp.raw("hover_thrust", "autopilot")
-    rates_r = tel.sub("rates_hz", optional=True)
-    rates = dict(DEFAULT_RATES_HZ)
-    for key in rates_r.keys():  # noqa: SIM118 - a Reader is not iterable
-        if key not in rates:
-            raise rates_r.error(key, f"unknown message; the daemon uses {', '.join(rates)}")
-        with rates_r.rules({"telemetry_rates_hz": (rates_r, key)}):
-            check_number("telemetry_rates_hz", rates_r.float(key), gt=0, le=1000, unit="Hz")
-        rates[key] = rates_r.float(key)
+    rates = _read_rates(tel.sub("rates_hz", optional=True))
     paths = {
         **controller_paths(ctl),
         "vehicle_model": (veh, "model"),
@@ -228,6 +211,34 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             },
             **{f: ses.float(f, getattr(d, f)) for f in _SESSION_KEYS if not f.endswith("action")},
         )
+
+
+def _read_signing(ses: Reader) -> SigningConfig | None:
+    if not ses.has("signing"):
+        return None
+    sg = ses.sub("signing")
+    with sg.rules({"key_file": (sg, "key_file"), "link_id": (sg, "link_id")}):
+        return SigningConfig(sg.str("key_file"), sg.int("link_id", 1))
+
+
+def _read_failsafes(fs: Reader, df: FailsafeConfig) -> FailsafeConfig:
+    with fs.rules({k: (fs, k) for k in FAILSAFE_KEYS}):
+        return FailsafeConfig(
+            action=fs.str("action", df.action),
+            **{k: fs.float(k, getattr(df, k)) for k in FAILSAFE_KEYS if k != "action"},
+        )
+
+
+def _read_rates(rates_r: Reader) -> dict[str, float]:
+    """``telemetry.rates_hz``: the daemon's streams, each a rate in (0, 1000] Hz."""
+    rates = dict(DEFAULT_RATES_HZ)
+    for key in rates_r.keys():  # noqa: SIM118 - a Reader is not iterable
+        if key not in rates:
+            raise rates_r.error(key, f"unknown message; the daemon uses {', '.join(rates)}")
+        with rates_r.rules({"telemetry_rates_hz": (rates_r, key)}):
+            check_number("telemetry_rates_hz", rates_r.float(key), gt=0, le=1000, unit="Hz")
+        rates[key] = rates_r.float(key)
+    return rates
 
 
 _SETPOINT_KEYS = (

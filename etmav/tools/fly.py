@@ -86,6 +86,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="F",
         help="the autopilot's clock runs F times real time (a sped-up simulator only)",
     )
+    _configure_what(parser)
+    _configure_process(parser)
+
+
+def _configure_what(parser: argparse.ArgumentParser) -> None:
     what = parser.add_argument_group("what to fly")
     what.add_argument(
         "--config",
@@ -114,7 +119,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="zero setpoint.rate_lead_s, thrust_lead_s and estimation.thrust_time_constant_s "
         "(an autopilot whose rate loop and rotors have no lag: the simulator's ideal rate loop)",
     )
-    _configure_process(parser)
 
 
 def _configure_process(parser: argparse.ArgumentParser) -> None:

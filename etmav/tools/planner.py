@@ -56,7 +56,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="sign the plan link and accept only frames signed with this key",
     )
-    ch = parser.add_argument_group("the shared channel")
+    _configure_channel(parser.add_argument_group("the shared channel"))
+    parser.add_argument(
+        "--ready-fd",
+        type=int,
+        metavar="FD",
+        help="write a line to this file descriptor once listening",
+    )
+    parser.add_argument(
+        "-v", "--verbose", action="store_true", help="log every vehicle and refusal"
+    )
+
+
+def _configure_channel(ch: Any) -> None:
+    """The channel's options (shared with etmav sitl)."""
     ch.add_argument(
         "--channel",
         choices=("ideal", "radio"),
@@ -88,15 +101,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--policy", choices=POLICIES, default="fifo", help="the queue's order (default fifo)"
     )
     ch.add_argument("--seed", type=int, default=0, help="the loss's seed")
-    parser.add_argument(
-        "--ready-fd",
-        type=int,
-        metavar="FD",
-        help="write a line to this file descriptor once listening",
-    )
-    parser.add_argument(
-        "-v", "--verbose", action="store_true", help="log every vehicle and refusal"
-    )
 
 
 def run(args: argparse.Namespace) -> int:
