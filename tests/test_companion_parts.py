@@ -16,8 +16,10 @@ from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import TRACE_COLUMNS, Recorder
 from etmav.companion.setpoint import Composed, Rejected, SetpointComposer
 from etmav.companion.timebase import TimeBaseMonitor
+from etmav.control.controller import MODE_LQR, EventReport
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.scenario import DaemonTarget
+from etmav.scheduler.messages import GainBook, PlanLinkCodec, ReportMessage
 from etmav.scheduler.plan_link import InProcessPlanLink
 from etmav.vehicle.estimation import StateSample
 
@@ -165,6 +167,53 @@ def test_the_full_model_fires_on_the_joint_error_below_each_axis_threshold() -> 
     on = np.array([r[:3] for r in ex.reference(0.3)])
     off = on + np.array([[0.04, 0, 0], [0.04, 0, 0], [0.0, 0, 0]])  # 0.057 > delta jointly
     assert ex.check(_sample(0.3, off), link) == 3
+
+
+class _WireLink(InProcessPlanLink):
+    """The in-process link whose reports must also pack into the dialect (as over UDP)."""
+
+    def __init__(self, cfg: DaemonConfig) -> None:
+        super().__init__()
+        self.codec = PlanLinkCodec(GainBook.for_controller(cfg.controller), 1, 192)
+
+    def send_report(self, axis: int, report: EventReport) -> None:
+        self.codec.pack(ReportMessage(1, axis, report))
+        super().send_report(axis, report)
+
+
+def test_a_silent_planner_the_plan_is_flown_to_its_end_then_the_axis_holds_with_lqr() -> None:
+    cfg = DaemonConfig(hover_thrust=0.5, planner_timeout_s=0.5)
+    link, ex, planner = _WireLink(cfg), AxisExecutor(cfg), AxisPlanner(cfg)
+    x = np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]])
+    ex.request_plans(link, 0.0, x)
+    planner.serve(link)
+    ex.accept(link)
+    first = ex.evaluators[1]
+    assert first is not None and math.isfinite(first.eta)
+    # axis e off its plan: a report the planner never answers
+    t = 0.3
+    off = np.array([r[:3] for r in ex.reference(t)])
+    off[1, 0] += 0.06
+    assert ex.check(_sample(t, off), link) == 1 and 1 in ex.awaiting
+    while t < first.t0 + first.eta:  # the plan flown to its end, however long silent
+        t += 0.02
+        on = np.array([r[:3] for r in ex.reference(t)])
+        ex.check(_sample(t, on), link)
+        if t < first.t0 + first.eta - 1e-9:
+            assert ex.evaluators[1] is first
+    t += 0.02
+    on = np.array([r[:3] for r in ex.reference(t)])
+    ex.check(_sample(t, on), link)
+    hold = ex.evaluators[1]
+    assert hold is not None and hold is not first and hold.plan.q == MODE_LQR
+    assert 1 in [axis for _, axis in ex.local_holds] and 1 not in ex.awaiting
+    # the hold converges to the target from where the axis was
+    assert abs(hold.at(t + 30.0)[0]) < 1e-3
+    # the next trigger asks the planner again, on no plan of its (plan_seq 0), and packs
+    far = np.array([r[:3] for r in ex.reference(t + 0.02)])
+    far[1, 0] += 0.2
+    assert ex.check(_sample(t + 0.02, far), link) == 1
+    assert ex.awaiting[1].plan_seq == 0
 
 
 # -- recorder and outputs --------------------------------------------------------------------------

@@ -185,3 +185,26 @@ def test_periodic_mpc_replans_every_period_on_every_axis(period_s: float) -> Non
     expected = 3 * TARGET.duration_s / period_s  # three axes, one report a period
     assert abs(reports - expected) <= 0.05 * expected + 6, (reports, expected)
     assert {e["reason"] for e in d.result()["events"]} == {"timer"}
+
+
+class _Broken(AxisExecutor):
+    """An executor with a bug that shows after a second of flight."""
+
+    def check(self, st: object, link: object) -> int:  # type: ignore[override]
+        if getattr(st, "t_s", 0.0) > self._flying_since + 1.0:
+            raise RuntimeError("a bug in the executor")
+        return super().check(st, link)  # type: ignore[arg-type]
+
+    _flying_since = math.inf
+
+
+def test_an_exception_in_the_loop_is_a_failsafe_that_holds() -> None:
+    ex = _Broken(CFG)
+    d, ap = make(executor=ex)
+    fly_until(d, Phase.FLYING)
+    ex._flying_since = d.telemetry.estimator.state().t_s  # type: ignore[union-attr]
+    assert d.run() == 1
+    res = d.result()
+    assert [f["kind"] for f in res["failsafes"]] == ["internal_error"]
+    assert "RuntimeError: a bug in the executor" in res["failsafes"][0]["detail"]
+    assert ap.mode_commands() == ["OFFBOARD", "HOLD"] and setpoints_after_last_mode_command(ap) == 0

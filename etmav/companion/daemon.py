@@ -122,10 +122,25 @@ class Daemon:
     def run(self) -> int:
         try:
             while not self.finished:
-                self.iterate()
+                try:
+                    self.iterate()
+                except Exception as exc:  # noqa: BLE001 - any bug: the failsafe, not a crash
+                    self._internal_error(exc)
         finally:
             self.write_outputs()
         return self.flight.exit_code
+
+    def _internal_error(self, exc: Exception) -> None:
+        """A bug in the loop: logged with its traceback, then the failsafe (HOLD, or LAND by
+        ``failsafes.action``) rather than a silent stream; a second one once failed ends the
+        daemon (the autopilot's own offboard-loss failsafe then acts)."""
+        if self.flight.phase in (Phase.FAILED, Phase.DONE):
+            raise exc
+        log.exception("%s: internal error", self.target.name)
+        now = self.clock.now()
+        detail = f"{type(exc).__name__}: {exc}"
+        for action in self.flight.internal_error(self._observe(now), detail):
+            self._do(action, now)
 
     def iterate(self) -> None:
         """Wait for telemetry (or the setpoint timer), answer every datagram waiting, serve the
@@ -234,7 +249,17 @@ class Daemon:
         st = est.state()
         ex = self.executor
         self.recorder.on_sample(st, ex.evaluators, ex.launching)
+        holds = len(ex.local_holds)
         ex.check(st, self.plan_link)
+        if len(ex.local_holds) > holds:
+            t, axis = ex.local_holds[-1]
+            log.warning(
+                "%s: the planner has not answered for %.2f s: axis %s holds the target with the "
+                "LQR law",
+                self.target.name,
+                self.cfg.planner_timeout_s,
+                "ned"[axis],
+            )
 
     def _serve_planner(self) -> None:
         """The in-process planner's turn (if it is here), then the executor takes the plans;
@@ -355,10 +380,12 @@ class Daemon:
             return False
         sp = res.setpoint
         boot_ms = max(0, int(vt * 1000))
+        before = self.link.counters.bytes_out
         self.link.send_values(
             SET_ATTITUDE_TARGET, wire_values(sp, boot_ms, v.system_id, v.component_id)
         )
         c.sent += 1
+        c.bytes += self.link.counters.bytes_out - before
         c.rejected_in_row = 0
         comp.sent(vt, sp.rates_frd_rad_s)
         self.pacer.sent(now, est.newest_sample_t_s, deadline=deadline)
@@ -381,6 +408,7 @@ class Daemon:
             self.timebase,
             dataclasses.asdict(self.link.counters),
             [t for _, _, t in self.session.statustexts],
+            self.executor.local_holds,
         )
 
     def write_outputs(self) -> None:

@@ -56,7 +56,8 @@ class Answered:
 
 
 def _report(seq: int, t: float, x: Sequence[float], reason: str) -> EventReport:
-    return EventReport(seq, float(t), (float(x[0]), float(x[1]), float(x[2])), reason)
+    """The report on plan ``seq``; 0 for a plan of the executor's own (its hold, seq < 0)."""
+    return EventReport(max(seq, 0), float(t), (float(x[0]), float(x[1]), float(x[2])), reason)
 
 
 class AxisExecutor:

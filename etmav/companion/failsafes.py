@@ -101,6 +101,13 @@ def _link_rules(
     return None
 
 
+def internal_error(cfg: DaemonConfig, detail: str) -> FailsafeRule:
+    """The daemon itself failed (an exception in its loop): the stream stops, the autopilot is
+    told to hold (or land, by ``failsafes.action``) rather than left to its offboard-loss
+    failsafe."""
+    return FailsafeRule("internal_error", detail, _quality_mode(cfg))
+
+
 def _quality_mode(cfg: DaemonConfig) -> str:
     return "LAND" if cfg.failsafes.action == "land" else "HOLD"
 

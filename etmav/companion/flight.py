@@ -42,7 +42,7 @@ from etmav.companion.actions import (
     StartStream,
     StopStream,
 )
-from etmav.companion.failsafes import FailsafeMemory, FailsafeRule, failsafe
+from etmav.companion.failsafes import FailsafeMemory, FailsafeRule, failsafe, internal_error
 from etmav.companion.observation import CommandState, Observation, Phase
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.scenario import DaemonTarget
@@ -137,6 +137,12 @@ class FlightStateMachine:
             self._to(Phase.DONE, obs.now, "the autopilot went quiet while ending")
             return []
         return _HANDLERS[self.phase](self, obs)
+
+    def internal_error(self, obs: Observation, detail: str) -> list[Action]:
+        """The failsafe's actions for a failure of the daemon itself (nothing, once failed)."""
+        if self.phase in (Phase.FAILED, Phase.DONE):
+            return []
+        return self._fail(obs, internal_error(self.cfg, detail))
 
     def _fail(self, obs: Observation, rule: FailsafeRule) -> list[Action]:
         log.error("%s: failsafe %s: %s", self.target.name, rule.kind, rule.detail)

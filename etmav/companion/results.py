@@ -23,6 +23,7 @@ def flight_result(
     timebase: TimeBaseMonitor,
     link_counters: dict[str, Any],
     statustexts: list[str],
+    local_holds: list[tuple[float, int]],
 ) -> FlightResult:
     est, comp = telemetry.estimator, telemetry.composer
     t0 = flight.scenario_t0
@@ -36,7 +37,9 @@ def flight_result(
         plan_link={
             "plans": dataclasses.asdict(plan_link.plans),
             "event_reports": dataclasses.asdict(plan_link.reports),
+            "rejected": dict(getattr(plan_link, "rejected", {})),
         },
+        setpoint_link={"messages": setpoints.sent, "bytes": setpoints.bytes},
         clips=dict(comp.transform.clip_counts) if comp is not None else {},
         timesync={
             "disagreement_s": timebase.disagreement_s,
@@ -48,6 +51,10 @@ def flight_result(
             "alarms": [{"kind": k, "detail": d} for k, d in est.plausibility.alarms] if est else [],
         },
         outages=[{"lost_s": a, "back_s": b} for a, b in flight.outages],
+        # the planner silent beyond session.planner_timeout_s: the axis held with the LQR law
+        planner_silent=[
+            {"t": None if t0 is None else t - t0, "axis": "ned"[axis]} for t, axis in local_holds
+        ],
         link=link_counters,
         statustext=statustexts,
     )

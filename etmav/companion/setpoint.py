@@ -36,6 +36,7 @@ RATE_HISTORY = 64
 @dataclass
 class SetpointCounters:
     sent: int = 0
+    bytes: int = 0  # on the wire, MAVLink 2 framing (and signature) included
     rejected: int = 0
     rejected_in_row: int = 0
     last_rejection: str = ""

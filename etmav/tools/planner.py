@@ -56,7 +56,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="sign the plan link and accept only frames signed with this key",
     )
-    _configure_channel(parser.add_argument_group("the shared channel"))
+    configure_channel(parser.add_argument_group("the shared channel"))
     parser.add_argument(
         "--ready-fd",
         type=int,
@@ -68,7 +68,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _configure_channel(ch: Any) -> None:
+def configure_channel(ch: Any) -> None:
     """The channel's options (shared with etmav sitl)."""
     ch.add_argument(
         "--channel",
@@ -100,25 +100,32 @@ def _configure_channel(ch: Any) -> None:
     ch.add_argument(
         "--policy", choices=POLICIES, default="fifo", help="the queue's order (default fifo)"
     )
-    ch.add_argument("--seed", type=int, default=0, help="the loss's seed")
+    ch.add_argument("--loss-seed", type=int, default=0, metavar="SEED", help="the loss's seed")
+
+
+#: the channel's parameters and the options that set them (errors name the option)
+CHANNEL_OPTIONS = {
+    "capacity_bytes_s": "--capacity",
+    "latency_s": "--latency",
+    "loss": "--loss",
+    "policy": "--policy",
+}
+
+
+def channel_config(args: argparse.Namespace) -> ChannelConfig | None:
+    """The channel the options describe; None for ``--channel ideal``."""
+    if args.channel != "radio":
+        return None
+    return ChannelConfig(args.capacity, args.latency, args.loss, args.policy, args.loss_seed)
 
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr)
     scenario = load_scenario(args.config)
     names = {i + 1: v.name for i, v in enumerate(scenario.vehicles)}
-    with options(
-        {
-            "speed": "--speed",
-            "capacity_bytes_s": "--capacity",
-            "latency_s": "--latency",
-            "loss": "--loss",
-        }
-    ):
+    with options({"speed": "--speed"} | CHANNEL_OPTIONS):
         clock = MonotonicClock(args.speed)
-        channel = None
-        if args.channel == "radio":
-            channel = ChannelConfig(args.capacity, args.latency, args.loss, args.policy, args.seed)
+        channel = channel_config(args)
     signing = None
     if args.signing_key is not None:
         signing = (read_key(args.signing_key, "--signing-key"), 0, wall_time())

@@ -33,6 +33,7 @@ from etmav.core import clock
 from etmav.core.defaults import resolve
 from etmav.core.errors import EtmavError, options
 from etmav.core.scenario import read_scenario
+from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
 
 
@@ -69,6 +70,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="K",
         help="shift every simulator/daemon port by K in [0, 40000] (parallel runs, tests)",
     )
+    parser.add_argument(
+        "--planner-process",
+        action="store_true",
+        help="run the planner as etmav planner, the daemons its clients over UDP (implied by "
+        "--channel radio)",
+    )
+    parser.add_argument(
+        "--planner",
+        metavar="URL",
+        help="fly against an etmav planner already running at udpout:HOST:PORT (its --speed "
+        "must be this run's); its accounting stays in its own --out",
+    )
+    configure_channel(parser.add_argument_group("the plan links' shared channel"))
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("-v", "--verbose", action="store_true", help="daemons log their phases")
 
@@ -77,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
     source = resolve(args.config)
     scenario = read_scenario(source.reader())
     names = {"seed": "--seed", "duration_s": "--duration", "speed": "--speed"}
-    with options(names | {"port_offset": "--port-offset"}):
+    opts_names = {"port_offset": "--port-offset", "external_planner": "--planner"}
+    with options(names | opts_names | CHANNEL_OPTIONS | {"channel": "--channel"}):
         if args.seed is not None:
             scenario = scenario.with_seed(args.seed)
         opts = SitlOptions(
@@ -86,6 +101,9 @@ def run(args: argparse.Namespace) -> int:
             ideal_rates=args.ideal_rates,
             port_offset=args.port_offset,
             verbose=args.verbose,
+            planner_process=args.planner_process or args.channel == "radio",
+            channel=channel_config(args),
+            external_planner=args.planner,
         )
     out = Path(args.out)
     try:

@@ -8,6 +8,7 @@ simulator, so that its first telemetry finds every socket open and read.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import select
@@ -24,11 +25,16 @@ from etmav.core import clock
 from etmav.core.config_reader import Reader
 from etmav.core.errors import ConfigError, ParameterError, check_number
 from etmav.core.scenario import Scenario, VehicleSpec
+from etmav.mav.url import parse_url
+from etmav.scheduler.channel import ChannelConfig
 from sim.config import parse_config
 
 #: PX4 SITL's onboard ports of instance 0 (instance i adds i): the simulator binds 14580 and
 #: sends to 14540, where the companion listens.
 ONBOARD_SEND_PORT = 14540
+#: ``etmav planner``'s port (plus the run's offset): 9 mod 20, so that it meets no other run's
+#: port block (PX4's bases are 0 and 10 mod 20, a block adds the vehicle index) below 9 vehicles
+PLANNER_PORT = 15009
 #: How long a daemon may take from its start to an open link (imports, the controller).
 READY_TIMEOUT_S = 60.0
 #: connect + prestream + take-off and ending, in simulated seconds, on top of launch + scenario
@@ -56,6 +62,12 @@ class SitlOptions:
     ideal_rates: bool = False
     port_offset: int = 0
     verbose: bool = False
+    #: the planner in a process of its own (``etmav planner``), the daemons its clients
+    planner_process: bool = False
+    #: the shared channel every plan link crosses (in the planner's process); None: ideal
+    channel: ChannelConfig | None = None
+    #: a planner already running (``udpout:HOST:PORT``): the daemons its clients, none started
+    external_planner: str | None = None
 
     def __post_init__(self) -> None:
         check_number("speed", self.speed, gt=0, le=MAX_SPEED)
@@ -64,6 +76,28 @@ class SitlOptions:
             raise ParameterError(
                 "port_offset", f"must be in [0, {MAX_PORT_OFFSET}], got {self.port_offset}"
             )
+        if self.channel is not None and not self.planner_process:
+            raise ParameterError("channel", "needs the planner in its own process")
+
+        if self.external_planner is not None:
+            if self.planner_process:
+                raise ParameterError(
+                    "external_planner",
+                    "a running planner excludes one started here (--planner-process, "
+                    "--channel radio: the channel is the running planner's)",
+                )
+            if parse_url(self.external_planner, "--planner").kind != "udpout":
+                raise ParameterError(
+                    "external_planner", f"must be udpout:HOST:PORT, got {self.external_planner!r}"
+                )
+
+    @property
+    def planner_url(self) -> str:
+        return f"127.0.0.1:{PLANNER_PORT + self.port_offset}"
+
+    @property
+    def remote_planner(self) -> bool:
+        return self.planner_process or self.external_planner is not None
 
 
 def sim_config(scenario: Scenario, *, speed: float, ideal_rates: bool) -> dict[str, Any]:
@@ -149,7 +183,10 @@ class Children:
         return proc.wait()
 
     def stop_all(self) -> None:
-        for name in self.procs:
+        """The daemons first (SIGTERM lands a vehicle in HOLD: the simulator must still run,
+        and a planner may still answer), then the planner, the simulator last."""
+        last = ("planner", "sim")
+        for name in [n for n in self.procs if n not in last] + [n for n in last if n in self.procs]:
             self.stop(name)
         for log in self._logs:
             log.close()
@@ -165,6 +202,21 @@ def _daemon_command(
     cmd += ["--duration", repr(opts.duration_s)]
     cmd += ["--verbose"] if opts.verbose else []
     cmd += ["--no-lag-compensation"] if opts.ideal_rates else []
+    if opts.external_planner is not None:
+        cmd += ["--planner", opts.external_planner]
+    elif opts.planner_process:
+        cmd += ["--planner", f"udpout:{opts.planner_url}"]
+    return cmd
+
+
+def _planner_command(config: Path, out: Path, opts: SitlOptions) -> list[str]:
+    cmd = [sys.executable, "-m", "etmav", "planner", "--listen", f"udpin:{opts.planner_url}"]
+    cmd += ["--config", str(config), "--out", str(out), "--speed", repr(opts.speed)]
+    ch = opts.channel
+    if ch is not None:
+        cmd += ["--channel", "radio", "--capacity", repr(ch.capacity_bytes_s)]
+        cmd += ["--latency", repr(ch.latency_s), "--loss", repr(ch.loss)]
+        cmd += ["--policy", ch.policy, "--loss-seed", str(ch.seed)]
     return cmd
 
 
@@ -196,6 +248,15 @@ def fly_scenario(
     children = Children(out)
     codes: dict[str, int | None] = {}
     try:
+        if opts.planner_process:  # first: the daemons' first reports find it listening
+            r, w = os.pipe()
+            children.start(
+                "planner",
+                _planner_command(config, out, opts) + ["--ready-fd", str(w)],
+                pass_fds=(w,),
+            )
+            os.close(w)
+            _wait_ready([r], READY_TIMEOUT_S)
         ready = []
         for i, v in enumerate(scenario.vehicles):
             r, w = os.pipe()
@@ -212,7 +273,7 @@ def fly_scenario(
         for v in scenario.vehicles:
             codes[v.name] = children.wait(v.name, budget - since.wall())
     finally:
-        children.stop_all()
+        children.stop_all()  # the planner with the rest: it writes its accounting on SIGTERM
     return summarise(scenario, out, opts, codes)
 
 
@@ -220,6 +281,9 @@ def summarise(
     scenario: Scenario, out: Path, opts: SitlOptions, codes: dict[str, int | None]
 ) -> dict[str, Any]:
     vehicles = [_vehicle_entry(v, out, codes.get(v.name)) for v in scenario.vehicles]
+    planner = _planner_accounting(out) if opts.planner_process else None
+    for e in vehicles:
+        e["links"] = _vehicle_links(e, planner)
     ok = all(e["exit_code"] == 0 and not e["failsafes"] for e in vehicles)
     return {
         "duration_s": opts.duration_s,
@@ -227,8 +291,66 @@ def summarise(
         "speed": opts.speed,
         "seed": scenario.seed,
         "ideal_rates": opts.ideal_rates,
+        "planner": opts.external_planner or ("process" if opts.planner_process else "in_process"),
+        "channel": "radio" if opts.channel is not None else "ideal",
+        "channel_config": None if opts.channel is None else dataclasses.asdict(opts.channel),
         "ok": ok,
+        "links": _run_links(vehicles),
+        "max_queue_delay_s": max((e["links"]["max_queue_delay_s"] for e in vehicles), default=0.0),
+        "planner_rejected": None if planner is None else planner.get("rejected", {}),
         "vehicles": vehicles,
+    }
+
+
+def _planner_accounting(out: Path) -> dict[str, Any] | None:
+    path = out / "planner.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _vehicle_links(e: dict[str, Any], planner: dict[str, Any] | None) -> dict[str, Any]:
+    """Messages and wire bytes of the vehicle's two links: the plan link as the channel carried
+    it (both directions: the planner's accounting) or, in process, as the daemon counted it;
+    the setpoint link as the daemon sent it."""
+    d = e["details"]
+    sp = d.get("setpoint_link", {"messages": e.get("setpoints_sent") or 0, "bytes": 0})
+    pl = d.get("plan_link", {})
+    daemon_side = {
+        "reports_sent": pl.get("event_reports", {}).get("messages", 0),
+        "plans_received": pl.get("plans", {}).get("messages", 0),
+    }
+    mine = (planner or {}).get("vehicles", {}).get(e["name"]) if planner is not None else None
+    if mine is not None:
+        rep, plan = mine["report"], mine["plan"]
+        link = {
+            "messages": rep["messages"] + plan["messages"],
+            "bytes": rep["bytes"] + plan["bytes"],
+        }
+        planner_side = {
+            "reports_received": rep["messages"],
+            "plans_sent": plan["messages"],
+            "lost": rep["lost"] + plan["lost"],
+            "dropped": rep["dropped"] + plan["dropped"],
+        }
+        delay = max(rep["max_queue_delay_s"], plan["max_queue_delay_s"])
+    else:
+        link = {
+            "messages": sum(pl.get(k, {}).get("messages", 0) for k in ("plans", "event_reports")),
+            "bytes": sum(pl.get(k, {}).get("bytes", 0) for k in ("plans", "event_reports")),
+        }
+        planner_side, delay = None, 0.0
+    return {
+        "plan": link,
+        "setpoint": {"messages": sp["messages"], "bytes": sp["bytes"]},
+        "plan_daemon_side": daemon_side,
+        "plan_planner_side": planner_side,
+        "max_queue_delay_s": delay,
+    }
+
+
+def _run_links(vehicles: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    return {
+        k: {f: sum(e["links"][k][f] for e in vehicles) for f in ("messages", "bytes")}
+        for k in ("plan", "setpoint")
     }
 
 

@@ -1,0 +1,182 @@
+"""The planner in a process of its own (``etmav planner``), the daemons its clients over UDP:
+
+- docking as in process (each vehicle within 3 cm), the message counts on both ends of the plan
+  link equal, every message in the planner's files;
+- the planner killed mid-flight (SIGKILL): no failsafe, no gap in the setpoint stream longer than
+  two periods, each vehicle within 5 cm of its target, the outage in the daemon's result;
+- the radio channel: queueing delay measured, reports and plans all accounted.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from etmav.core.ports import reserve_offset
+from etmav.core.scenario import load_scenario
+from etmav.tools.sitl_run import PLANNER_PORT
+
+pytestmark = pytest.mark.sitl
+
+REPO = Path(__file__).resolve().parents[1]
+DOCKING = REPO / "configs" / "docking.yaml"
+SPEED = 2.0
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll ``condition`` until it holds (a condition with a deadline, not a guess of a delay)."""
+    end = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < end, f"{what}: not within {timeout_s} s"
+        time.sleep(0.02)
+
+
+def _etmav(*args: str) -> list[str]:
+    return [sys.executable, "-m", "etmav", *args]
+
+
+def _sitl(out: Path, offset: int, *extra: str) -> list[str]:
+    cmd = _etmav("sitl", "--config", str(DOCKING), "--out", str(out), "--speed", str(SPEED))
+    return cmd + ["--port-offset", str(offset), "--no-plots", "--seed", "2", *extra]
+
+
+def _max_setpoint_gap_s(trace: Path) -> float:
+    """The longest time between setpoints in the scenario (the trace has a row per setpoint)."""
+    t = np.loadtxt(trace, delimiter=",", skiprows=1, usecols=0, ndmin=1)
+    t = t[t >= 0.0]
+    assert len(t) > 100, trace
+    return float(np.max(np.diff(t)))
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_planner_process_docks_and_both_ends_count_alike(tmp_path: Path) -> None:
+    with reserve_offset(2) as ports:
+        proc = subprocess.run(
+            _sitl(tmp_path, ports.offset, "--planner-process"),
+            check=False,
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["planner"] == "process" and summary["ok"]
+    assert summary["planner_rejected"] == {}
+    rows = _rows(tmp_path / "messages.csv")
+    for v in summary["vehicles"]:
+        assert v["final_position_error_m"] < 0.03, v["name"]
+        assert v["failsafes"] == []
+        links = v["links"]
+        daemon, planner = links["plan_daemon_side"], links["plan_planner_side"]
+        assert daemon["reports_sent"] > 10
+        # every report the daemon sent arrived; every plan the planner sent arrived
+        assert daemon["reports_sent"] == planner["reports_received"]
+        assert daemon["plans_received"] == planner["plans_sent"]
+        assert planner["lost"] == planner["dropped"] == 0
+        assert v["details"]["plan_link"]["rejected"] == {}
+        mine = _rows(tmp_path / f"{v['name']}_messages.csv")
+        assert len(mine) == links["plan"]["messages"]
+        assert sum(int(r["wire_bytes"]) for r in mine) == links["plan"]["bytes"]
+        # MAVLink 2 framing: 12 bytes around a payload of at least one byte
+        assert min(int(r["wire_bytes"]) for r in mine) > 12
+        assert links["setpoint"]["messages"] == v["setpoints_sent"]
+    assert len(rows) == summary["links"]["plan"]["messages"]
+
+
+def test_planner_killed_mid_flight_the_vehicles_hold_with_lqr(tmp_path: Path) -> None:
+    planner_out = tmp_path / "planner"
+    names = [v.name for v in load_scenario(str(DOCKING)).vehicles]
+    with reserve_offset(2) as ports:
+        url = f"127.0.0.1:{PLANNER_PORT + ports.offset}"
+        r, w = os.pipe()
+        planner = subprocess.Popen(
+            _etmav("planner", "--listen", f"udpin:{url}", "--config", str(DOCKING))
+            + ["--out", str(planner_out), "--speed", str(SPEED), "--ready-fd", str(w)],
+            cwd=REPO,
+            pass_fds=(w,),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        os.close(w)
+        try:
+            assert os.read(r, 64) == b"ready\n"
+            os.close(r)
+            sitl = subprocess.Popen(
+                _sitl(tmp_path, ports.offset, "--planner", f"udpout:{url}"),
+                cwd=REPO,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+
+            def mid_flight() -> bool:  # both vehicles well into the scenario's events
+                path = planner_out / "planner.json"
+                if not path.exists():
+                    return False
+                per = json.loads(path.read_text())["vehicles"]
+                return all(per.get(n, {}).get("report", {}).get("messages", 0) >= 12 for n in names)
+
+            wait_for(mid_flight, 120, "both vehicles reporting")
+            planner.send_signal(signal.SIGKILL)
+            planner.wait(10)
+            stdout, _ = sitl.communicate(timeout=240)
+        finally:
+            for p in (planner,):
+                if p.poll() is None:
+                    p.kill()
+    assert sitl.returncode == 0, stdout
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    period_s = 1.0 / 50.0  # setpoint.rate_hz of the docking scenario
+    for v in summary["vehicles"]:
+        assert v["failsafes"] == [], v["name"]
+        assert v["final_position_error_m"] < 0.05, v["name"]
+        silent = v["details"]["planner_silent"]
+        assert silent, f"{v['name']}: the outage is not in the result"
+        assert {s["axis"] for s in silent} <= {"n", "e", "d"}
+        gap = _max_setpoint_gap_s(tmp_path / f"{v['name']}_trace.csv")
+        assert gap <= 2 * period_s + 1e-6, f"{v['name']}: a setpoint gap of {gap:.3f} s"
+
+
+def test_radio_channel_queues_and_accounts_every_message(tmp_path: Path) -> None:
+    with reserve_offset(2) as ports:
+        proc = subprocess.run(
+            _sitl(tmp_path, ports.offset, "--channel", "radio", "--policy", "priority"),
+            check=False,
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary: dict[str, Any] = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["channel"] == "radio"
+    assert summary["channel_config"]["policy"] == "priority"
+    rows = _rows(tmp_path / "messages.csv")
+    delays = [float(r["queue_delay_s"]) for r in rows if r["queue_delay_s"]]
+    # the three axes' first reports of a vehicle leave together: one waits for the others
+    assert max(delays) > 0.005
+    assert summary["max_queue_delay_s"] == pytest.approx(max(delays), abs=1e-6)
+    for r in rows:
+        assert r["fate"] in ("delivered", "dropped", "lost")
+        if r["fate"] == "delivered":
+            sent, arrived = float(r["sent_s"]), float(r["delivered_s"])
+            # the radio's time on air (bytes / capacity) and its latency, no sooner
+            assert arrived - sent >= int(r["wire_bytes"]) / 5760.0 + 0.005 - 1e-6
+    for v in summary["vehicles"]:
+        assert v["final_position_error_m"] < 0.03, v["name"]
