@@ -3,6 +3,7 @@ composer, the executor's two trigger strategies and the plan link, the recorder 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -214,6 +215,35 @@ def test_a_silent_planner_the_plan_is_flown_to_its_end_then_the_axis_holds_with_
     far[1, 0] += 0.2
     assert ex.check(_sample(t + 0.02, far), link) == 1
     assert ex.awaiting[1].plan_seq == 0
+
+
+def test_periodic_mpc_samples_on_its_clock_answered_or_not_and_refuses_stale_plans() -> None:
+    ctl = dataclasses.replace(DaemonConfig().controller, trigger="periodic", period_s=0.1)
+    cfg = DaemonConfig(hover_thrust=0.5, controller=ctl)
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    x = np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]])
+    ex.request_plans(link, 0.0, x)
+    planner.serve(link)
+    ex.accept(link)
+    # the planner stops answering: every axis still reports once a period, on its own clock
+    sent = []
+    for k in range(1, 46):  # to t = 0.9 (the d axis's first plan ends at 1 s)
+        t = 0.02 * k
+        sent.append(ex.check(_sample(t, np.array([r[:3] for r in ex.reference(t)])), link))
+    assert sum(sent) == 3 * 9 and all(n in (0, 3) for n in sent)
+    assert sent.index(3) == 4  # t = 0.1: the first period after the plan
+    # the oldest unanswered report is the one awaited (the outage's start)
+    assert ex.awaiting[0].t == pytest.approx(0.1)
+    # answers in order: each newer plan taken; one that arrives after a newer one is stale
+    reports = link.reports_for_planner()
+    newest = [r for a, r in reports if a == 0][-1]
+    oldest = [r for a, r in reports if a == 0][0]
+    link.send_plan(0, planner.plan(0, newest.t, np.asarray(newest.x)))
+    link.send_plan(0, planner.plan(0, oldest.t, np.asarray(oldest.x)))
+    ex.accept(link)
+    ev = ex.evaluators[0]
+    assert ev is not None and ev.t0 == pytest.approx(newest.t)
+    assert ex.stale_plans == 1 and 0 not in ex.awaiting
 
 
 # -- recorder and outputs --------------------------------------------------------------------------

@@ -409,6 +409,7 @@ class Daemon:
             dataclasses.asdict(self.link.counters),
             [t for _, _, t in self.session.statustexts],
             self.executor.local_holds,
+            self.executor.stale_plans,
         )
 
     def write_outputs(self) -> None:

@@ -10,6 +10,11 @@ Two strategies:
 - ``full``: the 9-state vehicle, one trigger on the weighted error over all nine components and
   the first of the three timers, so that every event re-plans the three axes together.
 
+Periodic MPC (``controller.trigger: periodic``) is time-triggered: an axis reports every
+``period_s`` of its own sample times, answered or not (as a sampled-data controller on a
+network does: the sampler does not wait for the channel), and flies the newest plan that
+arrives; a plan older than the one it flies is stale and refused (counted).
+
 Before the scenario a leg may be flown along a launch quintic instead of plans (see
 :mod:`etmav.control.quintic`). Pure: no I/O, no clock.
 """
@@ -66,7 +71,12 @@ class AxisExecutor:
     def __init__(self, cfg: DaemonConfig) -> None:
         self.trigger = make_trigger(cfg.controller)
         #: periodic MPC re-plans on the sample at the period: a sample a little early counts
-        self._slack_s = PERIODIC_SLACK_S if cfg.controller.trigger == "periodic" else 0.0
+        self.periodic = cfg.controller.trigger == "periodic"
+        self._slack_s = PERIODIC_SLACK_S if self.periodic else 0.0
+        #: each axis's newest report time (periodic MPC samples on it, not on plan arrivals)
+        self._last_report_t: list[float | None] = [None, None, None]
+        #: plans that arrived older than the plan the axis flies (periodic MPC behind a queue)
+        self.stale_plans = 0
         self.full = cfg.vehicle_model == "full"
         self.evaluators: list[PlanEvaluator | None] = [None, None, None]
         #: axes whose report the planner has not answered, and that report
@@ -93,13 +103,17 @@ class AxisExecutor:
 
     def _send(self, link: PlanLink, axis: int, report: EventReport) -> None:
         link.send_report(axis, report)
-        self.awaiting[axis] = report
+        self.awaiting.setdefault(axis, report)  # the oldest unanswered: the outage's start
+        self._last_report_t[axis] = report.t
 
     def accept(self, link: PlanLink) -> list[Answered]:
         """Take every plan that arrived: what each answered (the events, for the record)."""
         out = []
         for axis, plan in link.plans_for_executor():
             old = self.evaluators[axis]
+            if old is not None and plan.t0 < old.t0:
+                self.stale_plans += 1  # overtaken by a newer plan (or the axis's own hold)
+                continue
             report = self.awaiting.pop(axis, None)
             self.evaluators[axis] = PlanEvaluator(plan)
             if report is not None:
@@ -166,30 +180,37 @@ class AxisExecutor:
             ev = self.evaluators[axis]
             assert ev is not None
             if axis in self.awaiting:
-                self._hold_if_silent(axis, ev, st)
-                continue
+                ev = self._hold_if_silent(axis, ev, st)
+                if not self.periodic:
+                    continue
             p, v, a, _ = ev.at(st.t_s)
             x = st.x[axis]
-            tau = st.t_s - ev.t0 + self._slack_s
+            tau = st.t_s - self._sampled_at(axis, ev) + self._slack_s
             reason = self.trigger.check(tau, ev.eta, x, np.array([p, v, a]))
             if reason is not None:
                 self._send(link, axis, _report(ev.plan.seq, st.t_s, x, reason))
                 sent += 1
         return sent
 
-    def _hold_if_silent(self, axis: int, ev: PlanEvaluator, st: StateSample) -> None:
+    def _sampled_at(self, axis: int, ev: PlanEvaluator) -> float:
+        """τ's origin: the plan's start (event-triggered), the axis's last report (periodic)."""
+        last = self._last_report_t[axis]
+        return last if self.periodic and last is not None and last > ev.t0 else ev.t0
+
+    def _hold_if_silent(self, axis: int, ev: PlanEvaluator, st: StateSample) -> PlanEvaluator:
         """A report the planner has not answered for ``session.planner_timeout_s``: fly the
         current plan to its end, then hold the target with the LQR law (the paper's terminal
-        mode) from the state now; the next trigger asks the planner again."""
+        mode) from the state now; the next trigger asks the planner again. The axis's plan."""
         silent = st.t_s - self.awaiting[axis].t > self._planner_timeout_s
         if not silent or st.t_s - ev.t0 < ev.eta:
-            return
+            return ev
         x = st.x[axis]
         trajectory = self._hold[axis].solve(np.array([float(x[0]), float(x[1]), float(x[2])]))
         local = Plan(-(len(self.local_holds) + 1), float(st.t_s), MODE_LQR, MODE_LQR, trajectory)
-        self.evaluators[axis] = PlanEvaluator(local)
+        self.evaluators[axis] = hold = PlanEvaluator(local)
         self.awaiting.pop(axis)
         self.local_holds.append((float(st.t_s), axis))
+        return hold
 
     def _check_full(self, st: StateSample, link: PlanLink) -> int:
         """The 9-state trigger: the weighted error over all axes, the earliest timer."""

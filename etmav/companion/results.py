@@ -24,6 +24,7 @@ def flight_result(
     link_counters: dict[str, Any],
     statustexts: list[str],
     local_holds: list[tuple[float, int]],
+    stale_plans: int,
 ) -> FlightResult:
     est, comp = telemetry.estimator, telemetry.composer
     t0 = flight.scenario_t0
@@ -38,6 +39,7 @@ def flight_result(
             "plans": dataclasses.asdict(plan_link.plans),
             "event_reports": dataclasses.asdict(plan_link.reports),
             "rejected": dict(getattr(plan_link, "rejected", {})),
+            "stale_plans": stale_plans,  # arrived older than the plan flown: refused
         },
         setpoint_link={"messages": setpoints.sent, "bytes": setpoints.bytes},
         clips=dict(comp.transform.clip_counts) if comp is not None else {},

@@ -34,6 +34,10 @@ _COMMANDS: dict[str, tuple[str, str]] = {
         "etmav.tools.sweep",
         "sweep the controller's parameters: messages per second against tracking error",
     ),
+    "compare": (
+        "etmav.tools.compare",
+        "event-triggered against periodic MPC: messages, bytes, docking, fleets on one radio",
+    ),
     "config": ("etmav.tools.config_cmd", "list, show or copy the default configs"),
     "keygen": ("etmav.tools.keygen", "make a MAVLink 2 signing key file (mode 0600)"),
     "planner": (

@@ -1,0 +1,179 @@
+"""``etmav compare``'s numbers: one record per run from its ``summary.json`` and traces, the
+report's aggregates (per controller over the seeds, the largest fleet each controller docks),
+``report.json`` and ``report.md``."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from etmav.tools.compare_plan import FLEET, PAIRS, RunSpec
+
+#: the event-triggered controller is judged against periodic MPC at this period (50 Hz)
+BASELINE_PERIOD_S = 0.02
+
+
+def run_record(
+    spec: RunSpec, summary: dict[str, Any], run_dir: Path, tol_m: float
+) -> dict[str, Any]:
+    """One run's line in ``report.json``."""
+    vehicles = summary["vehicles"]
+    duration = float(summary["duration_s"])
+    finals = [_num(v["final_position_error_m"]) for v in vehicles]
+    tracks = [
+        _trace_figures(run_dir / f"{v['name']}_trace.csv", v["target_ned"], tol_m) for v in vehicles
+    ]
+    links = summary["links"]
+    planner_sides = [v["links"]["plan_planner_side"] or {} for v in vehicles]
+    docked = [
+        v["exit_code"] == 0 and not v["failsafes"] and _num(v["final_position_error_m"]) < tol_m
+        for v in vehicles
+    ]
+    return {
+        "name": spec.name,
+        "study": spec.study,
+        "controller": spec.controller.trigger,
+        "controller_key": spec.controller.key,
+        "controller_label": spec.controller.label,
+        "period_s": spec.controller.period_s,
+        "seed": spec.seed,
+        "vehicles": len(vehicles),
+        "channel": spec.channel,
+        "duration_s": duration,
+        "links": {
+            k: {f: int(links[k][f]) for f in ("messages", "bytes")} for k in ("plan", "setpoint")
+        },
+        "plan_messages_per_s": links["plan"]["messages"] / duration,
+        "plan_bytes_per_s": links["plan"]["bytes"] / duration,
+        "setpoint_messages_per_s": links["setpoint"]["messages"] / duration,
+        "setpoint_bytes_per_s": links["setpoint"]["bytes"] / duration,
+        "max_final_position_error_m": max(finals, default=math.inf),
+        "max_final_speed_m_s": max(
+            (_num(v["final_speed_m_s"]) for v in vehicles), default=math.inf
+        ),
+        "max_tracking_error_m": max((t[0] for t in tracks), default=math.inf),
+        "time_to_target_s": max((t[1] for t in tracks), default=math.inf),
+        "ocp_solves": sum(int(p.get("plans_sent", 0)) for p in planner_sides),
+        "all_docked": all(docked),
+        "docked": sum(docked),
+        "failsafes": sorted({f["kind"] for v in vehicles for f in v["failsafes"]}),
+        "exit_codes": [v["exit_code"] for v in vehicles],
+        "max_queue_delay_s": float(summary["max_queue_delay_s"]),
+        "lost_or_dropped": sum(
+            int(p.get("lost", 0)) + int(p.get("dropped", 0)) for p in planner_sides
+        ),
+        "stale_plans": sum(
+            int(v["details"].get("plan_link", {}).get("stale_plans", 0)) for v in vehicles
+        ),
+        "planner_silent": sum(len(v["details"].get("planner_silent", [])) for v in vehicles),
+        "wall_s": summary.get("wall_s"),
+    }
+
+
+def _num(x: Any) -> float:
+    """A figure that may be missing (a daemon that died) or NaN: infinity, the worst."""
+    return math.inf if x is None or not math.isfinite(float(x)) else float(x)
+
+
+def _trace_figures(trace: Path, target: list[float], tol_m: float) -> tuple[float, float]:
+    """(max |p - p_ref| over the scenario, the time from which |p - target| stays < tol_m)."""
+    if not trace.exists():
+        return math.inf, math.inf
+    with open(trace) as f:
+        columns = f.readline().strip().split(",")
+    data = np.loadtxt(trace, delimiter=",", skiprows=1, ndmin=2)
+    modes = data[:, [columns.index(f"mode_{a}") for a in "ned"]]
+    data = data[(data[:, 0] >= 0.0) & np.all(modes > 0, axis=1)]  # on plans (not hovering)
+    if len(data) == 0:
+        return math.inf, math.inf
+    t, pos, ref = data[:, 0], data[:, 1:4], data[:, 10:13]
+    tracking = float(np.max(np.linalg.norm(pos - ref, axis=1)))
+    outside = np.nonzero(np.linalg.norm(pos - np.asarray(target), axis=1) >= tol_m)[0]
+    if len(outside) == 0:
+        reached = float(t[0])
+    elif outside[-1] == len(t) - 1:
+        reached = math.inf  # not there at the end
+    else:
+        reached = float(t[outside[-1] + 1])
+    return tracking, reached
+
+
+def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per controller over the pair study's seeds; the fleet study's largest fleet."""
+    pairs: dict[str, dict[str, Any]] = {}
+    for key in dict.fromkeys(r["controller_key"] for r in runs if r["study"] == PAIRS):
+        rs = [r for r in runs if r["study"] == PAIRS and r["controller_key"] == key]
+        pairs[key] = {
+            "seeds": [r["seed"] for r in rs],
+            "plan_messages_per_s": _mean(r["plan_messages_per_s"] for r in rs),
+            "plan_bytes_per_s": _mean(r["plan_bytes_per_s"] for r in rs),
+            "setpoint_messages_per_s": _mean(r["setpoint_messages_per_s"] for r in rs),
+            "mean_final_position_error_m": _mean(r["max_final_position_error_m"] for r in rs),
+            "max_final_position_error_m": max(r["max_final_position_error_m"] for r in rs),
+            "max_tracking_error_m": max(r["max_tracking_error_m"] for r in rs),
+            "max_time_to_target_s": max(r["time_to_target_s"] for r in rs),
+            "ocp_solves_per_s": _mean(r["ocp_solves"] / r["duration_s"] for r in rs),
+            "all_docked": all(r["all_docked"] for r in rs),
+            "failsafes": sorted({f for r in rs for f in r["failsafes"]}),
+        }
+    out: dict[str, Any] = {"pairs": pairs, "largest_fleet": largest_fleet(runs)}
+    out["event_vs_periodic"] = _versus(pairs)
+    return out
+
+
+def largest_fleet(runs: list[dict[str, Any]]) -> dict[str, int]:
+    """Per controller: the largest N such that every fleet of N or fewer tried docked."""
+    out: dict[str, int] = {}
+    for key in dict.fromkeys(r["controller_key"] for r in runs if r["study"] == FLEET):
+        rs = sorted(
+            (r for r in runs if r["study"] == FLEET and r["controller_key"] == key),
+            key=lambda r: r["vehicles"],
+        )
+        best = 0
+        for r in rs:
+            if not r["all_docked"]:
+                break
+            best = r["vehicles"]
+        out[key] = best
+    return out
+
+
+def _versus(pairs: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The event-triggered plan link against 50 Hz periodic MPC: how many times fewer messages
+    and bytes, and the final errors' ratio (event / periodic, per seed's worst vehicle)."""
+    base = pairs.get(f"periodic_{BASELINE_PERIOD_S:g}")
+    ev = pairs.get("event")
+    if base is None or ev is None:
+        return None
+    return {
+        "baseline": f"periodic_{BASELINE_PERIOD_S:g}",
+        "messages_ratio": base["plan_messages_per_s"] / ev["plan_messages_per_s"],
+        "bytes_ratio": base["plan_bytes_per_s"] / ev["plan_bytes_per_s"],
+        "final_error_ratio": ev["max_final_position_error_m"] / base["max_final_position_error_m"],
+    }
+
+
+def _mean(xs: Any) -> float:
+    v = [float(x) for x in xs]
+    return sum(v) / len(v) if v else math.nan
+
+
+def write_json(path: Path, doc: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(_finite(doc), indent=1) + "\n")
+    tmp.replace(path)
+
+
+def _finite(x: Any) -> Any:
+    """JSON has no infinity: a figure never reached is null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return x
