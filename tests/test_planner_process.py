@@ -46,8 +46,8 @@ def _etmav(*args: str) -> list[str]:
     return [sys.executable, "-m", "etmav", *args]
 
 
-def _sitl(out: Path, offset: int, *extra: str) -> list[str]:
-    cmd = _etmav("sitl", "--config", str(DOCKING), "--out", str(out), "--speed", str(SPEED))
+def _sitl(out: Path, offset: int, *extra: str, speed: float = SPEED) -> list[str]:
+    cmd = _etmav("sitl", "--config", str(DOCKING), "--out", str(out), "--speed", str(speed))
     return cmd + ["--port-offset", str(offset), "--no-plots", "--seed", "2", *extra]
 
 
@@ -107,7 +107,7 @@ def test_planner_killed_mid_flight_the_vehicles_hold_with_lqr(tmp_path: Path) ->
         r, w = os.pipe()
         planner = subprocess.Popen(
             _etmav("planner", "--listen", f"udpin:{url}", "--config", str(DOCKING))
-            + ["--out", str(planner_out), "--speed", str(SPEED), "--ready-fd", str(w)],
+            + ["--out", str(planner_out), "--speed", "1.0", "--ready-fd", str(w)],
             cwd=REPO,
             pass_fds=(w,),
             stdout=subprocess.DEVNULL,
@@ -118,7 +118,7 @@ def test_planner_killed_mid_flight_the_vehicles_hold_with_lqr(tmp_path: Path) ->
             assert os.read(r, 64) == b"ready\n"
             os.close(r)
             sitl = subprocess.Popen(
-                _sitl(tmp_path, ports.offset, "--planner", f"udpout:{url}"),
+                _sitl(tmp_path, ports.offset, "--planner", f"udpout:{url}", speed=1.0),
                 cwd=REPO,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
@@ -150,7 +150,8 @@ def test_planner_killed_mid_flight_the_vehicles_hold_with_lqr(tmp_path: Path) ->
         assert silent, f"{v['name']}: the outage is not in the result"
         assert {s["axis"] for s in silent} <= {"n", "e", "d"}
         gap = _max_setpoint_gap_s(tmp_path / f"{v['name']}_trace.csv")
-        assert gap <= 2 * period_s + 1e-6, f"{v['name']}: a setpoint gap of {gap:.3f} s"
+        # the trace's times are the autopilot's time_boot_ms: 1 ms is their resolution
+        assert gap <= 2 * period_s + 1e-3, f"{v['name']}: a setpoint gap of {gap:.4f} s"
 
 
 def test_radio_channel_queues_and_accounts_every_message(tmp_path: Path) -> None:

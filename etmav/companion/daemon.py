@@ -267,7 +267,9 @@ class Daemon:
         if self.planner is not None:
             self.planner.serve(self.plan_link)
         t0 = self.flight.scenario_t0
-        for answered in self.executor.accept(self.plan_link):
+        est = self.telemetry.estimator
+        vt = None if est is None or est.newest_sample_t_s is None else self._vt(self.clock.now())
+        for answered in self.executor.accept(self.plan_link, vt):
             if self.flight.phase == Phase.FLYING and t0 is not None:
                 self.recorder.on_event(answered, t0)
 
@@ -408,8 +410,7 @@ class Daemon:
             self.timebase,
             dataclasses.asdict(self.link.counters),
             [t for _, _, t in self.session.statustexts],
-            self.executor.local_holds,
-            self.executor.stale_plans,
+            self.executor,
         )
 
     def write_outputs(self) -> None:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from etmav.companion.plan_delay import PlanLinkDelay
 from etmav.control.controller import (
     MODE_LQR,
     EventReport,
@@ -60,7 +61,7 @@ class Answered:
     plan: Plan
 
 
-def _report(seq: int, t: float, x: Sequence[float], reason: str) -> EventReport:
+def _report(seq: int, t: float, x: Sequence[float] | np.ndarray, reason: str) -> EventReport:
     """The report on plan ``seq``; 0 for a plan of the executor's own (its hold, seq < 0)."""
     return EventReport(max(seq, 0), float(t), (float(x[0]), float(x[1]), float(x[2])), reason)
 
@@ -92,33 +93,68 @@ class AxisExecutor:
         self._launch: list[QuinticReference] | None = None
         #: |p - p*| over the axes at the newest checked sample (m)
         self.divergence_m = 0.0
+        #: the plan link's round trip, predicted over (:mod:`etmav.companion.plan_delay`)
+        self.delay = PlanLinkDelay(cfg.thrust_time_constant_s, 0.5 * cfg.planner_timeout_s)
+        #: plans that arrived before their start (t + D of their report): they take over then
+        self.pending: list[PlanEvaluator | None] = [None, None, None]
+        #: when each awaited report went out (vehicle time): the round trip's start
+        self._sent_at: dict[int, float] = {}
 
     # -- plans in -------------------------------------------------------------------------------
     def request_plans(self, link: PlanLink, t: float, x: np.ndarray) -> None:
         """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a))."""
         self._launch = None
         self.divergence_m = 0.0
+        d = self.delay.horizon_s
         for axis in range(3):
-            self._send(link, axis, _report(0, t, x[axis], START))
+            xp = self.delay.predict(x[axis], HOVER[axis], HOVER[axis], d) if d else x[axis]
+            self._send(link, axis, _report(0, t + d, xp, START), t)
 
-    def _send(self, link: PlanLink, axis: int, report: EventReport) -> None:
+    def _send(self, link: PlanLink, axis: int, report: EventReport, sent_at: float) -> None:
         link.send_report(axis, report)
         self.awaiting.setdefault(axis, report)  # the oldest unanswered: the outage's start
-        self._last_report_t[axis] = report.t
+        self._sent_at.setdefault(axis, sent_at)
+        self._last_report_t[axis] = sent_at
 
-    def accept(self, link: PlanLink) -> list[Answered]:
-        """Take every plan that arrived: what each answered (the events, for the record)."""
+    def _report_ahead(
+        self, axis: int, ev: PlanEvaluator, t: float, x: np.ndarray, reason: str
+    ) -> EventReport:
+        """The report of a sample at ``t``: its state predicted over the link's round trip."""
+        d = self.delay.horizon_s
+        if d:
+            x = np.asarray(self.delay.predict(x, ev.at(t), ev.at(t + d), d))
+        return _report(ev.plan.seq, t + d, x, reason)
+
+    def accept(self, link: PlanLink, t: float | None = None) -> list[Answered]:
+        """Take every plan that arrived by vehicle time ``t`` (None: unknown, no round trip is
+        measured and every plan acts at once): what each answered (the events, for the
+        record). A plan that starts after ``t`` acts at its start (:meth:`take_due`)."""
         out = []
         for axis, plan in link.plans_for_executor():
             old = self.evaluators[axis]
-            if old is not None and plan.t0 < old.t0:
+            newest = self.pending[axis] or old
+            if newest is not None and plan.t0 < newest.t0:
                 self.stale_plans += 1  # overtaken by a newer plan (or the axis's own hold)
                 continue
+            sent = self._sent_at.pop(axis, None)
+            if t is not None and sent is not None:
+                self.delay.observe(t - sent)
             report = self.awaiting.pop(axis, None)
-            self.evaluators[axis] = PlanEvaluator(plan)
+            if t is not None and plan.t0 > t:
+                self.pending[axis] = PlanEvaluator(plan)
+            else:
+                self.pending[axis] = None
+                self.evaluators[axis] = PlanEvaluator(plan)
             if report is not None:
                 out.append(Answered(axis, report, 0 if old is None else old.plan.q, plan))
         return out
+
+    def take_due(self, t: float) -> None:
+        """Plans that arrived ahead of their start take over once it has come (vehicle time)."""
+        for axis, ev in enumerate(self.pending):
+            if ev is not None and t >= ev.t0:
+                self.evaluators[axis] = ev
+                self.pending[axis] = None
 
     def launch(
         self,
@@ -157,15 +193,21 @@ class AxisExecutor:
                 x, j = q.reference(t)
                 out.append((float(x[0]), float(x[1]), float(x[2]), float(j)))
             return out
-        evs = self.evaluators
+        evs = [self._flown_at(axis, t) for axis in range(3)]
         if evs[0] is None or evs[1] is None or evs[2] is None:
             return list(HOVER)
         return [evs[0].at(t), evs[1].at(t), evs[2].at(t)]
+
+    def _flown_at(self, axis: int, t: float) -> PlanEvaluator | None:
+        """The plan that acts at ``t``: a pending one from its start on."""
+        ev = self.pending[axis]
+        return ev if ev is not None and t >= ev.t0 else self.evaluators[axis]
 
     # -- the trigger ----------------------------------------------------------------------------
     def check(self, st: StateSample, link: PlanLink) -> int:
         """Evaluate the trigger on a state sample; reports go on ``link``. Returns how many.
         Also measures the divergence from the reference (plans or launch)."""
+        self.take_due(st.t_s)
         if self._launch is not None or self.has_plans:
             ref = self.reference(st.t_s)
             self.divergence_m = math.sqrt(
@@ -181,14 +223,14 @@ class AxisExecutor:
             assert ev is not None
             if axis in self.awaiting:
                 ev = self._hold_if_silent(axis, ev, st)
-                if not self.periodic:
-                    continue
+            if (axis in self.awaiting or self.pending[axis]) and not self.periodic:
+                continue  # one report per axis in flight, its plan not yet flown
             p, v, a, _ = ev.at(st.t_s)
             x = st.x[axis]
             tau = st.t_s - self._sampled_at(axis, ev) + self._slack_s
             reason = self.trigger.check(tau, ev.eta, x, np.array([p, v, a]))
             if reason is not None:
-                self._send(link, axis, _report(ev.plan.seq, st.t_s, x, reason))
+                self._send(link, axis, self._report_ahead(axis, ev, st.t_s, x, reason), st.t_s)
                 sent += 1
         return sent
 
@@ -201,7 +243,7 @@ class AxisExecutor:
         """A report the planner has not answered for ``session.planner_timeout_s``: fly the
         current plan to its end, then hold the target with the LQR law (the paper's terminal
         mode) from the state now; the next trigger asks the planner again. The axis's plan."""
-        silent = st.t_s - self.awaiting[axis].t > self._planner_timeout_s
+        silent = st.t_s - self._sent_at.get(axis, st.t_s) > self._planner_timeout_s
         if not silent or st.t_s - ev.t0 < ev.eta:
             return ev
         x = st.x[axis]
@@ -209,12 +251,13 @@ class AxisExecutor:
         local = Plan(-(len(self.local_holds) + 1), float(st.t_s), MODE_LQR, MODE_LQR, trajectory)
         self.evaluators[axis] = hold = PlanEvaluator(local)
         self.awaiting.pop(axis)
+        self._sent_at.pop(axis, None)
         self.local_holds.append((float(st.t_s), axis))
         return hold
 
     def _check_full(self, st: StateSample, link: PlanLink) -> int:
         """The 9-state trigger: the weighted error over all axes, the earliest timer."""
-        if self.awaiting:
+        if self.awaiting or any(ev is not None for ev in self.pending):
             return 0
         reason = None
         err2 = 0.0
@@ -231,5 +274,5 @@ class AxisExecutor:
         if reason is None:
             return 0
         for axis, ev in enumerate(evs):
-            self._send(link, axis, _report(ev.plan.seq, st.t_s, st.x[axis], reason))
+            self._send(link, axis, self._report_ahead(axis, ev, st.t_s, st.x[axis], reason), st.t_s)
         return 3

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from etmav.companion.executor import AxisExecutor
 from etmav.companion.flight import FlightStateMachine
 from etmav.companion.recorder import FlightResult, Recorder, time_alarm_json
 from etmav.companion.setpoint import SetpointCounters
@@ -23,8 +24,7 @@ def flight_result(
     timebase: TimeBaseMonitor,
     link_counters: dict[str, Any],
     statustexts: list[str],
-    local_holds: list[tuple[float, int]],
-    stale_plans: int,
+    executor: AxisExecutor,
 ) -> FlightResult:
     est, comp = telemetry.estimator, telemetry.composer
     t0 = flight.scenario_t0
@@ -39,7 +39,13 @@ def flight_result(
             "plans": dataclasses.asdict(plan_link.plans),
             "event_reports": dataclasses.asdict(plan_link.reports),
             "rejected": dict(getattr(plan_link, "rejected", {})),
-            "stale_plans": stale_plans,  # arrived older than the plan flown: refused
+            "stale_plans": executor.stale_plans,  # arrived older than the plan flown: refused
+            # reports sent to plans taken (vehicle time): what reports predict over
+            "round_trip_s": {
+                "smoothed": executor.delay.rtt_s,
+                "max": executor.delay.max_rtt_s,
+                "predicted_over": executor.delay.horizon_s,
+            },
         },
         setpoint_link={"messages": setpoints.sent, "bytes": setpoints.bytes},
         clips=dict(comp.transform.clip_counts) if comp is not None else {},
@@ -55,7 +61,8 @@ def flight_result(
         outages=[{"lost_s": a, "back_s": b} for a, b in flight.outages],
         # the planner silent beyond session.planner_timeout_s: the axis held with the LQR law
         planner_silent=[
-            {"t": None if t0 is None else t - t0, "axis": "ned"[axis]} for t, axis in local_holds
+            {"t": None if t0 is None else t - t0, "axis": "ned"[axis]}
+            for t, axis in executor.local_holds
         ],
         link=link_counters,
         statustext=statustexts,
