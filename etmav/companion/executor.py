@@ -235,9 +235,12 @@ class AxisExecutor:
         return sent
 
     def _sampled_at(self, axis: int, ev: PlanEvaluator) -> float:
-        """τ's origin: the plan's start (event-triggered), the axis's last report (periodic)."""
+        """τ's origin: the plan's start (event-triggered); periodic: the axis's last report, or
+        the start of the axis's own hold if later (the sampler's clock, not the plans')."""
         last = self._last_report_t[axis]
-        return last if self.periodic and last is not None and last > ev.t0 else ev.t0
+        if not self.periodic or last is None:
+            return ev.t0
+        return last if ev.plan.seq > 0 else max(last, ev.t0)
 
     def _hold_if_silent(self, axis: int, ev: PlanEvaluator, st: StateSample) -> PlanEvaluator:
         """A report the planner has not answered for ``session.planner_timeout_s``: fly the

@@ -12,6 +12,14 @@ scenario, max tilt, events, failsafes, setpoints sent), one ``NAME.tlog`` per ve
 MAVLink packet in and out), ``NAME_events.csv``, ``NAME_trace.csv``, ``NAME.json``, the
 simulator's config and log, and the figures ``trajectories_3d.png``, ``thrust.png``,
 ``errors.png``.
+
+The plan links: in each daemon's process by default; with ``--planner-process`` one
+``etmav planner`` serves every vehicle over UDP, and with ``--channel radio`` every plan and
+report also crosses one shared radio model (capacity, latency, loss, queue policy). Then OUT also
+holds the planner's accounting, ``messages.csv`` and ``NAME_messages.csv`` (a row per message:
+kind, direction, vehicle, axis, enqueue/send/delivery times, fate, wire bytes) and
+``planner.json``, and ``summary.json`` the totals per link (``links``: plan and setpoint
+messages and bytes, both ends' counts of the plan link) and the longest queueing delay.
 """
 
 from __future__ import annotations
