@@ -175,6 +175,9 @@ def test_a_record_has_the_issue_keys_and_measures_the_traces(tmp_path: Path) -> 
         "setpoint": {"messages": 600, "bytes": 30600},
     }
     assert r["plan_messages_per_s"] == 10.0 and r["plan_bytes_per_s"] == 500.0
+    # the setpoints of the scenario: the traces' rows from t = 0 (301 each), 51 bytes each
+    assert r["setpoint_messages_per_s"] == pytest.approx(2 * 301 / 6.0)
+    assert r["setpoint_bytes_per_s"] == pytest.approx(2 * 301 / 6.0 * 51.0)
     assert r["max_final_position_error_m"] == 0.1 and not r["all_docked"] and r["docked"] == 1
     assert r["max_tracking_error_m"] == pytest.approx(0.1)  # the 0.1 m off the plan at t = 1
     assert r["time_to_target_s"] == math.inf  # m2 left the target set at 5 s, not back by 6 s

@@ -49,8 +49,10 @@ def run_record(
         },
         "plan_messages_per_s": links["plan"]["messages"] / duration,
         "plan_bytes_per_s": links["plan"]["bytes"] / duration,
-        "setpoint_messages_per_s": links["setpoint"]["messages"] / duration,
-        "setpoint_bytes_per_s": links["setpoint"]["bytes"] / duration,
+        # the setpoint stream in the scenario (the trace has a row per setpoint), not in the
+        # take-off and launch before it
+        "setpoint_messages_per_s": sum(t[2] for t in tracks) / duration,
+        "setpoint_bytes_per_s": sum(t[2] for t in tracks) / duration * _per_message(links),
         "max_final_position_error_m": max(finals, default=math.inf),
         "max_final_speed_m_s": max(
             (_num(v["final_speed_m_s"]) for v in vehicles), default=math.inf
@@ -79,17 +81,26 @@ def _num(x: Any) -> float:
     return math.inf if x is None or not math.isfinite(float(x)) else float(x)
 
 
-def _trace_figures(trace: Path, target: list[float], tol_m: float) -> tuple[float, float]:
-    """(max |p - p_ref| over the scenario, the time from which |p - target| stays < tol_m)."""
+def _per_message(links: dict[str, Any]) -> float:
+    sp = links["setpoint"]
+    return float(sp["bytes"]) / sp["messages"] if sp["messages"] else 0.0
+
+
+def _trace_figures(trace: Path, target: list[float], tol_m: float) -> tuple[float, float, int]:
+    """(max |p - p_ref| over the scenario, the time from which |p - target| stays < tol_m, the
+    setpoints sent in the scenario)."""
     if not trace.exists():
-        return math.inf, math.inf
+        return math.inf, math.inf, 0
     with open(trace) as f:
         columns = f.readline().strip().split(",")
     data = np.loadtxt(trace, delimiter=",", skiprows=1, ndmin=2)
+    if data.size == 0:
+        return math.inf, math.inf, 0
+    sent = int(np.count_nonzero(data[:, 0] >= 0.0))
     modes = data[:, [columns.index(f"mode_{a}") for a in "ned"]]
     data = data[(data[:, 0] >= 0.0) & np.all(modes > 0, axis=1)]  # on plans (not hovering)
     if len(data) == 0:
-        return math.inf, math.inf
+        return math.inf, math.inf, sent
     t, pos, ref = data[:, 0], data[:, 1:4], data[:, 10:13]
     tracking = float(np.max(np.linalg.norm(pos - ref, axis=1)))
     outside = np.nonzero(np.linalg.norm(pos - np.asarray(target), axis=1) >= tol_m)[0]
@@ -99,7 +110,7 @@ def _trace_figures(trace: Path, target: list[float], tol_m: float) -> tuple[floa
         reached = math.inf  # not there at the end
     else:
         reached = float(t[outside[-1] + 1])
-    return tracking, reached
+    return tracking, reached, sent
 
 
 def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
