@@ -14,7 +14,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,7 @@ from pymavlink import mavutil
 from etmav.core.ports import reserve_offset
 from etmav.core.scenario import load_scenario
 from etmav.tools.sitl_run import sim_config
+from tests.conditions import wait_for
 
 pytestmark = pytest.mark.sitl
 
@@ -35,14 +36,6 @@ OFFBOARD = 6 << 16
 HOLD = 4 << 16 | 3 << 24
 POSCTL = 3 << 16
 LAND = 4 << 16 | 6 << 24
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` until it holds (a condition with a deadline, not a guess of a delay)."""
-    end = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < end, f"{what}: not within {timeout_s} s"
-        time.sleep(0.01)
 
 
 def _etmav(*args: str) -> list[str]:

@@ -15,8 +15,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,20 +24,13 @@ import pytest
 from etmav.core.ports import reserve_offset
 from etmav.core.scenario import load_scenario
 from etmav.tools.sitl_run import PLANNER_PORT
+from tests.conditions import wait_for
 
 pytestmark = pytest.mark.sitl
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKING = REPO / "configs" / "docking.yaml"
 SPEED = 2.0
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` until it holds (a condition with a deadline, not a guess of a delay)."""
-    end = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < end, f"{what}: not within {timeout_s} s"
-        time.sleep(0.02)
 
 
 def _etmav(*args: str) -> list[str]:
