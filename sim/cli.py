@@ -14,15 +14,24 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 from etmav.core.clock import MonotonicClock
 from etmav.core.errors import ConfigError
-from sim.config import LinkConfig, SimConfig, load_config, parse_param_override
+from sim.config import (
+    LinkConfig,
+    SimConfig,
+    load_config,
+    parse_param_override,
+    signing_from_file,
+)
 from sim.mav.link import Transport
 from sim.mav.serial_link import BAUD_RATES, SerialTransport, open_pty, open_tty
 from sim.runtime import TransportFactory, udp_transports
@@ -67,6 +76,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
+    )
+    parser.add_argument(
+        "--summary",
+        metavar="FILE",
+        help="write the run's summary here as JSON when it stops (per vehicle: mode, armed, what "
+        "every link sent and received, every frame dropped by reason)",
+    )
+    parser.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing with this key (etmav keygen, mode 0600) on every link: every frame "
+        "sent is signed, unsigned, wrongly signed and replayed ones are refused and counted "
+        "(config: network.signing; its mode, PX4's MAV_SIGN_CFG, is 1 unless it says otherwise)",
     )
 
 
@@ -120,6 +142,9 @@ def build_config(args: argparse.Namespace) -> SimConfig:
             name, value = parse_param_override(text)
             params[name] = value
         changes["params"] = params
+    if args.signing_key is not None:
+        mode = None if cfg.signing is None else cfg.signing.mode
+        changes["signing"] = signing_from_file(args.signing_key, mode, "--signing-key")
     cfg = cfg.with_overrides(**changes)
     if args.port_offset:
         cfg = cfg.with_port_offset(args.port_offset)
@@ -205,14 +230,17 @@ def run(args: argparse.Namespace) -> int:
             print(f"sim: cannot open the simulator's links: {exc}", file=sys.stderr)
             return 1
         log.info("%s", banner(cfg, cfg.speed))
-        return _run_here(server, stop)
+        return _run_here(server, stop, args.summary)
     log.info("%s (%d processes)", banner(cfg, cfg.speed), processes)
-    rc = run_processes(cfg, cfg.speed, processes, stop)
+    summaries: list[dict[str, Any]] | None = None if args.summary is None else []
+    rc = run_processes(cfg, cfg.speed, processes, stop, summaries)
     log.info("sim: stopped")
+    if args.summary is not None and summaries is not None:
+        write_summary(args.summary, cfg, summaries)
     return rc
 
 
-def _run_here(server: SimServer, stop: threading.Event) -> int:
+def _run_here(server: SimServer, stop: threading.Event, summary: str | None) -> int:
     if stop.is_set():
         server.close()
         return 0
@@ -226,7 +254,25 @@ def _run_here(server: SimServer, stop: threading.Event) -> int:
         stats.wall_s,
         stats.realtime_factor,
     )
+    if summary is not None:
+        write_summary(summary, server.config, stats.per_vehicle)
     return 0
+
+
+def write_summary(path: str, cfg: SimConfig, vehicles: list[dict[str, Any]]) -> None:
+    """``--summary``: every vehicle's counters (a vehicle whose worker died is missing), and
+    how the links were signed (never the key)."""
+    text = json.dumps(
+        {
+            "vehicles": sorted(vehicles, key=lambda v: int(v["system_id"])),
+            "signing": None if cfg.signing is None else cfg.signing.summary(),
+        },
+        indent=1,
+    )
+    try:
+        Path(path).write_text(text + "\n")
+    except OSError as exc:
+        print(f"sim: cannot write the summary {path}: {exc.strerror or exc}", file=sys.stderr)
 
 
 def _serial_transports(args: argparse.Namespace, cfg: SimConfig) -> TransportFactory | None:

@@ -16,11 +16,13 @@ from typing import Any
 
 from etmav.core.config_reader import Reader
 from etmav.core.errors import ConfigError
+from etmav.mav.signing import read_key
 from etmav.mav.wire import spec
 from sim.airframe import Airframe
 from sim.environment import SensorNoise, Wind
 from sim.faults import PERFECT, FaultSpec
 from sim.geo import GeoReference
+from sim.mav.link_signing import MODE_NON_USB, MODES, SigningConfig
 from sim.params import ParamError, ParamStore
 from sim.px4_params import PX4_PARAMS
 
@@ -127,6 +129,8 @@ class SimConfig:
     host: str = "127.0.0.1"
     onboard: LinkConfig = field(default_factory=_default_onboard)
     gcs: LinkConfig = field(default_factory=_default_gcs)
+    #: MAVLink 2 signing on every link (``network.signing``, ``--signing-key``); None: off
+    signing: SigningConfig | None = None
     params: Mapping[str, float] = field(default_factory=dict)
     spawns: tuple[SpawnConfig, ...] = ()
     spawn_spacing_m: float = 2.0
@@ -199,6 +203,7 @@ def parse_config(r: Reader) -> SimConfig:
     host = net.str("host", "127.0.0.1")
     onboard = _link(net, "onboard", _default_onboard())
     gcs = _link(net, "gcs", _default_gcs())
+    signing = _signing(net.sub("signing")) if net.has("signing") else None
 
     params = _params(r.sub("params", optional=True), airframe)
 
@@ -222,6 +227,7 @@ def parse_config(r: Reader) -> SimConfig:
         host=host,
         onboard=onboard,
         gcs=gcs,
+        signing=signing,
         params=params,
         spawns=spawns,
         spawn_spacing_m=spacing,
@@ -299,6 +305,26 @@ def _link(net: Reader, name: str, default: LinkConfig) -> LinkConfig:
     uplink = _faults(faults.sub("uplink")) if faults.has("uplink") else PERFECT
     downlink = _faults(faults.sub("downlink")) if faults.has("downlink") else PERFECT
     return LinkConfig(name, bind_port, send_port, rates, enabled, uplink, downlink)
+
+
+def _signing(r: Reader) -> SigningConfig:
+    """``network.signing``: ``key_file`` (etmav keygen's, mode 0600; relative to the working
+    directory) and ``mode``, PX4's MAV_SIGN_CFG (default 1)."""
+    key_file = r.str("key_file")
+    mode = r.int("mode", MODE_NON_USB, ge=0, le=2)
+    try:
+        key = read_key(key_file, "key_file")
+    except ConfigError as exc:
+        raise r.error("key_file", exc.rule) from None
+    return SigningConfig(key_file, key, mode)
+
+
+def signing_from_file(key_file: str, mode: int | None, option: str) -> SigningConfig:
+    """The signing of ``--signing-key`` (``mode``: the config's, else MAV_SIGN_CFG 1)."""
+    m = MODE_NON_USB if mode is None else mode
+    if m not in MODES:
+        raise ConfigError(option, f"mode must be one of {MODES}, got {m}")
+    return SigningConfig(key_file, read_key(key_file, option), m)
 
 
 def _params(r: Reader, airframe: Airframe) -> dict[str, float]:

@@ -14,6 +14,7 @@ import ctypes.util
 import logging
 import multiprocessing
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -21,6 +22,7 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+from etmav.core.clock import MonotonicClock
 from sim.config import SimConfig
 from sim.server import SimServer, default_processes
 
@@ -49,6 +51,8 @@ def banner(config: SimConfig, speed: float) -> str:
                 f"{lc.send_port}..{lc.send_port + n - 1}"
             )
     parts.append(f"system ids 1..{n}" if n > 1 else "system id 1")
+    if config.signing is not None:
+        parts.append(f"signed (MAV_SIGN_CFG {config.signing.mode}, key {config.signing.key_file})")
     return "; ".join(parts)
 
 
@@ -62,8 +66,13 @@ def _die_with_parent() -> None:
         pass
 
 
-def _worker(
-    config: SimConfig, indices: list[int], speed: float, log_level: int, parent_pid: int
+def _worker(  # noqa: PLR0913 - a process entry point's arguments
+    config: SimConfig,
+    indices: list[int],
+    speed: float,
+    log_level: int,
+    parent_pid: int,
+    results: Any = None,
 ) -> None:
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     _die_with_parent()
@@ -71,19 +80,31 @@ def _worker(
     signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
     signal.signal(signal.SIGINT, lambda *_: server.request_stop())
     try:
-        server.run()
+        stats = server.run()
     finally:
         server.close()
+    if results is not None:
+        results.put(stats.per_vehicle)
 
 
-def run_processes(config: SimConfig, speed: float, processes: int, stop: threading.Event) -> int:
-    """Run the vehicles spread over ``processes`` worker processes until ``stop`` is set."""
+def run_processes(
+    config: SimConfig,
+    speed: float,
+    processes: int,
+    stop: threading.Event,
+    summaries: list[dict[str, Any]] | None = None,
+) -> int:
+    """Run the vehicles spread over ``processes`` worker processes until ``stop`` is set.
+    ``summaries``: the workers' per-vehicle summaries are added to it when they stop."""
     ctx = multiprocessing.get_context("spawn")
     chunks = [list(range(config.vehicles))[k::processes] for k in range(processes)]
     level = logging.getLogger().getEffectiveLevel()
+    results = None if summaries is None else ctx.Queue()
     procs = [
         ctx.Process(
-            target=_worker, args=(config, c, speed, level, os.getpid()), name=f"sim-worker-{k}"
+            target=_worker,
+            args=(config, c, speed, level, os.getpid(), results),
+            name=f"sim-worker-{k}",
         )
         for k, c in enumerate(chunks)
         if c
@@ -101,12 +122,27 @@ def run_processes(config: SimConfig, speed: float, processes: int, stop: threadi
         for p in procs:
             if p.is_alive() and p.pid is not None:
                 os.kill(p.pid, signal.SIGTERM)
+        if results is not None and summaries is not None:
+            _collect(results, procs, summaries)  # before join: a worker's queue must drain
         for p in procs:
             p.join(STOP_GRACE_S)
             if p.is_alive():
                 p.kill()
                 p.join(1.0)
     return rc
+
+
+def _collect(results: Any, procs: list[Any], into: list[dict[str, Any]]) -> None:
+    """Each worker's summaries, until all came, every worker is gone or STOP_GRACE_S passed."""
+    since = MonotonicClock()
+    waiting = len(procs)
+    while waiting and since.wall() < STOP_GRACE_S:
+        try:
+            into.extend(results.get(timeout=WATCH_INTERVAL_S))
+            waiting -= 1
+        except queue.Empty:
+            if not any(p.is_alive() for p in procs):
+                return
 
 
 def start_subprocess(args: Sequence[str], **popen: Any) -> subprocess.Popen[bytes]:

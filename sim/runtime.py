@@ -16,12 +16,14 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from etmav.core import clock
 from etmav.mav.wire import spec
 from sim.commander import COMMANDER_TICK_S, Commander
 from sim.config import LinkConfig, SimConfig
 from sim.geo import Home
 from sim.mav.endpoint import VehicleEndpoint
 from sim.mav.link import Link, Transport, UdpTransport
+from sim.mav.link_signing import VehicleSigning
 from sim.mav.serial_link import stream_rate_scale
 from sim.mission import MissionStore
 from sim.params import ParamStore
@@ -64,8 +66,11 @@ class VehicleRuntime:
         *,
         boot_unix_s: float,
         transport_for: TransportFactory | None = None,
+        wall_time: Callable[[], float] = clock.wall_time,
     ) -> None:
+        """``wall_time``: Unix seconds, for the signing timestamps (signing on)."""
         self.index = index
+        self.config_signing = config.signing
         self.system_id = index + 1
         self.name = f"vehicle {self.system_id}"
         cfg = config
@@ -86,6 +91,9 @@ class VehicleRuntime:
             mission=self.mission,
             name=self.name,
         )
+        self.signing = (
+            None if cfg.signing is None else VehicleSigning(cfg.signing, self.system_id, wall_time)
+        )
         self.links = self._open_links(cfg, index, transport_for or udp_transports(cfg))
         self.endpoint = VehicleEndpoint(
             vehicle=self.vehicle,
@@ -99,6 +107,7 @@ class VehicleRuntime:
             boot_unix_s=boot_unix_s,
             name=self.name,
             mission=self.mission,
+            signing=self.signing,
         )
         if spawn.airborne:
             st = self.vehicle.state
@@ -143,6 +152,7 @@ class VehicleRuntime:
                         uplink=lc.uplink,
                         downlink=lc.downlink,
                         seed=cfg.seed * 1000 + index,
+                        encoder=None if self.signing is None else self.signing.encoder(lc.name),
                     )
                 )
                 _fit_line(links[-1], lc, transport, cfg.speed)
@@ -210,4 +220,5 @@ class VehicleRuntime:
             "armed": self.commander.armed,
             "counters": dict(self.endpoint.counters),
             "links": {lk.name: dict(lk.counters) for lk in self.links},
+            "signing": None if self.config_signing is None else self.config_signing.summary(),
         }

@@ -37,6 +37,7 @@ MAX_LAG_S = 0.5  # behind by more than this (simulated s): drop the backlog inst
 MAX_SLEEP_S = 0.05  # wall seconds; bounds the reaction time to stop()
 PARENT_CHECK_S = 0.5  # wall seconds between checks that the parent process still lives
 _RX_OK = {"rx_messages", "rx_commands", "rx_setpoints", "rx_heartbeats", "rx_ftp_requests"}
+_RX_OK |= {"rx_signed", "rx_unsigned_accepted"}
 
 
 def default_processes(vehicles: int) -> int:

@@ -6,11 +6,15 @@ timestamp). A receiver keeps the newest timestamp per stream (link id, system, c
 accepts a frame only if its signature verifies and its timestamp is newer (a replay is not); a
 stream it has not seen must not be older than a minute behind its own clock.
 
-Outgoing frames are signed by pymavlink (``MAVLink.signing``, :func:`sign_with`). Incoming ones
-are checked here, by :class:`Verifier`, because pymavlink's ``check_signature`` records a
+Outgoing frames are signed by pymavlink (``MAVLink.signing``, :func:`sign_with`) where a link
+sends pymavlink messages, and by :class:`Signer` where frames come from the wire module's lean
+encoder (the simulator): byte for byte what pymavlink writes for the same timestamp. Incoming
+ones are checked here, by :class:`Verifier`, because pymavlink's ``check_signature`` records a
 stream's timestamp before it has verified the signature: one forged frame with a far-future
 timestamp would make it refuse every genuine frame of that stream from then on. This one
-verifies first and only then moves the stream on.
+verifies first and only then moves the stream on. A receiver that names its own ids refuses a
+genuine frame that claims them: only a replay of its own traffic can (the MAVLink C library
+would take it as a new stream).
 
 The key is 32 bytes, kept in a file as 64 hex digits (:func:`write_key`, mode 0600; PX4 keeps
 it in its own file the same way); it never goes into a log, a tlog or a result.
@@ -23,10 +27,12 @@ import hmac
 import os
 import secrets
 import struct
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from etmav.core.errors import ConfigError
+from etmav.mav import wire
 
 KEY_BYTES = 32
 SIGNATURE_LEN = 13
@@ -35,6 +41,10 @@ EPOCH_UNIX_S = 1420070400
 #: A new stream may start at most this far behind the receiver's clock (10 µs units: 1 min).
 NEW_STREAM_BEHIND = 6_000_000
 _STAMP = struct.Struct("<IH")
+_CHECKSUM = struct.Struct("<H")
+#: :meth:`Verifier.verdict`'s reasons for a frame it refuses.
+BAD_SIGNATURE = "bad_signature"
+REPLAYED = "replayed"
 
 
 def timestamp(unix_s: float) -> int:
@@ -76,10 +86,14 @@ def read_key(path: str | Path, option: str) -> bytes:
 
 
 class Verifier:
-    """Checks signed frames of every stream against one key; counts what it rejects."""
+    """Checks signed frames of every stream against one key; counts what it rejects.
 
-    def __init__(self, key: bytes, now_unix_s: float) -> None:
+    ``own``: this receiver's (system, component); a genuine frame that claims them is a replay
+    of what it sent itself (:data:`REPLAYED`), never a new stream."""
+
+    def __init__(self, key: bytes, now_unix_s: float, own: tuple[int, int] | None = None) -> None:
         self._key = key
+        self._own = own
         self._streams: dict[tuple[int, int, int], int] = {}
         self._clock = timestamp(now_unix_s)
         self.replayed = 0
@@ -90,26 +104,67 @@ class Verifier:
 
     def check(self, frame: bytes) -> bool:
         """Whether a whole signed MAVLink 2 frame verifies and is newer than its stream."""
+        return self.verdict(frame) is None
+
+    def verdict(self, frame: bytes) -> str | None:
+        """None when a whole signed MAVLink 2 frame verifies and is newer than its stream (which
+        then moves on); else why not: :data:`BAD_SIGNATURE` or :data:`REPLAYED`."""
         if len(frame) < 12 + SIGNATURE_LEN:
             self.bad += 1
-            return False
+            return BAD_SIGNATURE
         link_id = frame[-13]
         lo, hi = _STAMP.unpack_from(frame, len(frame) - 12)
         stamp = lo | hi << 32
         expected = hashlib.sha256(self._key + frame[:-6]).digest()[:6]
         if not hmac.compare_digest(expected, frame[-6:]):
             self.bad += 1
-            return False
+            return BAD_SIGNATURE
         key = (link_id, frame[5], frame[6])  # link id, system, component
         last = self._streams.get(key)
-        if (last is not None and stamp <= last) or (
-            last is None and stamp + NEW_STREAM_BEHIND < self._clock
+        if (
+            (last is not None and stamp <= last)
+            or (last is None and stamp + NEW_STREAM_BEHIND < self._clock)
+            or (frame[5], frame[6]) == self._own
         ):
             self.replayed += 1
-            return False
+            return REPLAYED
         self._streams[key] = stamp
         self._clock = max(self._clock, stamp)
-        return True
+        return None
+
+
+class Signer:
+    """Signs the unsigned MAVLink 2 frames of :func:`etmav.mav.wire.encode_v2` for one link: the
+    signed flag set, the checksum made again over the new header, the link id, a timestamp and
+    the first 6 bytes of SHA-256(key + all of it). The timestamp is the wall clock's
+    (``wall_time``, Unix seconds), and at least one more than the last one sent (the MAVLink C
+    library adds one a frame), so that it grows with every frame and a link started again with
+    the same key is newer than before its restart."""
+
+    def __init__(self, key: bytes, link_id: int, wall_time: Callable[[], float]) -> None:
+        if len(key) != KEY_BYTES:
+            raise ValueError(f"a signing key has {KEY_BYTES} bytes, got {len(key)}")
+        if not 0 <= link_id <= 255:
+            raise ValueError(f"a link id is in 0..255, got {link_id}")
+        self._key = key
+        self.link_id = link_id
+        self._wall_time = wall_time
+        self.stamp = 0
+
+    def __repr__(self) -> str:  # no key in a log or a traceback
+        return f"Signer(link_id={self.link_id})"
+
+    def sign(self, frame: bytes, crc_extra: int) -> bytes:
+        """The signed form of a whole unsigned MAVLink 2 frame of a message with ``crc_extra``."""
+        if frame[0] != wire.STX_V2 or frame[2] & wire.IFLAG_SIGNED:
+            raise ValueError("only an unsigned MAVLink 2 frame can be signed")
+        head = bytearray(frame[:-2])
+        head[2] |= wire.IFLAG_SIGNED
+        self.stamp = max(self.stamp + 1, timestamp(self._wall_time()))
+        head += _CHECKSUM.pack(wire.checksum(head[1:], crc_extra))
+        head.append(self.link_id)
+        head += _STAMP.pack(self.stamp & 0xFFFFFFFF, self.stamp >> 32)
+        return bytes(head) + hashlib.sha256(self._key + head).digest()[:6]
 
 
 def sign_with(mav: Any, key: bytes, link_id: int, now_unix_s: float) -> None:

@@ -27,6 +27,7 @@ from sim.geo import GeoReference
 from sim.mav.command_handlers import CommandHandler
 from sim.mav.ftp import FtpServer
 from sim.mav.link import Address, Link
+from sim.mav.link_signing import REFUSALS, SIGNED, VehicleSigning
 from sim.mav.mission_protocol import MissionProtocol
 from sim.mav.param_protocol import ParamProtocol
 from sim.mav.protocol import Handler, ProtocolContext, for_us
@@ -73,6 +74,7 @@ class VehicleEndpoint:
         boot_unix_s: float,
         name: str,
         mission: MissionStore | None = None,
+        signing: VehicleSigning | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.commander = commander
@@ -81,6 +83,7 @@ class VehicleEndpoint:
         self.system_id = system_id
         self.name = name
         self.counters = Counts()
+        self.signing = signing
         self.telemetry = Telemetry(
             vehicle=vehicle,
             commander=commander,
@@ -216,18 +219,28 @@ class VehicleEndpoint:
     # -- receiving ----------------------------------------------------------------------------
     def handle_datagram(self, link: Link, data: bytes, addr: Address, now_s: float) -> None:
         """Decode and act on one datagram; never raises for bad input (it is counted). The first
-        datagram with a valid frame makes its sender the link's partner (:mod:`sim.mav.link`)."""
+        datagram with a valid frame makes its sender the link's partner (:mod:`sim.mav.link`);
+        with signing on, valid is signed with the key, and every other frame is refused and
+        counted (``rx_unsigned``, ``rx_bad_signature``, ``rx_replayed``) unless PX4's
+        accept-unsigned rule takes it (``rx_unsigned_accepted``: :mod:`sim.mav.link_signing`)."""
         frames, problems = split_datagram(data)
         for p in problems:
             self.counters.add(f"rx_{p}")
         valid = False
+        signing = self.signing
         for frame in frames:
+            verdict = SIGNED if signing is None else signing.verdict(frame)
+            if verdict in REFUSALS:
+                self.counters.add(f"rx_{verdict}")
+                continue
             try:
                 msg = self._decoder.decode(frame)
             except FrameError as exc:
                 self.counters.add(f"rx_{exc.reason}")
                 continue
-            if not valid:
+            if signing is not None:
+                self.counters.add(f"rx_{verdict}")
+            if not valid and verdict == SIGNED:
                 valid = True
                 link.heard_valid_frame(addr)
             self.counters.add("rx_messages")

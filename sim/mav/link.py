@@ -125,11 +125,14 @@ class Link:
         uplink: FaultSpec = PERFECT,
         downlink: FaultSpec = PERFECT,
         seed: int = 0,
+        encoder: Encoder | None = None,
     ) -> None:
+        """``encoder``: how frames are made (default: unsigned, the vehicle's ids; with signing
+        on, :class:`sim.mav.link_signing.SigningEncoder`)."""
         self.name = name
         self.transport = transport
         self.system_id = system_id
-        self.encoder = Encoder(system_id, 1)
+        self.encoder = Encoder(system_id, 1) if encoder is None else encoder
         self.streams = StreamTable(rates_hz)
         own = getattr(transport, "counters", None)  # a serial line counts overflows and junk
         self.counters = own if isinstance(own, Counts) else Counts()
