@@ -28,9 +28,10 @@ from etmav.core.errors import ConfigError
 from sim.config import (
     LinkConfig,
     SimConfig,
+    check_signing,
     load_config,
     parse_param_override,
-    signing_from_file,
+    signing_from_files,
 )
 from sim.mav.link import Transport
 from sim.mav.serial_link import BAUD_RATES, SerialTransport, open_pty, open_tty
@@ -85,10 +86,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--signing-key",
+        action="append",
         metavar="FILE",
         help="MAVLink 2 signing with this key (etmav keygen, mode 0600) on every link: every frame "
         "sent is signed, unsigned, wrongly signed and replayed ones are refused and counted "
-        "(config: network.signing; its mode, PX4's MAV_SIGN_CFG, is 1 unless it says otherwise)",
+        "(config: network.signing; its mode, PX4's MAV_SIGN_CFG, is 1 unless it says otherwise); "
+        "once for all vehicles, or once per vehicle in system-id order",
     )
 
 
@@ -142,10 +145,11 @@ def build_config(args: argparse.Namespace) -> SimConfig:
             name, value = parse_param_override(text)
             params[name] = value
         changes["params"] = params
-    if args.signing_key is not None:
+    if args.signing_key:
         mode = None if cfg.signing is None else cfg.signing.mode
-        changes["signing"] = signing_from_file(args.signing_key, mode, "--signing-key")
+        changes["signing"] = signing_from_files(args.signing_key, mode, "--signing-key")
     cfg = cfg.with_overrides(**changes)
+    check_signing(cfg, "--signing-key")
     if args.port_offset:
         cfg = cfg.with_port_offset(args.port_offset)
     top = cfg.vehicles - 1

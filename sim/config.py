@@ -235,6 +235,7 @@ def parse_config(r: Reader) -> SimConfig:
         speed=speed,
         seed=seed,
     )
+    check_signing(cfg, "network.signing.key_file")
     return cfg
 
 
@@ -309,22 +310,32 @@ def _link(net: Reader, name: str, default: LinkConfig) -> LinkConfig:
 
 def _signing(r: Reader) -> SigningConfig:
     """``network.signing``: ``key_file`` (etmav keygen's, mode 0600; relative to the working
-    directory) and ``mode``, PX4's MAV_SIGN_CFG (default 1)."""
-    key_file = r.str("key_file")
+    directory), or a list of them, one per vehicle; ``mode``, PX4's MAV_SIGN_CFG (default 1)."""
+    raw = r.raw("key_file")
+    files = [raw] if isinstance(raw, str) else raw
+    if not (isinstance(files, list) and files and all(isinstance(f, str) for f in files)):
+        raise r.error("key_file", f"must be a file name or a list of them, got {raw!r}")
     mode = r.int("mode", MODE_NON_USB, ge=0, le=2)
     try:
-        key = read_key(key_file, "key_file")
+        keys = tuple(read_key(f, "key_file") for f in files)
     except ConfigError as exc:
         raise r.error("key_file", exc.rule) from None
-    return SigningConfig(key_file, key, mode)
+    return SigningConfig(tuple(files), keys, mode)
 
 
-def signing_from_file(key_file: str, mode: int | None, option: str) -> SigningConfig:
+def signing_from_files(key_files: list[str], mode: int | None, option: str) -> SigningConfig:
     """The signing of ``--signing-key`` (``mode``: the config's, else MAV_SIGN_CFG 1)."""
     m = MODE_NON_USB if mode is None else mode
     if m not in MODES:
         raise ConfigError(option, f"mode must be one of {MODES}, got {m}")
-    return SigningConfig(key_file, read_key(key_file, option), m)
+    return SigningConfig(tuple(key_files), tuple(read_key(f, option) for f in key_files), m)
+
+
+def check_signing(cfg: SimConfig, where: str) -> None:
+    """One key for every vehicle, or one per vehicle."""
+    n = 0 if cfg.signing is None else len(cfg.signing.keys)
+    if n not in (0, 1, cfg.vehicles):
+        raise ConfigError(where, f"{n} keys for {cfg.vehicles} vehicles: give one, or one each")
 
 
 def _params(r: Reader, airframe: Airframe) -> dict[str, float]:

@@ -52,7 +52,8 @@ def banner(config: SimConfig, speed: float) -> str:
             )
     parts.append(f"system ids 1..{n}" if n > 1 else "system id 1")
     if config.signing is not None:
-        parts.append(f"signed (MAV_SIGN_CFG {config.signing.mode}, key {config.signing.key_file})")
+        files = ", ".join(config.signing.key_files)
+        parts.append(f"signed (MAV_SIGN_CFG {config.signing.mode}, keys {files})")
     return "; ".join(parts)
 
 

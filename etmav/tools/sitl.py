@@ -83,8 +83,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "must be this run's); its accounting stays in its own --out",
     )
     configure_channel(parser.add_argument_group("the plan links' shared channel"))
+    _configure_signing(parser.add_argument_group("MAVLink 2 signing"))
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("-v", "--verbose", action="store_true", help="daemons log their phases")
+
+
+def _configure_signing(group: Any) -> None:
+    group.add_argument(
+        "--signing",
+        action="store_true",
+        help="fly signed (MAV_SIGN_CFG 1): a new key (etmav keygen's, mode 0600) per vehicle in "
+        "OUT/NAME.key for it and its daemon (one OUT/signing.key for all with a planner process)",
+    )
+    group.add_argument(
+        "--signing-key", metavar="FILE", help="fly signed with this key file, one for all"
+    )
+    group.add_argument(
+        "--gcs-link",
+        action="store_true",
+        help="the simulator also serves its ground-station links (18570+K+i -> 14550+K+i)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -104,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
             planner_process=args.planner_process or args.channel == "radio",
             channel=channel_config(args),
             external_planner=args.planner,
+            signing=args.signing or args.signing_key is not None,
+            signing_key=args.signing_key,
+            gcs_link=args.gcs_link,
         )
     out = Path(args.out)
     try:

@@ -25,6 +25,7 @@ from etmav.core import clock
 from etmav.core.config_reader import Reader
 from etmav.core.errors import ConfigError, ParameterError, check_number
 from etmav.core.scenario import Scenario, VehicleSpec
+from etmav.mav.signing import read_key, write_key
 from etmav.mav.url import parse_url
 from etmav.scheduler.channel import ChannelConfig
 from sim.config import parse_config
@@ -68,6 +69,11 @@ class SitlOptions:
     channel: ChannelConfig | None = None
     #: a planner already running (``udpout:HOST:PORT``): the daemons its clients, none started
     external_planner: str | None = None
+    #: MAVLink 2 signing everywhere: with ``signing_key`` (a key file), else a new key in OUT
+    signing: bool = False
+    signing_key: str | None = None
+    #: the simulator's ground-station links too (``etmav sim`` without ``--no-gcs``)
+    gcs_link: bool = False
 
     def __post_init__(self) -> None:
         check_number("speed", self.speed, gt=0, le=MAX_SPEED)
@@ -235,6 +241,29 @@ def _wait_ready(fds: list[int], timeout_s: float) -> None:
             os.close(fd)
 
 
+def _signing_keys(scenario: Scenario, out: Path, opts: SitlOptions) -> list[str]:
+    """Every vehicle's key file (none: unsigned): ``opts.signing_key`` for all, one key for all
+    in ``out`` with a planner process (it holds one key), else a new key per vehicle in ``out``
+    (``NAME.key``): companions that share a key and their ids are one stream to every vehicle,
+    so that one's frames replayed into another would be taken there (and could lock it out)."""
+    if not opts.signing:
+        return []
+    if opts.signing_key is not None:
+        read_key(opts.signing_key, "--signing-key")  # a bad key file stops the run here
+        return [opts.signing_key] * len(scenario.vehicles)
+    if opts.planner_process:
+        write_key(out / "signing.key")
+        return [str(out / "signing.key")] * len(scenario.vehicles)
+    paths = [out / f"{v.name}.key" for v in scenario.vehicles]
+    for path in paths:
+        write_key(path)
+    return [str(path) for path in paths]
+
+
+def _key_args(keys: list[str]) -> list[str]:
+    return [a for k in keys for a in ("--signing-key", k)]
+
+
 def fly_scenario(
     scenario: Scenario, out: Path, opts: SitlOptions, config_text: str
 ) -> dict[str, Any]:
@@ -245,6 +274,7 @@ def fly_scenario(
     cfg = sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates)
     check_sim_config(cfg, scenario.source)
     sim_yaml.write_text(yaml.safe_dump(cfg))
+    keys = _signing_keys(scenario, out, opts)
     children = Children(out)
     codes: dict[str, int | None] = {}
     try:
@@ -252,7 +282,7 @@ def fly_scenario(
             r, w = os.pipe()
             children.start(
                 "planner",
-                _planner_command(config, out, opts) + ["--ready-fd", str(w)],
+                _planner_command(config, out, opts) + ["--ready-fd", str(w), *_key_args(keys[:1])],
                 pass_fds=(w,),
             )
             os.close(w)
@@ -261,12 +291,15 @@ def fly_scenario(
         for i, v in enumerate(scenario.vehicles):
             r, w = os.pipe()
             cmd = _daemon_command(v, i, config, out, opts, scenario.seed) + ["--ready-fd", str(w)]
+            cmd += _key_args(keys[i : i + 1])
             children.start(v.name, cmd, pass_fds=(w,))
             os.close(w)
             ready.append(r)
         _wait_ready(ready, READY_TIMEOUT_S)
-        sim_cmd = [sys.executable, "-m", "sim", "--config", str(sim_yaml), "--no-gcs"]
+        sim_cmd = [sys.executable, "-m", "sim", "--config", str(sim_yaml)]
+        sim_cmd += [] if opts.gcs_link else ["--no-gcs"]
         sim_cmd += ["--log-level", "WARNING", "--port-offset", str(opts.port_offset)]
+        sim_cmd += ["--summary", str(out / "sim_summary.json"), *_key_args(keys)]
         children.start("sim", sim_cmd)
         budget = (FLIGHT_MARGIN_S + scenario.launch_s + opts.duration_s) / opts.speed + 30.0
         since = clock.MonotonicClock()

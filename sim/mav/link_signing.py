@@ -51,19 +51,26 @@ REFUSALS = ("unsigned", "bad_signature", "replayed")
 
 @dataclass(frozen=True)
 class SigningConfig:
-    """``network.signing`` (or ``--signing-key``): the key file's path, the key it holds (never
-    shown: not in a repr, a log or a summary) and MAV_SIGN_CFG's mode."""
+    """``network.signing`` (or ``--signing-key``): the key files, the keys they hold (never
+    shown: not in a repr, a log or a summary), one for every vehicle or one per vehicle in
+    system-id order (each PX4 keeps its own), and MAV_SIGN_CFG's mode."""
 
-    key_file: str
-    key: bytes = field(repr=False)
+    key_files: tuple[str, ...]
+    keys: tuple[bytes, ...] = field(repr=False)
     mode: int = MODE_NON_USB
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if not self.keys or len(self.keys) != len(self.key_files):
+            raise ValueError("one key for each key file, at least one")
+
+    def key_for(self, index: int) -> bytes:
+        """Vehicle ``index``'s key."""
+        return self.keys[0] if len(self.keys) == 1 else self.keys[index]
 
     def summary(self) -> dict[str, Any]:
-        return {"mode": self.mode, "link_ids": dict(LINK_IDS)}
+        return {"mode": self.mode, "keys": len(self.keys), "link_ids": dict(LINK_IDS)}
 
 
 class SigningEncoder(wire.Encoder):
@@ -84,10 +91,10 @@ class VehicleSigning:
         self, config: SigningConfig, system_id: int, wall_time: Callable[[], float]
     ) -> None:
         self.mode = config.mode
-        self._key = config.key
+        self._key = config.key_for(system_id - 1)
         self._wall_time = wall_time
         self._system_id = system_id
-        self._verifier = Verifier(config.key, wall_time(), own=(system_id, 1))
+        self._verifier = Verifier(self._key, wall_time(), own=(system_id, 1))
 
     def __repr__(self) -> str:
         return f"VehicleSigning(mode={self.mode})"

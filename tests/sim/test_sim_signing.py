@@ -15,13 +15,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import GCS_COMPID, GCS_SYSID, pack
+from conftest import GCS_COMPID, GCS_SYSID, REPO, pack
 from pymavlink.dialects.v20 import common as mavlink2
 
 from etmav.core.config_reader import Reader
 from etmav.core.errors import ConfigError
 from etmav.mav import wire
-from etmav.mav.signing import Signer, Verifier, sign_with, timestamp, write_key
+from etmav.mav.signing import Signer, Verifier, read_key, sign_with, timestamp, write_key
 from sim import cli
 from sim.config import SimConfig, parse_config
 from sim.mav.link import MemoryTransport
@@ -61,7 +61,7 @@ class Vehicle:
             self.transports[lc.name] = MemoryTransport()
             return self.transports[lc.name]
 
-        cfg = SimConfig(signing=SigningConfig("k.key", KEY, mode))
+        cfg = SimConfig(signing=SigningConfig(("k.key",), (KEY,), mode))
         self.rt = VehicleRuntime(
             cfg, 0, boot_unix_s=WALL, transport_for=make, wall_time=lambda: WALL
         )
@@ -205,11 +205,15 @@ def test_network_signing_in_the_config_and_the_key_in_no_repr_or_summary(tmp_pat
     key = write_key(key_file)
     r = Reader({"network": {"signing": {"key_file": str(key_file), "mode": 2}}}, "", "x.yaml")
     cfg = parse_config(r)
-    assert cfg.signing is not None and cfg.signing.key == key and cfg.signing.mode == 2
+    assert cfg.signing is not None and cfg.signing.keys == (key,) and cfg.signing.mode == 2
     assert key.hex() not in repr(cfg) and str(key) not in repr(cfg)
     rt = VehicleRuntime(cfg, 0, boot_unix_s=WALL, transport_for=lambda lc, i: MemoryTransport())
     text = json.dumps(rt.summary())
-    assert key.hex() not in text and rt.summary()["signing"] == {"mode": 2, "link_ids": LINK_IDS}
+    assert key.hex() not in text and rt.summary()["signing"] == {
+        "mode": 2,
+        "keys": 1,
+        "link_ids": LINK_IDS,
+    }
     key_file.chmod(0o644)
     with pytest.raises(ConfigError, match=r"network\.signing\.key_file: .*readable by others"):
         parse_config(Reader({"network": {"signing": {"key_file": str(key_file)}}}, "", "x"))
@@ -256,3 +260,48 @@ def test_a_signed_simulator_in_two_workers_signs_refuses_and_writes_its_summary(
         assert v["counters"]["rx_unsigned"] == 1 and not v["armed"], v["counters"]
         assert v["counters"]["rx_signed"] >= 1 and v["signing"]["mode"] == 1
     assert key.hex() not in text and key.hex() not in sim.log_text()
+
+
+def test_one_key_per_vehicle_and_another_vehicles_frames_are_wrongly_signed(
+    tmp_path: Path,
+) -> None:
+    files = [tmp_path / "a.key", tmp_path / "b.key"]
+    keys = [write_key(f) for f in files]
+    names = [str(f) for f in files]
+    data = {"network": {"signing": {"key_file": names}}, "run": {"vehicles": 2}}
+    cfg = parse_config(Reader(data, "", "x"))
+    assert cfg.signing is not None and cfg.signing.keys == tuple(keys)
+    second = VehicleRuntime(cfg, 1, boot_unix_s=WALL, transport_for=lambda lc, i: MemoryTransport())
+    ep = second.endpoint
+    ep.handle_datagram(second.links[0], _signed(_arm(), key=keys[0]), PEER, 0.0)
+    ep.handle_datagram(second.links[0], _signed(_rates(), key=keys[1]), PEER, 0.0)
+    assert ep.counters["rx_bad_signature"] == 1 and ep.counters["rx_signed"] == 1
+    with pytest.raises(ConfigError, match="2 keys for 3 vehicles"):
+        parse_config(Reader({**data, "run": {"vehicles": 3}}, "", "x"))
+    parser = cli.argparse.ArgumentParser()
+    cli.configure(parser)
+    argv = ["--vehicles", "3", "--signing-key", names[0], "--signing-key", names[1]]
+    with pytest.raises(ConfigError, match="--signing-key: 2 keys for 3 vehicles"):
+        cli.build_config(parser.parse_args(argv))
+
+
+def test_etmav_sitl_gives_every_vehicle_a_key_of_its_own(tmp_path: Path) -> None:
+    """``etmav sitl --signing``: a new key per vehicle, mode 0600 (companions that share a key
+    and their ids would be one stream to every vehicle); one for all with a planner process
+    (it holds one key) or a key file given."""
+    from etmav.core.scenario import load_scenario
+    from etmav.tools.sitl_run import SitlOptions, _signing_keys
+
+    scenario = load_scenario(REPO / "configs" / "docking.yaml")
+    assert _signing_keys(scenario, tmp_path, SitlOptions()) == []
+    files = _signing_keys(scenario, tmp_path, SitlOptions(signing=True))
+    assert files == [str(tmp_path / f"{v.name}.key") for v in scenario.vehicles]
+    keys = {read_key(f, "x") for f in files}
+    assert len(keys) == len(files) == 2
+    assert all(Path(f).stat().st_mode & 0o777 == 0o600 for f in files)
+    shared = _signing_keys(scenario, tmp_path, SitlOptions(signing=True, planner_process=True))
+    assert shared == [str(tmp_path / "signing.key")] * 2
+    given = _signing_keys(scenario, tmp_path, SitlOptions(signing=True, signing_key=files[0]))
+    assert given == [files[0]] * 2
+    with pytest.raises(ConfigError, match="--signing-key"):
+        _signing_keys(scenario, tmp_path, SitlOptions(signing=True, signing_key="/nonexistent"))
