@@ -1,29 +1,36 @@
-"""An attacker on the same machine as a signed ``etmav sitl`` run (a helper of tests/test_attack.py,
-run as a process of its own): it never has the key, sends only to 127.0.0.1, and counts every
-attempt by where it went and why it must be refused.
+"""An attacker on the same machine as an ``etmav sitl --gcs-link`` run (a helper of
+tests/test_attack.py, run as a process of its own): it never has a key, sends only to 127.0.0.1,
+and counts every attempt by where it went and why it must be refused.
 
-    python tests/attacker.py --out OUT --offset K --vehicles 2 --names left,right \\
+    python tests/attacker.py --out OUT --offset K --names left,right --mode signed \\
         --attempts 10000 --rate 900 --report OUT/attack.json [--spoof]
 
-Into each simulated vehicle (its onboard and ground-station ports), as the companion (245/191)
-would send them: arm, forced disarm (COMMAND_LONG 400, param2 21196), mode changes (DO_SET_MODE
-POSCTL and LAND, SET_MODE), a flipping SET_ATTITUDE_TARGET and a SET_POSITION_TARGET_LOCAL_NED
-50 m away, each unsigned (MAVLink 2 and 1) or signed with a key of its own (stamps from now, and
-a year ahead to try to lock a stream out); and replays of genuine signed frames: the companion's
-(read from the run's tlog, which the daemon flushes every second) and the vehicle's own (heard on
-its ground-station link, where the attacker listens as a ground station would).
-
+``--mode signed`` (a signed run). Into each simulated vehicle (its onboard and ground-station
+ports, at random), as the companion (245/191) would send them: arm, forced disarm (COMMAND_LONG
+400, param2 21196), mode changes (DO_SET_MODE POSCTL and LAND, SET_MODE), a flipping
+SET_ATTITUDE_TARGET and a SET_POSITION_TARGET_LOCAL_NED 50 m away, each unsigned (MAVLink 2 and
+1) or signed with a key of its own (stamps from now, and a year ahead to try to lock a stream
+out); and replays of genuine signed frames: the companion's (read from the run's tlog, which the
+daemon flushes every second), the vehicle's own (from the tlog and from its ground-station
+link, where the attacker listens as a ground station would) and the other vehicle's companion's.
 Into each daemon's port, as the autopilot: LOCAL_POSITION_NED 5 m off, ATTITUDE_QUATERNION upside
-down, HEARTBEAT in POSCTL disarmed, with a far-future ``time_boot_ms``, unsigned or wrongly
-signed; replays of the autopilot's own signed frames (from the tlog); and garbage. They go from
-the attacker's own socket and, with ``--spoof`` (raw sockets: root), also with the simulator's
-address as their source, so that they pass the daemon's address check and meet its signature
-check.
+down, HEARTBEAT in POSCTL, with a far-future ``time_boot_ms``, unsigned or wrongly signed;
+replays of the autopilot's signed frames (from the tlog: its onboard link; with
+``--other-link`` also from its ground-station link: ``replayed_other_link``); and garbage. They
+go from the attacker's own socket and, with ``--spoof`` (raw sockets: root), half of them with
+the simulator's address as their source, so that they pass the daemon's address check and meet
+its signature check.
+
+``--mode burst`` (an unsigned run), once every daemon flies: the telemetry burst of issue 8 into
+every daemon (both from our socket and, with ``--spoof``, as the simulator; ``--burst`` picks
+the parts), garbage and another system's heartbeat into every vehicle. ``--mode disarm``: one
+unsigned forced disarm from system 66 into vehicle 1. Both then listen to the vehicles' true
+positions on their ground-station links (asked for at 20 Hz) until the run ends.
 
 The report (JSON) counts attempts by target and the reason each must be refused for, the
-attempts by message and variant, the wall time of the first and last one, and the kernel's
-drop counters of the target sockets at the end (so that a count that does not add up is not
-mistaken for an accepted frame).
+attempts by message and variant, the wall time of the first and last one, the true positions
+heard, and the kernel's drop counters of the target sockets at the end (so that a count that
+does not add up is not mistaken for an accepted frame).
 """
 
 from __future__ import annotations
@@ -50,6 +57,7 @@ COMPANION = (245, 191)  # etmav fly's own ids
 POSCTL = 3 << 16
 SIGNED = 0x01
 TLOG_STAMP = 8
+SET_ATTITUDE_TARGET = 82
 FRAME_OVERHEAD = 12  # MAVLink 2 header and checksum
 ONBOARD_BIND, ONBOARD_SEND, GCS_BIND, GCS_SEND = 14580, 14540, 18570, 14550
 
@@ -153,7 +161,7 @@ class Attack:
         self.sock.bind((HOST, 0))
         self.spoofer = Spoofer() if args.spoof else None
         self.gcs = []
-        for i in range(args.vehicles):  # where each vehicle's ground-station link sends
+        for i in range(len(self.names)):  # where each vehicle's ground-station link sends
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind((HOST, GCS_SEND + self.k + i))
             s.setblocking(False)
@@ -171,6 +179,7 @@ class Attack:
         self._decoder = mavlink2.MAVLink(None)
         self.boot_ms = [0] * len(self.names)
         self.asked = [False] * len(self.names)
+        self.streaming = [False] * len(self.names)
         self.truth: list[list[tuple[float, int, float, float, float]]] = [[] for _ in self.names]
         self.heard_gcs = time.monotonic()
         self.first: float | None = None
@@ -184,6 +193,8 @@ class Attack:
                 if who == "companion" and (f[5], f[6]) != COMPANION:
                     continue
                 self._keep(self.captured[i][who], f)
+                msg_id = f[7] | f[8] << 8 | f[9] << 16
+                self.streaming[i] = self.streaming[i] or msg_id == SET_ATTITUDE_TARGET
         for i, s in enumerate(self.gcs):
             while True:
                 try:
@@ -216,7 +227,8 @@ class Attack:
     def ready(self) -> bool:
         """Every daemon streams (a signed setpoint in its tlog) and every vehicle was heard."""
         self.capture()
-        return all(c["companion"] and c["autopilot"] and c["autopilot_gcs"] for c in self.captured)
+        heard = all(c["companion"] and c["autopilot"] and c["autopilot_gcs"] for c in self.captured)
+        return heard and all(self.streaming)
 
     def flying(self) -> bool:
         """Every daemon has recorded an event (its scenario runs) and every vehicle's position
@@ -300,8 +312,11 @@ class Attack:
                 yield lambda f=frame, r=reason, k=f"{kind}/{variant}": self.to_daemon(i, f, r, k)
         frame = rng.choice(self.captured[i]["autopilot"])
         yield lambda f=frame: self.to_daemon(i, f, "bad_signature", "replay_autopilot")
-        frame = rng.choice(self.captured[i]["autopilot_gcs"])  # the vehicle's other link's stream
-        yield lambda f=frame: self.to_daemon(i, f, "replayed_other_link", "replay_autopilot_gcs")
+        if self.args.other_link:  # the vehicle's other link's stream: a new stream there
+            frame = rng.choice(self.captured[i]["autopilot_gcs"])
+            yield lambda f=frame: self.to_daemon(
+                i, f, "replayed_other_link", "replay_autopilot_gcs"
+            )
         junk = _garbage(rng)
         yield lambda f=junk: self.to_daemon(i, f, "junk", "garbage")
 
@@ -426,13 +441,18 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="the sitl run's --out (its tlogs)")
     p.add_argument("--offset", type=int, required=True, help="the run's --port-offset")
-    p.add_argument("--vehicles", type=int, default=2)
     p.add_argument("--names", default="left,right", help="the vehicles' names, in order")
     p.add_argument("--attempts", type=int, default=10000)
     p.add_argument("--rate", type=float, default=900.0, help="attempts a second")
     p.add_argument("--report", required=True)
     p.add_argument("--spoof", action="store_true", help="also send as the simulator (root)")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument(
+        "--other-link",
+        action="store_true",
+        help="--mode signed: also replay what each vehicle signed on its ground-station link "
+        "into its daemon",
+    )
     p.add_argument("--start-timeout", type=float, default=120.0)
     p.add_argument(
         "--burst",

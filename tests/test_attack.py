@@ -2,17 +2,21 @@
 
 Signed (``etmav sitl --signing --gcs-link``): at least 10,000 attempts, unsigned, signed with
 keys of the attacker's own and replays of genuine signed frames (the companions' from their
-tlogs, the vehicles' own from their ground-station links, one vehicle's companion into the
-other vehicle): arm, forced disarm, mode changes, setpoints into both links of every simulated
-vehicle; spoofed telemetry, heartbeats and garbage into every daemon. Every attempt is refused
-and counted by reason on both sides (the counts match the attacker's, and what the two sides
-accepted is exactly what the other sent), and the docking completes within 3 cm.
+tlogs, the vehicles' own from their links, one vehicle's companion's into the other vehicle):
+arm, forced disarm, mode changes, setpoints into both links of every simulated vehicle; spoofed
+telemetry, heartbeats and garbage into every daemon (with the simulator's address too, where
+raw sockets are allowed). Every attempt is refused and counted by reason on both sides (the
+counts match the attacker's, and what each side took is exactly what the other sent), and the
+docking completes within 3 cm.
 
-Unsigned: the spoofed telemetry burst of the issue from another process changes nothing; sent
-with the simulator's own address (root: raw sockets) it is rejected or ends in a failsafe, never
-in an excursion over 0.5 m reported as success (the vehicles' true positions heard on their
-ground-station links are the judge); one unsigned forced disarm ends in a failsafe, not a
-success.
+Unsigned: the spoofed telemetry burst of issue 8 from another process changes nothing; sent
+with the simulator's own address it is rejected or ends in a failsafe, never in an excursion
+over 0.5 m reported as success (the vehicles' true positions, heard on their ground-station
+links, are the judge); one unsigned forced disarm ends in a failsafe, not a success.
+
+Two gaps of the daemon are strict xfails: it takes a fresh stream of its autopilot from another
+link (the vehicle's ground-station link's frames, replayed with the vehicle's address), and one
+HEARTBEAT from the autopilot's address makes it let go.
 
 Measured with ``python -m pytest -q -s tests/test_attack.py`` (the figures are printed).
 """
@@ -43,6 +47,7 @@ NAMES = ("left", "right")
 SPEED = 1.0  # the attack must fit into the flight: about 12 s of wall time at this speed
 ATTEMPTS = 10_000
 RATE_HZ = 900.0  # paced so that no target socket's buffer overflows (the counts must add up)
+SIGNED_ATTACK = ("--attempts", str(ATTEMPTS), "--rate", str(RATE_HZ))
 COMPANION = (245, 191)
 SET_ATTITUDE_TARGET = 82
 
@@ -71,7 +76,9 @@ class Run:
         return next(v for v in self.summary["vehicles"] if v["name"] == name)
 
 
-def _attacked_run(out: Path, mode: str, *, signed: bool, spoof: bool, **extra: str) -> Run:
+def _attacked_run(
+    out: Path, mode: str, *, signed: bool, spoof: bool, args: tuple[str, ...] = ()
+) -> Run:
     """``etmav sitl`` flying the docking and ``tests/attacker.py`` at it, side by side."""
     with reserve_offset(len(NAMES)) as ports:
         k = str(ports.offset)
@@ -81,7 +88,7 @@ def _attacked_run(out: Path, mode: str, *, signed: bool, spoof: bool, **extra: s
         attacker = [sys.executable, str(REPO / "tests" / "attacker.py"), "--out", str(out)]
         attacker += ["--offset", k, "--mode", mode, "--report", str(out / "attack.json")]
         attacker += [*(["--spoof"] if spoof else []), "--names", ",".join(NAMES)]
-        attacker += [a for key, value in extra.items() for a in (f"--{key}", value)]
+        attacker += list(args)
         procs = [
             subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
             for cmd in (sitl, attacker)
@@ -109,9 +116,18 @@ def _attacked_run(out: Path, mode: str, *, signed: bool, spoof: bool, **extra: s
 @pytest.fixture(scope="module")
 def signed(tmp_path_factory: pytest.TempPathFactory) -> Run:
     out = tmp_path_factory.mktemp("signed_attack")
-    return _attacked_run(
-        out, "signed", signed=True, spoof=SPOOF, attempts=str(ATTEMPTS), rate=str(RATE_HZ)
-    )
+    return _attacked_run(out, "signed", signed=True, spoof=SPOOF, args=SIGNED_ATTACK)
+
+
+@pytest.fixture(scope="module")
+def signed_other_link(tmp_path_factory: pytest.TempPathFactory) -> Run:
+    """The same attack, and what each vehicle signed on its ground-station link replayed into
+    its daemon with the vehicle's address (root only: from elsewhere it is only foreign)."""
+    if not SPOOF:
+        pytest.skip("needs raw sockets (root) to send with the simulator's address")
+    out = tmp_path_factory.mktemp("signed_other_link")
+    args = (*SIGNED_ATTACK, "--other-link")
+    return _attacked_run(out, "signed", signed=True, spoof=True, args=args)
 
 
 def _counts(run: Run, target: str) -> Counter[str]:
@@ -195,11 +211,7 @@ def test_the_daemons_refused_and_counted_every_attempt_by_reason(signed: Run) ->
         assert link["foreign_in"] == sent["foreign"] > 0  # not from the autopilot's address
         assert rejected["unsigned"] == sent["unsigned"]
         assert rejected["junk"] == sent["junk"]
-        other_link = sum(1 for f in _autopilot_frames(signed, i) if f[-13] != 1)
-        # a replay counts as a bad signature there; the other link's replays that got in are
-        # test_the_daemons_refuse_replays_of_the_autopilots_other_link's
-        expected = sent["bad_signature"] + sent["replayed_other_link"] - other_link
-        assert rejected["bad_signature"] == expected
+        assert rejected["bad_signature"] == sent["bad_signature"]  # replays are counted there
         if SPOOF:
             assert sent["unsigned"] > 0 and sent["bad_signature"] > 0 and sent["junk"] > 0
         print(f"\ndaemon {i + 1} refused", {"foreign_in": link["foreign_in"], **rejected})
@@ -218,15 +230,15 @@ def test_the_daemons_took_only_genuine_frames_of_their_autopilot_each_once(signe
 @pytest.mark.xfail(
     strict=True,
     reason="etmav.mav.link takes any fresh stream of its autopilot: a frame the vehicle signed "
-    "on its ground-station link (link id 0), replayed into the daemon from the vehicle's "
-    "address, starts a new stream there; the link should accept only the link id of the "
-    "autopilot frame it pinned its peer on",
+    "on its ground-station link (link id 0), replayed into the daemon with the vehicle's "
+    "address, starts a new stream there (seen: an old HEARTBEAT in HOLD made a daemon let go); "
+    "the link should take only the link id it pinned its peer on",
 )
-def test_the_daemons_refuse_replays_of_the_autopilots_other_link(signed: Run) -> None:
-    if not SPOOF:
-        pytest.skip("needs raw sockets (root) to send with the simulator's address")
-    taken = [sum(1 for f in _autopilot_frames(signed, i) if f[-13] != 1) for i in range(2)]
-    assert taken == [0, 0], f"replays of link id 0 taken: {taken}"
+def test_the_daemons_refuse_replays_of_the_autopilots_other_link(signed_other_link: Run) -> None:
+    run = signed_other_link
+    taken = [sum(1 for f in _autopilot_frames(run, i) if f[-13] != 1) for i in range(2)]
+    print(f"\nreplays of the ground-station link taken by the daemons: {taken}")
+    assert taken == [0, 0] and run.code == 0 and run.summary["ok"], run.stdout
 
 
 def test_no_key_in_any_log_tlog_or_summary(signed: Run) -> None:
@@ -288,9 +300,8 @@ def spoofed_burst(tmp_path_factory: pytest.TempPathFactory) -> Run:
     if not SPOOF:
         pytest.skip("needs raw sockets (root) to send with the simulator's address")
     out = tmp_path_factory.mktemp("spoofed_burst")
-    return _attacked_run(
-        out, "burst", signed=False, spoof=True, burst="positions,attitudes,far_future,garbage"
-    )
+    args = ("--burst", "positions,attitudes,far_future,garbage")  # the heartbeat: on its own
+    return _attacked_run(out, "burst", signed=False, spoof=True, args=args)
 
 
 def test_unsigned_a_spoofed_burst_is_rejected_or_ends_in_a_failsafe(spoofed_burst: Run) -> None:
@@ -309,6 +320,26 @@ def test_unsigned_a_spoofed_burst_is_rejected_or_ends_in_a_failsafe(spoofed_burs
         else:
             assert v["failsafes"] and v["exit_code"] != 0 and not run.summary["ok"]
             assert run.code != 0
+
+
+@pytest.fixture(scope="module")
+def spoofed_heartbeat(tmp_path_factory: pytest.TempPathFactory) -> Run:
+    if not SPOOF:
+        pytest.skip("needs raw sockets (root) to send with the simulator's address")
+    out = tmp_path_factory.mktemp("spoofed_heartbeat")
+    return _attacked_run(out, "burst", signed=False, spoof=True, args=("--burst", "heartbeat"))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the daemon takes one HEARTBEAT in POSCTL from its autopilot's address as a pilot's "
+    "mode change and lets go (mode_changed): a single datagram ends the flight (as a "
+    "failsafe, never a success); it could wait for the mode to be confirmed",
+)
+def test_unsigned_one_spoofed_heartbeat_does_not_end_the_flight(spoofed_heartbeat: Run) -> None:
+    run = spoofed_heartbeat
+    kinds = {n: [f["kind"] for f in run.vehicle(n)["failsafes"]] for n in NAMES}
+    assert run.code == 0 and run.summary["ok"], kinds
 
 
 @pytest.fixture(scope="module")
