@@ -14,9 +14,9 @@ with the simulator's own address it is rejected or ends in a failsafe, never in 
 over 0.5 m reported as success (the vehicles' true positions, heard on their ground-station
 links, are the judge); one unsigned forced disarm ends in a failsafe, not a success.
 
-Two gaps of the daemon are strict xfails: it takes a fresh stream of its autopilot from another
-link (the vehicle's ground-station link's frames, replayed with the vehicle's address), and one
-HEARTBEAT from the autopilot's address makes it let go.
+The daemon takes only the stream its autopilot was learned on: the vehicle's ground-station
+link's frames, replayed with the vehicle's address, are refused (``other_link``). One gap is a
+strict xfail: one HEARTBEAT from the autopilot's address makes it let go.
 
 Measured with ``python -m pytest -q -s tests/test_attack.py`` (the figures are printed).
 """
@@ -227,13 +227,6 @@ def test_the_daemons_took_only_genuine_frames_of_their_autopilot_each_once(signe
         assert len(frames) > 1000 and all(check.check(f) for f in frames), name
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="etmav.mav.link takes any fresh stream of its autopilot: a frame the vehicle signed "
-    "on its ground-station link (link id 0), replayed into the daemon with the vehicle's "
-    "address, starts a new stream there (seen: an old HEARTBEAT in HOLD made a daemon let go); "
-    "the link should take only the link id it pinned its peer on",
-)
 def test_the_daemons_refuse_replays_of_the_autopilots_other_link(signed_other_link: Run) -> None:
     run = signed_other_link
     taken = [sum(1 for f in _autopilot_frames(run, i) if f[-13] != 1) for i in range(2)]

@@ -96,7 +96,7 @@ def test_a_signed_link_sends_signed_and_hears_only_signed_frames() -> None:
         got.extend(link.recv_one() or [])
     assert [type(m) for m in got] == [wire.LocalPositionNed] and got[0].x == 1.0
     c = link.counters.wire
-    assert c.unsigned == 1 and c.bad_signature == 1
+    assert c.unsigned == 1 and c.replayed == 1 and c.bad_signature == 0
     link.pin_peer(peer.getsockname())
     spec = wire.spec("SET_ATTITUDE_TARGET")
     link.send_values(spec, (5, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.5, 1, 1, 128))
@@ -104,5 +104,33 @@ def test_a_signed_link_sends_signed_and_hears_only_signed_frames() -> None:
     assert wire.is_signed(data) and Verifier(KEY, now).check(data)
     decoded = mavlink2.MAVLink(None).decode(bytearray(data))
     assert decoded.get_type() == "SET_ATTITUDE_TARGET" and decoded.thrust == pytest.approx(0.5)
+    link.close()
+    peer.close()
+
+
+@pytest.mark.sitl
+def test_a_pinned_signed_link_takes_only_its_peers_link_id() -> None:
+    """The autopilot's other links sign with other link ids (PX4: one per MAVLink instance):
+    their frames, replayed with the autopilot's address, are a stream the daemon never heard
+    from its peer and are refused (``other_link``), however fresh."""
+    now = time.time()
+    link = Link("udpin:127.0.0.1:0", signing=(KEY, 3, now))
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.connect(("127.0.0.1", link.local_port))
+    onboard, gcs = _signer(KEY, now, link_id=1), _signer(KEY, now, link_id=0)
+    hb = bytes(onboard.heartbeat_encode(2, 12, 0, 0, 4).pack(onboard))
+    peer.send(hb)
+    assert link.wait(2.0) and len(link.recv_one() or []) == 1
+    link.pin_peer(peer.getsockname())
+    other = bytes(gcs.heartbeat_encode(2, 12, 0, 0, 4).pack(gcs))
+    again = bytes(onboard.heartbeat_encode(2, 12, 0, 0, 4).pack(onboard))
+    peer.send(other)
+    peer.send(again)
+    got = []
+    for _ in range(2):
+        assert link.wait(2.0)
+        got.extend(link.recv_one() or [])
+    assert len(got) == 1 and link.counters.wire.other_link == 1
     link.close()
     peer.close()

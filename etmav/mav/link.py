@@ -28,7 +28,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from etmav.mav import wire
-from etmav.mav.signing import Verifier, sign_with
+from etmav.mav.signing import REPLAYED, Verifier, sign_with
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.transport import Transport, open_transport
 from etmav.mav.url import parse_url
@@ -93,6 +93,10 @@ class Link:
         self.transport: Transport = open_transport(self.endpoint)
         self._framer = None if self.transport.datagrams else wire.StreamFramer()
         self._pinned = self.transport.peer is not None
+        #: a signed link's peer's link id (its stream), learned with the peer: frames signed
+        #: for another link of the same autopilot (its ground-station link, replayed) are refused
+        self._link_id: int | None = None
+        self._verified_link_id: int | None = None
         self.send_values: Callable[[wire.MessageSpec, tuple[Any, ...]], None] = self._send_lean
         if signing is not None:  # the send path is chosen here, once
             key, link_id, now_unix_s = signing
@@ -131,6 +135,7 @@ class Link:
         if not self._pinned:
             self.transport.peer = address
             self._pinned = True
+            self._link_id = self._verified_link_id
 
     def wait(self, timeout_s: float) -> bool:
         """Block until something can be read or ``timeout_s`` passed. True if readable."""
@@ -229,12 +234,22 @@ class Link:
             self.tlog.write(frame)
         return m
 
-    @staticmethod
-    def _unverified(frame: bytes, verifier: Verifier) -> str | None:
-        """Why a frame is refused on a signed link (None: it verifies)."""
+    def _unverified(self, frame: bytes, verifier: Verifier) -> str | None:
+        """Why a frame is refused on a signed link (None: it verifies): unsigned, a bad
+        signature, a replay, or signed for another of the peer's links than the one its peer
+        was learned on."""
         if not wire.is_signed(frame):
             return "unsigned"
-        return None if verifier.check(frame) else "bad_signature"
+        link_id = frame[-13]
+        if self._link_id is not None and link_id != self._link_id:
+            return "other_link"
+        verdict = verifier.verdict(frame)
+        if verdict is not None:
+            return "replayed" if verdict == REPLAYED else "bad_signature"
+        self._verified_link_id = link_id
+        if self._pinned and self._link_id is None:
+            self._link_id = link_id  # a peer known from the start: its first verified frame
+        return None
 
     def recv(self) -> list[Any]:
         """Every complete message that has arrived (non-blocking)."""

@@ -439,7 +439,7 @@ def decode_lean(frame: bytes, *, signed: bool = False) -> Sample | None:
 
 #: The reasons a frame is not accepted: :class:`WireCounters`' rejection counters.
 REJECTIONS: tuple[str, ...] = ("junk", "truncated", "bad_crc", "unsigned", "bad_signature")
-REJECTIONS += ("unknown_message", "malformed")
+REJECTIONS += ("unknown_message", "malformed", "replayed", "other_link")
 _REASON_WORDS = (("crc", "bad_crc"), ("signature", "bad_signature"), ("unknown", "unknown_message"))
 
 
