@@ -16,7 +16,7 @@ link, where the attacker listens as a ground station would) and the other vehicl
 Into each daemon's port, as the autopilot: LOCAL_POSITION_NED 5 m off, ATTITUDE_QUATERNION upside
 down, HEARTBEAT in POSCTL, with a far-future ``time_boot_ms``, unsigned or wrongly signed;
 replays of the autopilot's signed frames (from the tlog: its onboard link; with
-``--other-link`` also from its ground-station link: ``replayed_other_link``); and garbage. They
+``--other-link`` also from its ground-station link: ``other_link``); and garbage. They
 go from the attacker's own socket and, with ``--spoof`` (raw sockets: root), half of them with
 the simulator's address as their source, so that they pass the daemon's address check and meet
 its signature check.
@@ -311,12 +311,10 @@ class Attack:
                 frame = bytes(make(mav).pack(mav))
                 yield lambda f=frame, r=reason, k=f"{kind}/{variant}": self.to_daemon(i, f, r, k)
         frame = rng.choice(self.captured[i]["autopilot"])
-        yield lambda f=frame: self.to_daemon(i, f, "bad_signature", "replay_autopilot")
+        yield lambda f=frame: self.to_daemon(i, f, "replayed", "replay_autopilot")
         if self.args.other_link:  # the vehicle's other link's stream: a new stream there
             frame = rng.choice(self.captured[i]["autopilot_gcs"])
-            yield lambda f=frame: self.to_daemon(
-                i, f, "replayed_other_link", "replay_autopilot_gcs"
-            )
+            yield lambda f=frame: self.to_daemon(i, f, "other_link", "replay_autopilot_gcs")
         junk = _garbage(rng)
         yield lambda f=junk: self.to_daemon(i, f, "junk", "garbage")
 

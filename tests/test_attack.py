@@ -211,7 +211,8 @@ def test_the_daemons_refused_and_counted_every_attempt_by_reason(signed: Run) ->
         assert link["foreign_in"] == sent["foreign"] > 0  # not from the autopilot's address
         assert rejected["unsigned"] == sent["unsigned"]
         assert rejected["junk"] == sent["junk"]
-        assert rejected["bad_signature"] == sent["bad_signature"]  # replays are counted there
+        assert rejected["bad_signature"] == sent["bad_signature"]
+        assert rejected["replayed"] == sent["replayed"]
         if SPOOF:
             assert sent["unsigned"] > 0 and sent["bad_signature"] > 0 and sent["junk"] > 0
         print(f"\ndaemon {i + 1} refused", {"foreign_in": link["foreign_in"], **rejected})
@@ -232,6 +233,10 @@ def test_the_daemons_refuse_replays_of_the_autopilots_other_link(signed_other_li
     taken = [sum(1 for f in _autopilot_frames(run, i) if f[-13] != 1) for i in range(2)]
     print(f"\nreplays of the ground-station link taken by the daemons: {taken}")
     assert taken == [0, 0] and run.code == 0 and run.summary["ok"], run.stdout
+    for i, name in enumerate(NAMES):
+        sent = _counts(run, f"daemon{i + 1}")
+        assert sent["other_link"] > 0
+        assert _link(run, name)["wire"]["rejections"]["other_link"] == sent["other_link"]
 
 
 def test_no_key_in_any_log_tlog_or_summary(signed: Run) -> None:
