@@ -7,6 +7,7 @@ Connect MAVSDK with udpin://127.0.0.1:14540, pymavlink with udpin:127.0.0.1:1454
 Examples:
   etmav sim --config configs/sim/quad.yaml
   etmav sim --serial pty --baud 921600        # the onboard link on a new pseudo-terminal
+  etmav sim --serial pty --serial-corrupt 0.01 --seed 3   # 1 % of the line's bytes corrupted
   python -m sim --vehicles 2 --speed 10 --seed 3 --port-offset 1000
 """
 
@@ -20,12 +21,11 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from etmav.core.clock import MonotonicClock
 from etmav.core.errors import ConfigError
-from sim.config import LinkConfig, SimConfig, load_config, parse_param_override
-from sim.mav.link import Transport
-from sim.mav.serial_link import BAUD_RATES, SerialTransport, open_pty, open_tty
-from sim.runtime import TransportFactory, udp_transports
+from sim.config import SimConfig, load_config, parse_param_override
+from sim.mav.serial_link import LineNoise
+from sim.runtime import TransportFactory
+from sim.serial_lines import line_report, serial_transports
 from sim.server import SimServer
 
 log = logging.getLogger("sim")
@@ -97,9 +97,17 @@ def _configure_links(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--serial",
         metavar="PATH",
-        help="serve the onboard link on a serial line instead of UDP: a tty PATH (a port, one end "
-        "of a socat pair), or 'pty' for a pseudo-terminal the simulator creates and prints "
-        "(one vehicle)",
+        help="serve the onboard links on serial lines instead of UDP: tty PATHs, one per vehicle "
+        "and comma-separated (a port, one end of a socat pair), or 'pty' for a pseudo-terminal per "
+        "vehicle that the simulator creates and prints",
+    )
+    parser.add_argument(
+        "--serial-corrupt",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="corrupt each byte on the serial lines, both ways, with probability P in [0, 0.5] "
+        "(seeded by --seed); the lines' counters are printed at the end",
     )
     parser.add_argument(
         "--baud",
@@ -205,14 +213,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"sim: cannot open the simulator's links: {exc}", file=sys.stderr)
             return 1
         log.info("%s", banner(cfg, cfg.speed))
-        return _run_here(server, stop)
+        return _run_here(server, stop, serial=args.serial is not None)
     log.info("%s (%d processes)", banner(cfg, cfg.speed), processes)
     rc = run_processes(cfg, cfg.speed, processes, stop)
     log.info("sim: stopped")
     return rc
 
 
-def _run_here(server: SimServer, stop: threading.Event) -> int:
+def _run_here(server: SimServer, stop: threading.Event, *, serial: bool = False) -> int:
     if stop.is_set():
         server.close()
         return 0
@@ -220,6 +228,8 @@ def _run_here(server: SimServer, stop: threading.Event) -> int:
         stats = server.run()
     finally:
         server.close()
+    for line in line_report(stats.per_vehicle) if serial else []:
+        print(line, flush=True)
     log.info(
         "sim: stopped after %.1f s simulated in %.1f s wall (%.1fx)",
         stats.sim_s,
@@ -230,26 +240,16 @@ def _run_here(server: SimServer, stop: threading.Event) -> int:
 
 
 def _serial_transports(args: argparse.Namespace, cfg: SimConfig) -> TransportFactory | None:
-    """With ``--serial``: the onboard link on that tty (or a new pty, whose path is printed)."""
+    """With ``--serial``: the onboard links on those ttys (or new ptys, whose paths are printed)."""
     if args.serial is None:
+        if args.serial_corrupt:
+            raise ConfigError("--serial-corrupt", "needs --serial")
         return None
-    if cfg.vehicles != 1:
-        raise ConfigError("--serial", f"serves one vehicle, got --vehicles {cfg.vehicles}")
-    if args.baud not in BAUD_RATES:
-        raise ConfigError("--baud", f"must be one of {sorted(BAUD_RATES)}, got {args.baud}")
-    if args.serial == "pty":
-        fd, path = open_pty()
-    else:
-        fd, path = open_tty(args.serial, args.baud), args.serial
-    print(f"sim: onboard link on serial {path} at {args.baud} baud", flush=True)
-    log.info("sim: onboard link on serial %s at %d baud", path, args.baud)
-    udp = udp_transports(cfg)
-    clock = MonotonicClock().now
-
-    def make(lc: LinkConfig, index: int) -> Transport:
-        return SerialTransport(fd, args.baud, clock) if lc.name == "onboard" else udp(lc, index)
-
-    return make
+    try:
+        noise = LineNoise(args.serial_corrupt, cfg.seed)
+    except ValueError as exc:
+        raise ConfigError("--serial-corrupt", str(exc)) from None
+    return serial_transports(args.serial, args.baud, cfg, noise)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

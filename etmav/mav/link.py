@@ -38,6 +38,8 @@ COMPANION_COMPONENT_ID = 191
 #: Our default system id: MAVSDK's ground-station id is 245; a companion may share the
 #: vehicle's id, but a distinct one keeps the tlog readable.
 COMPANION_SYSTEM_ID = 245
+#: Senders whose sequence numbers are followed (a flood of forged ids must not grow memory).
+MAX_SENDERS = 64
 
 
 @dataclass
@@ -51,6 +53,12 @@ class LinkCounters:
     bytes_out: int = 0
     dropped_out: int = 0  # nobody to send to yet, or the send failed
     wire: wire.WireCounters = field(default_factory=wire.WireCounters)
+    #: a byte stream's bytes that were no frame (noise, the rest of a corrupted frame); its
+    #: candidates whose checksum failed count as ``wire.bad_crc``
+    junk_bytes_in: int = 0
+    #: frames missing from the senders' sequence numbers (lost or corrupted on the way)
+    lost_in: int = 0
+    signed_in: int = 0  # accepted frames that carried a signature
 
 
 class _Sink:
@@ -93,6 +101,7 @@ class Link:
         self.transport: Transport = open_transport(self.endpoint)
         self._framer = None if self.transport.datagrams else wire.StreamFramer()
         self._pinned = self.transport.peer is not None
+        self._last_seq: dict[tuple[int, int], int] = {}
         self.send_values: Callable[[wire.MessageSpec, tuple[Any, ...]], None] = self._send_lean
         if signing is not None:  # the send path is chosen here, once
             key, link_id, now_unix_s = signing
@@ -187,7 +196,7 @@ class Link:
         c.reads_in += 1
         c.bytes_in += len(chunk)
         if self._framer is not None:
-            frames = self._framer.feed(chunk)
+            frames = self._stream_frames(chunk)
         else:
             if self._pinned and self.transport.last_sender != self.transport.peer:
                 c.foreign_in += 1
@@ -202,6 +211,28 @@ class Link:
                 out.append(m)
         return out
 
+    def _stream_frames(self, chunk: bytes) -> list[bytes]:
+        framer, c = self._framer, self.counters
+        assert framer is not None
+        frames = framer.feed(chunk)
+        c.junk_bytes_in += framer.junk_bytes
+        c.wire.rejections["bad_crc"] += framer.bad_frames
+        framer.junk_bytes = framer.bad_frames = 0
+        return frames
+
+    def _sequence(self, frame: bytes) -> None:
+        """Count the frames missing before this one in its sender's sequence."""
+        v2 = frame[0] == wire.STX_V2
+        sender = (frame[5], frame[6]) if v2 else (frame[3], frame[4])
+        seq = frame[4] if v2 else frame[2]
+        last = self._last_seq.get(sender)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            if gap != 255:  # 255: the same number again, a duplicate
+                self.counters.lost_in += gap
+        if last is not None or len(self._last_seq) < MAX_SENDERS:
+            self._last_seq[sender] = seq
+
     def _frame(self, frame: bytes) -> Any:
         c = self.counters
         if self._verifier is not None:
@@ -213,6 +244,7 @@ class Link:
             m = wire.decode_lean(frame, signed=self.signed) if self._lean else None
             if m is None:
                 if self._wanted is not None and wire.message_id(frame) not in self._wanted:
+                    self._sequence(frame)
                     c.skipped_in += 1
                     if self.tlog is not None:
                         self.tlog.write(frame)
@@ -225,6 +257,9 @@ class Link:
             return None
         c.frames_in += 1
         c.wire.frames += 1
+        self._sequence(frame)
+        if wire.is_signed(frame):
+            c.signed_in += 1
         if self.tlog is not None:
             self.tlog.write(frame)
         return m

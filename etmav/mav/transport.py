@@ -9,6 +9,7 @@ None and callers fall back to a clock read just before the read.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import struct
@@ -110,7 +111,15 @@ class UdpTransport:
 
 
 class SerialTransport:
-    """A serial port through pyserial (the ``serial`` extra): a byte stream, no arrival stamps."""
+    """A serial port through pyserial (the ``serial`` extra): a byte stream, no arrival stamps.
+
+    Opened exclusively (a second process on the same port is an error at start, as a UDP port
+    another process holds is), raw, 8N1, at the endpoint's baud. A port that fails while open (a
+    USB adapter pulled out, an autopilot that reboots and re-enumerates its USB port) is closed
+    and counted in :attr:`errors`; each later read tries to open it again, and until then
+    :meth:`fileno` is a descriptor that is never readable, so that a caller's ``select`` waits
+    its time-out instead of spinning on a dead port.
+    """
 
     datagrams = False
     rx_stamp_s: float | None = None
@@ -129,28 +138,69 @@ class SerialTransport:
             raise ConfigError(
                 "--connect", f"serial links need pyserial: pip install 'etmav[serial]' ({exc})"
             ) from exc
+        self._serial: Any = serial
+        self.errors = 0
+        self._idle_r, self._idle_w = os.pipe()  # never written: the dead port's stand-in
         try:
-            self.port: Any = serial.Serial(ep.device, ep.baud, timeout=0, write_timeout=0)
+            self.port: Any = self._open()
         except (OSError, ValueError) as exc:
+            self._close_idle()
             raise ProtocolError(f"cannot open {ep.device}: {exc}") from exc
         self.peer = (ep.device, ep.baud)
 
+    def _open(self) -> Any:
+        ep = self.endpoint
+        return self._serial.Serial(ep.device, ep.baud, timeout=0, write_timeout=0, exclusive=True)
+
     def fileno(self) -> int:
-        return int(self.port.fileno())
+        return self._idle_r if self.port is None else int(self.port.fileno())
 
     def read(self) -> bytes | None:
-        data = self.port.read(SERIAL_READ_BYTES)
+        if self.port is None and not self._reopen():
+            return None
+        try:
+            data = self.port.read(SERIAL_READ_BYTES)
+        except (OSError, ValueError, TypeError):  # SerialException is an OSError
+            self._fail()
+            return None
         return bytes(data) if data else None
 
     def write(self, frame: bytes) -> bool:
+        if self.port is None:
+            return False
         try:
             self.port.write(frame)
+        except (OSError, ValueError, TypeError):
+            self._fail()
+            return False
+        return True
+
+    def _fail(self) -> None:
+        self.errors += 1
+        with contextlib.suppress(OSError, ValueError, TypeError):
+            self.port.close()
+        self.port = None
+
+    def _reopen(self) -> bool:
+        if not os.path.exists(self.endpoint.device):
+            return False
+        try:
+            self.port = self._open()
         except (OSError, ValueError):
             return False
         return True
 
+    def _close_idle(self) -> None:
+        for fd in (self._idle_r, self._idle_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
     def close(self) -> None:
-        self.port.close()
+        if self.port is not None:
+            with contextlib.suppress(OSError, ValueError, TypeError):
+                self.port.close()
+            self.port = None
+        self._close_idle()
 
 
 Transport = UdpTransport | SerialTransport

@@ -35,6 +35,7 @@ from etmav.core.errors import EtmavError, options
 from etmav.core.scenario import read_scenario
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
+from etmav.tools.sitl_serial import configure_serial, fly_serial, serial_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -83,6 +84,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "must be this run's); its accounting stays in its own --out",
     )
     configure_channel(parser.add_argument_group("the plan links' shared channel"))
+    configure_serial(parser.add_argument_group("serial lines (the companion on TELEM2)"))
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("-v", "--verbose", action="store_true", help="daemons log their phases")
 
@@ -92,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = read_scenario(source.reader())
     names = {"seed": "--seed", "duration_s": "--duration", "speed": "--speed"}
     opts_names = {"port_offset": "--port-offset", "external_planner": "--planner"}
+    opts_names |= {"serial": "--serial", "baud": "--baud", "corrupt": "--serial-corrupt"}
     with options(names | opts_names | CHANNEL_OPTIONS | {"channel": "--channel"}):
         if args.seed is not None:
             scenario = scenario.with_seed(args.seed)
@@ -105,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
             channel=channel_config(args),
             external_planner=args.planner,
         )
+        line = serial_options(args)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -113,7 +117,10 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise EtmavError(f"cannot write into --out {out}: {exc.strerror or exc}") from exc
     wall = clock.MonotonicClock()
-    summary = fly_scenario(scenario, out, opts, source.text)
+    if line is None:
+        summary = fly_scenario(scenario, out, opts, source.text)
+    else:
+        summary = fly_serial(scenario, out, opts, line, source.text)
     summary["wall_s"] = wall.wall()
     text = json.dumps(summary, indent=1) + "\n"
     (out / "summary.json").write_text(text)
