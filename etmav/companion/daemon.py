@@ -63,6 +63,7 @@ WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
 FLUSH_S = 1.0
 MAX_DATAGRAMS_PER_ITERATION = 64
 _SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
+_SAMPLE_NAMES = {s: TELEMETRY[i] for s, i in zip(_SAMPLES, (32, 31, 105), strict=True)}
 
 
 class Daemon:
@@ -202,7 +203,10 @@ class Daemon:
         v = self.session.vehicle
         if isinstance(m, _SAMPLES):
             if v is None or (m.system_id, m.component_id) != (v.system_id, v.component_id):
-                return  # another vehicle's or component's (behind a router): not ours
+                if v is not None:  # another vehicle's or component's (behind a router)
+                    sender = (m.system_id, m.component_id)
+                    self.session.ignored.note(_SAMPLE_NAMES[type(m)], sender, "not the autopilot")
+                return
             v.frame_t = now
             tel = self.telemetry
             if tel.on_sample(m, now) and tel.ready:
@@ -230,6 +234,10 @@ class Daemon:
     def _on_timesync(self, m: Any, now: float) -> None:
         if m.tc1 == 0:  # the autopilot's request: answer with our clock
             self.link.send(self.link.mav.timesync_encode(int(now * 1e9), m.ts1))
+            return
+        if not self.timebase.awaits(int(m.ts1)):
+            sender = (m.get_srcSystem(), m.get_srcComponent())
+            self.session.ignored.note("TIMESYNC", sender, "a reply to someone else's request")
             return
         est = self.telemetry.estimator
         if est is None:

@@ -57,6 +57,11 @@ class TimeBaseMonitor:
             self._sent.pop(next(iter(self._sent)))
         return ns
 
+    def awaits(self, ts1_ns: int) -> bool:
+        """Whether ``ts1_ns`` is one of our requests still unanswered (behind a router, replies
+        to others' requests arrive too)."""
+        return ts1_ns in self._sent
+
     def on_reply(
         self,
         ts1_ns: int,

@@ -18,6 +18,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from etmav.mav.ignored import IgnoredTraffic
+
 log = logging.getLogger("etmav.session")
 
 #: MAV_COMP_ID_AUTOPILOT1: the only component whose heartbeat is the vehicle's
@@ -204,6 +206,8 @@ class Px4Session:
         self.on_mode_change = on_mode_change
         self.params: dict[str, float] = {}
         self._last_heartbeat_sent = -math.inf
+        #: what was heard and not acted on (behind a router: everyone else's traffic)
+        self.ignored = IgnoredTraffic(log)
 
     # -- incoming ------------------------------------------------------------------------------
     def _from_vehicle(self, msg: Any) -> bool:
@@ -225,9 +229,12 @@ class Px4Session:
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, now)
         elif not self._from_vehicle(msg):
+            if self.vehicle is not None:
+                self._ignore(msg, "not the autopilot")
             return
         elif kind == "COMMAND_ACK":
             if not self._for_us(msg):
+                self._ignore(msg, f"addressed to {msg.target_system}/{msg.target_component}")
                 return
             cmd = self.commands.get(int(msg.command))
             if cmd is not None and cmd.pending and int(msg.result) != MAV_RESULT_IN_PROGRESS:
@@ -253,14 +260,20 @@ class Px4Session:
             if cmd.pending or (cmd.done_t is not None and now - cmd.done_t < 0.2):
                 cmd.statustext.append(text)
 
+    def _ignore(self, msg: Any, why: str) -> None:
+        self.ignored.note(msg.get_type(), (msg.get_srcSystem(), msg.get_srcComponent()), why)
+
     def _on_heartbeat(self, msg: Any, now: float) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if msg.type in _NOT_A_VEHICLE or msg.autopilot == AUTOPILOT_INVALID:
+            self._ignore(msg, f"MAV_TYPE {msg.type}: not a vehicle")
             return
         if compid != self.target_component:  # the autopilot is component 1; others can mislead
+            self._ignore(msg, f"component {compid} is not the autopilot")
             return
         if self.vehicle is None:
             if self.target_system is not None and sysid != self.target_system:
+                self._ignore(msg, f"system {sysid}, not the autopilot's {self.target_system}")
                 return
             if msg.autopilot != AUTOPILOT_PX4:
                 log.warning(
@@ -273,6 +286,7 @@ class Px4Session:
             self.target_system = sysid
             log.info("autopilot found: system %d component %d", sysid, compid)
         elif sysid != self.vehicle.system_id:
+            self._ignore(msg, f"system {sysid}, not the autopilot's {self.vehicle.system_id}")
             return
         v = self.vehicle
         old = v.mode if v.heartbeats else None

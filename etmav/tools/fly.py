@@ -42,12 +42,14 @@ from etmav.core.clock import MonotonicClock, wall_time
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
 from etmav.core.scenario import DaemonTarget, load_scenario
-from etmav.mav.link import Link
+from etmav.mav.link import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID, Link
 from etmav.mav.signing import read_key
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.url import check_system_id, parse_url
 from etmav.scheduler.messages import GainBook
 from etmav.scheduler.remote_link import RemotePlanLink
+
+log = logging.getLogger("etmav.fly")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -66,6 +68,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="ID",
         help="the autopilot's MAVLink system id, 1..255 (default: ?sysid=N of --connect, else the "
         "first PX4 heard); only heartbeats of its component 1 count",
+    )
+    link.add_argument(
+        "--source-system",
+        type=int,
+        default=COMPANION_SYSTEM_ID,
+        metavar="ID",
+        help=f"this companion's own MAVLink system id, 1..255 (default {COMPANION_SYSTEM_ID}; "
+        "PX4's convention for an onboard computer is the vehicle's own, MAV_SYS_ID)",
+    )
+    link.add_argument(
+        "--source-component",
+        type=int,
+        default=COMPANION_COMPONENT_ID,
+        metavar="ID",
+        help=f"this companion's component id (default {COMPANION_COMPONENT_ID}, "
+        "MAV_COMP_ID_ONBOARD_COMPUTER; 192..194 for a second to fourth onboard computer on the "
+        "same vehicle); never 1, the autopilot's",
     )
     link.add_argument(
         "--signing-key",
@@ -169,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
         )
     target = dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
     sysid = _system_id(args)
+    _check_source(args.source_system, args.source_component)
     # Everything slow is built before the socket opens: from then on it is read at once (the
     # kernel would drop what waits behind a slow start).
     executor = AxisExecutor(cfg)
@@ -183,7 +203,14 @@ def run(args: argparse.Namespace) -> int:
     signing = _signing(cfg, args.signing_key)
     try:
         plan_link = _plan_link(args.planner, sysid, cfg, signing)
-        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS, signing=signing)
+        link = Link(
+            args.connect,
+            system_id=args.source_system,
+            component_id=args.source_component,
+            tlog=tlog,
+            wanted_ids=WANTED_IDS,
+            signing=signing,
+        )
     except ProtocolError as exc:
         tlog.close()
         outputs.close()
@@ -253,6 +280,23 @@ def _system_id(args: argparse.Namespace) -> int | None:
     return sysid if sysid is not None else url_sysid
 
 
+def _check_source(system_id: int, component_id: int) -> None:
+    """Our own ids: a system id, and a component that is not an autopilot (PX4 takes component 1
+    of its own system for itself) nor the broadcast address 0."""
+    check_system_id(system_id, "--source-system")
+    if not 2 <= component_id <= 255:
+        raise ConfigError(
+            "--source-component",
+            f"must be in 2..255 (0 is the broadcast address, 1 the autopilot), got {component_id}",
+        )
+    if not 191 <= component_id <= 194:
+        log.warning(
+            "--source-component %d is not an onboard computer's id (MAV_COMP_ID_ONBOARD_COMPUTER"
+            " 191..194): routers and ground stations may take this companion for something else",
+            component_id,
+        )
+
+
 def _notify_ready(fd: int | None) -> None:
     """Tell whoever started us (``etmav sitl``) that the socket is open and being read."""
     if fd is None:
@@ -308,6 +352,7 @@ def fly(daemon: Daemon) -> int:
     }
     brief["events"] = len(res["events"])
     brief["failsafes"] = [f["kind"] for f in res["failsafes"]]
+    brief["ignored"] = daemon.session.ignored.total  # others' traffic behind a router
     if code != 0 and daemon.flight.message:
         print(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", file=sys.stderr)
     print(json.dumps(finite_json(brief)))  # NaN (no final state) becomes null: valid JSON
