@@ -98,6 +98,10 @@ class LinkConfig:
     enabled: bool = True
     uplink: FaultSpec = PERFECT
     downlink: FaultSpec = PERFECT
+    #: streams never sent on this link, whatever is asked (SET_MESSAGE_INTERVAL still accepted):
+    #: PX4 sends no LOCAL_POSITION_NED without a local position estimate, and no message of a
+    #: topic nobody publishes. A preflight must measure a stream, not trust its ACK.
+    silent: frozenset[str] = frozenset()
 
     def rates_by_id(self) -> dict[int, float]:
         out = {spec(name).msg_id: hz for name, hz in self.rates_hz.items()}
@@ -298,7 +302,15 @@ def _link(net: Reader, name: str, default: LinkConfig) -> LinkConfig:
     faults = r.sub("faults", optional=True)
     uplink = _faults(faults.sub("uplink")) if faults.has("uplink") else PERFECT
     downlink = _faults(faults.sub("downlink")) if faults.has("downlink") else PERFECT
-    return LinkConfig(name, bind_port, send_port, rates, enabled, uplink, downlink)
+    silent = r.raw("silent", [])
+    if not isinstance(silent, list):
+        raise r.error("silent", f"must be a list of message names, got {silent!r}")
+    for i, key in enumerate(silent):
+        if key not in STREAMABLE:
+            known = ", ".join(STREAMABLE)
+            raise r.error(f"silent[{i}]", f"not a streamed message (one of {known})")
+    quiet = frozenset(silent)
+    return LinkConfig(name, bind_port, send_port, rates, enabled, uplink, downlink, quiet)
 
 
 def _params(r: Reader, airframe: Airframe) -> dict[str, float]:

@@ -146,6 +146,7 @@ class VehicleRuntime:
                     )
                 )
                 _fit_line(links[-1], lc, transport, cfg.speed)
+                links[-1].streams.silence(frozenset(spec(n).msg_id for n in lc.silent))
         except OSError:
             for link in links:
                 link.close()

@@ -3,14 +3,17 @@ manual clock, so that a whole flight runs in milliseconds and deterministically.
 
 :class:`FakePx4` holds a vehicle that stays where it is (the shell's decisions are under test,
 not the physics): heartbeats at 1 Hz, the three samples at 50 Hz on its own clock, COMMAND_ACK
-for every command (modes and arming change as PX4 changes them), PARAM_VALUE for
-MPC_THR_HOVER. :class:`FakeLink` is what the shell needs of :class:`etmav.mav.link.Link`; its
+for every command (modes and arming change as PX4 changes them), EXTENDED_SYS_STATE at 5 Hz,
+PARAM_VALUE for the parameters the daemon reads (PX4's defaults, INT32 byte-wise as PX4 packs
+them), TIMESYNC answers on its own clock. :class:`FakeLink` is what the shell needs of
+:class:`etmav.mav.link.Link`; its
 ``wait`` moves the manual clock to the next thing the autopilot sends (or the timeout).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,6 +25,9 @@ from etmav.mav.link import LinkCounters
 from etmav.mav.session import PX4_MODES, custom_mode_of
 
 SAMPLE_PERIOD_S = 0.02
+STATE_PERIOD_S = 0.2  # EXTENDED_SYS_STATE
+#: name: (value, MAV_PARAM_TYPE): REAL32 9, INT32 6
+PARAMS = {"MPC_THR_HOVER": (0.5, 9), "COM_OF_LOSS_T": (1.0, 9), "COM_OBL_RC_ACT": (0, 6)}
 
 
 @dataclass
@@ -35,12 +41,14 @@ class FakePx4:
     refuse: set[int] = field(default_factory=set)  # command ids answered DENIED
     boot_offset_s: float = -100.0  # vehicle time = local time + this
     received: list[Any] = field(default_factory=list)
+    params: dict[str, tuple[float, int]] = field(default_factory=lambda: dict(PARAMS))
 
     def __post_init__(self) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self._rx = mavlink.MAVLink(None)
         self._next_hb = self.clock.now()
         self._next_sample = self.clock.now()
+        self._next_state = self.clock.now()
         self.outbox: list[Any] = []
 
     # -- what the autopilot sends ---------------------------------------------------------------
@@ -66,6 +74,9 @@ class FakePx4:
                 self._frame(self.mav.heartbeat_encode(2, 12, base, custom_mode_of(self.mode), 4))
             )
         if self.samples and now >= self._next_sample:
+            if now >= self._next_state:  # in the air
+                self._next_state += STATE_PERIOD_S
+                self.outbox.append(self._frame(self.mav.extended_sys_state_encode(0, 2)))
             self._next_sample += SAMPLE_PERIOD_S
             ms = int((now + self.boot_offset_s) * 1000)
             n, e, d = self.position_ned_m
@@ -81,9 +92,18 @@ class FakePx4:
         if kind == "COMMAND_LONG":
             self._command(msg)
         elif kind == "PARAM_REQUEST_READ":
-            self.outbox.append(
-                self._frame(self.mav.param_value_encode(b"MPC_THR_HOVER", 0.5, 9, 1, 0))
-            )
+            name = msg.param_id
+            if name in self.params:
+                value, kind_id = self.params[name]
+                raw = (
+                    struct.unpack("<f", struct.pack("<i", int(value)))[0] if kind_id == 6 else value
+                )
+                self.outbox.append(
+                    self._frame(self.mav.param_value_encode(name.encode(), raw, kind_id, 3, 0))
+                )
+        elif kind == "TIMESYNC" and msg.tc1 == 0 and (self.heartbeats or self.samples):
+            ns = int((self.clock.now() + self.boot_offset_s) * 1e9)
+            self.outbox.append(self._frame(self.mav.timesync_encode(ns, msg.ts1)))
 
     def _command(self, msg: Any) -> None:
         cmd = int(msg.command)
@@ -113,6 +133,7 @@ class FakeLink:
     url = "fake:"
     rx_stamp_s = None
     tlog = None
+    signed = False
 
     def __init__(self, px4: FakePx4) -> None:
         self.px4 = px4

@@ -57,15 +57,30 @@ def test_timesync_disagreeing_with_the_time_stamps_raises_one_alarm_per_episode(
     now = 10.0
     for shift, alarms in ((0.0, 0), (0.5, 1), (0.6, 1), (0.0, 1), (0.4, 2)):
         ts1 = tb.request(now)
-        assert ts1 is not None and tb.request(now + 0.5) is None  # one a second
+        assert ts1 is not None
         back = now + 0.002  # a 2 ms round trip
         remote = 0.5 * (now + back) - offset - shift
         kept = tb.on_reply(ts1, remote, back, offset, vehicle_t=1.0)
+        assert tb.request(now + 0.5) is None  # once compared: one a second
         assert len(tb.alarms) == alarms, shift
         assert kept == (now, remote)  # within a second: the vehicle's boot clock
         now += 1.0
     assert tb.alarms[0].disagreement_s == pytest.approx(-0.5, abs=1e-6)
     assert tb.on_reply(12345, 0.0, now, offset, None) is None  # not ours
+
+
+def test_timesync_asks_four_times_a_second_until_the_first_comparison() -> None:
+    tb = TimeBaseMonitor()
+    first = tb.request(10.0)
+    assert first is not None and tb.request(10.1) is None
+    second = tb.request(10.25)
+    assert second is not None
+    assert tb.on_reply(second, 1.25, 10.252, None, None) is None  # no offset yet: no comparison
+    assert tb.request(10.5) is not None  # still four a second
+    third = tb.request(10.75)
+    assert third is not None
+    tb.on_reply(third, 0.5 * (10.75 + 10.752) - 9.0, 10.752, 9.0, None)
+    assert tb.request(11.0) is None and tb.request(11.75) is not None  # then one a second
 
 
 def test_a_slow_round_trip_is_recorded_but_not_judged() -> None:

@@ -55,6 +55,7 @@ network:
       SYSTEM_TIME: 1
       HOME_POSITION: 0.5
       BATTERY_STATUS: 0.5
+    silent: []                 # streams never sent, whatever is asked (a topic nobody publishes)
     faults:                    # per direction: loss, burst_enter/burst_exit (Gilbert-Elliott),
       uplink:                  # delay_s, jitter_s (vehicle time), duplicate
         loss: 0.0

@@ -36,6 +36,7 @@ from etmav.companion.observation import NEEDS_POSITION, Observation, Phase, obse
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
 from etmav.companion.planner import AxisPlanner
+from etmav.companion.preflight import Checklist, Preflight, Status
 from etmav.companion.recorder import FlightResult, Recorder
 from etmav.companion.results import flight_result
 from etmav.companion.setpoint import SET_ATTITUDE_TARGET, Rejected, SetpointCounters, wire_values
@@ -63,7 +64,8 @@ WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
 FLUSH_S = 1.0
 MAX_DATAGRAMS_PER_ITERATION = 64
 _SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
-_SAMPLE_NAMES = {s: TELEMETRY[i] for s, i in zip(_SAMPLES, (32, 31, 105), strict=True)}
+_SAMPLE_IDS = dict(zip(_SAMPLES, (32, 31, 105), strict=True))
+_SAMPLE_NAMES = {s: TELEMETRY[i] for s, i in _SAMPLE_IDS.items()}
 
 
 class Daemon:
@@ -83,10 +85,12 @@ class Daemon:
         plan_link: PlanLink | None = None,
         outputs: OutputsWriter | None = None,
         target_system: int | None = None,
+        preflight_only: bool = False,
     ) -> None:
         self.cfg, self.target, self.link, self.clock = cfg, target, link, clock
         self.session = Px4Session(link.mav, link.send, target_system=target_system)
-        self.flight = FlightStateMachine(cfg, target)
+        self.flight = FlightStateMachine(cfg, target, preflight_only=preflight_only)
+        self.preflight = Preflight(cfg, TELEMETRY, signed=link.signed)
         self.pacer = StreamPacer(cfg.setpoint_rate_hz)
         self.timebase = TimeBaseMonitor()
         self.plan_link: PlanLink = plan_link or InProcessPlanLink()
@@ -176,6 +180,8 @@ class Daemon:
         ts1 = self.timebase.request(now) if s.vehicle is not None else None
         if ts1 is not None:
             self.link.send(self.link.mav.timesync_encode(0, ts1))
+        if self.flight.phase in (Phase.CONFIGURE, Phase.PRESTREAM):
+            self._preflight_requests(now)
         for action in self.flight.step(self._observe(now)):
             self._do(action, now)
         deadline = self.pacer.timer_deadline(self.flight.phase.controlled)
@@ -208,6 +214,7 @@ class Daemon:
                     self.session.ignored.note(_SAMPLE_NAMES[type(m)], sender, "not the autopilot")
                 return
             v.frame_t = now
+            self.preflight.on_frame(_SAMPLE_IDS[type(m)], now)
             tel = self.telemetry
             if tel.on_sample(m, now) and tel.ready:
                 phase = self.flight.phase
@@ -226,6 +233,7 @@ class Daemon:
             return
         v.frame_t = now
         kind = m.get_type()
+        self.preflight.on_frame(m.get_msgId(), now, m.autopilot if kind == "HEARTBEAT" else None)
         if kind == "EXTENDED_SYS_STATE":
             self.telemetry.landed_state = int(m.landed_state)
         elif kind == "TIMESYNC":
@@ -292,7 +300,7 @@ class Daemon:
         if tel.hover_thrust is None and "MPC_THR_HOVER" in s.params:
             tel.set_hover_thrust(float(s.params["MPC_THR_HOVER"]))
             log.info("%s: hover thrust %.4f from MPC_THR_HOVER", self.target.name, tel.hover_thrust)
-        return observe(
+        obs = observe(
             now,
             self._vt(now) if tel.ready else None,
             s,
@@ -303,6 +311,14 @@ class Daemon:
             with_position=self.flight.phase in NEEDS_POSITION,
             divergence_m=self.executor.divergence_m,
             latency_s=self.timebase.one_way_delay_s,
+        )
+        if self.flight.phase != Phase.PRESTREAM:
+            return obs
+        cl = self.preflight.check(now, s, tel, self.timebase, self.link.counters, self.setpoints)
+        return dataclasses.replace(
+            obs,
+            preflight_failed=cl.brief(Status.FAIL),
+            preflight_waiting=cl.brief(Status.WAIT),
         )
 
     def _do(self, action: act.Action, now: float) -> None:
@@ -329,10 +345,22 @@ class Daemon:
         else:
             self._fly(action, now)
 
+    def _preflight_requests(self, now: float) -> None:
+        """Ask again what the preflight checklist misses: streams, parameters."""
+        streams, params = self.preflight.due(now, self.session.params)
+        rates = dict(self.cfg.telemetry_rates_hz)
+        for msg_id in streams:
+            rate = rates[TELEMETRY[msg_id]]
+            cmd = self.session.set_message_interval(now, msg_id, rate, first=True)
+            self.preflight.asked(msg_id, cmd, again=True)
+        for name in params:
+            self.session.request_param(name)
+
     def _request_streams(self, now: float) -> None:
         rates = dict(self.cfg.telemetry_rates_hz)
         for msg_id, name in TELEMETRY.items():
-            self.session.set_message_interval(now, msg_id, rates[name])
+            cmd = self.session.set_message_interval(now, msg_id, rates[name])
+            self.preflight.asked(msg_id, cmd)
         if self.cfg.unused_streams_off:
             for msg_id in UNUSED_STREAMS:
                 self.session.set_message_interval(now, msg_id, 0.0)
@@ -406,6 +434,15 @@ class Daemon:
         return True
 
     # -- results --------------------------------------------------------------------------------
+    def checklist(self) -> Checklist:
+        """The preflight checklist: the verdict the flight took, else as things stand now."""
+        if self.preflight.checklist is not None:
+            return self.preflight.checklist
+        s, now = self.session, self.clock.now()
+        return self.preflight.check(
+            now, s, self.telemetry, self.timebase, self.link.counters, self.setpoints
+        )
+
     def result(self) -> FlightResult:
         return flight_result(
             self.recorder,

@@ -19,8 +19,13 @@ its own was in progress) joins the same way: no take-off, no second launch. It n
 OFFBOARD out of PX4's own RETURN or LAND, and joins out of anything but HOLD (or the OFFBOARD
 its own setpoints brought back) only with ``take_over``.
 
-Exit codes (:data:`EXIT_CODES`): 0 flown and within the scenario's tolerance at its end; 1 a
-failsafe ended it; 3 flown to the end, outside the tolerance; 4 interrupted by a stop request.
+Before it arms or engages, the preflight checklist (:mod:`etmav.companion.preflight`) must pass
+(its lines not known yet are waited for up to ``PREFLIGHT_WAIT_S``); with ``preflight_only`` the
+flight ends there (``etmav fly --preflight``), nothing armed, no mode commanded.
+
+Exit codes (:data:`EXIT_CODES`): 0 flown and within the scenario's tolerance at its end (or the
+preflight passed); 1 a failsafe ended it; 3 flown to the end, outside the tolerance; 4
+interrupted by a stop request; 5 the preflight checklist failed (nothing armed).
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ from etmav.companion.actions import (
 )
 from etmav.companion.failsafes import FailsafeMemory, FailsafeRule, failsafe, internal_error
 from etmav.companion.observation import CommandState, Observation, Phase
+from etmav.companion.preflight import PREFLIGHT_WAIT_S
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.scenario import DaemonTarget
 
@@ -56,12 +62,14 @@ PARAM_RETRY_S = 0.5
 #: PX4's own failsafe modes: the daemon never takes the vehicle out of them.
 AUTOPILOT_FAILSAFE_MODES = ("RETURN", "LAND")
 EXIT_OK, EXIT_FAILSAFE, EXIT_OUT_OF_TOLERANCE, EXIT_INTERRUPTED = 0, 1, 3, 4
+EXIT_PREFLIGHT = 5
 EXIT_CODES = {
-    EXIT_OK: "flown, within the scenario's tolerance at its end",
+    EXIT_OK: "flown, within the scenario's tolerance at its end (--preflight: passed)",
     EXIT_FAILSAFE: "a failsafe ended the flight (or the autopilot refused it)",
     2: "bad usage or config: nothing was flown",
     EXIT_OUT_OF_TOLERANCE: "flown to the end, outside the scenario's tolerance",
     EXIT_INTERRUPTED: "interrupted by a stop request (SIGINT/SIGTERM)",
+    EXIT_PREFLIGHT: "the preflight checklist failed: nothing was armed, no mode commanded",
 }
 
 
@@ -84,6 +92,8 @@ class FlightStateMachine:
 
     cfg: DaemonConfig
     target: DaemonTarget
+    #: end once the preflight checklist passed, before arming or engaging (etmav fly --preflight)
+    preflight_only: bool = False
     phase: Phase = Phase.CONNECT
     exit_code: int = EXIT_OK
     message: str = ""
@@ -216,6 +226,9 @@ class FlightStateMachine:
         refusal = self._may_engage(obs)
         if refusal is not None:
             return self._refused(obs, *refusal)
+        checked = self._preflight(obs)
+        if checked is not None:
+            return checked
         if obs.mode == "OFFBOARD" and obs.armed:
             return self._engaged(obs)
         if not obs.armed:
@@ -223,6 +236,25 @@ class FlightStateMachine:
             return [Arm()]
         self._to(Phase.ENGAGING, obs.now)
         return [SetMode("OFFBOARD")]
+
+    def _preflight(self, obs: Observation) -> list[Action] | None:
+        """The preflight checklist's verdict: wait, refuse, or end (preflight only); None: go on
+        and arm or engage."""
+        waited = obs.now - self._m.phase_t - self.cfg.prestream_s
+        failed, waiting = obs.preflight_failed, obs.preflight_waiting
+        if waiting and not failed and waited < PREFLIGHT_WAIT_S:
+            return []
+        if failed or waiting:
+            unknown = f"not known after {PREFLIGHT_WAIT_S:g} s: {waiting}" if waiting else ""
+            detail = "; ".join(x for x in (failed, unknown) if x)
+            out = self._fail(obs, FailsafeRule("preflight", detail, None))
+            self.exit_code = EXIT_PREFLIGHT
+            return out
+        if self.preflight_only:
+            self.message = "preflight passed"
+            self._to(Phase.DONE, obs.now, "preflight passed")
+            return [StopStream(), RecordFinal()]
+        return None
 
     def _may_engage(self, obs: Observation) -> tuple[str, str] | None:
         """Why the daemon must not take the vehicle, if it must not."""

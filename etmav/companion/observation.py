@@ -96,6 +96,10 @@ class Observation:
     divergence_m: float = 0.0
     latency_s: float = 0.0
     latency_known: bool = False
+    #: the preflight checklist's lines that failed and that are not known yet ("": none), looked
+    #: at before arming or engaging (:mod:`etmav.companion.preflight`)
+    preflight_failed: str = ""
+    preflight_waiting: str = ""
 
 
 #: Phases whose rules look at the position (the take-off leg, the ground check at engaging).

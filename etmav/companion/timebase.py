@@ -23,6 +23,8 @@ TIMESYNC_ALARM_S = 0.05
 #: A reply further off than this is on another clock altogether: not fed to the aligner.
 SAME_CLOCK_S = 1.0
 REQUEST_PERIOD_S = 1.0
+#: Until the first comparison: requests this often (the preflight checklist waits for one).
+FIRST_PERIOD_S = 0.25
 OUTSTANDING = 8
 #: Round trips kept: the link's delay is the median of the newest (one slow reply is no trend).
 RTT_KEPT = 3
@@ -50,7 +52,7 @@ class TimeBaseMonitor:
         """The ts1 (ns) of a TIMESYNC request to send now, None if none is due."""
         if now < self._next:
             return None
-        self._next = now + REQUEST_PERIOD_S
+        self._next = now + (REQUEST_PERIOD_S if self.disagreement_s is not None else FIRST_PERIOD_S)
         ns = int(now * 1e9)
         self._sent[ns] = now
         if len(self._sent) > OUTSTANDING:
@@ -82,6 +84,8 @@ class TimeBaseMonitor:
         if offset_s is None:
             return None
         d = offset_s - (0.5 * (sent + now) - remote_s)
+        if self.disagreement_s is None:  # the first comparison: one a second from now on
+            self._next = max(self._next, sent + REQUEST_PERIOD_S)
         self.disagreement_s = d
         if rtt <= self.alarm_s:
             self._judge(d, rtt, vehicle_t)

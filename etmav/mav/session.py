@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -67,6 +68,21 @@ MAV_RESULT_NAMES = {
     5: "IN_PROGRESS",
     6: "CANCELLED",
 }
+
+
+#: MAV_PARAM_TYPE_UINT8 .. INT32: PX4 sends these byte-wise in PARAM_VALUE's float field
+#: (mavlink_parameters.cpp), not converted to a float.
+_BYTEWISE_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+
+
+def param_value(raw: float, param_type: int) -> float:
+    """A PARAM_VALUE's value: an integer type's bytes read back as that integer (PX4 packs
+    INT32 byte-wise: COM_OBL_RC_ACT = 5 arrives as the float 7e-45), a REAL32 as it is."""
+    fmt = _BYTEWISE_TYPES.get(param_type)
+    if fmt is None:
+        return float(raw)
+    data = struct.pack("<f", raw)
+    return float(struct.unpack_from(fmt, data)[0])
 
 
 def mode_name(custom_mode: int) -> str:
@@ -249,7 +265,7 @@ class Px4Session:
                 self._on_text(now, int(msg.severity), text)
         elif kind == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode()
-            self.params[name.rstrip("\x00")] = float(msg.param_value)
+            self.params[name.rstrip("\x00")] = param_value(msg.param_value, int(msg.param_type))
 
     def _on_text(self, now: float, severity: int, text: str) -> None:
         self.statustexts.append((now, severity, text))
@@ -315,14 +331,21 @@ class Px4Session:
         confirmation = min(cmd.tries - 1, 255)
         self._send(self.mav.command_long_encode(sysid, compid, cmd.command, confirmation, *p))
 
-    def command(self, now: float, command: int, *params: float, queue: bool = False) -> Command:
+    def command(
+        self, now: float, command: int, *params: float, queue: bool = False, first: bool = False
+    ) -> Command:
         """Send COMMAND_LONG now, replacing any pending command with the same id; with ``queue``
         it waits until that one is answered instead (a COMMAND_ACK names only the command id, so
-        two of the same id in flight could not be told apart)."""
+        two of the same id in flight could not be told apart), at the queue's head if ``first``.
+        """
         cmd = Command(int(command), tuple(float(v) for v in params), now)
         busy = self.commands.get(cmd.command)
         if queue and busy is not None and busy.pending:
-            self._queued.setdefault(cmd.command, deque()).append(cmd)
+            q = self._queued.setdefault(cmd.command, deque())
+            if first:
+                q.appendleft(cmd)
+            else:
+                q.append(cmd)
             return cmd
         self.commands[cmd.command] = cmd
         self._send_command(cmd)
@@ -358,10 +381,25 @@ class Px4Session:
     def arm(self, now: float) -> Command:
         return self.command(now, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
-    def set_message_interval(self, now: float, msg_id: int, rate_hz: float) -> Command:
+    def set_message_interval(
+        self, now: float, msg_id: int, rate_hz: float, *, first: bool = False
+    ) -> Command:
+        """Ask for ``msg_id`` at ``rate_hz`` (0: off), after the requests before it (``first``:
+        before them); a request of the same message still waiting its turn is dropped, the
+        newest rate wins."""
         interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz  # -1: stop the stream
+        q = self._queued.get(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+        if q:
+            for old in [c for c in q if c.params[0] == float(msg_id)]:
+                q.remove(old)
+                old.result, old.done_t = "SUPERSEDED", now
         return self.command(
-            now, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), interval_us, queue=True
+            now,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            float(msg_id),
+            interval_us,
+            queue=True,
+            first=first,
         )
 
     def request_param(self, name: str) -> None:

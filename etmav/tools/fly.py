@@ -15,10 +15,17 @@ Started again with the same --out after it died in flight, it joins the flight f
 vehicle's current state (no second take-off or launch), out of HOLD (or --take-over), never out
 of PX4's own RETURN or LAND.
 
-Exit codes: 0 flown, within the scenario's tolerance at its end; 1 a failsafe ended the flight
-(or the autopilot refused it, or an I/O error); 2 bad usage or config, nothing flown; 3 flown
-to the end, outside the tolerance; 4 interrupted by SIGINT/SIGTERM (the vehicle left in HOLD or
-LAND).
+Before it arms the vehicle or takes it into OFFBOARD, the daemon runs the preflight checklist
+(etmav.companion.preflight): the autopilot answers, the streams it needs arrive at the rates asked
+(measured), MPC_THR_HOVER, COM_OF_LOSS_T and COM_OBL_RC_ACT read back, the estimate finite, the
+clock offsets agree, signing as configured. ``--preflight`` runs only that and prints it, pass or
+fail per line (OUT/NAME_preflight.json, OUT/NAME_preflight.tlog): nothing armed, no mode commanded.
+
+Exit codes: 0 flown, within the scenario's tolerance at its end (--preflight: the checklist
+passed); 1 a failsafe ended the flight (or the autopilot refused it, or an I/O error); 2 bad
+usage or config, nothing flown; 3 flown to the end, outside the tolerance; 4 interrupted by
+SIGINT/SIGTERM (the vehicle left in HOLD or LAND); 5 the preflight checklist failed (nothing
+armed, no mode commanded).
 """
 
 from __future__ import annotations
@@ -31,10 +38,12 @@ import logging
 import os
 import signal
 import sys
+from pathlib import Path
 from typing import Any
 
 from etmav.companion.daemon import WANTED_IDS, Daemon
 from etmav.companion.executor import AxisExecutor
+from etmav.companion.flight import EXIT_INTERRUPTED, EXIT_OK, EXIT_PREFLIGHT
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import finite_json
@@ -48,6 +57,7 @@ from etmav.mav.tlog import TlogWriter
 from etmav.mav.url import check_system_id, parse_url
 from etmav.scheduler.messages import GainBook
 from etmav.scheduler.remote_link import RemotePlanLink
+from etmav.tools.logs import FORMATS, configure_logging
 
 log = logging.getLogger("etmav.fly")
 
@@ -166,38 +176,35 @@ def _configure_process(parser: argparse.ArgumentParser) -> None:
         help="write a line to this inherited file descriptor once the link is open (etmav sitl "
         "starts the simulator after every daemon said so)",
     )
+    proc.add_argument(
+        "--preflight",
+        action="store_true",
+        help="run the preflight checklist and exit (0 passed, 5 failed): nothing is armed, no "
+        "mode commanded; the same checks run before every arming",
+    )
+    proc.add_argument(
+        "--log-format",
+        choices=FORMATS,
+        default="text",
+        help="stderr log lines as text or as JSON lines (journald, log collectors)",
+    )
     proc.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
+    configure_logging(args.log_format, verbose=args.verbose)
     with options({"speed": "--speed"}):
         clock = MonotonicClock(args.speed)
     _schedule(args.cpu, args.realtime_priority)
     cfg, target = _what_to_fly(args)
-    left = None if args.fresh else OutputsWriter.in_progress(args.out, target.name)
-    if left is not None:
-        print(
-            f"etmav fly: a flight of {target.name} was left in phase {left} in {args.out}: joining "
-            "it from the vehicle's current state (--fresh starts over)",
-            file=sys.stderr,
-        )
-    target = dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
+    target = _resume(args, target)
     sysid = _system_id(args)
     _check_source(args.source_system, args.source_component)
     # Everything slow is built before the socket opens: from then on it is read at once (the
     # kernel would drop what waits behind a slow start).
     executor = AxisExecutor(cfg)
     planner = AxisPlanner(cfg) if args.planner is None else None
-    try:
-        outputs = OutputsWriter(args.out, target.name, append=target.resume)
-        tlog = TlogWriter(outputs.dir / f"{target.name}.tlog", append=target.resume)
-    except OSError as exc:
-        raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
+    outputs, tlog = _open_outputs(args, target)
     gc.collect()
     gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
     signing = _signing(cfg, args.signing_key)
@@ -213,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
         )
     except ProtocolError as exc:
         tlog.close()
-        outputs.close()
+        if outputs is not None:
+            outputs.close()
         print(f"etmav fly: {exc}", file=sys.stderr)
         return 1
     daemon = Daemon(
@@ -226,9 +234,41 @@ def run(args: argparse.Namespace) -> int:
         plan_link=plan_link,
         outputs=outputs,
         target_system=sysid,
+        preflight_only=args.preflight,
     )
     _notify_ready(args.ready_fd)
+    if args.preflight:
+        return preflight(daemon, Path(args.out) / f"{target.name}_preflight.json")
     return fly(daemon)
+
+
+def _resume(args: argparse.Namespace, target: DaemonTarget) -> DaemonTarget:
+    """A flight of this daemon's left unfinished in --out is joined (not by a preflight)."""
+    left = (
+        None if args.fresh or args.preflight else OutputsWriter.in_progress(args.out, target.name)
+    )
+    if left is not None:
+        print(
+            f"etmav fly: a flight of {target.name} was left in phase {left} in {args.out}: joining "
+            "it from the vehicle's current state (--fresh starts over)",
+            file=sys.stderr,
+        )
+    return dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
+
+
+def _open_outputs(
+    args: argparse.Namespace, target: DaemonTarget
+) -> tuple[OutputsWriter | None, TlogWriter]:
+    """The flight's outputs and tlog; a preflight writes only its tlog (and its checklist), so
+    that a flight left in --out stays the one to join."""
+    try:
+        if args.preflight:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            return None, TlogWriter(Path(args.out) / f"{target.name}_preflight.tlog")
+        outputs = OutputsWriter(args.out, target.name, append=target.resume)
+        return outputs, TlogWriter(outputs.dir / f"{target.name}.tlog", append=target.resume)
+    except OSError as exc:
+        raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
 
 
 def _what_to_fly(args: argparse.Namespace) -> tuple[DaemonConfig, DaemonTarget]:
@@ -324,7 +364,7 @@ def _schedule(cpus: list[int] | None, priority: int | None) -> None:
             raise ConfigError("--realtime-priority", f"not permitted here: {exc}") from exc
 
 
-def fly(daemon: Daemon) -> int:
+def _run_daemon(daemon: Daemon) -> int:
     """Run the daemon with SIGINT/SIGTERM turned into a clean stop; close the link at the end."""
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -332,11 +372,36 @@ def fly(daemon: Daemon) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        code = daemon.run()
+        return daemon.run()
     finally:
         for s, h in old.items():
             signal.signal(s, h)
         daemon.link.close()
+
+
+def preflight(daemon: Daemon, path: Path) -> int:
+    """The checklist only: printed line by line, written to ``path`` as JSON; 0 if it passed,
+    5 if not (no autopilot at all included), 4 if interrupted; nothing armed."""
+    t0 = daemon.clock.wall()
+    code = _run_daemon(daemon)
+    checklist = daemon.checklist()
+    wall_s = daemon.clock.wall() - t0
+    print(checklist.text())
+    print(f"({wall_s:.1f} s from the link's opening)")
+    data = {**checklist.as_json(), "exit_code": code, "wall_s": wall_s, "link": daemon.link.url}
+    try:
+        path.write_text(json.dumps(finite_json(data), indent=1) + "\n")
+    except OSError as exc:
+        raise EtmavError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    if code == EXIT_INTERRUPTED:
+        return code
+    return EXIT_OK if code == EXIT_OK and checklist.passed else EXIT_PREFLIGHT
+
+
+def fly(daemon: Daemon) -> int:
+    """Fly the scenario; the brief as one JSON line on stdout (the checklist on stderr when the
+    preflight refused the flight)."""
+    code = _run_daemon(daemon)
     res = daemon.result()
     brief = {
         k: res[k]
@@ -355,5 +420,7 @@ def fly(daemon: Daemon) -> int:
     brief["ignored"] = daemon.session.ignored.total  # others' traffic behind a router
     if code != 0 and daemon.flight.message:
         print(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", file=sys.stderr)
+    if code == EXIT_PREFLIGHT:
+        print(daemon.checklist().text(), file=sys.stderr)
     print(json.dumps(finite_json(brief)))  # NaN (no final state) becomes null: valid JSON
     return code

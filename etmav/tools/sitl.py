@@ -4,8 +4,9 @@ vehicles, one companion daemon (`etmav fly`) per vehicle, then a summary and fig
     etmav sitl                                   # configs/docking.yaml: the paper's figure 2
     etmav sitl --seed 7 --speed 2 --out out/sitl --json out/sitl/summary.json
 
-Exit codes: those of ``etmav fly`` (the worst of the daemons': 1 a failsafe, 3 outside the
-tolerance, 4 interrupted; 0 when every vehicle docked within the tolerance).
+Exit codes: those of ``etmav fly`` (the worst of the daemons': 1 a failsafe, 5 a failed
+preflight, 3 outside the tolerance, 4 interrupted; 0 when every vehicle docked within the
+tolerance).
 
 Writes into OUT: ``summary.json`` (per vehicle: final position error and speed at the end of the
 scenario, max tilt, events, failsafes, setpoints sent), one ``NAME.tlog`` per vehicle (every
@@ -28,6 +29,7 @@ from etmav.companion.flight import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_OUT_OF_TOLERANCE,
+    EXIT_PREFLIGHT,
 )
 from etmav.core import clock
 from etmav.core.defaults import resolve
@@ -140,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
 def exit_code(codes: list[int | None]) -> int:
     """The run's exit code from the daemons': a failsafe (or a daemon that died) beats a miss of
     the tolerance, which beats an interruption (see etmav fly --help)."""
-    for worst in (EXIT_FAILSAFE, EXIT_OUT_OF_TOLERANCE, EXIT_INTERRUPTED):
+    for worst in (EXIT_FAILSAFE, EXIT_PREFLIGHT, EXIT_OUT_OF_TOLERANCE, EXIT_INTERRUPTED):
         if any(c == worst or (worst == EXIT_FAILSAFE and c not in EXIT_CODES) for c in codes):
             return worst
     return EXIT_OK

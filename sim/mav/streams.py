@@ -28,6 +28,7 @@ class StreamTable:
     def __init__(self, rates_hz: Mapping[int, float]) -> None:
         self._streams: dict[int, _Stream] = {}
         self._heap: list[tuple[float, int, int]] = []
+        self._silent: frozenset[int] = frozenset()
         for msg_id, hz in rates_hz.items():
             interval = 1.0 / hz if hz > 0 else 0.0
             s = _Stream(interval, interval)
@@ -44,6 +45,11 @@ class StreamTable:
             if msg_id not in keep and st.interval_s > 0:
                 st.interval_s /= factor
                 st.default_interval_s /= factor
+
+    def silence(self, msg_ids: frozenset[int]) -> None:
+        """These streams keep their intervals (SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL) but
+        are never sent: a topic nobody publishes."""
+        self._silent = frozenset(msg_ids)
 
     def known(self, msg_id: int) -> bool:
         return msg_id in self._streams
@@ -86,7 +92,8 @@ class StreamTable:
             s = streams[msg_id]
             if s.generation != gen or s.interval_s <= 0:
                 continue
-            out.append(msg_id)
+            if msg_id not in self._silent:
+                out.append(msg_id)
             nxt = due + s.interval_s
             if nxt <= now_s:  # fell behind by more than one interval: do not burst
                 nxt = now_s + s.interval_s
