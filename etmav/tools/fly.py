@@ -37,7 +37,6 @@ import json
 import logging
 import os
 import signal
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +56,7 @@ from etmav.mav.tlog import TlogWriter
 from etmav.mav.url import check_system_id, parse_url
 from etmav.scheduler.messages import GainBook
 from etmav.scheduler.remote_link import RemotePlanLink
-from etmav.tools.logs import FORMATS, configure_logging
+from etmav.tools.logs import FORMATS, configure_logging, tell
 
 log = logging.getLogger("etmav.fly")
 
@@ -222,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
         tlog.close()
         if outputs is not None:
             outputs.close()
-        print(f"etmav fly: {exc}", file=sys.stderr)
+        tell(f"etmav fly: {exc}", args.log_format)
         return 1
     daemon = Daemon(
         cfg,
@@ -239,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
     _notify_ready(args.ready_fd)
     if args.preflight:
         return preflight(daemon, Path(args.out) / f"{target.name}_preflight.json")
-    return fly(daemon)
+    return fly(daemon, log_format=args.log_format)
 
 
 def _resume(args: argparse.Namespace, target: DaemonTarget) -> DaemonTarget:
@@ -248,10 +247,10 @@ def _resume(args: argparse.Namespace, target: DaemonTarget) -> DaemonTarget:
         None if args.fresh or args.preflight else OutputsWriter.in_progress(args.out, target.name)
     )
     if left is not None:
-        print(
+        tell(
             f"etmav fly: a flight of {target.name} was left in phase {left} in {args.out}: joining "
             "it from the vehicle's current state (--fresh starts over)",
-            file=sys.stderr,
+            args.log_format,
         )
     return dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
 
@@ -398,9 +397,9 @@ def preflight(daemon: Daemon, path: Path) -> int:
     return EXIT_OK if code == EXIT_OK and checklist.passed else EXIT_PREFLIGHT
 
 
-def fly(daemon: Daemon) -> int:
-    """Fly the scenario; the brief as one JSON line on stdout (the checklist on stderr when the
-    preflight refused the flight)."""
+def fly(daemon: Daemon, *, log_format: str = "text") -> int:
+    """Fly the scenario; the brief as one JSON line on stdout (why it failed, and the checklist
+    when the preflight refused the flight, on stderr)."""
     code = _run_daemon(daemon)
     res = daemon.result()
     brief = {
@@ -419,8 +418,8 @@ def fly(daemon: Daemon) -> int:
     brief["failsafes"] = [f["kind"] for f in res["failsafes"]]
     brief["ignored"] = daemon.session.ignored.total  # others' traffic behind a router
     if code != 0 and daemon.flight.message:
-        print(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", file=sys.stderr)
+        tell(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", log_format)
     if code == EXIT_PREFLIGHT:
-        print(daemon.checklist().text(), file=sys.stderr)
+        tell(daemon.checklist().text(), log_format)
     print(json.dumps(finite_json(brief)))  # NaN (no final state) becomes null: valid JSON
     return code

@@ -34,3 +34,12 @@ def configure_logging(fmt: str, *, verbose: bool) -> None:
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(JsonLines() if fmt == "json" else logging.Formatter(TEXT_FORMAT))
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, handlers=[handler])
+
+
+def tell(text: str, fmt: str) -> None:
+    """A message for the operator on stderr: as it is, or as a JSON line (level WARNING) when
+    the log is JSON lines, so that stderr stays one format."""
+    if fmt == "json":
+        logging.getLogger("etmav").warning("%s", text)
+    else:
+        print(text, file=sys.stderr)
