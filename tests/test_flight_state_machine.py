@@ -272,6 +272,16 @@ def test_what_is_not_a_failsafe(phase: P, o: Observation) -> None:
     assert m.phase != P.FAILED and not m.failsafes
 
 
+def test_a_position_before_the_first_attitude_is_not_a_silent_autopilot() -> None:
+    """The first position sample in, its attitude still on the way: the estimate is stale (not
+    ready), the autopilot is not silent; the daemon does not go waiting for it (a wait ends in
+    joining the flight from where the vehicle is, not in launching it)."""
+    m = machine_in(P.CONFIGURE)
+    first = obs(now=1.2, mode="HOLD", armed=False, estimate_ready=False, telemetry_stale=True)
+    assert m.step(dataclasses.replace(first, position_age_s=0.0, autopilot_age_s=0.01)) == []
+    assert m.phase == P.CONFIGURE
+
+
 def test_leaving_offboard_by_our_own_command_is_not_a_mode_change() -> None:
     m = machine_in(P.FLYING)
     m.step(obs(stop_requested="SIGINT"))

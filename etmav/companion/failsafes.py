@@ -67,9 +67,13 @@ def failsafe(
 def _link_rules(
     phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
 ) -> FailsafeRule | None:
-    # stale, and nothing else heard well after the last position: the autopilot is silent
-    silent = obs.telemetry_stale and (
-        obs.autopilot_age_s > obs.position_age_s - 0.5 * cfg.stale_after_s
+    # stale, and nothing else heard well after the last position: the autopilot is silent (an
+    # estimate not yet ready is stale too: a position in, its attitude still on the way, is not
+    # silence)
+    silent = (
+        obs.estimate_ready
+        and obs.telemetry_stale
+        and obs.autopilot_age_s > obs.position_age_s - 0.5 * cfg.stale_after_s
     )
     if obs.autopilot and (silent or obs.autopilot_age_s > cfg.heartbeat_timeout_s):
         # nothing at all from the autopilot (not just no position): it is gone, not blind
