@@ -68,8 +68,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         required=True,
         metavar="URL",
         help="udpin:HOST:PORT (PX4 SITL: udpin:127.0.0.1:14540), udpout:HOST:PORT, "
-        "or a serial device /dev/ttyACM0[:BAUD]; any may end in ?sysid=N (the autopilot's "
-        "system id, as --system-id)",
+        "or a serial port: /dev/ttyACM0[:BAUD], /dev/ttyUSB0,BAUD (MAVProxy), "
+        "serial:///dev/ttyUSB0:BAUD (MAVSDK), COM3:BAUD; 57600 baud if none (TELEM2: 921600; "
+        "pip install 'etmav[serial]'); any may end in ?sysid=N (the autopilot's system id, as "
+        "--system-id)",
     )
     link.add_argument(
         "--system-id",
