@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from etmav.mav.ignored import IgnoredTraffic
 
 log = logging.getLogger("etmav.session")
 
@@ -65,6 +68,21 @@ MAV_RESULT_NAMES = {
     5: "IN_PROGRESS",
     6: "CANCELLED",
 }
+
+
+#: MAV_PARAM_TYPE_UINT8 .. INT32: PX4 sends these byte-wise in PARAM_VALUE's float field
+#: (mavlink_parameters.cpp), not converted to a float.
+_BYTEWISE_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+
+
+def param_value(raw: float, param_type: int) -> float:
+    """A PARAM_VALUE's value: an integer type's bytes read back as that integer (PX4 packs
+    INT32 byte-wise: COM_OBL_RC_ACT = 5 arrives as the float 7e-45), a REAL32 as it is."""
+    fmt = _BYTEWISE_TYPES.get(param_type)
+    if fmt is None:
+        return float(raw)
+    data = struct.pack("<f", raw)
+    return float(struct.unpack_from(fmt, data)[0])
 
 
 def mode_name(custom_mode: int) -> str:
@@ -204,6 +222,8 @@ class Px4Session:
         self.on_mode_change = on_mode_change
         self.params: dict[str, float] = {}
         self._last_heartbeat_sent = -math.inf
+        #: what was heard and not acted on (behind a router: everyone else's traffic)
+        self.ignored = IgnoredTraffic(log)
 
     # -- incoming ------------------------------------------------------------------------------
     def _from_vehicle(self, msg: Any) -> bool:
@@ -225,9 +245,12 @@ class Px4Session:
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, now)
         elif not self._from_vehicle(msg):
+            if self.vehicle is not None:
+                self._ignore(msg, "not the autopilot")
             return
         elif kind == "COMMAND_ACK":
             if not self._for_us(msg):
+                self._ignore(msg, f"addressed to {msg.target_system}/{msg.target_component}")
                 return
             cmd = self.commands.get(int(msg.command))
             if cmd is not None and cmd.pending and int(msg.result) != MAV_RESULT_IN_PROGRESS:
@@ -242,7 +265,7 @@ class Px4Session:
                 self._on_text(now, int(msg.severity), text)
         elif kind == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode()
-            self.params[name.rstrip("\x00")] = float(msg.param_value)
+            self.params[name.rstrip("\x00")] = param_value(msg.param_value, int(msg.param_type))
 
     def _on_text(self, now: float, severity: int, text: str) -> None:
         self.statustexts.append((now, severity, text))
@@ -253,14 +276,20 @@ class Px4Session:
             if cmd.pending or (cmd.done_t is not None and now - cmd.done_t < 0.2):
                 cmd.statustext.append(text)
 
+    def _ignore(self, msg: Any, why: str) -> None:
+        self.ignored.note(msg.get_type(), (msg.get_srcSystem(), msg.get_srcComponent()), why)
+
     def _on_heartbeat(self, msg: Any, now: float) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if msg.type in _NOT_A_VEHICLE or msg.autopilot == AUTOPILOT_INVALID:
+            self._ignore(msg, f"MAV_TYPE {msg.type}: not a vehicle")
             return
         if compid != self.target_component:  # the autopilot is component 1; others can mislead
+            self._ignore(msg, f"component {compid} is not the autopilot")
             return
         if self.vehicle is None:
             if self.target_system is not None and sysid != self.target_system:
+                self._ignore(msg, f"system {sysid}, not the autopilot's {self.target_system}")
                 return
             if msg.autopilot != AUTOPILOT_PX4:
                 log.warning(
@@ -273,6 +302,7 @@ class Px4Session:
             self.target_system = sysid
             log.info("autopilot found: system %d component %d", sysid, compid)
         elif sysid != self.vehicle.system_id:
+            self._ignore(msg, f"system {sysid}, not the autopilot's {self.vehicle.system_id}")
             return
         v = self.vehicle
         old = v.mode if v.heartbeats else None
@@ -301,14 +331,21 @@ class Px4Session:
         confirmation = min(cmd.tries - 1, 255)
         self._send(self.mav.command_long_encode(sysid, compid, cmd.command, confirmation, *p))
 
-    def command(self, now: float, command: int, *params: float, queue: bool = False) -> Command:
+    def command(
+        self, now: float, command: int, *params: float, queue: bool = False, first: bool = False
+    ) -> Command:
         """Send COMMAND_LONG now, replacing any pending command with the same id; with ``queue``
         it waits until that one is answered instead (a COMMAND_ACK names only the command id, so
-        two of the same id in flight could not be told apart)."""
+        two of the same id in flight could not be told apart), at the queue's head if ``first``.
+        """
         cmd = Command(int(command), tuple(float(v) for v in params), now)
         busy = self.commands.get(cmd.command)
         if queue and busy is not None and busy.pending:
-            self._queued.setdefault(cmd.command, deque()).append(cmd)
+            q = self._queued.setdefault(cmd.command, deque())
+            if first:
+                q.appendleft(cmd)
+            else:
+                q.append(cmd)
             return cmd
         self.commands[cmd.command] = cmd
         self._send_command(cmd)
@@ -344,10 +381,25 @@ class Px4Session:
     def arm(self, now: float) -> Command:
         return self.command(now, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
-    def set_message_interval(self, now: float, msg_id: int, rate_hz: float) -> Command:
+    def set_message_interval(
+        self, now: float, msg_id: int, rate_hz: float, *, first: bool = False
+    ) -> Command:
+        """Ask for ``msg_id`` at ``rate_hz`` (0: off), after the requests before it (``first``:
+        before them); a request of the same message still waiting its turn is dropped, the
+        newest rate wins."""
         interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz  # -1: stop the stream
+        q = self._queued.get(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+        if q:
+            for old in [c for c in q if c.params[0] == float(msg_id)]:
+                q.remove(old)
+                old.result, old.done_t = "SUPERSEDED", now
         return self.command(
-            now, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), interval_us, queue=True
+            now,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            float(msg_id),
+            interval_us,
+            queue=True,
+            first=first,
         )
 
     def request_param(self, name: str) -> None:

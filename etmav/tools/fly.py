@@ -15,10 +15,17 @@ Started again with the same --out after it died in flight, it joins the flight f
 vehicle's current state (no second take-off or launch), out of HOLD (or --take-over), never out
 of PX4's own RETURN or LAND.
 
-Exit codes: 0 flown, within the scenario's tolerance at its end; 1 a failsafe ended the flight
-(or the autopilot refused it, or an I/O error); 2 bad usage or config, nothing flown; 3 flown
-to the end, outside the tolerance; 4 interrupted by SIGINT/SIGTERM (the vehicle left in HOLD or
-LAND).
+Before it arms the vehicle or takes it into OFFBOARD, the daemon runs the preflight checklist
+(etmav.companion.preflight): the autopilot answers, the streams it needs arrive at the rates asked
+(measured), MPC_THR_HOVER, COM_OF_LOSS_T and COM_OBL_RC_ACT read back, the estimate finite, the
+clock offsets agree, signing as configured. ``--preflight`` runs only that and prints it, pass or
+fail per line (OUT/NAME_preflight.json, OUT/NAME_preflight.tlog): nothing armed, no mode commanded.
+
+Exit codes: 0 flown, within the scenario's tolerance at its end (--preflight: the checklist
+passed); 1 a failsafe ended the flight (or the autopilot refused it, or an I/O error); 2 bad
+usage or config, nothing flown; 3 flown to the end, outside the tolerance; 4 interrupted by
+SIGINT/SIGTERM (the vehicle left in HOLD or LAND); 5 the preflight checklist failed (nothing
+armed, no mode commanded).
 """
 
 from __future__ import annotations
@@ -30,11 +37,12 @@ import json
 import logging
 import os
 import signal
-import sys
+from pathlib import Path
 from typing import Any
 
 from etmav.companion.daemon import WANTED_IDS, Daemon
 from etmav.companion.executor import AxisExecutor
+from etmav.companion.flight import EXIT_INTERRUPTED, EXIT_OK, EXIT_PREFLIGHT
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import finite_json
@@ -42,12 +50,15 @@ from etmav.core.clock import MonotonicClock, wall_time
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
 from etmav.core.scenario import DaemonTarget, load_scenario
-from etmav.mav.link import Link
+from etmav.mav.link import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID, Link
 from etmav.mav.signing import read_key
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.url import check_system_id, parse_url
 from etmav.scheduler.messages import GainBook
 from etmav.scheduler.remote_link import RemotePlanLink
+from etmav.tools.logs import FORMATS, configure_logging, tell
+
+log = logging.getLogger("etmav.fly")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -57,8 +68,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         required=True,
         metavar="URL",
         help="udpin:HOST:PORT (PX4 SITL: udpin:127.0.0.1:14540), udpout:HOST:PORT, "
-        "or a serial device /dev/ttyACM0[:BAUD]; any may end in ?sysid=N (the autopilot's "
-        "system id, as --system-id)",
+        "or a serial port: /dev/ttyACM0[:BAUD], /dev/ttyUSB0,BAUD (MAVProxy), "
+        "serial:///dev/ttyUSB0:BAUD (MAVSDK), COM3:BAUD; 57600 baud if none (TELEM2: 921600; "
+        "pip install 'etmav[serial]'); any may end in ?sysid=N (the autopilot's system id, as "
+        "--system-id)",
     )
     link.add_argument(
         "--system-id",
@@ -66,6 +79,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="ID",
         help="the autopilot's MAVLink system id, 1..255 (default: ?sysid=N of --connect, else the "
         "first PX4 heard); only heartbeats of its component 1 count",
+    )
+    link.add_argument(
+        "--source-system",
+        type=int,
+        default=COMPANION_SYSTEM_ID,
+        metavar="ID",
+        help=f"this companion's own MAVLink system id, 1..255 (default {COMPANION_SYSTEM_ID}; "
+        "PX4's convention for an onboard computer is the vehicle's own, MAV_SYS_ID)",
+    )
+    link.add_argument(
+        "--source-component",
+        type=int,
+        default=COMPANION_COMPONENT_ID,
+        metavar="ID",
+        help=f"this companion's component id (default {COMPANION_COMPONENT_ID}, "
+        "MAV_COMP_ID_ONBOARD_COMPUTER; 192..194 for a second to fourth onboard computer on the "
+        "same vehicle); never 1, the autopilot's",
     )
     link.add_argument(
         "--signing-key",
@@ -147,47 +177,53 @@ def _configure_process(parser: argparse.ArgumentParser) -> None:
         help="write a line to this inherited file descriptor once the link is open (etmav sitl "
         "starts the simulator after every daemon said so)",
     )
+    proc.add_argument(
+        "--preflight",
+        action="store_true",
+        help="run the preflight checklist and exit (0 passed, 5 failed): nothing is armed, no "
+        "mode commanded; the same checks run before every arming",
+    )
+    proc.add_argument(
+        "--log-format",
+        choices=FORMATS,
+        default="text",
+        help="stderr log lines as text or as JSON lines (journald, log collectors)",
+    )
     proc.add_argument("-v", "--verbose", action="store_true", help="log every phase and command")
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
+    configure_logging(args.log_format, verbose=args.verbose)
     with options({"speed": "--speed"}):
         clock = MonotonicClock(args.speed)
     _schedule(args.cpu, args.realtime_priority)
     cfg, target = _what_to_fly(args)
-    left = None if args.fresh else OutputsWriter.in_progress(args.out, target.name)
-    if left is not None:
-        print(
-            f"etmav fly: a flight of {target.name} was left in phase {left} in {args.out}: joining "
-            "it from the vehicle's current state (--fresh starts over)",
-            file=sys.stderr,
-        )
-    target = dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
+    target = _resume(args, target)
     sysid = _system_id(args)
+    _check_source(args.source_system, args.source_component)
     # Everything slow is built before the socket opens: from then on it is read at once (the
     # kernel would drop what waits behind a slow start).
     executor = AxisExecutor(cfg)
     planner = AxisPlanner(cfg) if args.planner is None else None
-    try:
-        outputs = OutputsWriter(args.out, target.name, append=target.resume)
-        tlog = TlogWriter(outputs.dir / f"{target.name}.tlog", append=target.resume)
-    except OSError as exc:
-        raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
+    outputs, tlog = _open_outputs(args, target)
     gc.collect()
     gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
     signing = _signing(cfg, args.signing_key)
     try:
         plan_link = _plan_link(args.planner, sysid, cfg, signing)
-        link = Link(args.connect, tlog=tlog, wanted_ids=WANTED_IDS, signing=signing)
+        link = Link(
+            args.connect,
+            system_id=args.source_system,
+            component_id=args.source_component,
+            tlog=tlog,
+            wanted_ids=WANTED_IDS,
+            signing=signing,
+        )
     except ProtocolError as exc:
         tlog.close()
-        outputs.close()
-        print(f"etmav fly: {exc}", file=sys.stderr)
+        if outputs is not None:
+            outputs.close()
+        tell(f"etmav fly: {exc}", args.log_format)
         return 1
     daemon = Daemon(
         cfg,
@@ -199,9 +235,41 @@ def run(args: argparse.Namespace) -> int:
         plan_link=plan_link,
         outputs=outputs,
         target_system=sysid,
+        preflight_only=args.preflight,
     )
     _notify_ready(args.ready_fd)
-    return fly(daemon)
+    if args.preflight:
+        return preflight(daemon, Path(args.out) / f"{target.name}_preflight.json")
+    return fly(daemon, log_format=args.log_format)
+
+
+def _resume(args: argparse.Namespace, target: DaemonTarget) -> DaemonTarget:
+    """A flight of this daemon's left unfinished in --out is joined (not by a preflight)."""
+    left = (
+        None if args.fresh or args.preflight else OutputsWriter.in_progress(args.out, target.name)
+    )
+    if left is not None:
+        tell(
+            f"etmav fly: a flight of {target.name} was left in phase {left} in {args.out}: joining "
+            "it from the vehicle's current state (--fresh starts over)",
+            args.log_format,
+        )
+    return dataclasses.replace(target, resume=left is not None, take_over=args.take_over)
+
+
+def _open_outputs(
+    args: argparse.Namespace, target: DaemonTarget
+) -> tuple[OutputsWriter | None, TlogWriter]:
+    """The flight's outputs and tlog; a preflight writes only its tlog (and its checklist), so
+    that a flight left in --out stays the one to join."""
+    try:
+        if args.preflight:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            return None, TlogWriter(Path(args.out) / f"{target.name}_preflight.tlog")
+        outputs = OutputsWriter(args.out, target.name, append=target.resume)
+        return outputs, TlogWriter(outputs.dir / f"{target.name}.tlog", append=target.resume)
+    except OSError as exc:
+        raise EtmavError(f"cannot write into --out {args.out}: {exc.strerror or exc}") from exc
 
 
 def _what_to_fly(args: argparse.Namespace) -> tuple[DaemonConfig, DaemonTarget]:
@@ -253,6 +321,23 @@ def _system_id(args: argparse.Namespace) -> int | None:
     return sysid if sysid is not None else url_sysid
 
 
+def _check_source(system_id: int, component_id: int) -> None:
+    """Our own ids: a system id, and a component that is not an autopilot (PX4 takes component 1
+    of its own system for itself) nor the broadcast address 0."""
+    check_system_id(system_id, "--source-system")
+    if not 2 <= component_id <= 255:
+        raise ConfigError(
+            "--source-component",
+            f"must be in 2..255 (0 is the broadcast address, 1 the autopilot), got {component_id}",
+        )
+    if not 191 <= component_id <= 194:
+        log.warning(
+            "--source-component %d is not an onboard computer's id (MAV_COMP_ID_ONBOARD_COMPUTER"
+            " 191..194): routers and ground stations may take this companion for something else",
+            component_id,
+        )
+
+
 def _notify_ready(fd: int | None) -> None:
     """Tell whoever started us (``etmav sitl``) that the socket is open and being read."""
     if fd is None:
@@ -280,7 +365,7 @@ def _schedule(cpus: list[int] | None, priority: int | None) -> None:
             raise ConfigError("--realtime-priority", f"not permitted here: {exc}") from exc
 
 
-def fly(daemon: Daemon) -> int:
+def _run_daemon(daemon: Daemon) -> int:
     """Run the daemon with SIGINT/SIGTERM turned into a clean stop; close the link at the end."""
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -288,11 +373,36 @@ def fly(daemon: Daemon) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        code = daemon.run()
+        return daemon.run()
     finally:
         for s, h in old.items():
             signal.signal(s, h)
         daemon.link.close()
+
+
+def preflight(daemon: Daemon, path: Path) -> int:
+    """The checklist only: printed line by line, written to ``path`` as JSON; 0 if it passed,
+    5 if not (no autopilot at all included), 4 if interrupted; nothing armed."""
+    t0 = daemon.clock.wall()
+    code = _run_daemon(daemon)
+    checklist = daemon.checklist()
+    wall_s = daemon.clock.wall() - t0
+    print(checklist.text())
+    print(f"({wall_s:.1f} s from the link's opening)")
+    data = {**checklist.as_json(), "exit_code": code, "wall_s": wall_s, "link": daemon.link.url}
+    try:
+        path.write_text(json.dumps(finite_json(data), indent=1) + "\n")
+    except OSError as exc:
+        raise EtmavError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    if code == EXIT_INTERRUPTED:
+        return code
+    return EXIT_OK if code == EXIT_OK and checklist.passed else EXIT_PREFLIGHT
+
+
+def fly(daemon: Daemon, *, log_format: str = "text") -> int:
+    """Fly the scenario; the brief as one JSON line on stdout (why it failed, and the checklist
+    when the preflight refused the flight, on stderr)."""
+    code = _run_daemon(daemon)
     res = daemon.result()
     brief = {
         k: res[k]
@@ -308,7 +418,10 @@ def fly(daemon: Daemon) -> int:
     }
     brief["events"] = len(res["events"])
     brief["failsafes"] = [f["kind"] for f in res["failsafes"]]
+    brief["ignored"] = daemon.session.ignored.total  # others' traffic behind a router
     if code != 0 and daemon.flight.message:
-        print(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", file=sys.stderr)
+        tell(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", log_format)
+    if code == EXIT_PREFLIGHT:
+        tell(daemon.checklist().text(), log_format)
     print(json.dumps(finite_json(brief)))  # NaN (no final state) becomes null: valid JSON
     return code

@@ -4,8 +4,9 @@ vehicles, one companion daemon (`etmav fly`) per vehicle, then a summary and fig
     etmav sitl                                   # configs/docking.yaml: the paper's figure 2
     etmav sitl --seed 7 --speed 2 --out out/sitl --json out/sitl/summary.json
 
-Exit codes: those of ``etmav fly`` (the worst of the daemons': 1 a failsafe, 3 outside the
-tolerance, 4 interrupted; 0 when every vehicle docked within the tolerance).
+Exit codes: those of ``etmav fly`` (the worst of the daemons': 1 a failsafe, 5 a failed
+preflight, 3 outside the tolerance, 4 interrupted; 0 when every vehicle docked within the
+tolerance).
 
 Writes into OUT: ``summary.json`` (per vehicle: final position error and speed at the end of the
 scenario, max tilt, events, failsafes, setpoints sent), one ``NAME.tlog`` per vehicle (every
@@ -36,6 +37,7 @@ from etmav.companion.flight import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_OUT_OF_TOLERANCE,
+    EXIT_PREFLIGHT,
 )
 from etmav.core import clock
 from etmav.core.defaults import resolve
@@ -43,6 +45,7 @@ from etmav.core.errors import EtmavError, options
 from etmav.core.scenario import read_scenario
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
+from etmav.tools.sitl_serial import configure_serial, fly_serial, serial_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -92,6 +95,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     configure_channel(parser.add_argument_group("the plan links' shared channel"))
     _configure_signing(parser.add_argument_group("MAVLink 2 signing"))
+    configure_serial(parser.add_argument_group("serial lines (the companion on TELEM2)"))
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("-v", "--verbose", action="store_true", help="daemons log their phases")
 
@@ -118,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = read_scenario(source.reader())
     names = {"seed": "--seed", "duration_s": "--duration", "speed": "--speed"}
     opts_names = {"port_offset": "--port-offset", "external_planner": "--planner"}
+    opts_names |= {"serial": "--serial", "baud": "--baud", "corrupt": "--serial-corrupt"}
     with options(names | opts_names | CHANNEL_OPTIONS | {"channel": "--channel"}):
         if args.seed is not None:
             scenario = scenario.with_seed(args.seed)
@@ -134,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
             signing_key=args.signing_key,
             gcs_link=args.gcs_link,
         )
+        line = serial_options(args)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -142,7 +148,10 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise EtmavError(f"cannot write into --out {out}: {exc.strerror or exc}") from exc
     wall = clock.MonotonicClock()
-    summary = fly_scenario(scenario, out, opts, source.text)
+    if line is None:
+        summary = fly_scenario(scenario, out, opts, source.text)
+    else:
+        summary = fly_serial(scenario, out, opts, line, source.text)
     summary["wall_s"] = wall.wall()
     text = json.dumps(summary, indent=1) + "\n"
     (out / "summary.json").write_text(text)
@@ -162,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
 def exit_code(codes: list[int | None]) -> int:
     """The run's exit code from the daemons': a failsafe (or a daemon that died) beats a miss of
     the tolerance, which beats an interruption (see etmav fly --help)."""
-    for worst in (EXIT_FAILSAFE, EXIT_OUT_OF_TOLERANCE, EXIT_INTERRUPTED):
+    for worst in (EXIT_FAILSAFE, EXIT_PREFLIGHT, EXIT_OUT_OF_TOLERANCE, EXIT_INTERRUPTED):
         if any(c == worst or (worst == EXIT_FAILSAFE and c not in EXIT_CODES) for c in codes):
             return worst
     return EXIT_OK
