@@ -272,6 +272,27 @@ def test_what_is_not_a_failsafe(phase: P, o: Observation) -> None:
     assert m.phase != P.FAILED and not m.failsafes
 
 
+def test_positions_without_an_attitude_yet_are_no_silent_autopilot() -> None:
+    """A lossy link (40 %): the first position is in, the first attitude not yet, frames flow;
+    that is neither a lost autopilot (no wait, no rejoin) nor a failsafe."""
+    m = machine_in(P.CONFIGURE)
+    lossy = obs(now=1.2, mode="HOLD", armed=False, estimate_ready=False, telemetry_stale=True)
+    assert m.step(dataclasses.replace(lossy, position_age_s=0.01, autopilot_age_s=0.01)) == []
+    assert m.phase == P.CONFIGURE and not m.failsafes and not m.outages
+
+
+def test_an_autopilot_lost_before_engaging_means_a_fresh_start_on_its_return() -> None:
+    """Lost while configuring: once it is back, the launch is flown (nothing to join yet)."""
+    m = machine_in(P.CONFIGURE, LAUNCHED)
+    gone = obs(now=1.2, mode="HOLD", armed=False, autopilot_age_s=3.5, heartbeat_age_s=3.5)
+    assert kinds(m.step(gone)) == ["StopStream"] and m.phase == P.WAITING
+    assert kinds(m.step(obs(now=2.0, mode="HOLD", armed=False))) == ["RequestStreams"]
+    m.step(obs(now=2.1, mode="HOLD", armed=False))  # the estimate: prestream
+    assert kinds(m.step(obs(now=4.0, mode="HOLD", armed=False))) == ["Arm"]
+    assert kinds(m.step(obs(now=4.1, mode="HOLD", command=C.ACCEPTED))) == ["SetMode(OFFBOARD)"]
+    assert kinds(m.step(obs(now=4.2, vehicle_t=9.0, command=C.ACCEPTED))) == ["Launch"]
+
+
 def test_leaving_offboard_by_our_own_command_is_not_a_mode_change() -> None:
     m = machine_in(P.FLYING)
     m.step(obs(stop_requested="SIGINT"))

@@ -67,9 +67,12 @@ def failsafe(
 def _link_rules(
     phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
 ) -> FailsafeRule | None:
-    # stale, and nothing else heard well after the last position: the autopilot is silent
-    silent = obs.telemetry_stale and (
-        obs.autopilot_age_s > obs.position_age_s - 0.5 * cfg.stale_after_s
+    # the position stale, and nothing else heard well after it: the autopilot is silent (an
+    # attitude not yet or no longer in while positions come is no silence: a lossy link)
+    silent = (
+        obs.telemetry_stale
+        and obs.position_age_s > cfg.stale_after_s
+        and obs.autopilot_age_s > obs.position_age_s - 0.5 * cfg.stale_after_s
     )
     if obs.autopilot and (silent or obs.autopilot_age_s > cfg.heartbeat_timeout_s):
         # nothing at all from the autopilot (not just no position): it is gone, not blind

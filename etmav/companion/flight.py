@@ -26,6 +26,7 @@ failsafe ended it; 3 flown to the end, outside the tolerance; 4 interrupted by a
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 from etmav.companion.actions import (
@@ -326,7 +327,8 @@ class FlightStateMachine:
         heard_since = obs.now - obs.heartbeat_age_s > lost  # a heartbeat after the loss
         if heard_since and obs.autopilot_age_s < self.cfg.stale_after_s:
             self.outages.append((lost, obs.now))
-            self._m.joining = True  # configure it again (it may have restarted), then join
+            # configure it again (it may have restarted), then join the flight, if it had begun
+            self._m.joining = self._m.joining or self._fs.engaged_at < math.inf
             self._fs = FailsafeMemory()  # its mode and arming are news, not someone's change
             self._to(Phase.CONFIGURE, obs.now, "the autopilot is back")
             return [RequestStreams()]
