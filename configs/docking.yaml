@@ -51,6 +51,8 @@ session:
   heartbeat_timeout_s: 3.0      # no frame at all from the autopilot for this long: it is lost
   reconnect_window_s: 10.0      # ... and waited for this long before that is a failsafe
   connect_timeout_s: 30.0
+  command_tries: 10             # 0.5 s apart (PX4's timing; PX4 and MAVSDK give up after 4): at
+                                # 40 % loss each way a try is answered with p = 0.36, 4 fail 17 %
   end_action: hold              # at the end of the scenario: hold | land
   signal_action: hold           # on SIGINT/SIGTERM: hold | land
 scenario:

@@ -281,3 +281,5 @@ def test_below_the_threshold_a_delay_changes_nothing() -> None:
     assert isinstance(a, Composed) and isinstance(b, Composed) and a.setpoint == b.setpoint
     c = comp.compose(ref, 1.0, 0.995, LEVEL, 0.0, delay_s=0.1)
     assert isinstance(c, Composed) and c.setpoint != a.setpoint
+    # when each acts on the vehicle (the thrust model's input time): one round trip later
+    assert (a.acts_t_s, b.acts_t_s, c.acts_t_s) == (1.0, 1.0, pytest.approx(1.1))

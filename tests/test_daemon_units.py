@@ -131,6 +131,8 @@ def test_docking_config_is_the_papers_demo() -> None:
         (("setpoint", "rate_hz"), 1.0, "setpoint.rate_hz"),
         (("limits", "max_tilt_deg"), 95, "limits.max_tilt_deg"),
         (("session", "end_action"), "fight", "session.end_action"),
+        (("session", "command_tries"), 0, "session.command_tries"),
+        (("session", "command_tries"), 2.5, "session.command_tries"),
         (("vehicles", 1, "target_ned_m"), [0, 0], "vehicles[1].target_ned_m"),
         (("scenario", "bogus"), 1, "scenario.bogus"),
         (("telemetry", "rates_hz", "GPS_RAW_INT"), 5, "telemetry.rates_hz.GPS_RAW_INT"),

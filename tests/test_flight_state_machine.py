@@ -293,6 +293,26 @@ def test_an_autopilot_lost_before_engaging_means_a_fresh_start_on_its_return() -
     assert kinds(m.step(obs(now=4.2, vehicle_t=9.0, command=C.ACCEPTED))) == ["Launch"]
 
 
+def test_a_lost_ack_is_made_good_by_the_heartbeat_heard_after_the_command() -> None:
+    """On a lossy link the COMMAND_ACK may never come: a heartbeat heard after the command that
+    shows it done (armed; OFFBOARD and armed) is as good; one heard before it is not."""
+    m = machine_in(P.ARMING)  # armed at local 3.0
+    timed_out = obs(now=5.1, mode="HOLD", command=C.REFUSED, command_text="command 400 -> TIMEOUT")
+    assert kinds(m.step(dataclasses.replace(timed_out, heartbeat_age_s=0.3))) == [
+        "SetMode(OFFBOARD)"
+    ]
+    assert m.phase == P.ENGAGING  # since local 5.1
+    before = obs(now=5.3, command=C.PENDING, heartbeat_age_s=0.3)  # heard at 5.0: before it
+    assert m.step(before) == [] and m.phase == P.ENGAGING
+    after = obs(now=7.2, command=C.REFUSED, command_text="command 176 -> TIMEOUT")
+    assert kinds(m.step(dataclasses.replace(after, heartbeat_age_s=0.5))) == ["StartScenario"]
+    assert m.phase == P.FLYING and not m.failsafes
+    unheard = machine_in(P.ENGAGING)
+    stale = obs(now=5.0, command=C.REFUSED, command_text="TIMEOUT", heartbeat_age_s=2.0)
+    unheard.step(stale)  # the OFFBOARD it shows was heard before the command: no evidence
+    assert [f.kind for f in unheard.failsafes] == ["offboard_refused"]
+
+
 def test_leaving_offboard_by_our_own_command_is_not_a_mode_change() -> None:
     m = machine_in(P.FLYING)
     m.step(obs(stop_requested="SIGINT"))

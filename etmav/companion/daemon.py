@@ -84,7 +84,9 @@ class Daemon:
         target_system: int | None = None,
     ) -> None:
         self.cfg, self.target, self.link, self.clock = cfg, target, link, clock
-        self.session = Px4Session(link.mav, link.send, target_system=target_system)
+        self.session = Px4Session(
+            link.mav, link.send, target_system=target_system, tries=cfg.command_tries
+        )
         self.flight = FlightStateMachine(cfg, target)
         self.pacer = StreamPacer(cfg.setpoint_rate_hz)
         self.timebase = TimeBaseMonitor()
@@ -389,7 +391,7 @@ class Daemon:
         c.rejected_in_row = 0
         comp.sent(vt, sp.rates_frd_rad_s)
         self.pacer.sent(now, est.newest_sample_t_s, deadline=deadline)
-        est.on_thrust_command(sp.thrust_norm, vt)
+        est.on_thrust_command(sp.thrust_norm, res.acts_t_s)  # the thrust model's input then
         if controlled:
             f, g = self.flight, est.target_ned_m
             t = self.recorder.trace_time(vt, f.scenario_t0, f.launch_t0)

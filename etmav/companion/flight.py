@@ -242,15 +242,23 @@ class FlightStateMachine:
             )
         return None
 
+    def _heard_since_phase(self, obs: Observation) -> bool:
+        """A heartbeat heard after this phase's command went out: the state in force (PX4
+        switches before it acknowledges; on a lossy link the ACK may never come)."""
+        return obs.now - obs.heartbeat_age_s > self._m.phase_t
+
     def _arming(self, obs: Observation) -> list[Action]:
-        if obs.command == CommandState.PENDING:
+        armed = obs.armed and self._heard_since_phase(obs)
+        if obs.command == CommandState.PENDING and not armed:
             return []
-        if obs.command != CommandState.ACCEPTED:
+        if obs.command != CommandState.ACCEPTED and not armed:
             return self._refused(obs, "arm_refused")
         self._to(Phase.ENGAGING, obs.now, "armed")
         return [SetMode("OFFBOARD")]
 
     def _engaging(self, obs: Observation) -> list[Action]:
+        if obs.mode == "OFFBOARD" and obs.armed and self._heard_since_phase(obs):
+            return self._engaged(obs)
         if obs.command == CommandState.PENDING:
             return []
         if obs.command != CommandState.ACCEPTED:

@@ -44,10 +44,12 @@ class SetpointCounters:
 
 @dataclass(frozen=True)
 class Composed:
-    """A setpoint ready for the wire, and the reference it answers (for the trace)."""
+    """A setpoint ready for the wire, the reference it answers (for the trace), and the vehicle
+    time it acts at (sent at ``vehicle_t``, it reaches the vehicle one round trip later)."""
 
     setpoint: RateSetpoint
     reference: tuple[Reference, ...]
+    acts_t_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -133,7 +135,7 @@ class SetpointComposer:
         )
         if not ok:
             return Rejected(f"setpoint out of limits or not finite: {sp}")
-        return Composed(sp, tuple(ref))
+        return Composed(sp, tuple(ref), vehicle_t + d)
 
 
 def _turned(

@@ -21,6 +21,9 @@ from etmav.vehicle.kalman import KalmanConfig
 PX4_OFFBOARD_LOSS_S = 1.0
 PX4_MIN_SETPOINT_RATE_HZ = 2.0
 END_ACTIONS = ("hold", "land")
+#: PX4's own command sender (mavlink_command_sender.h: TIMEOUT_US 0.5 s, RETRIES 3) and MAVSDK's:
+#: 4 tries in all, 0.5 s apart.
+PX4_COMMAND_TRIES = 4
 #: ``per_axis``: three independent event-triggered controllers (the paper); ``full``: the 9-state
 #: vehicle, one trigger on |x - x*|_W over all nine components (and the first timer of the three),
 #: so that every event re-plans the three axes together (three plan messages, one per axis).
@@ -115,6 +118,9 @@ class DaemonConfig:
     #: a report the planner has not answered for this long (vehicle s) makes the executor hold
     #: the target with its own LQR law once the current plan ends (a planner elsewhere)
     planner_timeout_s: float = 0.5
+    #: tries of a command (0.5 s apart, PX4's timing) before it times out: a lossy link needs
+    #: more than PX4's 4 (at 40 % loss each way a try is answered with p = 0.36)
+    command_tries: int = PX4_COMMAND_TRIES
 
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
@@ -144,6 +150,8 @@ class DaemonConfig:
         check_number("reconnect_window_s", self.reconnect_window_s, ge=0, unit="s")
         check_number("planner_timeout_s", self.planner_timeout_s, gt=0, le=10, unit="s")
         check_number("prestream_s", self.prestream_s, ge=1.0, unit="s (PX4's docs)")
+        if not (isinstance(self.command_tries, int) and 1 <= self.command_tries <= 100):
+            raise ParameterError("command_tries", f"must be in 1..100, got {self.command_tries!r}")
         check_choice("end_action", self.end_action, END_ACTIONS)
         check_choice("signal_action", self.signal_action, END_ACTIONS)
 
@@ -184,7 +192,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
         "setpoint_rate_hz": (sp, "rate_hz"),
         **{f: (est, f) for f in ("acc_source", "acc_filter_tau_s", "thrust_time_constant_s")},
         "stale_after_s": (tel, "stale_after_s"),
-        **{f: (ses, f) for f in _SESSION_KEYS},
+        **{f: (ses, f) for f in (*_SESSION_KEYS, "command_tries")},
     }
     with r.rules(paths):
         jerk = veh.vector("max_jerk_m_s3", 3, d.max_jerk_m_s3)
@@ -203,6 +211,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
             end_action=ses.str("end_action", d.end_action),
             signal_action=ses.str("signal_action", d.signal_action),
+            command_tries=ses.int("command_tries", d.command_tries),
             acc_source=est.str("acc_source", d.acc_source),
             **{f: sp.float(f, getattr(d, f)) for f in _SETPOINT_KEYS if f != "hover_thrust"},
             **{
