@@ -14,7 +14,13 @@ from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import TRACE_COLUMNS, Recorder
-from etmav.companion.setpoint import Composed, Rejected, SetpointComposer
+from etmav.companion.setpoint import (
+    TYPE_MASK_ATTITUDE_THRUST,
+    Composed,
+    Rejected,
+    SetpointComposer,
+    wire_values,
+)
 from etmav.companion.timebase import TimeBaseMonitor
 from etmav.control.controller import MODE_LQR, EventReport
 from etmav.core.daemon_config import DaemonConfig
@@ -22,6 +28,7 @@ from etmav.core.scenario import DaemonTarget
 from etmav.scheduler.messages import GainBook, PlanLinkCodec, ReportMessage
 from etmav.scheduler.plan_link import InProcessPlanLink
 from etmav.vehicle.estimation import StateSample
+from etmav.vehicle.flatness import quat_to_rot, yaw_rad
 
 LEVEL = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
@@ -169,6 +176,24 @@ def test_the_full_model_fires_on_the_joint_error_below_each_axis_threshold() -> 
     assert ex.check(_sample(0.3, off), link) == 3
 
 
+def test_the_largest_divergence_from_the_plans_of_a_leg_is_kept() -> None:
+    """|p - p*| of the plan in force at each checked sample; the largest of the leg is kept
+    (the launch's quintics do not count), a new leg starts from zero."""
+    cfg = DaemonConfig(hover_thrust=0.5)
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
+    planner.serve(link)
+    ex.accept(link)
+    for t, dp in ((0.1, (0.03, 0.0, 0.0)), (0.2, (0.03, 0.04, 0.0)), (0.3, (0.0, 0.0, 0.01))):
+        x = np.array([r[:3] for r in ex.reference(t)])
+        x[:, 0] += dp
+        ex.check(_sample(t, x), link)
+        assert ex.divergence_m == pytest.approx(math.hypot(*dp))
+    assert ex.max_divergence_m == pytest.approx(0.05)
+    ex.request_plans(link, 1.0, np.zeros((3, 3)))
+    assert ex.max_divergence_m == 0.0
+
+
 class _WireLink(InProcessPlanLink):
     """The in-process link whose reports must also pack into the dialect (as over UDP)."""
 
@@ -283,3 +308,39 @@ def test_below_the_threshold_a_delay_changes_nothing() -> None:
     assert isinstance(c, Composed) and c.setpoint != a.setpoint
     # when each acts on the vehicle (the thrust model's input time): one round trip later
     assert (a.acts_t_s, b.acts_t_s, c.acts_t_s) == (1.0, 1.0, pytest.approx(1.1))
+
+
+def test_the_attitude_mode_sends_the_plans_attitude_ahead_of_the_onboard_loop() -> None:
+    """setpoint.mode attitude: the attitude that tilts the thrust onto a* - g (drag included) at
+    acts + hold + attitude_lead_s, the heading held, the measured attitude unused; on the wire a
+    quaternion with type_mask 7 (PX4 ignores the rates)."""
+    cfg = DaemonConfig(
+        hover_thrust=0.5, setpoint_mode="attitude", attitude_lead_s=0.15, linear_drag_1_s=1.0
+    )
+    comp = SetpointComposer(cfg, 0.5)
+
+    def ref(t: float) -> list[tuple[float, float, float, float]]:
+        return [(0.0, 0.2, 0.5 * t, 0.5), (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)]
+
+    tilted = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0))  # yawed 90 deg: not used
+    got = comp.compose(ref, 2.0, 1.99, tilted, 0.3, delay_s=0.1)
+    assert isinstance(got, Composed) and got.acts_t_s == pytest.approx(2.1)
+    sp = got.setpoint
+    assert sp.quat_wxyz is not None
+    rot = quat_to_rot(np.array(sp.quat_wxyz))
+    t_att = 2.1 + 0.01 + 0.15  # acts + half a period (50 Hz) + the lead
+    a_n = 0.5 * t_att + 0.2  # a* + drag x v*
+    b = np.array([a_n, 0.0, -9.80665]) / math.hypot(a_n, 9.80665)
+    np.testing.assert_allclose(rot @ np.array([0.0, 0.0, -1.0]), b, atol=1e-12)
+    assert yaw_rad(rot) == pytest.approx(0.3)
+    assert got.reference[0][2] == pytest.approx(0.5 * 2.1)  # the trace: the plan when it acts
+    same = comp.compose(ref, 2.0, 1.99, LEVEL, 0.3, delay_s=0.1)
+    assert isinstance(same, Composed) and same.setpoint == sp  # no feedback on the attitude
+    values = wire_values(sp, 2000, 1, 1)
+    assert values[1:5] == sp.quat_wxyz and values[5:8] == (0.0, 0.0, 0.0)
+    assert values[-1] == TYPE_MASK_ATTITUDE_THRUST == 7
+    rates = SetpointComposer(DaemonConfig(hover_thrust=0.5), 0.5).compose(
+        ref, 2.0, 1.99, LEVEL, 0.3
+    )
+    assert isinstance(rates, Composed) and rates.setpoint.quat_wxyz is None
+    assert wire_values(rates.setpoint, 2000, 1, 1)[-1] == 128

@@ -132,6 +132,8 @@ def test_docking_config_is_the_papers_demo() -> None:
         (("limits", "max_tilt_deg"), 95, "limits.max_tilt_deg"),
         (("session", "end_action"), "fight", "session.end_action"),
         (("session", "command_tries"), 0, "session.command_tries"),
+        (("setpoint", "mode"), "angles", "setpoint.mode"),
+        (("setpoint", "attitude_lead_s"), 0.9, "setpoint.attitude_lead_s"),
         (("session", "command_tries"), 2.5, "session.command_tries"),
         (("vehicles", 1, "target_ned_m"), [0, 0], "vehicles[1].target_ned_m"),
         (("scenario", "bogus"), 1, "scenario.bogus"),

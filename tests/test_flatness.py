@@ -15,10 +15,12 @@ from etmav.vehicle.flatness import (
     InputTransform,
     SetpointLimits,
     TransformConfig,
+    attitude_target,
     input_matrix,
     input_matrix_pinv,
     jerk_to_rates,
     quat_to_rot,
+    rot_to_quat,
     skew,
     thrust_from_acceleration,
     tilt_rad,
@@ -249,3 +251,48 @@ def test_feedforward_may_not_tilt_beyond_the_limit() -> None:
     # below the limit the feed-forward is the plan's, whatever its direction
     upright = tf([0.0, 0.0, 0.0], [0.0, 3.0, 0.0], np.eye(3))
     assert "tilt_feedforward" not in upright.clipped and upright.rates_frd_rad_s[0] != 0.0
+
+
+def test_rot_to_quat_is_scipys_with_a_non_negative_w() -> None:
+    rng = np.random.default_rng(11)
+    rots = [Rotation.random(random_state=int(rng.integers(1 << 31))) for _ in range(200)]
+    rots += [Rotation.from_euler("ZYX", e) for e in ([math.pi, 0, 0], [0, math.pi, 0], [0, 0, 3.1])]
+    for rot in rots:
+        q = rot_to_quat(rot.as_matrix())
+        x, y, z, w = rot.as_quat()
+        want = np.array([w, x, y, z]) * (1.0 if w >= 0 else -1.0)
+        np.testing.assert_allclose(q, want, atol=1e-12)
+        assert q[0] >= 0
+
+
+def test_attitude_target_puts_the_thrust_on_the_plan_with_the_heading_held() -> None:
+    """R r = (a* - g) / |a* - g|, yaw = the heading asked, the rates (15) at that attitude, and
+    the thrust from the thrust-time acceleration; the tilt limit and thrust bounds clip."""
+    cfg = TransformConfig(hover_thrust=0.5)
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        acc, jerk = rng.uniform(-3, 3, size=3), rng.uniform(-1, 1, size=3)
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        sp = attitude_target(acc, jerk, yaw, acc, cfg)
+        assert sp.quat_wxyz is not None and sp.is_finite()
+        rot = quat_to_rot(np.array(sp.quat_wxyz))
+        mu, b = thrust_from_acceleration(acc)
+        if "tilt" in sp.clipped:
+            assert tilt_rad(rot) == pytest.approx(cfg.limits.max_tilt_rad, abs=1e-9)
+        else:
+            np.testing.assert_allclose(rot @ THRUST_AXIS_FRD, b, atol=1e-12)
+            _, om = jerk_to_rates(jerk, rot, mu)
+            np.testing.assert_allclose(sp.rates_frd_rad_s[:2], om[:2], atol=1e-12)
+            assert sp.rates_frd_rad_s[2] == 0.0
+        assert yaw_rad(rot) == pytest.approx(yaw, abs=1e-9)
+        assert sp.thrust_norm == pytest.approx(min(0.9, max(0.05, 0.5 * mu / 9.80665)))
+    hover = attitude_target(np.zeros(3), np.zeros(3), 0.4, np.ones(3), cfg)
+    np.testing.assert_allclose(
+        quat_to_rot(np.array(hover.quat_wxyz)),
+        Rotation.from_euler("ZYX", [0.4, 0, 0]).as_matrix(),
+        atol=1e-12,
+    )
+    assert hover.thrust_norm == pytest.approx(0.5 * math.sqrt(2 + (1 - 9.80665) ** 2) / 9.80665)
+    counts = {"tilt": 0, "thrust": 0}
+    attitude_target(np.array([30.0, 0, 0]), np.zeros(3), 0.0, np.array([0, 0, -30.0]), cfg, counts)
+    assert counts == {"tilt": 1, "thrust": 1}

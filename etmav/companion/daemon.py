@@ -411,6 +411,7 @@ class Daemon:
             dataclasses.asdict(self.link.counters),
             [t for _, _, t in self.session.statustexts],
             self.executor.local_holds,
+            self.executor.max_divergence_m,
         )
 
     def write_outputs(self) -> None:

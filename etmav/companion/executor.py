@@ -80,14 +80,16 @@ class AxisExecutor:
         #: plans made here because the planner did not answer (the outage's record)
         self.local_holds: list[tuple[float, int]] = []  # (vehicle time, axis)
         self._launch: list[QuinticReference] | None = None
-        #: |p - p*| over the axes at the newest checked sample (m)
+        #: |p - p*| over the axes at the newest checked sample (m), and its largest on the
+        #: plans of the current leg (the launch's quintics not counted)
         self.divergence_m = 0.0
+        self.max_divergence_m = 0.0
 
     # -- plans in -------------------------------------------------------------------------------
     def request_plans(self, link: PlanLink, t: float, x: np.ndarray) -> None:
         """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a))."""
         self._launch = None
-        self.divergence_m = 0.0
+        self.divergence_m = self.max_divergence_m = 0.0
         for axis in range(3):
             self._send(link, axis, _report(0, t, x[axis], START))
 
@@ -159,6 +161,7 @@ class AxisExecutor:
             )
         if self._launch is not None or not self.has_plans:
             return 0
+        self.max_divergence_m = max(self.max_divergence_m, self.divergence_m)
         if self.full:
             return self._check_full(st, link)
         sent = 0

@@ -24,6 +24,7 @@ def flight_result(
     link_counters: dict[str, Any],
     statustexts: list[str],
     local_holds: list[tuple[float, int]],
+    max_divergence_m: float = 0.0,
 ) -> FlightResult:
     est, comp = telemetry.estimator, telemetry.composer
     t0 = flight.scenario_t0
@@ -57,4 +58,6 @@ def flight_result(
         ],
         link=link_counters,
         statustext=statustexts,
+        # the largest |p - p*| of the plan in force over the scenario (the divergence failsafe's)
+        max_divergence_m=max_divergence_m,
     )

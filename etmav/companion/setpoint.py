@@ -1,12 +1,29 @@
-"""The setpoint composer: the plan's reference and the measured attitude into one body-rate and
-thrust setpoint (SET_ATTITUDE_TARGET) within the limits, or a rejection saying why.
+"""The setpoint composer: the plan's reference (and, for body rates, the measured attitude) into
+one SET_ATTITUDE_TARGET within the limits, or a rejection saying why.
+
+Two modes (``setpoint.mode``), what each costs:
+
+- ``rates`` (type_mask 128, body rates + thrust; the default): the paper's input transformation
+  (15) fed forward exactly, and the daemon closes the attitude loop itself (the measured thrust
+  axis turned toward the planned one at ``attitude_gain_1_s``), independent of PX4's attitude
+  tuning. The loop runs over the link: its feedback is one round trip old (compensated by the
+  Smith predictor below, as far as the rate loop follows the rates sent), and a setpoint lost
+  holds a rate for one more period.
+- ``attitude`` (type_mask 7, attitude quaternion + thrust): PX4's attitude controller closes
+  the loop onboard at its own rate, so the link's delay only shifts when a setpoint acts (the
+  plan is taken one round trip ahead) and a setpoint lost holds an attitude. PX4 takes no roll
+  or pitch rate feed-forward with an attitude target, so the attitude follows the plan one
+  attitude-loop time constant late (1 / MC_ROLL_P: 0.15 s at PX4's 6.5); ``attitude_lead_s``
+  takes the plan that far ahead, exact for a slowly turning plan only, and tuned to PX4's
+  gains. No feedback on the measured attitude: its errors show only through the trigger.
 
 Leads: a setpoint is held for one period, so the rate feed-forward and the thrust magnitude are
 taken at the middle of that hold, plus the rate loop's lag (``setpoint.rate_lead_s``) and the
 rotors' lag (``thrust_lead_s``); the feedback compares the measured thrust axis with the plan at
 the instant the attitude was measured. Drag: the plan's a* is kinematic, the rotors must also
 beat c·v (``linear_drag_1_s``). The transformation (15) is
-:class:`~etmav.vehicle.flatness.InputTransform`.
+:class:`~etmav.vehicle.flatness.InputTransform` (and :func:`~etmav.vehicle.flatness.
+attitude_target` for the attitude mode).
 A non-finite or out-of-limit result is never sent. Pure: no I/O, no clock.
 """
 
@@ -20,10 +37,12 @@ from dataclasses import dataclass
 from etmav.control.plan_eval import Reference
 from etmav.core.daemon_config import DaemonConfig
 from etmav.mav import wire
-from etmav.vehicle.flatness import InputTransform, RateSetpoint
+from etmav.vehicle.flatness import InputTransform, RateSetpoint, attitude_target
 
 #: SET_ATTITUDE_TARGET type_mask: ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE (body rates + thrust).
 TYPE_MASK_RATES_THRUST = 128
+#: ... BODY_ROLL_RATE_IGNORE | BODY_PITCH_RATE_IGNORE | BODY_YAW_RATE_IGNORE (attitude + thrust).
+TYPE_MASK_ATTITUDE_THRUST = 1 | 2 | 4
 #: Ignored under type_mask 128, but a valid quaternion (MAVSDK sends zeros).
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 SET_ATTITUDE_TARGET = wire.spec("SET_ATTITUDE_TARGET")
@@ -104,24 +123,12 @@ class SetpointComposer:
         (p, v, a, jerk)), with the attitude ``rot_rows`` measured at ``attitude_t``, over a
         link whose round trip is ``delay_s``."""
         cfg = self.cfg
-        hold = 0.5 * self.period_s
         d = delay_s if delay_s >= MIN_DELAY_S else 0.0
-        if d > 0.0 and attitude_t is not None:
-            rot_rows = self.predicted(rot_rows, attitude_t - d, vehicle_t)
-            ref = reference(vehicle_t + d)
-        else:
-            ref = reference(attitude_t if attitude_t is not None else vehicle_t)
-        ref_r = reference(vehicle_t + d + hold + cfg.rate_lead_s)
-        ref_t = reference(vehicle_t + d + hold + cfg.thrust_lead_s)
-        c = cfg.linear_drag_1_s
         try:
-            sp = self.transform(
-                [r[2] + c * r[1] for r in ref],
-                [r[3] + c * r[2] for r in ref_r],
-                rot_rows,
-                yaw_ref_rad,
-                thrust_acc_ned_m_s2=[r[2] + c * r[1] for r in ref_t],
-            )
+            if cfg.setpoint_mode == "attitude":
+                ref, sp = self._attitude(reference, vehicle_t + d, rot_rows, yaw_ref_rad)
+            else:
+                ref, sp = self._rates(reference, vehicle_t, d, attitude_t, rot_rows, yaw_ref_rad)
         except ValueError as exc:
             return Rejected(f"transformation failed: {exc}")
         lim = cfg.limits
@@ -136,6 +143,58 @@ class SetpointComposer:
         if not ok:
             return Rejected(f"setpoint out of limits or not finite: {sp}")
         return Composed(sp, tuple(ref), vehicle_t + d)
+
+    def _rates(
+        self,
+        reference: Callable[[float], Sequence[Reference]],
+        vehicle_t: float,
+        d: float,
+        attitude_t: float | None,
+        rot_rows: tuple[tuple[float, ...], ...],
+        yaw_ref_rad: float | None,
+    ) -> tuple[Sequence[Reference], RateSetpoint]:
+        """Body rates: the feedback on the measured attitude carried forward over the delay."""
+        cfg, hold = self.cfg, 0.5 * self.period_s
+        if d > 0.0 and attitude_t is not None:
+            rot_rows = self.predicted(rot_rows, attitude_t - d, vehicle_t)
+            ref = reference(vehicle_t + d)
+        else:
+            ref = reference(attitude_t if attitude_t is not None else vehicle_t)
+        ref_r = reference(vehicle_t + d + hold + cfg.rate_lead_s)
+        ref_t = reference(vehicle_t + d + hold + cfg.thrust_lead_s)
+        c = cfg.linear_drag_1_s
+        sp = self.transform(
+            [r[2] + c * r[1] for r in ref],
+            [r[3] + c * r[2] for r in ref_r],
+            rot_rows,
+            yaw_ref_rad,
+            thrust_acc_ned_m_s2=[r[2] + c * r[1] for r in ref_t],
+        )
+        return ref, sp
+
+    def _attitude(
+        self,
+        reference: Callable[[float], Sequence[Reference]],
+        acts_t: float,
+        rot_rows: tuple[tuple[float, ...], ...],
+        yaw_ref_rad: float | None,
+    ) -> tuple[Sequence[Reference], RateSetpoint]:
+        """An attitude target: the plan's, ahead of the onboard loop's lag; the heading held
+        (the one measured, before a heading is chosen)."""
+        cfg, hold = self.cfg, 0.5 * self.period_s
+        ref_a = reference(acts_t + hold + cfg.attitude_lead_s)
+        ref_t = reference(acts_t + hold + cfg.thrust_lead_s)
+        c = cfg.linear_drag_1_s
+        yaw = yaw_ref_rad if yaw_ref_rad is not None else math.atan2(rot_rows[1][0], rot_rows[0][0])
+        sp = attitude_target(
+            [r[2] + c * r[1] for r in ref_a],
+            [r[3] + c * r[2] for r in ref_a],
+            yaw,
+            [r[2] + c * r[1] for r in ref_t],
+            self.transform.config,
+            self.transform.clip_counts,
+        )
+        return reference(acts_t), sp
 
 
 def _turned(
@@ -162,15 +221,16 @@ def wire_values(
 ) -> tuple[float | int, ...]:
     """SET_ATTITUDE_TARGET's fields in wire order (pymavlink 2.4.50's common dialect: no
     thrust_body), for :meth:`etmav.mav.link.Link.send_values`."""
-    rx, ry, rz = sp.rates_frd_rad_s
+    if sp.quat_wxyz is not None:  # an attitude target: PX4 ignores the rates (type_mask 7)
+        q, rates, mask = sp.quat_wxyz, (0.0, 0.0, 0.0), TYPE_MASK_ATTITUDE_THRUST
+    else:
+        q, rates, mask = IDENTITY_Q, sp.rates_frd_rad_s, TYPE_MASK_RATES_THRUST
     return (
         time_boot_ms & 0xFFFFFFFF,
-        *IDENTITY_Q,
-        rx,
-        ry,
-        rz,
+        *q,
+        *rates,
         sp.thrust_norm,
         target_system,
         target_component,
-        TYPE_MASK_RATES_THRUST,
+        mask,
     )

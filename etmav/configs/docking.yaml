@@ -15,12 +15,17 @@ vehicle:
   max_jerk_m_s3: [1.0, 1.0, 1.0]
 setpoint:
   rate_hz: 50                   # SET_ATTITUDE_TARGET stream (PX4 needs >= 2 Hz)
+  mode: rates                   # rates: body rates + thrust, the paper's (15) fed forward, the
+                                # attitude loop closed here, over the link; attitude: quaternion +
+                                # thrust, PX4 closes it onboard (for links of 50 ms and more one
+                                # way; no rate feed-forward: attitude_lead_s)
   hover_thrust: autopilot       # MPC_THR_HOVER read from the autopilot, or a number in (0, 1)
   attitude_gain_1_s: 12.0       # turns the thrust axis toward the planned one (0: feed-forward only)
   yaw_gain_1_s: 2.0             # holds the heading
   rate_lead_s: 0.07             # rate feed-forward taken this far ahead (the rate loop's lag)
   thrust_lead_s: 0.04           # thrust magnitude taken this far ahead (the rotors' lag)
-                                # (both on top of half a setpoint period: a setpoint is held)
+  attitude_lead_s: 0.15         # mode attitude: the attitude this far ahead (1 / MC_ROLL_P)
+                                # (each on top of half a setpoint period: a setpoint is held)
   linear_drag_1_s: 1.0          # airframe drag / mass (PX4 SIH: 1 N/(m/s), 1 kg), compensated
 limits:
   max_tilt_deg: 30

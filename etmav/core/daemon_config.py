@@ -28,6 +28,10 @@ PX4_COMMAND_TRIES = 4
 #: vehicle, one trigger on |x - x*|_W over all nine components (and the first timer of the three),
 #: so that every event re-plans the three axes together (three plan messages, one per axis).
 VEHICLE_MODELS = ("per_axis", "full")
+#: SET_ATTITUDE_TARGET's content: ``rates`` (body rates + thrust: the daemon closes the attitude
+#: loop over the link) or ``attitude`` (quaternion + thrust: PX4 closes it onboard); see
+#: :mod:`etmav.companion.setpoint` for what each costs.
+SETPOINT_MODES = ("rates", "attitude")
 #: Telemetry the daemon asks for, at these rates by default (Hz).
 DEFAULT_RATES_HZ = {
     "LOCAL_POSITION_NED": 50.0,
@@ -88,11 +92,14 @@ class DaemonConfig:
     vehicle_model: str = "per_axis"
     max_jerk_m_s3: tuple[float, float, float] = (1.0, 1.0, 1.0)
     setpoint_rate_hz: float = 50.0
+    setpoint_mode: str = "rates"
     hover_thrust: float | None = None  # None: read MPC_THR_HOVER from the autopilot
     attitude_gain_1_s: float = 8.0
     yaw_gain_1_s: float = 2.0
     rate_lead_s: float = 0.0
     thrust_lead_s: float = 0.0
+    #: attitude mode: the attitude taken this far ahead (the onboard attitude loop's lag)
+    attitude_lead_s: float = 0.0
     linear_drag_1_s: float = 0.0
     limits: SetpointLimits = field(default_factory=SetpointLimits)
     acc_source: str = "complementary"
@@ -124,6 +131,7 @@ class DaemonConfig:
 
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
+        check_choice("setpoint_mode", self.setpoint_mode, SETPOINT_MODES)
         for axis, jerk in enumerate(self.max_jerk_m_s3):
             check_number(f"max_jerk_m_s3[{axis}]", jerk, gt=0)
             try:  # the paper's conditions with this axis' max jerk
@@ -133,7 +141,7 @@ class DaemonConfig:
                     raise
                 raise ParameterError(f"max_jerk_m_s3[{axis}]", str(exc)) from None
         check_number("setpoint_rate_hz", self.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
-        for name in ("rate_lead_s", "thrust_lead_s"):
+        for name in ("rate_lead_s", "thrust_lead_s", "attitude_lead_s"):
             check_number(name, getattr(self, name), ge=0, le=0.5)
         # the estimator's and the transformation's own rules, with any hover thrust
         hover = 0.5 if self.hover_thrust is None else self.hover_thrust
@@ -190,6 +198,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
         "max_jerk_m_s3": (veh, "max_jerk_m_s3"),
         **{f: (sp, f) for f in _SETPOINT_KEYS},
         "setpoint_rate_hz": (sp, "rate_hz"),
+        "setpoint_mode": (sp, "mode"),
         **{f: (est, f) for f in ("acc_source", "acc_filter_tau_s", "thrust_time_constant_s")},
         "stale_after_s": (tel, "stale_after_s"),
         **{f: (ses, f) for f in (*_SESSION_KEYS, "command_tries")},
@@ -201,6 +210,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             vehicle_model=veh.str("model", d.vehicle_model),
             max_jerk_m_s3=(jerk[0], jerk[1], jerk[2]),
             setpoint_rate_hz=sp.float("rate_hz", d.setpoint_rate_hz),
+            setpoint_mode=sp.str("mode", d.setpoint_mode),
             hover_thrust=None if hover_raw == "autopilot" else sp.float("hover_thrust"),
             limits=limits,
             failsafes=failsafes,
@@ -256,6 +266,7 @@ _SETPOINT_KEYS = (
     "yaw_gain_1_s",
     "rate_lead_s",
     "thrust_lead_s",
+    "attitude_lead_s",
     "linear_drag_1_s",
 )
 _SESSION_KEYS = (

@@ -156,16 +156,20 @@ class TransformConfig:
 
 @dataclass(frozen=True)
 class RateSetpoint:
-    """One SET_ATTITUDE_TARGET worth: body rates (FRD, rad/s) and normalised thrust (0..1)."""
+    """One SET_ATTITUDE_TARGET worth: body rates (FRD, rad/s) and normalised thrust (0..1);
+    with ``quat_wxyz`` an attitude target (body FRD to NED) that the autopilot's attitude loop
+    flies, the rates then being the plan's feed-forward (15) at that attitude, for the record."""
 
     rates_frd_rad_s: tuple[float, float, float]
     thrust_norm: float
     mu_m_s2: float
     mu_dot_m_s3: float
     clipped: tuple[str, ...] = ()
+    quat_wxyz: tuple[float, float, float, float] | None = None
 
     def is_finite(self) -> bool:
-        return all(math.isfinite(v) for v in (*self.rates_frd_rad_s, self.thrust_norm))
+        q = self.quat_wxyz or ()
+        return all(math.isfinite(v) for v in (*self.rates_frd_rad_s, self.thrust_norm, *q))
 
 
 #: ``tilt``: the planned thrust direction beyond max_tilt (turned back to it); ``tilt_feedforward``:
@@ -294,3 +298,85 @@ class InputTransform:
             mu_dot_m_s3=mu_dot,
             clipped=tuple(clipped),
         )
+
+
+def attitude_target(
+    acc_ned_m_s2: Sequence[float],
+    jerk_ned_m_s3: Sequence[float],
+    yaw_rad: float,
+    thrust_acc_ned_m_s2: Sequence[float],
+    config: TransformConfig,
+    clip_counts: dict[str, int] | None = None,
+) -> RateSetpoint:
+    """The attitude that puts the thrust along a* - g with the ZYX heading ``yaw_rad`` (PX4's
+    ``ControlMath::bodyzToAttitude``: y_c = (-sin yaw, cos yaw, 0), x_b = y_c x z_b,
+    y_b = z_b x x_b), the thrust
+    from ``thrust_acc_ned_m_s2`` (evaluated ahead of the rotors' lag by the caller), and the
+    feed-forward (15) at that attitude. The tilt limit and the thrust bounds clip as
+    :class:`InputTransform` does, counted in ``clip_counts``."""
+    lim = config.limits
+    clipped: list[str] = []
+    mu, (bx, by, bz) = _thrust_direction(acc_ned_m_s2)
+    if -bz < math.cos(lim.max_tilt_rad):  # beyond the tilt limit: toward up, same heading
+        h = math.hypot(bx, by)
+        hx, hy = (bx / h, by / h) if h > 0 else (1.0, 0.0)
+        st, ct = math.sin(lim.max_tilt_rad), math.cos(lim.max_tilt_rad)
+        bx, by, bz = st * hx, st * hy, -ct
+        clipped.append("tilt")
+    zx, zy, zz = -bx, -by, -bz  # body z (down through the rotors) is against the thrust
+    ycx, ycy = -math.sin(yaw_rad), math.cos(yaw_rad)  # y_c: the heading turned by 90 deg
+    xx, xy, xz = ycy * zz, -ycx * zz, ycx * zy - ycy * zx  # y_c x z_b
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)  # > 0: the tilt limit keeps z_b off horizontal
+    xx, xy, xz = xx / n, xy / n, xz / n
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # z_b x x_b
+    rot = ((xx, yx, zx), (xy, yy, zy), (xz, yz, zz))
+    ux, uy, uz = (float(v) for v in jerk_ned_m_s3)
+    wx, wy, wz = (rot[0][i] * ux + rot[1][i] * uy + rot[2][i] * uz for i in range(3))
+    mu_cmd, _ = _thrust_direction(thrust_acc_ned_m_s2)
+    thrust = config.hover_thrust * mu_cmd / STANDARD_GRAVITY_M_S2
+    if not lim.thrust_norm_min <= thrust <= lim.thrust_norm_max:
+        thrust = min(lim.thrust_norm_max, max(lim.thrust_norm_min, thrust))
+        clipped.append("thrust")
+    if clip_counts is not None:
+        for name in clipped:
+            clip_counts[name] += 1
+    return RateSetpoint(
+        rates_frd_rad_s=(wy / mu, -wx / mu, 0.0),
+        thrust_norm=thrust,
+        mu_m_s2=mu_cmd,
+        mu_dot_m_s3=-wz,
+        clipped=tuple(clipped),
+        quat_wxyz=rot_to_quat(rot),
+    )
+
+
+def _thrust_direction(acc_ned_m_s2: Sequence[float]) -> tuple[float, tuple[float, float, float]]:
+    """(13) in plain floats: mu = |a - g| and (a - g) / mu."""
+    fx, fy = float(acc_ned_m_s2[0]), float(acc_ned_m_s2[1])
+    fz = float(acc_ned_m_s2[2]) - STANDARD_GRAVITY_M_S2
+    mu = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if not mu >= MIN_SPECIFIC_THRUST_M_S2:
+        raise ValueError(
+            f"planned acceleration {acc_ned_m_s2!r} needs (near) zero thrust: free fall"
+        )
+    return mu, (fx / mu, fy / mu, fz / mu)
+
+
+def rot_to_quat(rot: Sequence[Sequence[float]]) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method: the
+    largest of the four squares first, so no division by a small number)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = ((float(v) for v in r) for r in rot)
+    tr = m00 + m11 + m22
+    if tr > max(m00, m11, m22):
+        w = 0.5 * math.sqrt(1.0 + tr)
+        q = (w, (m21 - m12) / (4 * w), (m02 - m20) / (4 * w), (m10 - m01) / (4 * w))
+    elif m00 >= m11 and m00 >= m22:
+        x = 0.5 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / (4 * x), x, (m01 + m10) / (4 * x), (m02 + m20) / (4 * x))
+    elif m11 >= m22:
+        y = 0.5 * math.sqrt(1.0 - m00 + m11 - m22)
+        q = ((m02 - m20) / (4 * y), (m01 + m10) / (4 * y), y, (m12 + m21) / (4 * y))
+    else:
+        z = 0.5 * math.sqrt(1.0 - m00 - m11 + m22)
+        q = ((m10 - m01) / (4 * z), (m02 + m20) / (4 * z), (m12 + m21) / (4 * z), z)
+    return q if q[0] >= 0 else (-q[0], -q[1], -q[2], -q[3])
