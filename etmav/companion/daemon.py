@@ -252,7 +252,8 @@ class Daemon:
         ex = self.executor
         self.recorder.on_sample(st, ex.evaluators, ex.launching)
         holds = len(ex.local_holds)
-        ex.check(st, self.plan_link)
+        comp = self.telemetry.composer  # the setpoints sent fly the plan this far ahead
+        ex.check(st, self.plan_link, 0.0 if comp is None else comp.committed_s(self._rtt_s()))
         if len(ex.local_holds) > holds:
             t, axis = ex.local_holds[-1]
             log.warning(
@@ -351,6 +352,11 @@ class Daemon:
         if isinstance(action, act.StartScenario):
             self.recorder.on_scenario_start(st, list(self.executor.evaluators))
 
+    def _rtt_s(self) -> float:
+        """The link's measured round trip (TIMESYNC; 0 before the first reply)."""
+        one_way = self.timebase.one_way_delay_s
+        return 0.0 if one_way is None else 2.0 * one_way
+
     def _t_rel(self, now: float) -> float | None:
         t0 = self.flight.scenario_t0
         return None if t0 is None else self._vt(now) - t0
@@ -364,14 +370,13 @@ class Daemon:
         assert est is not None and comp is not None and v is not None
         vt = self._vt(now)
         controlled = self.flight.phase.controlled
-        one_way = self.timebase.one_way_delay_s
         res = comp.compose(
             self.executor.reference if controlled else _hover,
             vt,
             est.attitude_t_s,
             est.rot_rows,
             tel.yaw_ref_rad,
-            delay_s=0.0 if one_way is None else 2.0 * one_way,
+            delay_s=self._rtt_s(),
         )
         c = self.setpoints
         if isinstance(res, Rejected):

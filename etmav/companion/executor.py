@@ -11,7 +11,17 @@ Two strategies:
   the first of the three timers, so that every event re-plans the three axes together.
 
 Before the scenario a leg may be flown along a launch quintic instead of plans (see
-:mod:`etmav.control.quintic`). Pure: no I/O, no clock.
+:mod:`etmav.control.quintic`).
+
+Committed setpoints: the setpoints already sent fly the current plan for a while past the sample
+that fires a trigger (the link's round trip, half a setpoint period, the composer's leads; the
+shell says how long: ``ahead_s``). A report therefore carries the time at the end of that
+horizon and the state predicted there (the error at the sample carried by the triple
+integrator under the plan's jerk), and the new plan starts there: a plan that started at the
+sample would have its first arc, often shorter than the horizon where the minimum-time
+switching curve is near, flown by nobody, and the trigger would fire again at once (chattering
+along the curve under sensor noise). Until the new plan's start the old one stays the reference
+and the axis' trigger waits. Pure: no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -60,15 +70,37 @@ def _report(seq: int, t: float, x: Sequence[float], reason: str) -> EventReport:
     return EventReport(max(seq, 0), float(t), (float(x[0]), float(x[1]), float(x[2])), reason)
 
 
+def _committed(
+    ev: PlanEvaluator, t: float, x: Sequence[float], ahead_s: float
+) -> tuple[float, tuple[float, float, float]]:
+    """The time ``ahead_s`` past the sample at ``t`` and the state then, flown on the plan's
+    jerk: the plan's state then plus the error at ``t`` carried by the triple integrator
+    (e(t + L) = exp(A L) e(t))."""
+    x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
+    if ahead_s <= 0.0:
+        return t, (x0, x1, x2)
+    p, v, a, _ = ev.at(t)
+    e0, e1, e2 = x0 - p, x1 - v, x2 - a
+    L = ahead_s
+    q = ev.at(t + L)
+    return t + L, (q[0] + e0 + L * e1 + 0.5 * L * L * e2, q[1] + e1 + L * e2, q[2] + e2)
+
+
 class AxisExecutor:
     """Plans in, reference and event reports out. ``model``: ``per_axis`` or ``full``."""
 
     def __init__(self, cfg: DaemonConfig) -> None:
         self.trigger = make_trigger(cfg.controller)
         #: periodic MPC re-plans on the sample at the period: a sample a little early counts
-        self._slack_s = PERIODIC_SLACK_S if cfg.controller.trigger == "periodic" else 0.0
+        periodic = cfg.controller.trigger == "periodic"
+        self._slack_s = PERIODIC_SLACK_S if periodic else 0.0
+        #: periodic MPC plans from each sample, as the classical baseline does: its period is
+        #: the re-plan rate (a committed horizon would stretch it)
+        self._committing = not periodic
         self.full = cfg.vehicle_model == "full"
         self.evaluators: list[PlanEvaluator | None] = [None, None, None]
+        #: each axis' plan before the current one: the reference until the current one starts
+        self._previous: list[PlanEvaluator | None] = [None, None, None]
         #: axes whose report the planner has not answered, and that report
         self.awaiting: dict[int, EventReport] = {}
         # the paper's terminal mode, to hold the target with when the planner is silent
@@ -89,6 +121,7 @@ class AxisExecutor:
     def request_plans(self, link: PlanLink, t: float, x: np.ndarray) -> None:
         """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a))."""
         self._launch = None
+        self._previous = [None, None, None]
         self.divergence_m = self.max_divergence_m = 0.0
         for axis in range(3):
             self._send(link, axis, _report(0, t, x[axis], START))
@@ -104,6 +137,7 @@ class AxisExecutor:
             old = self.evaluators[axis]
             report = self.awaiting.pop(axis, None)
             self.evaluators[axis] = PlanEvaluator(plan)
+            self._previous[axis] = old
             if report is not None:
                 out.append(Answered(axis, report, 0 if old is None else old.plan.q, plan))
         return out
@@ -148,12 +182,18 @@ class AxisExecutor:
         evs = self.evaluators
         if evs[0] is None or evs[1] is None or evs[2] is None:
             return list(HOVER)
-        return [evs[0].at(t), evs[1].at(t), evs[2].at(t)]
+        out = []
+        for ev, prev in zip(evs, self._previous, strict=True):
+            assert ev is not None
+            out.append(prev.at(t) if prev is not None and t < ev.t0 else ev.at(t))
+        return out
 
     # -- the trigger ----------------------------------------------------------------------------
-    def check(self, st: StateSample, link: PlanLink) -> int:
+    def check(self, st: StateSample, link: PlanLink, ahead_s: float = 0.0) -> int:
         """Evaluate the trigger on a state sample; reports go on ``link``. Returns how many.
-        Also measures the divergence from the reference (plans or launch)."""
+        Also measures the divergence from the reference (plans or launch). ``ahead_s``: how far
+        past the sample the setpoints already sent fly the current plans (the report's time and
+        state are there)."""
         if self._launch is not None or self.has_plans:
             ref = self.reference(st.t_s)
             self.divergence_m = math.sqrt(
@@ -162,8 +202,9 @@ class AxisExecutor:
         if self._launch is not None or not self.has_plans:
             return 0
         self.max_divergence_m = max(self.max_divergence_m, self.divergence_m)
+        ahead_s = ahead_s if self._committing else 0.0
         if self.full:
-            return self._check_full(st, link)
+            return self._check_full(st, link, ahead_s)
         sent = 0
         for axis in range(3):
             ev = self.evaluators[axis]
@@ -171,12 +212,15 @@ class AxisExecutor:
             if axis in self.awaiting:
                 self._hold_if_silent(axis, ev, st)
                 continue
+            if st.t_s < ev.t0:  # the plan not started: the setpoints until then are sent
+                continue
             p, v, a, _ = ev.at(st.t_s)
             x = st.x[axis]
             tau = st.t_s - ev.t0 + self._slack_s
             reason = self.trigger.check(tau, ev.eta, x, np.array([p, v, a]))
             if reason is not None:
-                self._send(link, axis, _report(ev.plan.seq, st.t_s, x, reason))
+                t, x_ahead = _committed(ev, st.t_s, x, ahead_s)
+                self._send(link, axis, _report(ev.plan.seq, t, x_ahead, reason))
                 sent += 1
         return sent
 
@@ -194,14 +238,14 @@ class AxisExecutor:
         self.awaiting.pop(axis)
         self.local_holds.append((float(st.t_s), axis))
 
-    def _check_full(self, st: StateSample, link: PlanLink) -> int:
+    def _check_full(self, st: StateSample, link: PlanLink, ahead_s: float) -> int:
         """The 9-state trigger: the weighted error over all axes, the earliest timer."""
-        if self.awaiting:
+        evs = [ev for ev in self.evaluators if ev is not None]
+        if self.awaiting or any(st.t_s < ev.t0 for ev in evs):
             return 0
         reason = None
         err2 = 0.0
         w = self.trigger.weights or (1.0, 1.0, 1.0)
-        evs = [ev for ev in self.evaluators if ev is not None]
         for axis, ev in enumerate(evs):
             if self.trigger.timer_function(st.t_s - ev.t0 + self._slack_s, ev.eta) >= 0:
                 reason = TIMER
@@ -213,5 +257,6 @@ class AxisExecutor:
         if reason is None:
             return 0
         for axis, ev in enumerate(evs):
-            self._send(link, axis, _report(ev.plan.seq, st.t_s, st.x[axis], reason))
+            t, x_ahead = _committed(ev, st.t_s, st.x[axis], ahead_s)
+            self._send(link, axis, _report(ev.plan.seq, t, x_ahead, reason))
         return 3

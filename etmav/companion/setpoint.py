@@ -92,6 +92,14 @@ class SetpointComposer:
         self.transform = InputTransform(cfg.transform_config(hover_thrust))
         self._sent: deque[tuple[float, tuple[float, float, float]]] = deque(maxlen=RATE_HISTORY)
 
+    def committed_s(self, delay_s: float) -> float:
+        """How far past now the setpoints already sent fly the plan (over a link whose round
+        trip is ``delay_s``): the round trip, half a setpoint period, the largest lead."""
+        cfg = self.cfg
+        d = delay_s if delay_s >= MIN_DELAY_S else 0.0
+        lead = cfg.attitude_lead_s if cfg.setpoint_mode == "attitude" else cfg.rate_lead_s
+        return d + 0.5 * self.period_s + max(lead, cfg.thrust_lead_s)
+
     def sent(self, vehicle_t: float, rates_frd_rad_s: tuple[float, float, float]) -> None:
         """A setpoint with these body rates went out at vehicle time ``vehicle_t``."""
         self._sent.append((vehicle_t, rates_frd_rad_s))
