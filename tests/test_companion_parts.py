@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from etmav.companion.executor import START, AxisExecutor
+from etmav.companion.executor import START, AxisExecutor, Commitment
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
 from etmav.companion.planner import AxisPlanner
@@ -194,11 +194,14 @@ def test_the_largest_divergence_from_the_plans_of_a_leg_is_kept() -> None:
     assert ex.max_divergence_m == 0.0
 
 
-@pytest.mark.parametrize("model", ["per_axis", "full"])
-def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(model: str) -> None:
+@pytest.mark.parametrize(("model", "k"), [("per_axis", 0.0), ("full", 0.0), ("per_axis", 12.0)])
+def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(
+    model: str, k: float
+) -> None:
     """With the setpoints sent flying the plan L past the sample, the report carries t + L and
-    the state there (the error carried by the triple integrator under the plan's jerk); the old
-    plan stays the reference, and the axis' trigger waits, until the new plan starts."""
+    the state there (the error carried by the triple integrator under the plan's jerk, the
+    acceleration error decaying at k as the feedback removes it); the old plan stays the
+    reference, and the axis' trigger waits, until the new plan starts."""
     cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model)
     link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
     ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
@@ -206,13 +209,22 @@ def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(model: s
     ex.accept(link)
     old = [ev for ev in ex.evaluators if ev is not None]
     t, L = 0.3, 0.12
+    committed = Commitment(L, (0.0, k, 0.0))
     x = np.array([r[:3] for r in ex.reference(t)])
     e = np.array([0.03, 0.05, -0.02])  # axis e off by more than delta
     x[1] += e
-    assert ex.check(_sample(t, x), link, ahead_s=L) >= 1
+    assert ex.check(_sample(t, x), link, committed) >= 1
     report = ex.awaiting[1]
+    # the error flown open loop for L, its acceleration part e2 exp(-k s): integrated by scipy
+    from scipy.integrate import quad
+
+    def e2(s: float) -> float:
+        return float(e[2] * math.exp(-k * s))
+
+    v_gain = quad(e2, 0.0, L)[0]
+    p_gain = quad(lambda u: quad(e2, 0.0, u)[0], 0.0, L)[0]
     q = old[1].at(t + L)
-    want = (q[0] + e[0] + L * e[1] + 0.5 * L * L * e[2], q[1] + e[1] + L * e[2], q[2] + e[2])
+    want = (q[0] + e[0] + L * e[1] + p_gain, q[1] + e[1] + v_gain, q[2] + e[2] * math.exp(-k * L))
     assert report.t == pytest.approx(t + L) and report.x == pytest.approx(want, abs=1e-12)
     planner.serve(link)
     ex.accept(link)
@@ -222,10 +234,10 @@ def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(model: s
     assert ex.reference(t + L + 0.01)[1] == new.at(t + L + 0.01)
     far = np.array([r[:3] for r in ex.reference(t + 0.06)])
     far[1, 0] += 0.5
-    assert ex.check(_sample(t + 0.06, far), link, ahead_s=L) == 0  # committed: no trigger yet
+    assert ex.check(_sample(t + 0.06, far), link, committed) == 0  # committed: no trigger yet
     later = np.array([r[:3] for r in ex.reference(t + L + 0.02)])
     later[1, 0] += 0.5
-    assert ex.check(_sample(t + L + 0.02, later), link, ahead_s=L) >= 1
+    assert ex.check(_sample(t + L + 0.02, later), link, committed) >= 1
 
 
 def test_periodic_mpc_plans_from_the_sample_whatever_is_committed() -> None:
@@ -236,7 +248,7 @@ def test_periodic_mpc_plans_from_the_sample_whatever_is_committed() -> None:
     planner.serve(link)
     ex.accept(link)
     x = np.array([r[:3] for r in ex.reference(0.1)])
-    assert ex.check(_sample(0.1, x), link, ahead_s=0.12) == 3
+    assert ex.check(_sample(0.1, x), link, Commitment(0.12, (12.0, 12.0, 0.0))) == 3
     assert [r.t for r in ex.awaiting.values()] == [0.1] * 3
 
 

@@ -190,10 +190,10 @@ def test_periodic_mpc_replans_every_period_on_every_axis(period_s: float) -> Non
 class _Broken(AxisExecutor):
     """An executor with a bug that shows after a second of flight."""
 
-    def check(self, st: object, link: object, ahead_s: float = 0.0) -> int:  # type: ignore[override]
+    def check(self, st: object, link: object, committed: object = None) -> int:  # type: ignore[override]
         if getattr(st, "t_s", 0.0) > self._flying_since + 1.0:
             raise RuntimeError("a bug in the executor")
-        return super().check(st, link, ahead_s)  # type: ignore[arg-type]
+        return super().check(st, link)  # type: ignore[arg-type]
 
     _flying_since = math.inf
 

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from etmav.companion import actions as act
-from etmav.companion.executor import HOVER, AxisExecutor
+from etmav.companion.executor import HOVER, NOTHING_COMMITTED, AxisExecutor
 from etmav.companion.flight import FlightStateMachine
 from etmav.companion.observation import NEEDS_POSITION, Observation, Phase, observe
 from etmav.companion.outputs import OutputsWriter
@@ -252,8 +252,12 @@ class Daemon:
         ex = self.executor
         self.recorder.on_sample(st, ex.evaluators, ex.launching)
         holds = len(ex.local_holds)
-        comp = self.telemetry.composer  # the setpoints sent fly the plan this far ahead
-        ex.check(st, self.plan_link, 0.0 if comp is None else comp.committed_s(self._rtt_s()))
+        comp = self.telemetry.composer  # what the setpoints sent commit the vehicle to
+        ex.check(
+            st,
+            self.plan_link,
+            NOTHING_COMMITTED if comp is None else comp.commitment(self._rtt_s()),
+        )
         if len(ex.local_holds) > holds:
             t, axis = ex.local_holds[-1]
             log.warning(

@@ -15,9 +15,11 @@ Before the scenario a leg may be flown along a launch quintic instead of plans (
 
 Committed setpoints: the setpoints already sent fly the current plan for a while past the sample
 that fires a trigger (the link's round trip, half a setpoint period, the composer's leads; the
-shell says how long: ``ahead_s``). A report therefore carries the time at the end of that
-horizon and the state predicted there (the error at the sample carried by the triple
-integrator under the plan's jerk), and the new plan starts there: a plan that started at the
+shell says how long and how fast the composer's feedback removes an acceleration error:
+:class:`Commitment`). A report therefore carries the time at the end of that horizon and the
+state predicted there (the error at the sample carried by the triple integrator under the
+plan's jerk, its acceleration part decaying as the feedback removes it), and the new plan
+starts there: a plan that started at the
 sample would have its first arc, often shorter than the horizon where the minimum-time
 switching curve is near, flown by nobody, and the trigger would fire again at once (chattering
 along the curve under sensor noise). Until the new plan's start the old one stays the reference
@@ -56,6 +58,19 @@ HOVER: tuple[Reference, ...] = ((0.0, 0.0, 0.0, 0.0),) * 3
 
 
 @dataclass(frozen=True)
+class Commitment:
+    """How far past a sample the setpoints already sent fly the current plans (s), and the rate
+    (1/s, per axis n, e, d) at which the composer's feedback removes an acceleration error in
+    the meantime (0: the error stays, as the thrust magnitude's does)."""
+
+    ahead_s: float = 0.0
+    acc_decay_1_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+NOTHING_COMMITTED = Commitment()
+
+
+@dataclass(frozen=True)
 class Answered:
     """A report the planner answered: the axis, the report, the mode before, the plan."""
 
@@ -71,19 +86,26 @@ def _report(seq: int, t: float, x: Sequence[float], reason: str) -> EventReport:
 
 
 def _committed(
-    ev: PlanEvaluator, t: float, x: Sequence[float], ahead_s: float
+    ev: PlanEvaluator, t: float, x: Sequence[float], ahead_s: float, k: float
 ) -> tuple[float, tuple[float, float, float]]:
-    """The time ``ahead_s`` past the sample at ``t`` and the state then, flown on the plan's
-    jerk: the plan's state then plus the error at ``t`` carried by the triple integrator
-    (e(t + L) = exp(A L) e(t))."""
+    """The time ``ahead_s`` = L past the sample at ``t`` and the state then, flown on the plan's
+    jerk: the plan's state then plus the error at ``t`` carried by the triple integrator, the
+    acceleration error decaying at ``k`` (e2(s) = e2 exp(-k s); k = 0: exp(A L) e)."""
     x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
     if ahead_s <= 0.0:
         return t, (x0, x1, x2)
     p, v, a, _ = ev.at(t)
     e0, e1, e2 = x0 - p, x1 - v, x2 - a
     L = ahead_s
+    kl = k * L
+    if kl > 1e-6:  # the integrals of exp(-k s) over [0, L], once and twice
+        i1 = -math.expm1(-kl) / k
+        i2 = (L - i1) / k
+        decay = math.exp(-kl)
+    else:
+        i1, i2, decay = L, 0.5 * L * L, 1.0
     q = ev.at(t + L)
-    return t + L, (q[0] + e0 + L * e1 + 0.5 * L * L * e2, q[1] + e1 + L * e2, q[2] + e2)
+    return t + L, (q[0] + e0 + L * e1 + i2 * e2, q[1] + e1 + i1 * e2, q[2] + decay * e2)
 
 
 class AxisExecutor:
@@ -189,11 +211,13 @@ class AxisExecutor:
         return out
 
     # -- the trigger ----------------------------------------------------------------------------
-    def check(self, st: StateSample, link: PlanLink, ahead_s: float = 0.0) -> int:
+    def check(
+        self, st: StateSample, link: PlanLink, committed: Commitment = NOTHING_COMMITTED
+    ) -> int:
         """Evaluate the trigger on a state sample; reports go on ``link``. Returns how many.
-        Also measures the divergence from the reference (plans or launch). ``ahead_s``: how far
-        past the sample the setpoints already sent fly the current plans (the report's time and
-        state are there)."""
+        Also measures the divergence from the reference (plans or launch). ``committed``: how
+        far past the sample the setpoints already sent fly the current plans (the report's
+        time and state are there)."""
         if self._launch is not None or self.has_plans:
             ref = self.reference(st.t_s)
             self.divergence_m = math.sqrt(
@@ -202,9 +226,10 @@ class AxisExecutor:
         if self._launch is not None or not self.has_plans:
             return 0
         self.max_divergence_m = max(self.max_divergence_m, self.divergence_m)
-        ahead_s = ahead_s if self._committing else 0.0
+        if not self._committing:
+            committed = NOTHING_COMMITTED
         if self.full:
-            return self._check_full(st, link, ahead_s)
+            return self._check_full(st, link, committed)
         sent = 0
         for axis in range(3):
             ev = self.evaluators[axis]
@@ -219,7 +244,8 @@ class AxisExecutor:
             tau = st.t_s - ev.t0 + self._slack_s
             reason = self.trigger.check(tau, ev.eta, x, np.array([p, v, a]))
             if reason is not None:
-                t, x_ahead = _committed(ev, st.t_s, x, ahead_s)
+                k = committed.acc_decay_1_s[axis]
+                t, x_ahead = _committed(ev, st.t_s, x, committed.ahead_s, k)
                 self._send(link, axis, _report(ev.plan.seq, t, x_ahead, reason))
                 sent += 1
         return sent
@@ -238,7 +264,7 @@ class AxisExecutor:
         self.awaiting.pop(axis)
         self.local_holds.append((float(st.t_s), axis))
 
-    def _check_full(self, st: StateSample, link: PlanLink, ahead_s: float) -> int:
+    def _check_full(self, st: StateSample, link: PlanLink, committed: Commitment) -> int:
         """The 9-state trigger: the weighted error over all axes, the earliest timer."""
         evs = [ev for ev in self.evaluators if ev is not None]
         if self.awaiting or any(st.t_s < ev.t0 for ev in evs):
@@ -257,6 +283,7 @@ class AxisExecutor:
         if reason is None:
             return 0
         for axis, ev in enumerate(evs):
-            t, x_ahead = _committed(ev, st.t_s, st.x[axis], ahead_s)
+            k = committed.acc_decay_1_s[axis]
+            t, x_ahead = _committed(ev, st.t_s, st.x[axis], committed.ahead_s, k)
             self._send(link, axis, _report(ev.plan.seq, t, x_ahead, reason))
         return 3

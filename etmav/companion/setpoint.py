@@ -34,6 +34,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from etmav.companion.executor import Commitment
 from etmav.control.plan_eval import Reference
 from etmav.core.daemon_config import DaemonConfig
 from etmav.mav import wire
@@ -92,13 +93,20 @@ class SetpointComposer:
         self.transform = InputTransform(cfg.transform_config(hover_thrust))
         self._sent: deque[tuple[float, tuple[float, float, float]]] = deque(maxlen=RATE_HISTORY)
 
-    def committed_s(self, delay_s: float) -> float:
-        """How far past now the setpoints already sent fly the plan (over a link whose round
-        trip is ``delay_s``): the round trip, half a setpoint period, the largest lead."""
+    def commitment(self, delay_s: float) -> Commitment:
+        """What the setpoints already sent commit the vehicle to (over a link whose round trip
+        is ``delay_s``): the plan flown for the round trip, half a setpoint period and the
+        largest lead; meanwhile a horizontal acceleration error decays at the attitude
+        feedback's rate (``attitude_gain_1_s``; in the attitude mode the onboard loop's,
+        1 / ``attitude_lead_s``), a vertical one stays (the thrust magnitude has no feedback)."""
         cfg = self.cfg
         d = delay_s if delay_s >= MIN_DELAY_S else 0.0
-        lead = cfg.attitude_lead_s if cfg.setpoint_mode == "attitude" else cfg.rate_lead_s
-        return d + 0.5 * self.period_s + max(lead, cfg.thrust_lead_s)
+        if cfg.setpoint_mode == "attitude":
+            lead = cfg.attitude_lead_s
+            k = 1.0 / lead if lead > 0 else 0.0
+        else:
+            lead, k = cfg.rate_lead_s, cfg.attitude_gain_1_s
+        return Commitment(d + 0.5 * self.period_s + max(lead, cfg.thrust_lead_s), (k, k, 0.0))
 
     def sent(self, vehicle_t: float, rates_frd_rad_s: tuple[float, float, float]) -> None:
         """A setpoint with these body rates went out at vehicle time ``vehicle_t``."""
