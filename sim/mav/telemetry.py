@@ -250,9 +250,8 @@ class Telemetry:
         )
 
     def _local_position_ned(self, st: VehicleState, t: float) -> Built:
-        p = st.pos_ned_m
+        p, v = self.vehicle.nav_sample()  # the estimate's noise (physics.noise) on the truth
         o = self.origin
-        v = st.vel_ned_m_s
         return C_LOCAL_POSITION_NED, (
             int(t * 1000) & 0xFFFFFFFF,
             p[0] - o[0],
