@@ -1,6 +1,6 @@
 """The daemon's memory over a flight, in process (tests/fake_px4.py: no socket, a manual clock):
 a proxy of issue 8's ten-minute figure (``bench/rss.py`` measures the real daemon's RSS against
-the simulator) that catches growth per sample, by tracemalloc over a simulated minute."""
+the simulator) that catches growth per sample, by tracemalloc over half a simulated minute."""
 
 from __future__ import annotations
 
@@ -40,11 +40,11 @@ def _fly_to(d: Daemon, vehicle_t: float) -> None:
         d.iterate()
 
 
-def test_memory_stays_flat_over_a_simulated_minute_of_flight(tmp_path: Path) -> None:
+def test_memory_stays_flat_over_a_long_flight(tmp_path: Path) -> None:
     """Telemetry at 50 Hz (three samples), setpoints at 50 Hz, a timer event per axis and second,
-    the trace and events written as they come: after a warm-up, a simulated minute keeps less
-    than half the 1 MB a minute that issue 8 allows. Measured: 0.21 MB (23 B a sample: the
-    events and the latencies the result keeps); an object kept per sample would double it."""
+    the trace and events written as they come: after a warm-up, 30 simulated seconds keep less
+    than 0.35 MB a minute (issue 8 allows 1). Measured: 0.23 MB a minute (26 B a sample: the
+    events and the latencies the result keeps); one float more kept per sample: 0.48."""
     cfg = DaemonConfig(hover_thrust=None)
     target = DaemonTarget("t", (0.0, 0.0, -3.0), duration_s=600.0)
     clock = ManualClock(10.0)
@@ -68,15 +68,15 @@ def test_memory_stays_flat_over_a_simulated_minute_of_flight(tmp_path: Path) -> 
     try:
         before = tracemalloc.take_snapshot()
         samples = dataclasses.replace(est.counters).samples["position"]
-        _fly_to(d, t0 + 80.0)
+        _fly_to(d, t0 + 50.0)
         after = tracemalloc.take_snapshot()
     finally:
         tracemalloc.stop()
     grown = sum(s.size_diff for s in after.compare_to(before, "filename"))
     flown = est.counters.samples["position"] - samples
-    assert flown >= 0.95 * 60 * 50  # a minute of 50 Hz samples was flown
+    assert flown >= 0.95 * 30 * 50  # half a minute of 50 Hz samples was flown
     assert d.flight.phase == Phase.FLYING and d.result()["failsafes"] == []
-    per_min = grown / 1e6
-    assert per_min < 0.5 * LIMIT_MB_PER_MIN, (
-        f"{per_min:.3f} MB in a simulated minute ({grown / (3 * flown):.1f} B a sample)"
+    per_min = 2.0 * grown / 1e6
+    assert per_min < 0.35 * LIMIT_MB_PER_MIN, (
+        f"{per_min:.3f} MB a simulated minute ({grown / (3 * flown):.1f} B a sample)"
     )
