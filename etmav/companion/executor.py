@@ -18,12 +18,12 @@ that fires a trigger (the link's round trip, half a setpoint period, the compose
 shell says how long and how fast the composer's feedback removes an acceleration error:
 :class:`Commitment`). A report therefore carries the time at the end of that horizon and the
 state predicted there (the error at the sample carried by the triple integrator under the
-plan's jerk, its acceleration part decaying as the feedback removes it), and the new plan
-starts there: a plan that started at the
-sample would have its first arc, often shorter than the horizon where the minimum-time
-switching curve is near, flown by nobody, and the trigger would fire again at once (chattering
-along the curve under sensor noise). Until the new plan's start the old one stays the reference
-and the axis' trigger waits. Pure: no I/O, no clock.
+plan's jerk, its acceleration part decaying as the feedback removes it), and the new plan starts
+there. A plan that started at the sample would have its first arc, often shorter than the
+horizon where the minimum-time switching curve is near, flown by nobody, and the trigger would
+fire again at once (chattering along the curve under sensor noise). Until the new plan's start
+the old one stays the reference and the axis' trigger waits. Periodic MPC plans from the sample
+as the classical baseline does. Pure: no I/O, no clock.
 """
 
 from __future__ import annotations
