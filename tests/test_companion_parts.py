@@ -10,12 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from etmav.companion.executor import START, AxisExecutor
+from etmav.companion.executor import START, AxisExecutor, Commitment
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import TRACE_COLUMNS, Recorder
-from etmav.companion.setpoint import Composed, Rejected, SetpointComposer
+from etmav.companion.setpoint import (
+    TYPE_MASK_ATTITUDE_THRUST,
+    Composed,
+    Rejected,
+    SetpointComposer,
+    wire_values,
+)
 from etmav.companion.timebase import TimeBaseMonitor
 from etmav.control.controller import MODE_LQR, EventReport
 from etmav.core.daemon_config import DaemonConfig
@@ -23,6 +29,7 @@ from etmav.core.scenario import DaemonTarget
 from etmav.scheduler.messages import GainBook, PlanLinkCodec, ReportMessage
 from etmav.scheduler.plan_link import InProcessPlanLink
 from etmav.vehicle.estimation import StateSample
+from etmav.vehicle.flatness import quat_to_rot, yaw_rad
 
 LEVEL = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
@@ -185,6 +192,82 @@ def test_the_full_model_fires_on_the_joint_error_below_each_axis_threshold() -> 
     assert ex.check(_sample(0.3, off), link) == 3
 
 
+def test_the_largest_divergence_from_the_plans_of_a_leg_is_kept() -> None:
+    """|p - p*| of the plan in force at each checked sample; the largest of the leg is kept
+    (the launch's quintics do not count), a new leg starts from zero."""
+    cfg = DaemonConfig(hover_thrust=0.5)
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
+    planner.serve(link)
+    ex.accept(link)
+    for t, dp in ((0.1, (0.03, 0.0, 0.0)), (0.2, (0.03, 0.04, 0.0)), (0.3, (0.0, 0.0, 0.01))):
+        x = np.array([r[:3] for r in ex.reference(t)])
+        x[:, 0] += dp
+        ex.check(_sample(t, x), link)
+        assert ex.divergence_m == pytest.approx(math.hypot(*dp))
+    assert ex.max_divergence_m == pytest.approx(0.05)
+    ex.request_plans(link, 1.0, np.zeros((3, 3)))
+    assert ex.max_divergence_m == 0.0
+
+
+@pytest.mark.parametrize(("model", "k"), [("per_axis", 0.0), ("full", 0.0), ("per_axis", 12.0)])
+def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(
+    model: str, k: float
+) -> None:
+    """With the setpoints sent flying the plan L past the sample, the report carries t + L and
+    the state there (the error carried by the triple integrator under the plan's jerk, the
+    acceleration error decaying at k as the feedback removes it); the old plan stays the
+    reference, and the axis' trigger waits, until the new plan starts."""
+    cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model)
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
+    planner.serve(link)
+    ex.accept(link)
+    old = [ev for ev in ex.evaluators if ev is not None]
+    t, L = 0.3, 0.12
+    committed = Commitment(L, (0.0, k, 0.0))
+    x = np.array([r[:3] for r in ex.reference(t)])
+    e = np.array([0.03, 0.05, -0.02])  # axis e off by more than delta
+    x[1] += e
+    assert ex.check(_sample(t, x), link, committed) >= 1
+    report = ex.awaiting[1]
+    # the error flown open loop for L, its acceleration part e2 exp(-k s): integrated by scipy
+    from scipy.integrate import quad
+
+    def e2(s: float) -> float:
+        return float(e[2] * math.exp(-k * s))
+
+    v_gain = quad(e2, 0.0, L)[0]
+    p_gain = quad(lambda u: quad(e2, 0.0, u)[0], 0.0, L)[0]
+    q = old[1].at(t + L)
+    want = (q[0] + e[0] + L * e[1] + p_gain, q[1] + e[1] + v_gain, q[2] + e[2] * math.exp(-k * L))
+    assert report.t == pytest.approx(t + L) and report.x == pytest.approx(want, abs=1e-12)
+    planner.serve(link)
+    ex.accept(link)
+    new = ex.pending[1]  # taken, to act from its start
+    assert new is not None and new.t0 == pytest.approx(t + L)
+    assert ex.reference(t + 0.05)[1] == old[1].at(t + 0.05)  # before its start: the old plan
+    assert ex.reference(t + L + 0.01)[1] == new.at(t + L + 0.01)
+    far = np.array([r[:3] for r in ex.reference(t + 0.06)])
+    far[1, 0] += 0.5
+    assert ex.check(_sample(t + 0.06, far), link, committed) == 0  # committed: no trigger yet
+    later = np.array([r[:3] for r in ex.reference(t + L + 0.02)])
+    later[1, 0] += 0.5
+    assert ex.check(_sample(t + L + 0.02, later), link, committed) >= 1
+
+
+def test_periodic_mpc_plans_from_the_sample_whatever_is_committed() -> None:
+    ctl = DaemonConfig().controller
+    cfg = DaemonConfig(hover_thrust=0.5, controller=type(ctl)(trigger="periodic", period_s=0.1))
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
+    planner.serve(link)
+    ex.accept(link)
+    x = np.array([r[:3] for r in ex.reference(0.1)])
+    assert ex.check(_sample(0.1, x), link, Commitment(0.12, (12.0, 12.0, 0.0))) == 3
+    assert [r.t for r in ex.awaiting.values()] == [0.1] * 3
+
+
 class _WireLink(InProcessPlanLink):
     """The in-process link whose reports must also pack into the dialect (as over UDP)."""
 
@@ -256,6 +339,7 @@ def test_periodic_mpc_samples_on_its_clock_answered_or_not_and_refuses_stale_pla
     link.send_plan(0, planner.plan(0, newest.t, np.asarray(newest.x)))
     link.send_plan(0, planner.plan(0, oldest.t, np.asarray(oldest.x)))
     ex.accept(link)
+    ex.take_due(1.0)
     ev = ex.evaluators[0]
     assert ev is not None and ev.t0 == pytest.approx(newest.t)
     assert ex.stale_plans == 1 and 0 not in ex.awaiting
@@ -326,3 +410,41 @@ def test_below_the_threshold_a_delay_changes_nothing() -> None:
     assert isinstance(a, Composed) and isinstance(b, Composed) and a.setpoint == b.setpoint
     c = comp.compose(ref, 1.0, 0.995, LEVEL, 0.0, delay_s=0.1)
     assert isinstance(c, Composed) and c.setpoint != a.setpoint
+    # when each acts on the vehicle (the thrust model's input time): one round trip later
+    assert (a.acts_t_s, b.acts_t_s, c.acts_t_s) == (1.0, 1.0, pytest.approx(1.1))
+
+
+def test_the_attitude_mode_sends_the_plans_attitude_ahead_of_the_onboard_loop() -> None:
+    """setpoint.mode attitude: the attitude that tilts the thrust onto a* - g (drag included) at
+    acts + hold + attitude_lead_s, the heading held, the measured attitude unused; on the wire a
+    quaternion with type_mask 7 (PX4 ignores the rates)."""
+    cfg = DaemonConfig(
+        hover_thrust=0.5, setpoint_mode="attitude", attitude_lead_s=0.15, linear_drag_1_s=1.0
+    )
+    comp = SetpointComposer(cfg, 0.5)
+
+    def ref(t: float) -> list[tuple[float, float, float, float]]:
+        return [(0.0, 0.2, 0.5 * t, 0.5), (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)]
+
+    tilted = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0))  # yawed 90 deg: not used
+    got = comp.compose(ref, 2.0, 1.99, tilted, 0.3, delay_s=0.1)
+    assert isinstance(got, Composed) and got.acts_t_s == pytest.approx(2.1)
+    sp = got.setpoint
+    assert sp.quat_wxyz is not None
+    rot = quat_to_rot(np.array(sp.quat_wxyz))
+    t_att = 2.1 + 0.01 + 0.15  # acts + half a period (50 Hz) + the lead
+    a_n = 0.5 * t_att + 0.2  # a* + drag x v*
+    b = np.array([a_n, 0.0, -9.80665]) / math.hypot(a_n, 9.80665)
+    np.testing.assert_allclose(rot @ np.array([0.0, 0.0, -1.0]), b, atol=1e-12)
+    assert yaw_rad(rot) == pytest.approx(0.3)
+    assert got.reference[0][2] == pytest.approx(0.5 * 2.1)  # the trace: the plan when it acts
+    same = comp.compose(ref, 2.0, 1.99, LEVEL, 0.3, delay_s=0.1)
+    assert isinstance(same, Composed) and same.setpoint == sp  # no feedback on the attitude
+    values = wire_values(sp, 2000, 1, 1)
+    assert values[1:5] == sp.quat_wxyz and values[5:8] == (0.0, 0.0, 0.0)
+    assert values[-1] == TYPE_MASK_ATTITUDE_THRUST == 7
+    rates = SetpointComposer(DaemonConfig(hover_thrust=0.5), 0.5).compose(
+        ref, 2.0, 1.99, LEVEL, 0.3
+    )
+    assert isinstance(rates, Composed) and rates.setpoint.quat_wxyz is None
+    assert wire_values(rates.setpoint, 2000, 1, 1)[-1] == 128

@@ -272,14 +272,45 @@ def test_what_is_not_a_failsafe(phase: P, o: Observation) -> None:
     assert m.phase != P.FAILED and not m.failsafes
 
 
-def test_a_position_before_the_first_attitude_is_not_a_silent_autopilot() -> None:
-    """The first position sample in, its attitude still on the way: the estimate is stale (not
-    ready), the autopilot is not silent; the daemon does not go waiting for it (a wait ends in
-    joining the flight from where the vehicle is, not in launching it)."""
+def test_positions_without_an_attitude_yet_are_no_silent_autopilot() -> None:
+    """A lossy link (40 %): the first position is in, the first attitude not yet, frames flow;
+    that is neither a lost autopilot (no wait, no rejoin) nor a failsafe."""
     m = machine_in(P.CONFIGURE)
-    first = obs(now=1.2, mode="HOLD", armed=False, estimate_ready=False, telemetry_stale=True)
-    assert m.step(dataclasses.replace(first, position_age_s=0.0, autopilot_age_s=0.01)) == []
-    assert m.phase == P.CONFIGURE
+    lossy = obs(now=1.2, mode="HOLD", armed=False, estimate_ready=False, telemetry_stale=True)
+    assert m.step(dataclasses.replace(lossy, position_age_s=0.01, autopilot_age_s=0.01)) == []
+    assert m.phase == P.CONFIGURE and not m.failsafes and not m.outages
+
+
+def test_an_autopilot_lost_before_engaging_means_a_fresh_start_on_its_return() -> None:
+    """Lost while configuring: once it is back, the launch is flown (nothing to join yet)."""
+    m = machine_in(P.CONFIGURE, LAUNCHED)
+    gone = obs(now=1.2, mode="HOLD", armed=False, autopilot_age_s=3.5, heartbeat_age_s=3.5)
+    assert kinds(m.step(gone)) == ["StopStream"] and m.phase == P.WAITING
+    assert kinds(m.step(obs(now=2.0, mode="HOLD", armed=False))) == ["RequestStreams"]
+    m.step(obs(now=2.1, mode="HOLD", armed=False))  # the estimate: prestream
+    assert kinds(m.step(obs(now=4.0, mode="HOLD", armed=False))) == ["Arm"]
+    assert kinds(m.step(obs(now=4.1, mode="HOLD", command=C.ACCEPTED))) == ["SetMode(OFFBOARD)"]
+    assert kinds(m.step(obs(now=4.2, vehicle_t=9.0, command=C.ACCEPTED))) == ["Launch"]
+
+
+def test_a_lost_ack_is_made_good_by_the_heartbeat_heard_after_the_command() -> None:
+    """On a lossy link the COMMAND_ACK may never come: a heartbeat heard after the command that
+    shows it done (armed; OFFBOARD and armed) is as good; one heard before it is not."""
+    m = machine_in(P.ARMING)  # armed at local 3.0
+    timed_out = obs(now=5.1, mode="HOLD", command=C.REFUSED, command_text="command 400 -> TIMEOUT")
+    assert kinds(m.step(dataclasses.replace(timed_out, heartbeat_age_s=0.3))) == [
+        "SetMode(OFFBOARD)"
+    ]
+    assert m.phase == P.ENGAGING  # since local 5.1
+    before = obs(now=5.3, command=C.PENDING, heartbeat_age_s=0.3)  # heard at 5.0: before it
+    assert m.step(before) == [] and m.phase == P.ENGAGING
+    after = obs(now=7.2, command=C.REFUSED, command_text="command 176 -> TIMEOUT")
+    assert kinds(m.step(dataclasses.replace(after, heartbeat_age_s=0.5))) == ["StartScenario"]
+    assert m.phase == P.FLYING and not m.failsafes
+    unheard = machine_in(P.ENGAGING)
+    stale = obs(now=5.0, command=C.REFUSED, command_text="TIMEOUT", heartbeat_age_s=2.0)
+    unheard.step(stale)  # the OFFBOARD it shows was heard before the command: no evidence
+    assert [f.kind for f in unheard.failsafes] == ["offboard_refused"]
 
 
 def test_leaving_offboard_by_our_own_command_is_not_a_mode_change() -> None:

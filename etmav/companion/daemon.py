@@ -35,6 +35,7 @@ from etmav.companion.flight import FlightStateMachine
 from etmav.companion.observation import NEEDS_POSITION, Observation, Phase, observe
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
+from etmav.companion.plan_delay import NOTHING_COMMITTED
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.preflight import Checklist, Preflight, Status
 from etmav.companion.recorder import FlightResult, Recorder
@@ -88,7 +89,9 @@ class Daemon:
         preflight_only: bool = False,
     ) -> None:
         self.cfg, self.target, self.link, self.clock = cfg, target, link, clock
-        self.session = Px4Session(link.mav, link.send, target_system=target_system)
+        self.session = Px4Session(
+            link.mav, link.send, target_system=target_system, tries=cfg.command_tries
+        )
         self.flight = FlightStateMachine(cfg, target, preflight_only=preflight_only)
         self.preflight = Preflight(cfg, TELEMETRY, signed=link.signed)
         self.pacer = StreamPacer(cfg.setpoint_rate_hz)
@@ -266,7 +269,12 @@ class Daemon:
         ex = self.executor
         self.recorder.on_sample(st, ex.evaluators, ex.launching)
         holds = len(ex.local_holds)
-        ex.check(st, self.plan_link)
+        comp = self.telemetry.composer  # what the setpoints sent commit the vehicle to
+        ex.check(
+            st,
+            self.plan_link,
+            NOTHING_COMMITTED if comp is None else comp.commitment(self._rtt_s()),
+        )
         if len(ex.local_holds) > holds:
             t, axis = ex.local_holds[-1]
             log.warning(
@@ -387,6 +395,11 @@ class Daemon:
         if isinstance(action, act.StartScenario):
             self.recorder.on_scenario_start(st, list(self.executor.evaluators))
 
+    def _rtt_s(self) -> float:
+        """The link's measured round trip (TIMESYNC; 0 before the first reply)."""
+        one_way = self.timebase.one_way_delay_s
+        return 0.0 if one_way is None else 2.0 * one_way
+
     def _t_rel(self, now: float) -> float | None:
         t0 = self.flight.scenario_t0
         return None if t0 is None else self._vt(now) - t0
@@ -400,14 +413,13 @@ class Daemon:
         assert est is not None and comp is not None and v is not None
         vt = self._vt(now)
         controlled = self.flight.phase.controlled
-        one_way = self.timebase.one_way_delay_s
         res = comp.compose(
             self.executor.reference if controlled else _hover,
             vt,
             est.attitude_t_s,
             est.rot_rows,
             tel.yaw_ref_rad,
-            delay_s=0.0 if one_way is None else 2.0 * one_way,
+            delay_s=self._rtt_s(),
         )
         c = self.setpoints
         if isinstance(res, Rejected):
@@ -427,7 +439,7 @@ class Daemon:
         c.rejected_in_row = 0
         comp.sent(vt, sp.rates_frd_rad_s)
         self.pacer.sent(now, est.newest_sample_t_s, deadline=deadline)
-        est.on_thrust_command(sp.thrust_norm, vt)
+        est.on_thrust_command(sp.thrust_norm, res.acts_t_s)  # the thrust model's input then
         if controlled:
             f, g = self.flight, est.target_ned_m
             t = self.recorder.trace_time(vt, f.scenario_t0, f.launch_t0)

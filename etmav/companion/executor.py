@@ -15,6 +15,12 @@ Periodic MPC (``controller.trigger: periodic``) is time-triggered: an axis repor
 network does: the sampler does not wait for the channel), and flies the newest plan that
 arrives; a plan older than the one it flies is stale and refused (counted).
 
+A new plan starts where the setpoints already sent stop flying the old one and the plan link
+has brought it back (:mod:`etmav.companion.plan_delay`): a report carries that time and the state
+predicted there; until then the old plan stays the reference and the axis' trigger waits.
+Periodic MPC plans from the sample, as the classical baseline does (a horizon longer than its
+period would queue plans on top of each other).
+
 Before the scenario a leg may be flown along a launch quintic instead of plans (see
 :mod:`etmav.control.quintic`). Pure: no I/O, no clock.
 """
@@ -27,7 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from etmav.companion.plan_delay import PlanLinkDelay
+from etmav.companion.plan_delay import (
+    NOTHING_COMMITTED,
+    Commitment,
+    PlanLinkDelay,
+    carried,
+    state_ahead,
+)
 from etmav.control.controller import (
     MODE_LQR,
     EventReport,
@@ -91,24 +103,37 @@ class AxisExecutor:
         #: plans made here because the planner did not answer (the outage's record)
         self.local_holds: list[tuple[float, int]] = []  # (vehicle time, axis)
         self._launch: list[QuinticReference] | None = None
-        #: |p - p*| over the axes at the newest checked sample (m)
+        #: |p - p*| over the axes at the newest checked sample (m), and its largest on the
+        #: plans of the current leg (the launch's quintics not counted)
         self.divergence_m = 0.0
+        self.max_divergence_m = 0.0
         #: the plan link's round trip, predicted over (:mod:`etmav.companion.plan_delay`)
-        self.delay = PlanLinkDelay(cfg.thrust_time_constant_s, 0.5 * cfg.planner_timeout_s)
-        #: plans that arrived before their start (t + D of their report): they take over then
+        self.delay = PlanLinkDelay(0.5 * cfg.planner_timeout_s)
+        #: periodic MPC plans from each sample (the classical baseline)
+        self._committing = not self.periodic
+        #: plans that arrived before their start (their report's horizon): they take over then
         self.pending: list[PlanEvaluator | None] = [None, None, None]
         #: when each awaited report went out (vehicle time): the round trip's start
         self._sent_at: dict[int, float] = {}
 
     # -- plans in -------------------------------------------------------------------------------
-    def request_plans(self, link: PlanLink, t: float, x: np.ndarray) -> None:
-        """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a))."""
+    def request_plans(
+        self, link: PlanLink, t: float, x: np.ndarray, committed: Commitment = NOTHING_COMMITTED
+    ) -> None:
+        """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a)), hovering
+        until they act (the state predicted over the horizon as a hover flies it)."""
         self._launch = None
-        self.divergence_m = 0.0
-        d = self.delay.horizon_s
+        self.pending = [None, None, None]
+        self.divergence_m = self.max_divergence_m = 0.0
+        ahead = self._horizon_s(committed)
         for axis in range(3):
-            xp = self.delay.predict(x[axis], HOVER[axis], HOVER[axis], d) if d else x[axis]
-            self._send(link, axis, _report(0, t + d, xp, START), t)
+            xp = carried(x[axis], ahead, committed.acc_decay_1_s[axis]) if ahead else x[axis]
+            self._send(link, axis, _report(0, t + ahead, xp, START), t)
+
+    def _horizon_s(self, committed: Commitment) -> float:
+        """How far past a sample its plan can act: the setpoints' commitment and the plan
+        link's round trip (0 for periodic MPC)."""
+        return committed.ahead_s + self.delay.horizon_s if self._committing else 0.0
 
     def _send(self, link: PlanLink, axis: int, report: EventReport, sent_at: float) -> None:
         link.send_report(axis, report)
@@ -117,18 +142,29 @@ class AxisExecutor:
         self._last_report_t[axis] = sent_at
 
     def _report_ahead(
-        self, axis: int, ev: PlanEvaluator, t: float, x: np.ndarray, reason: str
+        self,
+        axis: int,
+        ev: PlanEvaluator,
+        st: StateSample,
+        reason: str,
+        committed: Commitment,
     ) -> EventReport:
-        """The report of a sample at ``t``: its state predicted over the link's round trip."""
-        d = self.delay.horizon_s
-        if d:
-            x = np.asarray(self.delay.predict(x, ev.at(t), ev.at(t + d), d))
-        return _report(ev.plan.seq, t + d, x, reason)
+        """The report of the sample ``st``: at the horizon's end and the state predicted there
+        along the plan ``ev`` flown until then."""
+        t, x = st.t_s, st.x[axis]
+        ahead = self._horizon_s(committed)
+        if ahead <= 0.0:
+            return _report(ev.plan.seq, t, x, reason)
+        k = committed.acc_decay_1_s[axis]
+        return _report(
+            ev.plan.seq, t + ahead, state_ahead(x, ev.at(t), ev.at(t + ahead), ahead, k), reason
+        )
 
     def accept(self, link: PlanLink, t: float | None = None) -> list[Answered]:
-        """Take every plan that arrived by vehicle time ``t`` (None: unknown, no round trip is
-        measured and every plan acts at once): what each answered (the events, for the
-        record). A plan that starts after ``t`` acts at its start (:meth:`take_due`)."""
+        """Take every plan that arrived by vehicle time ``t`` (None: unknown, and no round trip
+        is measured): what each answered (the events, for the record). An axis's first plan
+        acts at once; a later one that starts after ``t`` (or with ``t`` unknown) acts from
+        its start on (:meth:`take_due`), the old plan until then."""
         out = []
         for axis, plan in link.plans_for_executor():
             old = self.evaluators[axis]
@@ -140,7 +176,7 @@ class AxisExecutor:
             if t is not None and sent is not None:
                 self.delay.observe(t - sent)
             report = self.awaiting.pop(axis, None)
-            if t is not None and plan.t0 > t:
+            if old is not None and (t is None or plan.t0 > t):  # (None: due at its t0)
                 self.pending[axis] = PlanEvaluator(plan)
             else:
                 self.pending[axis] = None
@@ -204,9 +240,12 @@ class AxisExecutor:
         return ev if ev is not None and t >= ev.t0 else self.evaluators[axis]
 
     # -- the trigger ----------------------------------------------------------------------------
-    def check(self, st: StateSample, link: PlanLink) -> int:
+    def check(
+        self, st: StateSample, link: PlanLink, committed: Commitment = NOTHING_COMMITTED
+    ) -> int:
         """Evaluate the trigger on a state sample; reports go on ``link``. Returns how many.
-        Also measures the divergence from the reference (plans or launch)."""
+        Also measures the divergence from the reference (plans or launch). ``committed``: how
+        far past the sample the setpoints already sent fly the current plans."""
         self.take_due(st.t_s)
         if self._launch is not None or self.has_plans:
             ref = self.reference(st.t_s)
@@ -215,8 +254,9 @@ class AxisExecutor:
             )
         if self._launch is not None or not self.has_plans:
             return 0
+        self.max_divergence_m = max(self.max_divergence_m, self.divergence_m)
         if self.full:
-            return self._check_full(st, link)
+            return self._check_full(st, link, committed)
         sent = 0
         for axis in range(3):
             ev = self.evaluators[axis]
@@ -230,7 +270,7 @@ class AxisExecutor:
             tau = st.t_s - self._sampled_at(axis, ev) + self._slack_s
             reason = self.trigger.check(tau, ev.eta, x, np.array([p, v, a]))
             if reason is not None:
-                self._send(link, axis, self._report_ahead(axis, ev, st.t_s, x, reason), st.t_s)
+                self._send(link, axis, self._report_ahead(axis, ev, st, reason, committed), st.t_s)
                 sent += 1
         return sent
 
@@ -258,7 +298,7 @@ class AxisExecutor:
         self.local_holds.append((float(st.t_s), axis))
         return hold
 
-    def _check_full(self, st: StateSample, link: PlanLink) -> int:
+    def _check_full(self, st: StateSample, link: PlanLink, committed: Commitment) -> int:
         """The 9-state trigger: the weighted error over all axes, the earliest timer."""
         if self.awaiting or any(ev is not None for ev in self.pending):
             return 0
@@ -277,5 +317,5 @@ class AxisExecutor:
         if reason is None:
             return 0
         for axis, ev in enumerate(evs):
-            self._send(link, axis, self._report_ahead(axis, ev, st.t_s, st.x[axis], reason), st.t_s)
+            self._send(link, axis, self._report_ahead(axis, ev, st, reason, committed), st.t_s)
         return 3

@@ -67,12 +67,12 @@ def failsafe(
 def _link_rules(
     phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
 ) -> FailsafeRule | None:
-    # stale, and nothing else heard well after the last position: the autopilot is silent (an
-    # estimate not yet ready is stale too: a position in, its attitude still on the way, is not
-    # silence)
+    # the position stale, and nothing else heard well after it: the autopilot is silent (an
+    # attitude not yet or no longer in while positions come is no silence: a lossy link, or the
+    # first position in before its attitude)
     silent = (
-        obs.estimate_ready
-        and obs.telemetry_stale
+        obs.telemetry_stale
+        and obs.position_age_s > cfg.stale_after_s
         and obs.autopilot_age_s > obs.position_age_s - 0.5 * cfg.stale_after_s
     )
     if obs.autopilot and (silent or obs.autopilot_age_s > cfg.heartbeat_timeout_s):

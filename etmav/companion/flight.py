@@ -31,6 +31,7 @@ interrupted by a stop request; 5 the preflight checklist failed (nothing armed).
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 from etmav.companion.actions import (
@@ -273,15 +274,23 @@ class FlightStateMachine:
             )
         return None
 
+    def _heard_since_phase(self, obs: Observation) -> bool:
+        """A heartbeat heard after this phase's command went out: the state in force (PX4
+        switches before it acknowledges; on a lossy link the ACK may never come)."""
+        return obs.now - obs.heartbeat_age_s > self._m.phase_t
+
     def _arming(self, obs: Observation) -> list[Action]:
-        if obs.command == CommandState.PENDING:
+        armed = obs.armed and self._heard_since_phase(obs)
+        if obs.command == CommandState.PENDING and not armed:
             return []
-        if obs.command != CommandState.ACCEPTED:
+        if obs.command != CommandState.ACCEPTED and not armed:
             return self._refused(obs, "arm_refused")
         self._to(Phase.ENGAGING, obs.now, "armed")
         return [SetMode("OFFBOARD")]
 
     def _engaging(self, obs: Observation) -> list[Action]:
+        if obs.mode == "OFFBOARD" and obs.armed and self._heard_since_phase(obs):
+            return self._engaged(obs)
         if obs.command == CommandState.PENDING:
             return []
         if obs.command != CommandState.ACCEPTED:
@@ -358,7 +367,8 @@ class FlightStateMachine:
         heard_since = obs.now - obs.heartbeat_age_s > lost  # a heartbeat after the loss
         if heard_since and obs.autopilot_age_s < self.cfg.stale_after_s:
             self.outages.append((lost, obs.now))
-            self._m.joining = True  # configure it again (it may have restarted), then join
+            # configure it again (it may have restarted), then join the flight, if it had begun
+            self._m.joining = self._m.joining or self._fs.engaged_at < math.inf
             self._fs = FailsafeMemory()  # its mode and arming are news, not someone's change
             self._to(Phase.CONFIGURE, obs.now, "the autopilot is back")
             return [RequestStreams()]

@@ -21,10 +21,17 @@ from etmav.vehicle.kalman import KalmanConfig
 PX4_OFFBOARD_LOSS_S = 1.0
 PX4_MIN_SETPOINT_RATE_HZ = 2.0
 END_ACTIONS = ("hold", "land")
+#: PX4's own command sender (mavlink_command_sender.h: TIMEOUT_US 0.5 s, RETRIES 3) and MAVSDK's:
+#: 4 tries in all, 0.5 s apart.
+PX4_COMMAND_TRIES = 4
 #: ``per_axis``: three independent event-triggered controllers (the paper); ``full``: the 9-state
 #: vehicle, one trigger on |x - x*|_W over all nine components (and the first timer of the three),
 #: so that every event re-plans the three axes together (three plan messages, one per axis).
 VEHICLE_MODELS = ("per_axis", "full")
+#: SET_ATTITUDE_TARGET's content: ``rates`` (body rates + thrust: the daemon closes the attitude
+#: loop over the link) or ``attitude`` (quaternion + thrust: PX4 closes it onboard); see
+#: :mod:`etmav.companion.setpoint` for what each costs.
+SETPOINT_MODES = ("rates", "attitude")
 #: Telemetry the daemon asks for, at these rates by default (Hz).
 DEFAULT_RATES_HZ = {
     "LOCAL_POSITION_NED": 50.0,
@@ -85,11 +92,14 @@ class DaemonConfig:
     vehicle_model: str = "per_axis"
     max_jerk_m_s3: tuple[float, float, float] = (1.0, 1.0, 1.0)
     setpoint_rate_hz: float = 50.0
+    setpoint_mode: str = "rates"
     hover_thrust: float | None = None  # None: read MPC_THR_HOVER from the autopilot
     attitude_gain_1_s: float = 8.0
     yaw_gain_1_s: float = 2.0
     rate_lead_s: float = 0.0
     thrust_lead_s: float = 0.0
+    #: attitude mode: the attitude taken this far ahead (the onboard attitude loop's lag)
+    attitude_lead_s: float = 0.0
     linear_drag_1_s: float = 0.0
     limits: SetpointLimits = field(default_factory=SetpointLimits)
     acc_source: str = "complementary"
@@ -115,9 +125,13 @@ class DaemonConfig:
     #: a report the planner has not answered for this long (vehicle s) makes the executor hold
     #: the target with its own LQR law once the current plan ends (a planner elsewhere)
     planner_timeout_s: float = 0.5
+    #: tries of a command (0.5 s apart, PX4's timing) before it times out: a lossy link needs
+    #: more than PX4's 4 (at 40 % loss each way a try is answered with p = 0.36)
+    command_tries: int = PX4_COMMAND_TRIES
 
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
+        check_choice("setpoint_mode", self.setpoint_mode, SETPOINT_MODES)
         for axis, jerk in enumerate(self.max_jerk_m_s3):
             check_number(f"max_jerk_m_s3[{axis}]", jerk, gt=0)
             try:  # the paper's conditions with this axis' max jerk
@@ -127,7 +141,7 @@ class DaemonConfig:
                     raise
                 raise ParameterError(f"max_jerk_m_s3[{axis}]", str(exc)) from None
         check_number("setpoint_rate_hz", self.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
-        for name in ("rate_lead_s", "thrust_lead_s"):
+        for name in ("rate_lead_s", "thrust_lead_s", "attitude_lead_s"):
             check_number(name, getattr(self, name), ge=0, le=0.5)
         # the estimator's and the transformation's own rules, with any hover thrust
         hover = 0.5 if self.hover_thrust is None else self.hover_thrust
@@ -144,6 +158,8 @@ class DaemonConfig:
         check_number("reconnect_window_s", self.reconnect_window_s, ge=0, unit="s")
         check_number("planner_timeout_s", self.planner_timeout_s, gt=0, le=10, unit="s")
         check_number("prestream_s", self.prestream_s, ge=1.0, unit="s (PX4's docs)")
+        if not (isinstance(self.command_tries, int) and 1 <= self.command_tries <= 100):
+            raise ParameterError("command_tries", f"must be in 1..100, got {self.command_tries!r}")
         check_choice("end_action", self.end_action, END_ACTIONS)
         check_choice("signal_action", self.signal_action, END_ACTIONS)
 
@@ -182,9 +198,10 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
         "max_jerk_m_s3": (veh, "max_jerk_m_s3"),
         **{f: (sp, f) for f in _SETPOINT_KEYS},
         "setpoint_rate_hz": (sp, "rate_hz"),
+        "setpoint_mode": (sp, "mode"),
         **{f: (est, f) for f in ("acc_source", "acc_filter_tau_s", "thrust_time_constant_s")},
         "stale_after_s": (tel, "stale_after_s"),
-        **{f: (ses, f) for f in _SESSION_KEYS},
+        **{f: (ses, f) for f in (*_SESSION_KEYS, "command_tries")},
     }
     with r.rules(paths):
         jerk = veh.vector("max_jerk_m_s3", 3, d.max_jerk_m_s3)
@@ -193,6 +210,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             vehicle_model=veh.str("model", d.vehicle_model),
             max_jerk_m_s3=(jerk[0], jerk[1], jerk[2]),
             setpoint_rate_hz=sp.float("rate_hz", d.setpoint_rate_hz),
+            setpoint_mode=sp.str("mode", d.setpoint_mode),
             hover_thrust=None if hover_raw == "autopilot" else sp.float("hover_thrust"),
             limits=limits,
             failsafes=failsafes,
@@ -203,6 +221,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             unused_streams_off=tel.bool("unused_streams_off", d.unused_streams_off),
             end_action=ses.str("end_action", d.end_action),
             signal_action=ses.str("signal_action", d.signal_action),
+            command_tries=ses.int("command_tries", d.command_tries),
             acc_source=est.str("acc_source", d.acc_source),
             **{f: sp.float(f, getattr(d, f)) for f in _SETPOINT_KEYS if f != "hover_thrust"},
             **{
@@ -247,6 +266,7 @@ _SETPOINT_KEYS = (
     "yaw_gain_1_s",
     "rate_lead_s",
     "thrust_lead_s",
+    "attitude_lead_s",
     "linear_drag_1_s",
 )
 _SESSION_KEYS = (
