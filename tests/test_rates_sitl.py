@@ -120,10 +120,12 @@ def test_mavproxy_tlog(tmp_path: Path, port_offset: int) -> None:
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             cwd=tmp_path,
+            # line by line through the pipe: a block-buffered MAVProxy holds its last lines back
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
         try:
-            # MAVProxy has the vehicle's parameters: seconds of telemetry in its log by then
-            _wait_for_line(mp, r"Saved \d+ parameters", timeout=60)
+            # MAVProxy has all the vehicle's parameters: seconds of telemetry in its log by then
+            _wait_for_line(mp, r"Received \d+ parameters", timeout=60)
         finally:
             mp.send_signal(signal.SIGINT)
             try:
