@@ -2,12 +2,12 @@
 manual clock, so that a whole flight runs in milliseconds and deterministically.
 
 :class:`FakePx4` holds a vehicle that stays where it is (the shell's decisions are under test,
-not the physics): heartbeats at 1 Hz, the three samples at 50 Hz on its own clock, COMMAND_ACK
-for every command (modes and arming change as PX4 changes them), EXTENDED_SYS_STATE at 5 Hz,
-PARAM_VALUE for the parameters the daemon reads (PX4's defaults, INT32 byte-wise as PX4 packs
-them), TIMESYNC answers on its own clock. :class:`FakeLink` is what the shell needs of
-:class:`etmav.mav.link.Link`; its
-``wait`` moves the manual clock to the next thing the autopilot sends (or the timeout).
+not the physics): heartbeats at 1 Hz (and one more when asked by MAV_CMD_REQUEST_MESSAGE),
+the three samples at 50 Hz on its own clock, COMMAND_ACK for every command (modes and arming
+change as PX4 changes them), EXTENDED_SYS_STATE at 5 Hz, PARAM_VALUE for the parameters the
+daemon reads (PX4's defaults, INT32 byte-wise as PX4 packs them), TIMESYNC answers on its own
+clock. :class:`FakeLink` is what the shell needs of :class:`etmav.mav.link.Link`; its ``wait``
+moves the manual clock to the next thing the autopilot sends (or the timeout).
 """
 
 from __future__ import annotations
@@ -69,10 +69,7 @@ class FakePx4:
         now = self.clock.now()
         if self.heartbeats and now >= self._next_hb:
             self._next_hb += 1.0
-            base = 29 | (128 if self.armed else 0)
-            self.outbox.append(
-                self._frame(self.mav.heartbeat_encode(2, 12, base, custom_mode_of(self.mode), 4))
-            )
+            self._heartbeat()
         if self.samples and now >= self._next_sample:
             if now >= self._next_state:  # in the air
                 self._next_state += STATE_PERIOD_S
@@ -105,6 +102,12 @@ class FakePx4:
             ns = int((self.clock.now() + self.boot_offset_s) * 1e9)
             self.outbox.append(self._frame(self.mav.timesync_encode(ns, msg.ts1)))
 
+    def _heartbeat(self) -> None:
+        base = 29 | (128 if self.armed else 0)
+        self.outbox.append(
+            self._frame(self.mav.heartbeat_encode(2, 12, base, custom_mode_of(self.mode), 4))
+        )
+
     def _command(self, msg: Any) -> None:
         cmd = int(msg.command)
         result = 2 if cmd in self.refuse else 0
@@ -114,6 +117,8 @@ class FakePx4:
         elif result == 0 and cmd == 400:
             self.armed = msg.param1 == 1
         self.outbox.append(self._frame(self.mav.command_ack_encode(cmd, result)))
+        if result == 0 and cmd == 512 and int(msg.param1) == 0 and self.heartbeats:
+            self._heartbeat()  # MAV_CMD_REQUEST_MESSAGE of HEARTBEAT: PX4 sends one at once
 
     def setpoints(self) -> list[Any]:
         return [m for m in self.received if m.get_type() == "SET_ATTITUDE_TARGET"]

@@ -15,8 +15,9 @@ over 0.5 m reported as success (the vehicles' true positions, heard on their gro
 links, are the judge); one unsigned forced disarm ends in a failsafe, not a success.
 
 The daemon takes only the stream its autopilot was learned on: the vehicle's ground-station
-link's frames, replayed with the vehicle's address, are refused (``other_link``). One gap is a
-strict xfail: one HEARTBEAT from the autopilot's address makes it let go.
+link's frames, replayed with the vehicle's address, are refused (``other_link``). One HEARTBEAT
+from the autopilot's address saying POSCTL is doubted until the autopilot's next heartbeat
+(asked for at once) denies it: the flight goes on.
 
 Measured with ``python -m pytest -q -s tests/test_attack.py`` (the figures are printed).
 """
@@ -328,13 +329,10 @@ def spoofed_heartbeat(tmp_path_factory: pytest.TempPathFactory) -> Run:
     return _attacked_run(out, "burst", signed=False, spoof=True, args=("--burst", "heartbeat"))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the daemon takes one HEARTBEAT in POSCTL from its autopilot's address as a pilot's "
-    "mode change and lets go (mode_changed): a single datagram ends the flight (as a "
-    "failsafe, never a success); it could wait for the mode to be confirmed",
-)
 def test_unsigned_one_spoofed_heartbeat_does_not_end_the_flight(spoofed_heartbeat: Run) -> None:
+    """One HEARTBEAT in POSCTL from the autopilot's own address is doubted, not obeyed: the
+    daemon asks the autopilot for a heartbeat (MAV_CMD_REQUEST_MESSAGE), the answer says
+    OFFBOARD, and the flight goes on to its docking."""
     run = spoofed_heartbeat
     kinds = {n: [f["kind"] for f in run.vehicle(n)["failsafes"]] for n in NAMES}
     assert run.code == 0 and run.summary["ok"], kinds

@@ -185,7 +185,6 @@ FAILSAFES = [
         "latency",
         ["Failsafe(latency)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
     ),
-    (P.FLYING, obs(armed=False), "disarmed", ["Failsafe(disarmed)", "StopStream", "RecordFinal"]),
     (P.FLYING, obs(on_ground=True), "landed", ["Failsafe(landed)", "StopStream", "RecordFinal"]),
     (
         P.FLYING,
@@ -204,12 +203,6 @@ FAILSAFES = [
         obs(rejected_in_row=3, rejection="not finite"),
         "bad_setpoint",
         ["Failsafe(bad_setpoint)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
-    ),
-    (  # someone else took the vehicle: let go, command nothing
-        P.FLYING,
-        obs(mode="POSCTL"),
-        "mode_changed",
-        ["Failsafe(mode_changed)", "StopStream", "RecordFinal"],
     ),
     (
         P.ARMING,
@@ -258,11 +251,54 @@ NOT_FAILSAFES = [
 ]
 
 
+#: What a heartbeat says, and the failsafe it is once a second heartbeat says it again; both
+#: command nothing (someone else has the vehicle, or it is disarmed).
+HEARTBEAT_FAILSAFES = [
+    (obs(now=3.5, vehicle_t=10.3, mode="POSCTL"), "mode_changed"),  # someone else took it
+    (obs(now=3.5, vehicle_t=10.3, armed=False), "disarmed"),
+]
+
+
+@pytest.mark.parametrize(("o", "kind"), HEARTBEAT_FAILSAFES)
+def test_a_heartbeat_failsafe_fires_on_the_second_heartbeat(o: Observation, kind: str) -> None:
+    m = machine_in(P.FLYING)
+    first = dataclasses.replace(o, heartbeats=5)
+    assert kinds(m.step(first)) == ["ConfirmHeartbeat"]  # ask the autopilot again, fly on
+    assert m.phase == P.FLYING and not m.failsafes
+    assert m.step(dataclasses.replace(first, now=first.now + 0.5)) == []  # asked once
+    second = dataclasses.replace(first, now=first.now + 0.6, heartbeats=6)
+    assert kinds(m.step(second)) == [f"Failsafe({kind})", "StopStream", "RecordFinal"]
+    assert m.phase == P.FAILED and m.exit_code == 1 and m.message.startswith(kind)
+
+
+@pytest.mark.parametrize(("o", "kind"), HEARTBEAT_FAILSAFES)
+def test_one_heartbeat_that_the_next_denies_ends_nothing(o: Observation, kind: str) -> None:
+    """One stray or spoofed heartbeat (a datagram on an unsigned link) is doubted, and the next
+    one, in OFFBOARD and armed, clears it; a later one saying it again is doubted afresh."""
+    m = machine_in(P.FLYING)
+    assert kinds(m.step(dataclasses.replace(o, heartbeats=5))) == ["ConfirmHeartbeat"]
+    assert m.step(obs(now=o.now + 0.1, vehicle_t=10.4, heartbeats=6)) == []
+    assert kinds(m.step(dataclasses.replace(o, now=o.now + 1.0, heartbeats=7))) == [
+        "ConfirmHeartbeat"
+    ]
+    assert m.step(obs(now=o.now + 1.1, vehicle_t=11.4, heartbeats=8)) == []
+    assert m.phase == P.FLYING and not m.failsafes, kind
+
+
+def test_other_failsafes_fire_while_a_heartbeat_is_doubted() -> None:
+    m = machine_in(P.FLYING)
+    m.step(obs(now=3.5, vehicle_t=10.3, mode="POSCTL", heartbeats=5))
+    acts = m.step(obs(now=3.6, vehicle_t=10.4, mode="POSCTL", heartbeats=5, tilt_deg=55.0))
+    assert kinds(acts) == ["Failsafe(tilt)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"]
+
+
 def test_a_mode_change_before_the_first_offboard_heartbeat_is_caught() -> None:
     m = machine_in(P.FLYING)  # engaged at local 3.2, the last heartbeat (HOLD) before that
     assert m.step(obs(now=3.3, vehicle_t=10.1, mode="HOLD", heartbeat_age_s=0.5)) == []
-    acts = m.step(obs(now=3.5, vehicle_t=10.3, mode="POSCTL", heartbeat_age_s=0.1))  # heard 3.4
-    assert kinds(acts) == ["Failsafe(mode_changed)", "StopStream", "RecordFinal"]
+    heard = obs(now=3.5, vehicle_t=10.3, mode="POSCTL", heartbeat_age_s=0.1, heartbeats=2)
+    assert kinds(m.step(heard)) == ["ConfirmHeartbeat"]  # heard 3.4
+    again = dataclasses.replace(heard, now=3.52, heartbeat_age_s=0.01, heartbeats=3)
+    assert kinds(m.step(again)) == ["Failsafe(mode_changed)", "StopStream", "RecordFinal"]
 
 
 @pytest.mark.parametrize(("phase", "o"), NOT_FAILSAFES)

@@ -61,6 +61,12 @@ class RecordFinal:
 
 
 @dataclass(frozen=True)
+class ConfirmHeartbeat:
+    """Ask the autopilot for a heartbeat now (MAV_CMD_REQUEST_MESSAGE): one heartbeat said the
+    vehicle left OFFBOARD or disarmed, and one datagram does not end a flight."""
+
+
+@dataclass(frozen=True)
 class Failsafe:
     kind: str
     detail: str
@@ -78,5 +84,6 @@ Action = (
     | Launch
     | StartScenario
     | RecordFinal
+    | ConfirmHeartbeat
     | Failsafe
 )

@@ -347,6 +347,8 @@ class Daemon:
         elif isinstance(action, act.SetMode):
             self._cmd = s.set_mode(now, action.mode)
             self._final = self._cmd if action.final else self._final
+        elif isinstance(action, act.ConfirmHeartbeat):
+            s.request_heartbeat(now)
         elif isinstance(action, act.Failsafe):
             self.recorder.on_failsafe(action, self._t_rel(now))
         elif isinstance(action, act.RecordFinal):

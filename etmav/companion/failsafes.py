@@ -16,6 +16,12 @@ phase's own transition on every step of the flight state machine.
   than ``failsafes.divergence_s``;
 - ``latency``: the link's one-way delay estimate beyond ``failsafes.max_latency_s``.
 
+``mode_changed`` and ``disarmed`` read the heartbeat, and one heartbeat is one datagram (a stray
+or spoofed one on an unsigned link): they fire on the second heartbeat in a row that says so;
+at the first, :attr:`FailsafeMemory.doubted_at` is set and the flight state machine asks the
+autopilot for a heartbeat now (PX4 answers MAV_CMD_REQUEST_MESSAGE for it within a round
+trip; its 1 Hz one confirms or clears it otherwise). The other rules go on meanwhile.
+
 The last four are the flight's quality: they command ``failsafes.action`` (HOLD or LAND); the
 link's and the autopilot's command HOLD, or nothing where the autopilot already took over.
 Pure: values in, a verdict out.
@@ -50,6 +56,12 @@ class FailsafeMemory:
     leaving: bool = False  # the daemon itself commanded the vehicle out of OFFBOARD
     engaged_at: float = math.inf  # local time OFFBOARD was accepted
     diverging_since: float | None = None
+    #: the heartbeat count at the first heartbeat that broke a heartbeat rule (None: none did)
+    doubted_at: int | None = None
+
+
+#: The rules that read only the heartbeat: a second heartbeat must confirm them.
+HEARTBEAT_RULES = frozenset({"mode_changed", "disarmed"})
 
 
 def failsafe(
@@ -58,10 +70,38 @@ def failsafe(
     """The first failsafe rule that ``obs`` breaks in ``phase``, None if none does."""
     if phase in (Phase.FAILED, Phase.DONE, Phase.CONNECT, Phase.ENDING, Phase.WAITING):
         return None
+    said = _heartbeat_rule(phase, obs, mem)
+    if said is None:
+        mem.doubted_at = None
+    else:
+        if mem.doubted_at is None:
+            mem.doubted_at = obs.heartbeats
+        if obs.heartbeats > mem.doubted_at:
+            return said
     rule = _link_rules(phase, obs, cfg, mem)
     if rule is None and phase.controlled:
         rule = _quality_rules(phase, obs, cfg, mem)
     return rule
+
+
+def _heartbeat_rule(phase: Phase, obs: Observation, mem: FailsafeMemory) -> FailsafeRule | None:
+    """The heartbeat rule the newest heartbeat breaks (confirmed or not), None if none."""
+    # any heartbeat heard after OFFBOARD was accepted must show it (PX4 switches before it
+    # acknowledges): a change within the first second is caught too
+    heard_since_engaged = obs.now - obs.heartbeat_age_s > mem.engaged_at
+    away = obs.mode is not None and obs.mode != "OFFBOARD"
+    if (
+        phase.streaming
+        and not mem.leaving
+        and away
+        and (mem.last_mode == "OFFBOARD" or (phase.controlled and heard_since_engaged))
+    ):
+        detail = f"mode changed to {obs.mode} by someone else: control relinquished"
+        return FailsafeRule("mode_changed", detail, None)
+    # (a heartbeat from before arming says disarmed)
+    if phase.controlled and heard_since_engaged and not obs.armed:
+        return FailsafeRule("disarmed", "the vehicle disarmed while the controller flew it", None)
+    return None
 
 
 def _link_rules(
@@ -79,18 +119,6 @@ def _link_rules(
         # nothing at all from the autopilot (not just no position): it is gone, not blind
         detail = f"no frame from the autopilot for {obs.autopilot_age_s:.1f} s"
         return FailsafeRule("autopilot_lost", detail, "HOLD")
-    away = obs.mode is not None and obs.mode != "OFFBOARD"
-    # any heartbeat heard after OFFBOARD was accepted must show it (PX4 switches before it
-    # acknowledges): a change within the first second is caught too
-    heard_since_engaged = obs.now - obs.heartbeat_age_s > mem.engaged_at
-    if (
-        phase.streaming
-        and not mem.leaving
-        and away
-        and (mem.last_mode == "OFFBOARD" or (phase.controlled and heard_since_engaged))
-    ):
-        detail = f"mode changed to {obs.mode} by someone else: control relinquished"
-        return FailsafeRule("mode_changed", detail, None)
     if phase.streaming and obs.hover_thrust_known and obs.telemetry_stale:
         detail = f"newest position sample {obs.position_age_s:.2f} s old"
         return FailsafeRule("telemetry_stale", detail, "HOLD")
@@ -120,9 +148,6 @@ def _quality_rules(
     phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
 ) -> FailsafeRule | None:
     fs = cfg.failsafes
-    heard_since_engaged = obs.now - obs.heartbeat_age_s > mem.engaged_at
-    if heard_since_engaged and not obs.armed:  # (a heartbeat from before arming says disarmed)
-        return FailsafeRule("disarmed", "the vehicle disarmed while the controller flew it", None)
     if phase in (Phase.LAUNCH, Phase.FLYING) and obs.on_ground:
         return FailsafeRule("landed", "the vehicle landed while the controller flew it", None)
     limit = math.degrees(cfg.limits.max_tilt_rad) + fs.tilt_margin_deg

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from etmav.companion.actions import (
     Action,
     Arm,
+    ConfirmHeartbeat,
     Failsafe,
     FlyTo,
     Launch,
@@ -103,6 +104,7 @@ class FlightStateMachine:
     outages: list[tuple[float, float]] = field(default_factory=list)  # (lost, back), local s
     _m: _Memory = field(default_factory=_Memory)
     _fs: FailsafeMemory = field(default_factory=FailsafeMemory)
+    _confirming: int | None = None  # the doubt a heartbeat was asked for
 
     def __post_init__(self) -> None:
         self._m.joining = self.target.resume
@@ -135,12 +137,25 @@ class FlightStateMachine:
         if self.phase in (Phase.FAILED, Phase.DONE):
             return []
         rule = failsafe(self.phase, obs, self.cfg, self._fs)
-        if obs.mode is not None:
+        doubt = self._fs.doubted_at
+        if obs.mode is not None and doubt is None:  # (a doubted mode is not the mode yet)
             self._fs.last_mode = obs.mode
         if rule is not None:
             if rule.kind == "autopilot_lost" and self.cfg.reconnect_window_s > 0:
                 return self._wait(obs)
             return self._fail(obs, rule)
+        if doubt is not None and self._confirming != doubt:
+            self._confirming = doubt
+            log.warning(
+                "%s: one heartbeat says %s, disarmed %s: asking the autopilot again",
+                self.target.name,
+                obs.mode,
+                not obs.armed,
+            )
+            return [ConfirmHeartbeat(), *self._phase_step(obs)]
+        return self._phase_step(obs)
+
+    def _phase_step(self, obs: Observation) -> list[Action]:
         if self.stop_reason is not None and self.phase != Phase.ENDING:
             self.exit_code = EXIT_INTERRUPTED
             return self._end(obs, self.cfg.signal_action, f"stop requested ({self.stop_reason})")

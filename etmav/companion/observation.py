@@ -72,6 +72,8 @@ class Observation:
     vehicle_t: float | None = None
     autopilot: bool = False
     heartbeat_age_s: float = math.inf
+    #: the autopilot's heartbeats heard so far (a second one confirms what the first said)
+    heartbeats: int = 0
     mode: str | None = None
     armed: bool = False
     on_ground: bool = False
@@ -137,6 +139,7 @@ def observe(
         vehicle_t=vehicle_t,
         autopilot=v is not None,
         heartbeat_age_s=session.heartbeat_age(now),
+        heartbeats=v.heartbeats if v is not None else 0,
         mode=v.mode if v is not None and v.heartbeats else None,
         armed=v is not None and v.armed,
         on_ground=tel.on_ground,

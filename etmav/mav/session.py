@@ -378,6 +378,10 @@ class Px4Session:
         main, sub = PX4_MODES[name]
         return self.command(now, mavlink.MAV_CMD_DO_SET_MODE, MODE_FLAG_CUSTOM, main, sub)
 
+    def request_heartbeat(self, now: float) -> Command:
+        """A heartbeat now, beside the 1 Hz ones (MAV_CMD_REQUEST_MESSAGE)."""
+        return self.command(now, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+
     def arm(self, now: float) -> Command:
         return self.command(now, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
