@@ -88,8 +88,25 @@ def test_everything_right_passes_every_line() -> None:
     [
         (dataclasses.replace(GOOD, autopilot=None), "autopilot", Status.WAIT, "no heartbeat"),
         (dataclasses.replace(GOOD, autopilot_type=3), "autopilot", Status.FAIL, "not PX4"),
-        (_with_stream("HIGHRES_IMU", measured_hz=0.0), "HIGHRES_IMU", Status.FAIL, "0.0 Hz"),
-        (_with_stream("HIGHRES_IMU", measured_hz=24.9), "HIGHRES_IMU", Status.FAIL, "least 25"),
+        (_with_stream("HIGHRES_IMU", measured_hz=0.0), "HIGHRES_IMU", Status.WAIT, "longer"),
+        (
+            _with_stream("HIGHRES_IMU", measured_hz=0.0, confirm_hz=0.0),
+            "HIGHRES_IMU",
+            Status.FAIL,
+            "0.0 Hz measured over 4 s",
+        ),
+        (
+            _with_stream("HIGHRES_IMU", measured_hz=24.9, confirm_hz=24.9),
+            "HIGHRES_IMU",
+            Status.FAIL,
+            "least 25",
+        ),
+        (  # a chance dip in one window, the rate over four
+            _with_stream("HIGHRES_IMU", measured_hz=20.0, confirm_hz=40.0),
+            "HIGHRES_IMU",
+            Status.PASS,
+            "40.0 Hz measured over 4 s",
+        ),
         (_with_stream("HIGHRES_IMU", measured_hz=25.0), "HIGHRES_IMU", Status.PASS, "25.0 Hz"),
         (_with_stream("HIGHRES_IMU", measured_hz=None), "HIGHRES_IMU", Status.WAIT, "measuring"),
         (_with_stream("HIGHRES_IMU", request="pending"), "HIGHRES_IMU", Status.WAIT, "not ackn"),
@@ -164,12 +181,12 @@ def test_a_lossy_link_lowers_the_rate_a_stream_must_reach() -> None:
     lossy = dataclasses.replace(_with_stream("HIGHRES_IMU", measured_hz=24.0), lost_in=587)
     assert checklist(lossy, LIM).passed  # 37 % lost: at least 0.5 x 50 x 0.63 = 15.8 Hz
     worse = dataclasses.replace(
-        lossy, streams=_with_stream("HIGHRES_IMU", measured_hz=15.0).streams
+        lossy, streams=_with_stream("HIGHRES_IMU", measured_hz=15.0, confirm_hz=15.0).streams
     )
     status, detail = _line(checklist(worse, LIM), "HIGHRES_IMU")
     assert status is Status.FAIL
     assert detail == (
-        "15.0 Hz measured over 1 s, 50 Hz asked (at least 15.8 Hz on a link delivering 63% of "
+        "15.0 Hz measured over 4 s, 50 Hz asked (at least 15.8 Hz on a link delivering 63% of "
         "the frames)"
     )
     slow = checklist(_with_stream("EXTENDED_SYS_STATE", measured_hz=2.0, asked_hz=2.0), LIM)
@@ -180,9 +197,9 @@ def test_a_lossy_link_lowers_the_rate_a_stream_must_reach() -> None:
 
 
 def test_the_verdict_names_the_failing_stream() -> None:
-    cl = checklist(_with_stream("HIGHRES_IMU", measured_hz=0.0), LIM)
+    cl = checklist(_with_stream("HIGHRES_IMU", measured_hz=0.0, confirm_hz=0.0), LIM)
     assert cl.brief(Status.FAIL) == (
-        "HIGHRES_IMU: 0.0 Hz measured over 1 s, 50 Hz asked (at least 25 Hz)"
+        "HIGHRES_IMU: 0.0 Hz measured over 4 s, 50 Hz asked (at least 25 Hz)"
     )
     assert cl.brief(Status.WAIT) == "" and cl.text().startswith("preflight FAILED:")
     assert "  [FAIL] HIGHRES_IMU: 0.0 Hz" in cl.text()
@@ -199,10 +216,13 @@ def test_the_stream_meter_counts_the_newest_window_after_the_ack() -> None:
         for q in (2.5, 3.0, 6.5, 7.5):
             if abs(t - q) < 1e-9:
                 got[q] = m.rate_hz(32, since=2.0, now=t)
-    assert got[2.5] is None  # the window after the ACK is not full yet
+                got[-q] = m.rate_hz(32, since=2.0, now=t, windows=4)
+    assert got[2.5] is None and got[-3.0] is None  # the windows after the ACK are not full yet
     assert got[3.0] == pytest.approx(50.0)
     assert got[6.5] == pytest.approx(25.0)  # half a window of it
+    assert got[-6.5] == pytest.approx(43.75)  # 3.5 s of it in the four
     assert got[7.5] == 0.0  # the stream stopped at 6 s
+    assert got[-7.5] == pytest.approx(31.25)  # 2.5 s of it in the four
 
 
 def test_parameters_are_read_again_and_timed_out_requests_asked_again() -> None:

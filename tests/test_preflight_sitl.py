@@ -117,7 +117,7 @@ def test_a_silent_stream_fails_the_preflight_by_name(bench: Bench) -> None:
     assert code == 5, out + err
     assert out.startswith("preflight FAILED:\n"), out
     (line,) = [x for x in out.splitlines() if "HIGHRES_IMU" in x]
-    assert line.strip().startswith("[FAIL] HIGHRES_IMU: 0.0 Hz measured over 1 s, 50 Hz asked")
+    assert line.strip().startswith("[FAIL] HIGHRES_IMU: 0.0 Hz measured over 4 s, 50 Hz asked")
     assert [x for x in out.splitlines() if "[FAIL]" in x] == [line]  # that stream alone
     data = json.loads((bench.out / "left_preflight.json").read_text())
     assert not data["passed"] and data["wall_s"] < 5.0
@@ -128,7 +128,7 @@ def test_a_silent_stream_fails_the_preflight_by_name(bench: Bench) -> None:
 def test_a_flight_is_refused_before_arming_when_a_stream_is_silent(bench: Bench) -> None:
     code, out, err, _ = bench.fly("--duration", "5")
     assert code == 5, out + err
-    assert "preflight: EXTENDED_SYS_STATE: 0.0 Hz measured over 1 s, 5 Hz asked" in err
+    assert "preflight: EXTENDED_SYS_STATE: 0.0 Hz measured over 4 s, 5 Hz asked" in err
     assert "[FAIL] EXTENDED_SYS_STATE" in err  # the checklist, printed for the operator
     brief = json.loads(out.strip().splitlines()[-1])
     assert brief["failsafes"] == ["preflight"]

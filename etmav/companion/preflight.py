@@ -47,6 +47,10 @@ PREFLIGHT_PARAMS = ("MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT")
 #: a slow stream.
 WINDOW_S = 1.0
 MIN_SAMPLES = 5
+#: A stream below its rate over its window fails only if it is below it over this many windows
+#: too (passing is quick, failing sure: at 40 % loss, 5 Hz gives one frame or none in a second
+#: 9 % of the time; in four seconds fewer than half of 20 asked, 0.2 %).
+CONFIRM_WINDOWS = 4
 #: A stream passes at this share of the rate asked times the share of frames the link delivers
 #: (a stream that is off, or that PX4 scaled down by half or more, fails).
 RATE_SHARE = 0.5
@@ -121,13 +125,15 @@ class Checklist:
 class StreamFigure:
     """One stream the daemon needs: asked at ``asked_hz``; ``request`` pending | accepted |
     timeout | a refusal (the MAV_RESULT's name); ``measured_hz`` None until the window after the
-    ACK is full; ``requests_left``: how often it will still be asked again after a time-out."""
+    ACK is full; ``requests_left``: how often it will still be asked again after a time-out;
+    ``confirm_hz``: over CONFIRM_WINDOWS windows (None until they are full)."""
 
     name: str
     asked_hz: float
     request: str
     measured_hz: float | None = None
     requests_left: int = 0
+    confirm_hz: float | None = None
 
 
 @dataclass(frozen=True)
@@ -219,11 +225,18 @@ def _stream(f: StreamFigure, lim: PreflightLimits, delivered: float) -> CheckLin
     if f.measured_hz is None:
         return CheckLine(f.name, Status.WAIT, f"{asked}, measuring")
     least = lim.rate_share * f.asked_hz * delivered
-    figure = f"{f.measured_hz:.1f} Hz measured over {window_s(f.asked_hz):g} s, {asked}"
-    if f.measured_hz < least:
-        lossy = f" on a link delivering {delivered:.0%} of the frames" if delivered < 1 else ""
-        return CheckLine(f.name, Status.FAIL, f"{figure} (at least {least:.3g} Hz{lossy})")
-    return CheckLine(f.name, Status.PASS, figure)
+    window = window_s(f.asked_hz)
+    figure = f"{f.measured_hz:.1f} Hz measured over {window:g} s, {asked}"
+    if f.measured_hz >= least:
+        return CheckLine(f.name, Status.PASS, figure)
+    lossy = f" on a link delivering {delivered:.0%} of the frames" if delivered < 1 else ""
+    short = f"(at least {least:.3g} Hz{lossy})"
+    if f.confirm_hz is None:
+        return CheckLine(f.name, Status.WAIT, f"{figure} {short}: measuring longer")
+    longer = f"{f.confirm_hz:.1f} Hz measured over {CONFIRM_WINDOWS * window:g} s, {asked}"
+    if f.confirm_hz < least:
+        return CheckLine(f.name, Status.FAIL, f"{longer} {short}")
+    return CheckLine(f.name, Status.PASS, longer)
 
 
 def _stream_request(f: StreamFigure, asked: str) -> CheckLine | None:
@@ -353,13 +366,13 @@ class StreamMeter:
         if q is None:
             return
         q.append(t)
-        while q[0] < t - 2.0 * self.windows_s[msg_id]:
+        while q[0] < t - (CONFIRM_WINDOWS + 1) * self.windows_s[msg_id]:
             q.popleft()
 
-    def rate_hz(self, msg_id: int, since: float, now: float) -> float | None:
-        """Arrivals per second in the newest window after ``since``; None before a whole
-        window has passed since then."""
-        window = self.windows_s[msg_id]
+    def rate_hz(self, msg_id: int, since: float, now: float, windows: int = 1) -> float | None:
+        """Arrivals per second in the newest ``windows`` windows after ``since``; None before
+        they have passed since then (at most CONFIRM_WINDOWS)."""
+        window = self.windows_s[msg_id] * windows
         if now - since < window:
             return None
         start = now - window
@@ -460,7 +473,9 @@ class Preflight:
             request = "timeout" if cmd.result == "TIMEOUT" else cmd.describe().split("-> ")[-1]
             return StreamFigure(name, asked, request, requests_left=left)
         since = cmd.done_t if cmd.done_t is not None else now
-        return StreamFigure(name, asked, "accepted", self.meter.rate_hz(msg_id, since, now), left)
+        rate = self.meter.rate_hz(msg_id, since, now)
+        confirm = self.meter.rate_hz(msg_id, since, now, CONFIRM_WINDOWS)
+        return StreamFigure(name, asked, "accepted", rate, left, confirm)
 
 
 def _finite(telemetry: VehicleTelemetry) -> bool | None:
