@@ -279,7 +279,8 @@ def test_a_small_comparison_writes_its_report_from_what_was_flown(tmp_path: Path
     event, periodic = doc["runs"][0], doc["runs"][1]
     # 10 Hz on three axes and two vehicles: about 2 x 3 x 10 x 8 reports and as many plans
     assert periodic["links"]["plan"]["messages"] > 0.8 * 2 * 2 * 3 * 10 * 8
-    assert event["links"]["plan"]["messages"] < periodic["links"]["plan"]["messages"] / 5
+    # (5.4x fewer on a quiet machine; a loaded one, its loop late, triggers more: 3.1x seen)
+    assert event["links"]["plan"]["messages"] < periodic["links"]["plan"]["messages"] / 2.5
     assert set(doc["largest_fleet"]) == {"event"}
     md = (out / "report.md").read_text()
     for fig in ("pairs_links.png", "pairs_errors.png", "fleet.png", "queue_delay.png"):

@@ -163,6 +163,7 @@ class Flight:
         seed: int = 5,
         config: Path = DOCKING,
         noise: dict[str, float] | None = None,
+        params: dict[str, float] | None = None,
     ) -> None:
         self.out = tmp
         self._logs: list[Any] = []
@@ -173,6 +174,8 @@ class Flight:
         cfg = sim_config(scenario, speed=SPEED, ideal_rates=ideal)
         if noise is not None:
             cfg.setdefault("physics", {})["noise"] = dict(noise)
+        if params is not None:
+            cfg.setdefault("params", {}).update(params)
         (tmp / "sim.yaml").write_text(yaml.safe_dump(cfg))
         port = 14540 + self.offset
         self._fly_cmd = _etmav(
@@ -362,8 +365,11 @@ def test_a_silent_autopilot_beyond_the_window_is_held(flight: Any, tmp_path: Pat
 
 def test_a_killed_daemon_started_again_joins_the_flight_from_hold(flight: Any) -> None:
     """kill -9 mid-flight: PX4 falls back to HOLD; the daemon started again finds its flight
-    unfinished in --out and joins it from where the vehicle is (no second launch)."""
-    f = flight(duration=10.0)
+    unfinished in --out and joins it from where the vehicle is (no second launch). PX4 holds
+    COM_FAIL_ACT_T before its offboard-loss action (RETURN, which the daemon never takes a
+    vehicle out of): 25 s (its maximum) rather than 5, so that a slow restart on a loaded
+    machine (2.5 s of wall time at speed 2) still finds the vehicle in HOLD."""
+    f = flight(duration=10.0, params={"COM_FAIL_ACT_T": 25.0})
     f.wait_mode(OFFBOARD, 30)
     f.fly_for(2)
     f.daemon.kill()
