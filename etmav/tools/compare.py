@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     duration = scenario.duration_s if args.duration is None else args.duration
     head = {
         "scenario": source.name,
-        "command": "etmav "
+        "command": "etmav compare "
         + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["compare"] else sys.argv[1:]),
         "duration_s": duration,
         "speed": args.speed,
