@@ -23,6 +23,7 @@ through the least-latency offset, so a sped-up or drifting autopilot clock stret
 from __future__ import annotations
 
 import dataclasses
+import gc
 import logging
 import math
 from typing import Any
@@ -63,6 +64,11 @@ UNUSED_STREAMS = (30, 33, 331, 141, 74, 83, 24)  # ATTITUDE .. GPS_RAW_INT
 WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
 #: The tlog and the outputs are flushed this often (s, local clock).
 FLUSH_S = 1.0
+#: The collector runs right after a setpoint (the next is a period away), not on an allocation
+#: in the telemetry-to-setpoint path (automatic: 0.1 ms passes 10 times a second, 1.1 ms ones
+#: every 5 s): the youngest generation each time, the middle one every GC_MIDDLE_EVERY, the
+#: oldest (38-49 ms a pass) never while flying.
+GC_MIDDLE_EVERY = 50
 MAX_DATAGRAMS_PER_ITERATION = 64
 _SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
 _SAMPLE_IDS = dict(zip(_SAMPLES, (32, 31, 105), strict=True))
@@ -108,6 +114,8 @@ class Daemon:
         self._abort = False
         self._next_flush = -math.inf
         self._alarms_logged = 0
+        self._sent_wall = 0.0  # real time the newest setpoint's sendto returned
+        self._collected_at = 0  # setpoints sent at the collector's last pass
         self.flight.start(clock.now())
 
     # -- the loop -------------------------------------------------------------------------------
@@ -128,6 +136,8 @@ class Daemon:
         return phase == Phase.DONE
 
     def run(self) -> int:
+        automatic = gc.isenabled()
+        gc.disable()  # collected by the loop (GC_MIDDLE_EVERY)
         try:
             while not self.finished:
                 try:
@@ -135,6 +145,8 @@ class Daemon:
                 except Exception as exc:  # noqa: BLE001 - any bug: the failsafe, not a crash
                     self._internal_error(exc)
         finally:
+            if automatic:
+                gc.enable()
             self.write_outputs()
         return self.flight.exit_code
 
@@ -173,6 +185,9 @@ class Daemon:
                     self._on_message(m, now, rx_wall)
         self._serve_planner()
         self._tick(self.clock.now())
+        if self.setpoints.sent != self._collected_at:  # a setpoint just went out: quiet time
+            self._collected_at = self.setpoints.sent
+            gc.collect(1 if self._collected_at % GC_MIDDLE_EVERY == 0 else 0)
 
     def _tick(self, now: float) -> None:
         s = self.session
@@ -264,7 +279,7 @@ class Daemon:
         est = self.telemetry.estimator
         assert est is not None
         if self.pacer.sample_due(est.newest_sample_t_s, now) and self._send_setpoint(now):
-            self.recorder.on_latency(self.clock.wall() - rx_wall)
+            self.recorder.on_latency(self._sent_wall - rx_wall)
         st = est.state()
         ex = self.executor
         self.recorder.on_sample(st, ex.evaluators, ex.launching)
@@ -436,6 +451,7 @@ class Daemon:
         self.link.send_values(
             SET_ATTITUDE_TARGET, wire_values(sp, boot_ms, v.system_id, v.component_id)
         )
+        self._sent_wall = self.clock.wall()  # the latency's end: the bookkeeping comes after
         c.sent += 1
         c.bytes += self.link.counters.bytes_out - before
         c.rejected_in_row = 0

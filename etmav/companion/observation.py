@@ -5,12 +5,9 @@ state objects it is given, no clock, no I/O."""
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import math
 from dataclasses import dataclass
-
-import numpy as np
 
 from etmav.companion.setpoint import SetpointCounters
 from etmav.companion.telemetry import VehicleTelemetry
@@ -134,7 +131,14 @@ def observe(
     v = session.vehicle
     est = tel.estimator
     r22 = est.rot_rows[2][2] if est is not None and tel.ready else 1.0
-    obs = Observation(
+    target_error, speed, down = math.inf, math.inf, 0.0
+    if est is not None and tel.ready and with_position:
+        st = est.state()
+        x, vel = st.x, st.vel_ned_m_s
+        target_error = math.sqrt(float(x[0, 0] ** 2 + x[1, 0] ** 2 + x[2, 0] ** 2))
+        speed = math.sqrt(float(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2))
+        down = float(st.pos_ned_m[2])
+    return Observation(
         now=now,
         vehicle_t=vehicle_t,
         autopilot=v is not None,
@@ -158,13 +162,7 @@ def observe(
         divergence_m=divergence_m,
         latency_s=0.0 if latency_s is None else latency_s,
         latency_known=latency_s is not None,
-    )
-    if est is None or not tel.ready or not with_position:
-        return obs
-    st = est.state()
-    return dataclasses.replace(
-        obs,
-        target_error_m=float(np.linalg.norm(st.x[:, 0])),
-        speed_m_s=float(np.linalg.norm(st.vel_ned_m_s)),
-        down_m=float(st.pos_ned_m[2]),
+        target_error_m=target_error,
+        speed_m_s=speed,
+        down_m=down,
     )

@@ -181,6 +181,10 @@ class StateEstimator:
         self.plausibility = PlausibilityCheck()
         self._q: tuple[float, float, float, float] | None = None  # the newest attitude
         self._rate = 0.0  # |body rates| with it (rad/s)
+        # state() is asked several times per sample (the setpoint, the trigger, the trace, the
+        # flight state machine): the newest answer, keyed by the inputs' version and the time
+        self._version = 0
+        self._memo: tuple[tuple[int, float, bytes], StateSample] | None = None
 
     # -- inputs ---------------------------------------------------------------------------------
     def _admissible(self, kind: str, vehicle_s: float, local_rx_s: float, *values: float) -> bool:
@@ -210,6 +214,7 @@ class StateEstimator:
         pos_ned_m: Sequence[float],
         vel_ned_m_s: Sequence[float],
     ) -> bool:
+        self._version += 1
         if not self._admissible("position", vehicle_s, local_rx_s, *pos_ned_m, *vel_ned_m_s):
             return False
         if not self.plausibility.position(pos_ned_m, vel_ned_m_s, self._predicted(vehicle_s)):
@@ -230,6 +235,7 @@ class StateEstimator:
         rates_frd_rad_s: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> bool:
         """An attitude (body FRD to NED) and the body rates measured with it."""
+        self._version += 1
         if not self._admissible("attitude", vehicle_s, local_rx_s, *q_wxyz, *rates_frd_rad_s):
             return False
         w, x, y, z = (float(c) for c in q_wxyz)
@@ -262,6 +268,7 @@ class StateEstimator:
     def on_imu(
         self, vehicle_s: float, local_rx_s: float, specific_force_frd_m_s2: Sequence[float]
     ) -> bool:
+        self._version += 1
         f = specific_force_frd_m_s2
         if not self._admissible("imu", vehicle_s, local_rx_s, *f):
             return False
@@ -291,6 +298,7 @@ class StateEstimator:
     def on_thrust_command(self, thrust_norm: float, t_s: float | None = None) -> None:
         """The normalised thrust sent at vehicle time ``t_s`` (default: the newest sample's time):
         the thrust model's input."""
+        self._version += 1
         if not math.isfinite(thrust_norm):
             return
         t = t_s if t_s is not None else (self._newest_t if self._newest_t is not None else 0.0)
@@ -430,6 +438,14 @@ class StateEstimator:
             raise ValueError("no position sample yet")
         t = self._newest_t if t_s is None else t_s
         assert t is not None
+        key = (self._version, t, self.target_ned_m.tobytes())
+        if self._memo is not None and self._memo[0] == key:
+            return self._memo[1]
+        st = self._state(t)
+        self._memo = (key, st)
+        return st
+
+    def _state(self, t: float) -> StateSample:
         acc = self._acc(t)
         if self._kf_pending:
             self._filter()
@@ -437,6 +453,7 @@ class StateEstimator:
             pv = [kf.state_at(t) for kf in self._kf]
             pos, vel = [x[0] for x in pv], [x[1] for x in pv]
         else:
+            assert self._pos_t is not None
             dt = t - self._pos_t if self.config.extrapolate else 0.0
             h = 0.5 * dt * dt
             pos = [p + v * dt + a * h for p, v, a in zip(self._pos, self._vel, acc, strict=True)]
