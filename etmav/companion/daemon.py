@@ -66,9 +66,9 @@ WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
 FLUSH_S = 1.0
 #: The collector runs right after a setpoint (the next is a period away), not on an allocation
 #: in the telemetry-to-setpoint path (automatic: 0.1 ms passes 10 times a second, 1.1 ms ones
-#: every 5 s): the youngest generation each time, the middle one every GC_MIDDLE_EVERY, the
-#: oldest (38-49 ms a pass) never while flying.
-GC_MIDDLE_EVERY = 50
+#: every 5 s): the youngest generation each time, the middle one every GC_EVERY[1] setpoints,
+#: the oldest (only what came after :func:`gc.freeze`) every GC_EVERY[2].
+GC_EVERY = (1, 50, 500)
 MAX_DATAGRAMS_PER_ITERATION = 64
 _SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
 _SAMPLE_IDS = dict(zip(_SAMPLES, (32, 31, 105), strict=True))
@@ -137,7 +137,7 @@ class Daemon:
 
     def run(self) -> int:
         automatic = gc.isenabled()
-        gc.disable()  # collected by the loop (GC_MIDDLE_EVERY)
+        gc.disable()  # collected by the loop (GC_EVERY)
         try:
             while not self.finished:
                 try:
@@ -187,7 +187,8 @@ class Daemon:
         self._tick(self.clock.now())
         if self.setpoints.sent != self._collected_at:  # a setpoint just went out: quiet time
             self._collected_at = self.setpoints.sent
-            gc.collect(1 if self._collected_at % GC_MIDDLE_EVERY == 0 else 0)
+            n = self._collected_at
+            gc.collect(2 if n % GC_EVERY[2] == 0 else 1 if n % GC_EVERY[1] == 0 else 0)
 
     def _tick(self, now: float) -> None:
         s = self.session
