@@ -291,7 +291,7 @@ def test_lines_not_known_yet_are_waited_for_then_refuse() -> None:
     out = m.step(dataclasses.replace(waiting, now=1.2 + PREFLIGHT_WAIT_S + 0.01))
     assert _kinds(out) == ["Failsafe", "StopStream", "RecordFinal"]  # no Arm, no SetMode
     assert m.phase == P.FAILED and m.exit_code == fl.EXIT_PREFLIGHT
-    assert m.message == "preflight: not known after 10 s: COM_OF_LOSS_T: not read"
+    assert m.message == "preflight: not known after 20 s: COM_OF_LOSS_T: not read"
 
 
 def test_a_failed_line_refuses_at_once_and_arms_nothing() -> None:
@@ -367,7 +367,7 @@ def test_a_parameter_never_answered_is_waited_for_then_refused() -> None:
     d, ap = _daemon(True, armed=False, params=params)
     t0 = d.clock.now()
     assert d.run() == fl.EXIT_PREFLIGHT
-    assert "not known after 10 s: COM_OF_LOSS_T: not read back yet" in d.flight.message
+    assert "not known after 20 s: COM_OF_LOSS_T: not read back yet" in d.flight.message
     assert PREFLIGHT_WAIT_S < d.clock.now() - t0 < PREFLIGHT_WAIT_S + 2.0
     reads = [m for m in ap.received if m.get_type() == "PARAM_REQUEST_READ"]
     assert sum(m.param_id == "COM_OF_LOSS_T" for m in reads) >= 10  # asked every 0.5 s

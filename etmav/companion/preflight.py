@@ -60,8 +60,11 @@ MAX_LOST_SHARE = 0.5
 PARAM_RETRY_S = 0.5
 #: SET_MESSAGE_INTERVAL requests of one stream (each with the session's own retries).
 STREAM_REQUESTS = 3
-#: How long the flight state machine waits for lines not known yet before it refuses.
-PREFLIGHT_WAIT_S = 10.0
+#: How long the flight state machine waits for lines not known yet before it refuses: a stream
+#: request that times out (session.command_tries at 0.5 s: 5 s at the docking's 10), asked
+#: again, then measured over CONFIRM_WINDOWS windows, on a link losing 40 % each way (10 s
+#: refused 1 flight in about 20 there).
+PREFLIGHT_WAIT_S = 20.0
 #: PX4's MPC_THR_HOVER range.
 HOVER_RANGE = (0.1, 0.8)
 #: COM_OBL_RC_ACT: what PX4 does when the offboard signal is lost (commander's failsafe).
