@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
 from etmav.core.errors import ConfigError
@@ -272,7 +273,16 @@ def test_docking_through_ptys_at_921600_baud(tmp_path: Path) -> None:
 
 @pytest.mark.sitl
 def test_docking_with_one_percent_of_the_bytes_corrupted(tmp_path: Path) -> None:
-    summary = _sitl_serial(tmp_path, "--serial-corrupt", "0.01")
+    """The line loses about 40 % of the setpoints and 37 % of the telemetry frames: flown with
+    PX4's attitude loop onboard (``setpoint.mode: attitude``), as docs/real-vehicle.md says for
+    lossy lines. The default body-rate mode closes the attitude loop across that line and is
+    marginal there (seed 3, measured: at 12 s 1 run in 3 ended at 8.5 cm/s; at 16 s 1 in 4
+    diverged into a growing oscillation); attitude mode: 4 of 4 within 2 cm, half the events."""
+    data = yaml.safe_load((REPO / "configs" / "docking.yaml").read_text())
+    data["setpoint"]["mode"] = "attitude"
+    config = tmp_path / "attitude.yaml"
+    config.write_text(yaml.safe_dump(data))
+    summary = _sitl_serial(tmp_path, "--serial-corrupt", "0.01", "--config", str(config))
     _docked(summary)
     for v in summary["vehicles"]:
         line, link = summary["serial"]["lines"][v["name"]], v["details"]["link"]
