@@ -308,6 +308,17 @@ def test_what_is_not_a_failsafe(phase: P, o: Observation) -> None:
     assert m.phase != P.FAILED and not m.failsafes
 
 
+def test_an_autopilot_gone_silent_is_lost_even_as_its_attitude_goes_stale_first() -> None:
+    """The autopilot stops mid-burst: its last attitude came just before its last position, so
+    the telemetry goes stale on the attitude while the position is 0.49 s old; nothing at all
+    has come since. That is a silent autopilot (wait for it), not stale telemetry (HOLD)."""
+    m = machine_in(P.FLYING)
+    gone = obs(
+        telemetry_stale=True, telemetry_age_s=0.501, position_age_s=0.49, autopilot_age_s=0.49
+    )
+    assert kinds(m.step(gone)) == ["StopStream"] and m.phase == P.WAITING and not m.failsafes
+
+
 def test_positions_without_an_attitude_yet_are_no_silent_autopilot() -> None:
     """A lossy link (40 %): the first position is in, the first attitude not yet, frames flow;
     that is neither a lost autopilot (no wait, no rejoin) nor a failsafe."""

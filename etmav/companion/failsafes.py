@@ -107,13 +107,13 @@ def _heartbeat_rule(phase: Phase, obs: Observation, mem: FailsafeMemory) -> Fail
 def _link_rules(
     phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
 ) -> FailsafeRule | None:
-    # the position stale, and nothing else heard well after it: the autopilot is silent (an
-    # attitude not yet or no longer in while positions come is no silence: a lossy link, or the
-    # first position in before its attitude)
+    # the telemetry stale, and nothing else heard well after its older half (position or
+    # attitude, whichever went stale first: a burst's attitude comes before its position): the
+    # autopilot is silent (an attitude not yet or no longer in while positions come is no
+    # silence: a lossy link, or the first position in before its attitude)
     silent = (
         obs.telemetry_stale
-        and obs.position_age_s > cfg.stale_after_s
-        and obs.autopilot_age_s > obs.position_age_s - 0.5 * cfg.stale_after_s
+        and obs.autopilot_age_s > obs.telemetry_age_s - 0.5 * cfg.stale_after_s
     )
     if obs.autopilot and (silent or obs.autopilot_age_s > cfg.heartbeat_timeout_s):
         # nothing at all from the autopilot (not just no position): it is gone, not blind

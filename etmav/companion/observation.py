@@ -78,6 +78,8 @@ class Observation:
     estimate_ready: bool = False
     telemetry_stale: bool = False
     position_age_s: float = math.inf
+    #: since the older of the newest position and attitude (what makes the telemetry stale)
+    telemetry_age_s: float = math.inf
     setpoints_sent: int = 0
     rejected_in_row: int = 0
     rejection: str = ""
@@ -151,6 +153,7 @@ def observe(
         estimate_ready=tel.ready,
         telemetry_stale=est is not None and est.is_stale(now),
         position_age_s=est.position_age_s(now) if est is not None else math.inf,
+        telemetry_age_s=est.telemetry_age_s(now) if est is not None else math.inf,
         setpoints_sent=setpoints.sent,
         rejected_in_row=setpoints.rejected_in_row,
         rejection=setpoints.last_rejection,

@@ -371,6 +371,13 @@ class StateEstimator:
     def position_age_s(self, now_local_s: float) -> float:
         return math.inf if self._pos_rx is None else now_local_s - self._pos_rx
 
+    def telemetry_age_s(self, now_local_s: float) -> float:
+        """Since the older of the newest position and the newest attitude (inf before both):
+        what :meth:`is_stale` compares."""
+        if self._pos_rx is None or self._att_rx is None:
+            return math.inf
+        return now_local_s - min(self._pos_rx, self._att_rx)
+
     def is_stale(self, now_local_s: float) -> bool:
         """True when the newest position or attitude sample is older than ``stale_after_s``."""
         limit = self.config.stale_after_s
