@@ -112,8 +112,7 @@ def _link_rules(
     # autopilot is silent (an attitude not yet or no longer in while positions come is no
     # silence: a lossy link, or the first position in before its attitude)
     silent = (
-        obs.telemetry_stale
-        and obs.autopilot_age_s > obs.telemetry_age_s - 0.5 * cfg.stale_after_s
+        obs.telemetry_stale and obs.autopilot_age_s > obs.telemetry_age_s - 0.5 * cfg.stale_after_s
     )
     if obs.autopilot and (silent or obs.autopilot_age_s > cfg.heartbeat_timeout_s):
         # nothing at all from the autopilot (not just no position): it is gone, not blind
