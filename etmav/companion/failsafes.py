@@ -60,10 +60,6 @@ class FailsafeMemory:
     doubted_at: int | None = None
 
 
-#: The rules that read only the heartbeat: a second heartbeat must confirm them.
-HEARTBEAT_RULES = frozenset({"mode_changed", "disarmed"})
-
-
 def failsafe(
     phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
 ) -> FailsafeRule | None:
