@@ -361,7 +361,7 @@ def test_a_sitl_point_flies_the_scenario_with_its_values(tmp_path: Path) -> None
         "--delta",
         "0.04",
         "--horizon",
-        "6",
+        "12",  # the docking's own: at 6 s a module was still 7 cm out once (a failed point)
         "--sitl-speed",
         "3",
         "--sitl-port-offset",
@@ -376,7 +376,7 @@ def test_a_sitl_point_flies_the_scenario_with_its_values(tmp_path: Path) -> None
     (row,) = read_table(out)[0]
     o = row.outcome
     assert o.status == "ok" and o.messages == o.delta_events + o.timer_events > 0
-    assert o.messages_per_s == o.messages / 6.0 and o.final_position_error is not None
+    assert o.messages_per_s == o.messages / 12.0 and o.final_position_error is not None
     flight = tmp_path / "sitl_sitl" / row.point.key
     assert yaml.safe_load((flight / "scenario.yaml").read_text())["controller"]["delta"] == 0.04
     summary = yaml.safe_load((flight / "summary.json").read_text())
