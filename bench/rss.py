@@ -29,6 +29,8 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from loop_latency import _wait_bound  # noqa: E402 - the latency bench's own wait, beside this file
+
 from etmav.core.ports import reserve_offset  # noqa: E402
 from etmav.core.scenario import load_scenario  # noqa: E402
 from etmav.tools.sitl_run import sim_config  # noqa: E402
@@ -57,18 +59,6 @@ def _phase(path: Path) -> str | None:
         return str(json.loads(path.read_text())["phase"])
     except (OSError, ValueError, KeyError):
         return None
-
-
-def _wait_bound(port: int, timeout_s: float = 60.0) -> None:
-    """Until something holds UDP ``port`` on 127.0.0.1 (read from /proc: no probe socket)."""
-    hexport = f"{port:04X}"
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        with open("/proc/net/udp") as f:
-            if any(line.split()[1].endswith(f":{hexport}") for line in f.readlines()[1:]):
-                return
-        time.sleep(0.02)
-    raise RuntimeError(f"the daemon did not bind UDP port {port} within {timeout_s} s")
 
 
 def fly(duration_s: float, speed: float, out: Path) -> dict[str, Any]:
