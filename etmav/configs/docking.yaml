@@ -35,7 +35,9 @@ limits:
   thrust_max: 0.9
 estimation:
   acc_source: complementary     # thrust model corrected by HIGHRES_IMU
-  acc_filter_tau_s: 0.3
+  acc_filter_tau_s: 1.0         # the IMU corrects the model this slowly: a plan starts from the
+                                # estimated a, so its noise seeds each plan (bench/noise_seeds.py,
+                                # motion-capture noise, seeds 1..10: worst 1.2 cm against 2.4 at 0.3 s)
   thrust_time_constant_s: 0.05  # rotors' lag in the thrust model (PX4 SIH: 0.05 s)
   filter: kalman                # p, v (and the fused a) filtered per axis; none: raw samples
   position_std_m: 0.005         # the autopilot's estimate's noise, and the filter's trust in it
