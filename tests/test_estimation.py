@@ -66,6 +66,25 @@ def test_state_relative_to_target_and_ordering() -> None:
     np.testing.assert_allclose(est.state().x[:, 0], [0.5, 0.0, 1.0])
 
 
+def test_the_state_is_memoised_per_input_and_shared_read_only() -> None:
+    """state() answers several callers a sample: asked again with nothing new it is the same
+    object, which nobody can change in place; a new sample, time or target gives a new one."""
+    est = StateEstimator(EstimatorConfig(acc_source="imu"), np.zeros(3))
+    est.on_attitude(0.0, 0.0, LEVEL_Q)
+    est.on_imu(0.0, 0.0, HOVER_FORCE_FRD)
+    est.on_position(0.0, 0.0, np.array([1.0, 0.0, 0.0]), np.zeros(3))
+    s = est.state()
+    assert est.state() is s
+    for arr in (s.x, s.pos_ned_m, s.vel_ned_m_s, s.acc_ned_m_s2, s.rot_ned_frd):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = 7.0
+    assert est.state(0.1) is not s
+    est.target_ned_m = np.array([1.0, 0.0, 0.0])
+    assert est.state().x[0, 0] == 0.0
+    est.on_position(0.02, 0.02, np.array([2.0, 0.0, 0.0]), np.zeros(3))
+    assert est.state().x[0, 0] == 1.0
+
+
 def test_staleness() -> None:
     est = StateEstimator(EstimatorConfig(stale_after_s=0.3), np.zeros(3))
     est.on_attitude(0.0, 0.0, LEVEL_Q)

@@ -261,6 +261,7 @@ class StateEstimator:
         )
         self._rot_t = rows
         self._rot = np.array(rows)
+        self._rot.setflags(write=False)
         self._att_t = t
         self._att_rx = local_rx_s
         return True
@@ -467,12 +468,15 @@ class StateEstimator:
             vel = [v + a * dt for v, a in zip(self._vel, acc, strict=True)]
         tgt = self.target_ned_m
         x = np.array([[pos[i] - float(tgt[i]), vel[i], acc[i]] for i in range(3)])
+        arrays = (x, np.array(pos), np.array(vel), np.array(acc))
+        for arr in arrays:  # one sample serves every caller (memoised): nobody may change it
+            arr.setflags(write=False)
         return StateSample(
             t_s=t,
             x=x,
             rot_ned_frd=self._rot,  # replaced, never modified in place: no copy needed
-            pos_ned_m=np.array(pos),
-            vel_ned_m_s=np.array(vel),
-            acc_ned_m_s2=np.array(acc),
+            pos_ned_m=arrays[1],
+            vel_ned_m_s=arrays[2],
+            acc_ned_m_s2=arrays[3],
             rot_t_s=self._att_t if self._att_t is not None else math.nan,
         )
