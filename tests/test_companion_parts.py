@@ -150,6 +150,42 @@ def _sample(t: float, x: np.ndarray) -> StateSample:
     return StateSample(t, x, np.eye(3), z, z, z)
 
 
+def test_a_launch_hands_over_to_plans_asked_for_from_its_end_state() -> None:
+    """The scenario's first plans are asked for when the launch starts, from the state it ends
+    in: before its end the reference is the launch's, from its end on the plans' (so that the
+    setpoints' leads see the first plan's jerk in time); the trigger waits for the leg."""
+    cfg = DaemonConfig(hover_thrust=0.5)
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    end = ((0.5, -1.0, -5.5), (0.3, 0.0, -0.2), (0.1, -0.4, 0.0))  # rows p, v, a (NED)
+    target = (0.0, -1.1, -5.0)
+    here = StateSample(0.0, np.zeros((3, 3)), np.eye(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    ex.launch(here, end, 10.0, 3.0)
+    ex.plan_handover(link, end, target, now=10.0)
+    reports = [r for _, r in link.reports_for_planner()]
+    assert [r.t for r in reports] == [13.0] * 3
+    np.testing.assert_allclose(
+        [r.x for r in reports], [[0.5, 0.3, 0.1], [0.1, 0.0, -0.4], [-0.5, -0.2, 0.0]]
+    )
+    link2 = InProcessPlanLink()
+    ex2 = AxisExecutor(cfg)
+    ex2.launch(here, end, 10.0, 3.0)
+    ex2.plan_handover(link2, end, target, now=10.0)
+    planner.serve(link2)
+    ex2.accept(link2, 10.02)
+    assert ex2.launching and ex2.modes() == (0, 0, 0)
+    quintic = ex2.reference(12.9)
+    # absolute, the launch's: 0.1 s before its end at 0.3 m/s, short of 0.5 m by 3 cm
+    assert quintic[0][0] == pytest.approx(0.5 - 0.3 * 0.1, abs=0.002)
+    ref = ex2.reference(13.05)
+    for axis, ev in enumerate(ex2.evaluators):
+        assert ev is not None and ev.t0 == 13.0 and ref[axis] == ev.at(13.05)
+    assert ref[0][3] != 0.0  # the first plan's jerk, where the launch has none
+    assert ex2.check(_sample(13.02, np.zeros((3, 3))), link2) == 0  # still the launch's leg
+    ex2.request_plans(link2, 13.02, np.zeros((3, 3)))  # the leg starts: with those plans
+    assert not ex2.launching and not link2.reports_for_planner()
+    assert ex2.reference(13.05) == ref
+
+
 @pytest.mark.parametrize("model", ["per_axis", "full"])
 def test_executor_and_planner_talk_only_through_the_link(model: str) -> None:
     cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from etmav.companion import actions as act
-from etmav.companion.executor import HOVER, AxisExecutor
+from etmav.companion.executor import AxisExecutor, hover
 from etmav.companion.flight import FlightStateMachine
 from etmav.companion.observation import NEEDS_POSITION, Observation, Phase, observe
 from etmav.companion.outputs import OutputsWriter
@@ -398,9 +398,11 @@ class Daemon:
         est = self.telemetry.estimator
         assert est is not None
         if isinstance(action, act.Launch):
-            assert self.target.initial_state is not None
+            tgt, ex = self.target, self.executor
+            assert tgt.initial_state is not None
             t0 = self.flight.launch_t0 if self.flight.launch_t0 is not None else self._vt(now)
-            self.executor.launch(est.state(), self.target.initial_state, t0, self.target.launch_s)
+            ex.launch(est.state(), tgt.initial_state, t0, tgt.launch_s)
+            ex.plan_handover(self.plan_link, tgt.initial_state, tgt.target_ned_m, self._vt(now))
             est.target_ned_m = np.zeros(3)  # the quintics are absolute
             return
         goal = action.target_ned_m if isinstance(action, act.FlyTo) else self.target.target_ned_m
@@ -432,7 +434,7 @@ class Daemon:
         vt = self._vt(now)
         controlled = self.flight.phase.controlled
         res = comp.compose(
-            self.executor.reference if controlled else _hover,
+            self.executor.reference if controlled else hover,
             vt,
             est.attitude_t_s,
             est.rot_rows,
@@ -494,7 +496,3 @@ class Daemon:
             self.outputs.write_result(self.result())
             self.outputs.write_progress(self.flight.phase.value, finished=True)
             self.outputs.close()
-
-
-def _hover(t: float) -> list[tuple[float, float, float, float]]:
-    return list(HOVER)

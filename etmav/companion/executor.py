@@ -63,6 +63,11 @@ PERIODIC_SLACK_S = 1e-3
 HOVER: tuple[Reference, ...] = ((0.0, 0.0, 0.0, 0.0),) * 3
 
 
+def hover(t: float) -> list[Reference]:
+    """The reference of a hover at any time ``t``."""
+    return list(HOVER)
+
+
 @dataclass(frozen=True)
 class Answered:
     """A report the planner answered: the axis, the report, the mode before, the plan."""
@@ -103,6 +108,8 @@ class AxisExecutor:
         #: plans made here because the planner did not answer (the outage's record)
         self.local_holds: list[tuple[float, int]] = []  # (vehicle time, axis)
         self._launch: list[QuinticReference] | None = None
+        #: the vehicle time the launch hands over to the next leg's plans, asked for ahead
+        self._handover_t: float | None = None
         #: |p - p*| over the axes at the newest checked sample (m), and its largest on the
         #: plans of the current leg (the launch's quintics not counted)
         self.divergence_m = 0.0
@@ -121,10 +128,14 @@ class AxisExecutor:
         self, link: PlanLink, t: float, x: np.ndarray, committed: Commitment = NOTHING_COMMITTED
     ) -> None:
         """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a)), hovering
-        until they act (the state predicted over the horizon as a hover flies it)."""
-        self._launch = None
-        self.pending = [None, None, None]
+        until they act (the state predicted over the horizon as a hover flies it); after a
+        launch whose handover was planned (:meth:`plan_handover`) the leg flies those plans."""
+        handover = self._handover_t is not None
+        self._launch = self._handover_t = None
         self.divergence_m = self.max_divergence_m = 0.0
+        if handover:
+            return
+        self.pending = [None, None, None]
         ahead = self._horizon_s(committed)
         for axis in range(3):
             xp = carried(x[axis], ahead, committed.acc_decay_1_s[axis]) if ahead else x[axis]
@@ -205,6 +216,26 @@ class AxisExecutor:
         goal = np.asarray(end, dtype=float)
         self._launch = [QuinticReference(t0, duration_s, start[:, i], goal[:, i]) for i in range(3)]
 
+    def plan_handover(
+        self,
+        link: PlanLink,
+        end: tuple[tuple[float, float, float], ...],
+        target_ned_m: Sequence[float],
+        now: float,
+    ) -> None:
+        """During a launch, at vehicle time ``now``: ask for the next leg's first plans from the
+        state the launch ends in (``end``: rows p, v, a, NED; the plans relative to
+        ``target_ned_m``) at its end, so that the setpoints' leads look into those plans before
+        it (not into a launch that has ended, jerk 0: the vehicle took the first plan's jerk a
+        lead late, an acceleration error of lead x jerk and a send-on-delta event at once).
+        The leg's :meth:`request_plans` then starts with them."""
+        assert self._launch is not None
+        t = self._launch[0].t0 + self._launch[0].duration_s
+        self._handover_t = t
+        for axis in range(3):
+            x = np.array([end[0][axis] - target_ned_m[axis], end[1][axis], end[2][axis]])
+            self._send(link, axis, _report(0, t, x, START), now)
+
     @property
     def launching(self) -> bool:
         return self._launch is not None
@@ -223,16 +254,20 @@ class AxisExecutor:
     # -- reference out --------------------------------------------------------------------------
     def reference(self, t: float) -> list[Reference]:
         """(p, v, a, jerk) of each axis at vehicle time t (hover before the first plan)."""
-        if self._launch is not None:
-            out = []
-            for q in self._launch:
-                x, j = q.reference(t)
-                out.append((float(x[0]), float(x[1]), float(x[2]), float(j)))
-            return out
+        if self._launch is not None and (self._handover_t is None or t < self._handover_t):
+            return self._launch_reference(t)
         evs = [self._flown_at(axis, t) for axis in range(3)]
         if evs[0] is None or evs[1] is None or evs[2] is None:
             return list(HOVER)
         return [evs[0].at(t), evs[1].at(t), evs[2].at(t)]
+
+    def _launch_reference(self, t: float) -> list[Reference]:
+        assert self._launch is not None
+        out = []
+        for q in self._launch:
+            x, j = q.reference(t)
+            out.append((float(x[0]), float(x[1]), float(x[2]), float(j)))
+        return out
 
     def _flown_at(self, axis: int, t: float) -> PlanEvaluator | None:
         """The plan that acts at ``t``: a pending one from its start on."""
@@ -247,8 +282,8 @@ class AxisExecutor:
         Also measures the divergence from the reference (plans or launch). ``committed``: how
         far past the sample the setpoints already sent fly the current plans."""
         self.take_due(st.t_s)
-        if self._launch is not None or self.has_plans:
-            ref = self.reference(st.t_s)
+        if self._launch is not None or self.has_plans:  # (a launch: absolute, its own)
+            ref = self._launch_reference(st.t_s) if self._launch else self.reference(st.t_s)
             self.divergence_m = math.sqrt(
                 sum((float(st.x[i, 0]) - ref[i][0]) ** 2 for i in range(3))
             )
