@@ -7,8 +7,8 @@ simulator's link faults on both directions of every vehicle's link, sped up twic
   and HOLD, never tilted;
 - loss: 40 % each way docks within 5 cm, the link alive throughout (no wait, no failsafe);
 - noise of a motion-capture-fed estimator: docked within 3 cm and 3 cm/s (the daemon's estimate
-  and the raw telemetry averaged agree), fewer than 2 send-on-delta events a second on average
-  (not on every vehicle: see the test); seeds 1 and 2 here, 1..10 in ``bench/noise_seeds.py``.
+  and the raw telemetry averaged agree), fewer than 2 send-on-delta events a second on every
+  vehicle; seeds 1 and 2 here, 1..10 in ``bench/noise_seeds.py``.
 
 Excursion: the largest distance of the vehicle from the plan it flies at that instant
 (``max_divergence_m``, what the divergence failsafe watches). A path compared with another
@@ -194,11 +194,10 @@ def _raw_final_state(msgs: list[Any], target: list[float]) -> tuple[float, float
 
 
 def test_mocap_noise_docks_within_3_cm_with_few_delta_events(tmp_path: Path) -> None:
-    """Seeds 1 and 2. Issue 8 asks for fewer than 2 delta events a second per vehicle; that
-    holds on average (here over the four vehicles) but not on every seed (seed 2's left vehicle:
-    2.2-2.8 a second; ``bench/noise_seeds.py`` gives seeds 1..10), so a vehicle is held to 3 a
-    second (chattering along the switching curve, 41 in 12 s before the committed horizon,
-    would fail it)."""
+    """Seeds 1 and 2 (``bench/noise_seeds.py`` flies 1..10): issue 8's fewer than 2 delta events
+    a second, on every vehicle (measured: 0-0.9 a second on seeds 1..10; 2.1-2.9 before the
+    first plans were asked for ahead of t = 0, and chattering along the switching curve, 41 in
+    12 s before the committed horizon, would fail it too)."""
     rates = []
     for seed in (1, 2):
         code, summary = fly(tmp_path / str(seed), seed, noise=MOCAP_NOISE)
@@ -212,5 +211,4 @@ def test_mocap_noise_docks_within_3_cm_with_few_delta_events(tmp_path: Path) -> 
             assert abs(err - v["final_position_error_m"]) < 0.01, v["name"]  # the estimate agrees
             deltas = collections.Counter(e["reason"] for e in v["events"])["delta"]
             rates.append(deltas / summary["duration_s"])
-            assert rates[-1] < 3.0, (seed, v["name"], rates[-1])
-    assert sum(rates) / len(rates) < 2.0, rates
+            assert rates[-1] < 2.0, (seed, v["name"], rates[-1])
