@@ -184,6 +184,14 @@ def test_a_launch_hands_over_to_plans_asked_for_from_its_end_state() -> None:
     ex2.request_plans(link2, 13.02, np.zeros((3, 3)))  # the leg starts: with those plans
     assert not ex2.launching and not link2.reports_for_planner()
     assert ex2.reference(13.05) == ref
+    # a launch interrupted (the stream stopped: the autopilot went away) hands over nothing: the
+    # leg after it starts from the state then
+    ex.cancel_handover()
+    assert ex.reference(13.05)[0][3] == 0.0  # the launch's, past its end
+    x = np.array([[0.2, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    ex.request_plans(link, 15.0, x)
+    assert not ex.launching
+    assert [r.x for _, r in link.reports_for_planner()] == [tuple(row) for row in x]
 
 
 @pytest.mark.parametrize("model", ["per_axis", "full"])
@@ -208,6 +216,14 @@ def test_executor_and_planner_talk_only_through_the_link(model: str) -> None:
     off[1, 0] += 0.06
     sent = ex.check(_sample(0.3, off), link)
     assert sent == (3 if model == "full" else 1)
+    # near the leg's end no plan is asked for: it would start after the end, or be answered
+    # after the last sample, with nobody listening
+    for until, reports in ((0.35, 0), (12.0, 3 if model == "full" else 1)):
+        leg, ex_leg = InProcessPlanLink(), AxisExecutor(cfg)
+        ex_leg.request_plans(leg, 0.0, x, until=until)
+        planner.serve(leg)
+        assert ex_leg.accept(leg) and ex_leg.has_plans
+        assert ex_leg.check(_sample(0.34, off), leg) == reports, until
     assert ex.check(_sample(0.31, off), link) == 0  # one report per axis in flight
     events = planner.serve(link)
     assert {e.report.reason for e in events} == {"delta"}

@@ -358,6 +358,7 @@ class Daemon:
             self.pacer.start()
         elif isinstance(action, act.StopStream):
             self.pacer.stop()
+            self.executor.cancel_handover()
         elif isinstance(action, act.Arm):
             self._cmd = s.arm(now)
         elif isinstance(action, act.SetMode):
@@ -410,7 +411,8 @@ class Daemon:
         t = self._vt(now) if isinstance(action, act.FlyTo) else self.flight.scenario_t0
         assert t is not None
         st = est.state(t)
-        self.executor.request_plans(self.plan_link, t, st.x)
+        until = t + self.target.duration_s if isinstance(action, act.StartScenario) else math.inf
+        self.executor.request_plans(self.plan_link, t, st.x, until=until)
         self._serve_planner()
         if isinstance(action, act.StartScenario):
             self.recorder.on_scenario_start(st, list(self.executor.evaluators))

@@ -122,14 +122,27 @@ class AxisExecutor:
         self.pending: list[PlanEvaluator | None] = [None, None, None]
         #: when each awaited report went out (vehicle time): the round trip's start
         self._sent_at: dict[int, float] = {}
+        #: the current leg's end (vehicle time) and a sample's period: no report near it
+        self._until = math.inf
+        self._sample_s = 1.0 / cfg.setpoint_rate_hz
 
     # -- plans in -------------------------------------------------------------------------------
     def request_plans(
-        self, link: PlanLink, t: float, x: np.ndarray, committed: Commitment = NOTHING_COMMITTED
+        self,
+        link: PlanLink,
+        t: float,
+        x: np.ndarray,
+        committed: Commitment = NOTHING_COMMITTED,
+        *,
+        until: float = math.inf,
     ) -> None:
         """Ask for the first plans of a leg from the state ``x`` (3 axes x (p, v, a)), hovering
         until they act (the state predicted over the horizon as a hover flies it); after a
-        launch whose handover was planned (:meth:`plan_handover`) the leg flies those plans."""
+        launch whose handover was planned (:meth:`plan_handover`) the leg flies those plans.
+        ``until``: the leg's end (vehicle time): the trigger asks for no plan that would start
+        after it or whose answer would come after its last sample (and find nobody listening).
+        """
+        self._until = until
         handover = self._handover_t is not None
         self._launch = self._handover_t = None
         self.divergence_m = self.max_divergence_m = 0.0
@@ -236,6 +249,11 @@ class AxisExecutor:
             x = np.array([end[0][axis] - target_ned_m[axis], end[1][axis], end[2][axis]])
             self._send(link, axis, _report(0, t, x, START), now)
 
+    def cancel_handover(self) -> None:
+        """The stream stopped (the autopilot went away): a leg that starts after it starts from
+        the state then, not with plans asked for from where the launch would have ended."""
+        self._handover_t = None
+
     @property
     def launching(self) -> bool:
         return self._launch is not None
@@ -290,6 +308,8 @@ class AxisExecutor:
         if self._launch is not None or not self.has_plans:
             return 0
         self.max_divergence_m = max(self.max_divergence_m, self.divergence_m)
+        if st.t_s + self._horizon_s(committed) + self._sample_s >= self._until:
+            return 0
         if self.full:
             return self._check_full(st, link, committed)
         sent = 0
