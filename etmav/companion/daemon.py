@@ -233,7 +233,6 @@ class Daemon:
                     self.session.ignored.note(_SAMPLE_NAMES[type(m)], sender, "not the autopilot")
                 return
             v.frame_t = now
-            self.preflight.on_frame(_SAMPLE_IDS[type(m)], now)
             tel = self.telemetry
             if tel.on_sample(m, now) and tel.ready:
                 phase = self.flight.phase
@@ -243,6 +242,7 @@ class Daemon:
                     est = tel.estimator
                     assert est is not None
                     self.recorder.on_tilt(est.rot_rows[2][2], phase == Phase.FLYING)
+            self.preflight.on_frame(_SAMPLE_IDS[type(m)], now)  # after the setpoint
             return
         self.session.on_message(m, now)
         if v is None and self.session.vehicle is not None and self.link.last_sender is not None:

@@ -274,10 +274,13 @@ class AxisExecutor:
         """(p, v, a, jerk) of each axis at vehicle time t (hover before the first plan)."""
         if self._launch is not None and (self._handover_t is None or t < self._handover_t):
             return self._launch_reference(t)
-        evs = [self._flown_at(axis, t) for axis in range(3)]
-        if evs[0] is None or evs[1] is None or evs[2] is None:
-            return list(HOVER)
-        return [evs[0].at(t), evs[1].at(t), evs[2].at(t)]
+        out = []
+        for pending, ev in zip(self.pending, self.evaluators, strict=True):  # _flown_at, inline
+            flown = pending if pending is not None and t >= pending.t0 else ev
+            if flown is None:
+                return list(HOVER)
+            out.append(flown.at(t))
+        return out
 
     def _launch_reference(self, t: float) -> list[Reference]:
         assert self._launch is not None

@@ -18,7 +18,14 @@ _STAMP = struct.Struct(">Q")
 
 
 class TlogWriter:
-    """Append-only .tlog. ``wall_time`` gives seconds since the epoch (injected for tests)."""
+    """Append-only .tlog. ``wall_time`` gives seconds since the epoch (injected for tests).
+
+    :meth:`write` only stamps the frame and queues it (a caller on a latency-critical path pays
+    a clock read and an append); the queue goes into the file at :meth:`drain` (a caller's quiet
+    time), at :meth:`flush` and :meth:`close`, and by itself every ``QUEUE_FRAMES`` frames, so
+    nothing is lost and the order stays the order of the calls."""
+
+    QUEUE_FRAMES = 256
 
     def __init__(
         self,
@@ -33,25 +40,44 @@ class TlogWriter:
         self._file: BinaryIO | None = open(self.path, "ab" if append else "wb")  # noqa: SIM115
         self._wall_time = wall_time
         self._last_us = 0
+        self._queue: list[tuple[float, bytes]] = []
         self.packets = 0
         self.bytes = 0
 
     def write(self, frame: bytes) -> None:
         if self._file is None:
             return
-        # Strictly increasing stamps keep tools that sort by time from reordering in and out.
-        us = max(int(self._wall_time() * 1e6), self._last_us + 1)
-        self._last_us = us
-        self._file.write(_STAMP.pack(us) + bytes(frame))
+        q = self._queue
+        q.append((self._wall_time(), frame))
         self.packets += 1
         self.bytes += len(frame)
+        if len(q) >= self.QUEUE_FRAMES:
+            self.drain()
+
+    def drain(self) -> None:
+        """The queued frames into the file (its buffer)."""
+        q, f = self._queue, self._file
+        if not q or f is None:
+            return
+        last = self._last_us
+        chunks = []
+        for t, frame in q:
+            # Strictly increasing stamps keep tools that sort by time from reordering in and out.
+            last = max(int(t * 1e6), last + 1)
+            chunks.append(_STAMP.pack(last))
+            chunks.append(bytes(frame))
+        self._last_us = last
+        q.clear()
+        f.write(b"".join(chunks))
 
     def flush(self) -> None:
         if self._file is not None:
+            self.drain()
             self._file.flush()
 
     def close(self) -> None:
         if self._file is not None:
+            self.drain()
             self._file.close()
             self._file = None
 

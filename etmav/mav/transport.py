@@ -91,8 +91,8 @@ class UdpTransport:
             return None
         except OSError:  # ICMP port unreachable on Linux surfaces here
             return None
-        self.last_sender = (addr[0], addr[1])
-        return bytes(data)
+        self.last_sender = addr  # (host, port): AF_INET's address is that tuple
+        return data
 
     def write(self, frame: bytes) -> bool:
         """Send one datagram to the peer; False when there is none yet or the send failed."""

@@ -48,8 +48,7 @@ x25_crc: Callable[..., int] = crc16.mcrf4xx
 
 
 def checksum(body: bytes | bytearray | memoryview, crc_extra: int) -> int:
-    """The frame checksum over ``body`` (the frame from its length byte to the payload's end)
-    followed by the message's CRC_EXTRA."""
+    """The checksum of ``body`` (a frame's length byte to its payload's end), then CRC_EXTRA."""
     return x25_crc(bytes((crc_extra,)), x25_crc(body))
 
 
@@ -159,9 +158,11 @@ def split_datagram(data: bytes) -> tuple[list[bytes], list[str]]:
     frame cut off by the datagram's end (``"truncated"``) are reported and skipped; frames never
     span datagrams. The checksum is not looked at here (:func:`decode_lean`, :class:`Decoder`).
     """
+    if (n := len(data)) and frame_length(data) == n:  # the usual datagram: one whole frame
+        return [data], []
     frames: list[bytes] = []
     problems: list[str] = []
-    i, n = 0, len(data)
+    i = 0
     junk = False
     while i < n:
         stx = data[i]

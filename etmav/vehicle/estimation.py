@@ -162,7 +162,7 @@ class StateEstimator:
         self._pos = [0.0, 0.0, 0.0]
         self._vel = [0.0, 0.0, 0.0]
         self._att_t: float | None = None
-        self._rot = np.eye(3)
+        self._rot: np.ndarray | None = None  # R as an array, made from _rot_t when first asked
         self._rot_t: tuple[tuple[float, ...], ...] = (
             (1.0, 0.0, 0.0),
             (0.0, 1.0, 0.0),
@@ -189,7 +189,11 @@ class StateEstimator:
     # -- inputs ---------------------------------------------------------------------------------
     def _admissible(self, kind: str, vehicle_s: float, local_rx_s: float, *values: float) -> bool:
         """Finite, in order, and on a believable clock (:mod:`etmav.vehicle.plausibility`)."""
-        if not all(math.isfinite(v) for v in (vehicle_s, *values)):
+        # a finite sum means every term is (NaN and inf propagate); only an overflow or a
+        # non-finite value takes the exact test
+        if not math.isfinite(vehicle_s + sum(values)) and not all(
+            math.isfinite(v) for v in (vehicle_s, *values)
+        ):
             self.counters.non_finite += 1
             return False
         last = self._last_vehicle.get(kind)
@@ -243,12 +247,13 @@ class StateEstimator:
         if not n2 > 0 or not math.isfinite(n2):
             self.counters.non_finite += 1
             return False
-        rate = max(math.sqrt(sum(r * r for r in rates_frd_rad_s)), self._rate)
+        wr, wp, wy = rates_frd_rad_s  # roll, pitch, yaw rates
+        rate_now = math.sqrt(wr * wr + wp * wp + wy * wy)
         dt = 0.0 if self._att_t is None else vehicle_s - self._att_t
-        if not self.plausibility.attitude((w, x, y, z), self._q, rate, dt):
+        if not self.plausibility.attitude((w, x, y, z), self._q, max(rate_now, self._rate), dt):
             return False
         self._q = (w, x, y, z)
-        self._rate = math.sqrt(sum(r * r for r in rates_frd_rad_s))
+        self._rate = rate_now
         t = self._commit("attitude", vehicle_s, local_rx_s)
         if abs(n2 - 1.0) > 1e-12:
             inv = 1.0 / math.sqrt(n2)
@@ -260,8 +265,7 @@ class StateEstimator:
             (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
         )
         self._rot_t = rows
-        self._rot = np.array(rows)
-        self._rot.setflags(write=False)
+        self._rot = None  # the array is made when asked for, off the hot path
         self._att_t = t
         self._att_rx = local_rx_s
         return True
@@ -397,6 +401,10 @@ class StateEstimator:
 
     @property
     def rot_ned_frd(self) -> np.ndarray:
+        """R as a read-only array (one per attitude sample, made on first use)."""
+        if self._rot is None:
+            self._rot = np.array(self._rot_t)
+            self._rot.setflags(write=False)
         return self._rot
 
     @property
@@ -406,7 +414,8 @@ class StateEstimator:
 
     @property
     def yaw_rad(self) -> float:
-        return math.atan2(float(self._rot[1, 0]), float(self._rot[0, 0]))
+        rows = self._rot_t
+        return math.atan2(rows[1][0], rows[0][0])
 
     def _predicted(self, t: float) -> tuple[list[float], list[float]] | None:
         """Where the newest position sample, its velocity and the acceleration put the vehicle
@@ -474,7 +483,7 @@ class StateEstimator:
         return StateSample(
             t_s=t,
             x=x,
-            rot_ned_frd=self._rot,  # replaced, never modified in place: no copy needed
+            rot_ned_frd=self.rot_ned_frd,  # replaced, never modified in place: no copy needed
             pos_ned_m=arrays[1],
             vel_ned_m_s=arrays[2],
             acc_ned_m_s2=arrays[3],

@@ -85,17 +85,17 @@ class PlausibilityCheck:
     ) -> bool:
         """A position and velocity sample, against (predicted position, predicted velocity)."""
         lim = self.limits
-        if math.sqrt(sum(p * p for p in pos)) > lim.max_position_m:
+        if math.hypot(*pos) > lim.max_position_m:
             return self._reject("beyond_bounds", f"position {list(pos)} m")
-        if math.sqrt(sum(v * v for v in vel)) > lim.max_speed_m_s:
+        if math.hypot(*vel) > lim.max_speed_m_s:
             return self._reject("beyond_bounds", f"velocity {list(vel)} m/s")
         if predicted is None:
             return True
         pp, pv = predicted
-        jump = math.sqrt(sum((a - b) ** 2 for a, b in zip(pos, pp, strict=True)))
+        jump = math.dist(pos, pp)
         if jump > lim.max_position_jump_m:
             return self._reject("position_jump", f"{jump:.3g} m from where the vehicle should be")
-        vjump = math.sqrt(sum((a - b) ** 2 for a, b in zip(vel, pv, strict=True)))
+        vjump = math.dist(vel, pv)
         if vjump > lim.max_velocity_jump_m_s:
             return self._reject("position_jump", f"velocity {vjump:.3g} m/s off its prediction")
         return True
@@ -108,12 +108,14 @@ class PlausibilityCheck:
         dt_s: float,
     ) -> bool:
         """A quaternion (w, x, y, z), against the last one and the body rate's magnitude."""
-        n = math.sqrt(sum(c * c for c in q))
+        w, x, y, z = q
+        n = math.hypot(w, x, y, z)
         if abs(n - 1.0) > self.limits.max_quaternion_norm_error:
             return self._reject("beyond_bounds", f"quaternion of norm {n:.3g}")
         if last_q is None:
             return True
-        dot = abs(sum(a * b for a, b in zip(q, last_q, strict=True))) / n
+        lw, lx, ly, lz = last_q
+        dot = abs(w * lw + x * lx + y * ly + z * lz) / n
         angle = 2.0 * math.acos(min(1.0, dot))
         allowed = rate_rad_s * dt_s + self.limits.max_attitude_jump_rad
         if angle > allowed:
@@ -125,6 +127,6 @@ class PlausibilityCheck:
         return True
 
     def specific_force(self, f: Sequence[float]) -> bool:
-        if math.sqrt(sum(c * c for c in f)) > self.limits.max_accel_m_s2:
+        if math.hypot(*f) > self.limits.max_accel_m_s2:
             return self._reject("beyond_bounds", f"specific force {list(f)} m/s^2")
         return True
