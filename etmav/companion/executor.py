@@ -284,11 +284,7 @@ class AxisExecutor:
 
     def _launch_reference(self, t: float) -> list[Reference]:
         assert self._launch is not None
-        out = []
-        for q in self._launch:
-            x, j = q.reference(t)
-            out.append((float(x[0]), float(x[1]), float(x[2]), float(j)))
-        return out
+        return [q.at(t) for q in self._launch]
 
     def _flown_at(self, axis: int, t: float) -> PlanEvaluator | None:
         """The plan that acts at ``t``: a pending one from its start on."""

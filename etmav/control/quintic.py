@@ -18,17 +18,23 @@ class QuinticReference:
         self.t0 = t0
         self.duration_s = duration_s
         self.coeffs = quintic_coefficients(start, end, duration_s)
+        self._c = tuple(float(c) for c in self.coeffs)  # plain floats for the hot path
+
+    def at(self, t: float) -> tuple[float, float, float, float]:
+        """(p, v, a, jerk) at time t in plain floats (on the setpoint's path: numpy scalars' per
+        operation cost would be most of it); before t0 the start, past the end the end state
+        with no jerk."""
+        tau = min(max(t - self.t0, 0.0), self.duration_s)
+        c0, c1, c2, c3, c4, c5 = self._c
+        p = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
+        v = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
+        a = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
+        j = 6 * c3 + tau * (24 * c4 + tau * 60 * c5)
+        return p, v, a, (0.0 if t - self.t0 > self.duration_s else j)
 
     def reference(self, t: float) -> tuple[np.ndarray, float]:
-        tau = min(max(t - self.t0, 0.0), self.duration_s)
-        c = self.coeffs
-        p = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
-        v = c[1] + tau * (2 * c[2] + tau * (3 * c[3] + tau * (4 * c[4] + tau * 5 * c[5])))
-        a = 2 * c[2] + tau * (6 * c[3] + tau * (12 * c[4] + tau * 20 * c[5]))
-        j = 6 * c[3] + tau * (24 * c[4] + tau * 60 * c[5])
-        if t - self.t0 > self.duration_s:  # past the end: keep the end state, no jerk
-            return np.array([p, v, a]), 0.0
-        return np.array([p, v, a]), float(j)
+        p, v, a, j = self.at(t)
+        return np.array([p, v, a]), j
 
 
 def quintic_coefficients(start: np.ndarray, end: np.ndarray, duration_s: float) -> np.ndarray:

@@ -100,6 +100,12 @@ class Link:
         self._lean = lean
         self.transport: Transport = open_transport(self.endpoint)
         self._framer = None if self.transport.datagrams else wire.StreamFramer()
+        # a socket's descriptor never changes: epoll, registered once, has the least to do on
+        # a wake-up (a serial port's is reopened, so select is asked afresh each time)
+        self._epoll: Any = None
+        if self.transport.datagrams and hasattr(select, "epoll"):
+            self._epoll = select.epoll()
+            self._epoll.register(self.transport.fileno(), select.EPOLLIN)
         self._pinned = self.transport.peer is not None
         #: a signed link's peer's link id (its stream), learned with the peer: frames signed
         #: for another link of the same autopilot (its ground-station link, replayed) are refused
@@ -148,10 +154,14 @@ class Link:
 
     def wait(self, timeout_s: float) -> bool:
         """Block until something can be read or ``timeout_s`` passed. True if readable."""
+        if self._epoll is not None:
+            return bool(self._epoll.poll(max(0.0, timeout_s)))
         r, _, _ = select.select([self], [], [], max(0.0, timeout_s))
         return bool(r)
 
     def close(self) -> None:
+        if self._epoll is not None:
+            self._epoll.close()
         self.transport.close()
         if self.tlog is not None:
             self.tlog.close()
@@ -246,7 +256,7 @@ class Link:
                 c.wire.count(rejection)
                 return None
         try:
-            m = wire.decode_lean(frame, signed=self.signed) if self._lean else None
+            m = wire.decode_lean(frame, signed=self._verifier is not None) if self._lean else None
             if m is None:
                 if self._wanted is not None and wire.message_id(frame) not in self._wanted:
                     self._sequence(frame)
@@ -263,7 +273,7 @@ class Link:
         c.frames_in += 1
         c.wire.frames += 1
         self._sequence(frame)
-        if wire.is_signed(frame):
+        if frame[2] & wire.IFLAG_SIGNED and frame[0] == wire.STX_V2:  # wire.is_signed, inline
             c.signed_in += 1
         if self.tlog is not None:
             self.tlog.write(frame)
