@@ -36,6 +36,7 @@ def test_plan_evaluator_matches_the_plan_exactly() -> None:
         plan = ctl.planner.plan(t0, x)
         kinds.add(plan.kind)
         ev = PlanEvaluator(plan)
+        assert ev.modal == (plan.kind == "lqr")  # the LQR plans' modes pair up: the fast sum
         for tau in np.concatenate([rng.uniform(-0.1, plan.eta + 0.5, size=20), [0.0, plan.eta]]):
             t = t0 + float(tau)
             p, v, a, u = ev.at(t)

@@ -3,7 +3,8 @@
 A minimum-time plan is evaluated arc by arc with :func:`etmav.control.mintime.integrate` from the
 start states of :meth:`~etmav.control.mintime.MinTimeSolution.arcs` (the same operations as the
 solution's own ``at``, so the same bits); an LQR plan is expanded once in the closed loop's
-eigenvectors from :attr:`~etmav.control.lqr.LqrGain.modal_form`. A call then costs a few
+eigenvectors from :attr:`~etmav.control.lqr.LqrGain.modal_form` and summed in real arithmetic
+(a conjugate pair of modes once, as twice its real part). A call then costs a few
 microseconds instead of numpy's tens. Same semantics as
 :meth:`etmav.control.controller.Plan.state_at` and ``input_at`` (tested against them).
 
@@ -12,7 +13,7 @@ Pure mathematics: no I/O, no clock.
 
 from __future__ import annotations
 
-import cmath
+import math
 
 import numpy as np
 
@@ -33,7 +34,11 @@ class PlanEvaluator:
         self.eta = plan.eta
         traj = plan.trajectory
         self._arcs: tuple[tuple[float, tuple[float, float, float], float], ...] = ()
-        self._modes: list[tuple[complex, tuple[complex, complex, complex]]] | None = None
+        #: an LQR plan's modes in real arithmetic: (λ, w) of each real one, (σ, ω, Re w, Im w)
+        #: of each conjugate pair (once, doubled): e^{λτ} w summed without a complex number
+        self._real: tuple[tuple[float, tuple[float, ...]], ...] = ()
+        self._pairs: tuple[tuple[float, float, tuple[float, ...], tuple[float, ...]], ...] = ()
+        self._real_ok = False
         if isinstance(traj, MinTimeTrajectory):
             sol = traj.solution
             self._arcs = sol.arcs()
@@ -42,24 +47,57 @@ class PlanEvaluator:
         elif isinstance(traj, LqrTrajectory) and traj.gain.modal_form is not None:
             vecs, lams, inv = traj.gain.modal_form
             coeffs = inv @ np.asarray(traj.x_hat, dtype=complex)
-            self._modes = [
-                (complex(lams[k]), tuple(complex(vecs[i, k] * coeffs[k]) for i in range(3)))  # type: ignore[misc]
+            modes = [
+                (complex(lams[k]), tuple(complex(vecs[i, k] * coeffs[k]) for i in range(3)))
                 for k in range(3)
             ]
             self._k = tuple(float(v) for v in np.asarray(traj.gain.K).reshape(-1))
+            self._real_form(modes)
+
+    def _real_form(self, modes: list[tuple[complex, tuple[complex, ...]]]) -> None:
+        """Split the modes into real ones and conjugate pairs (the eigen data of a real matrix:
+        LAPACK returns the pairs exactly conjugate); if they do not pair up, :meth:`at` takes
+        the plan's own (matrix exponential) evaluation."""
+
+        def order(z: complex) -> tuple[float, float]:
+            return z.imag, z.real
+
+        upper = sorted((m for m in modes if m[0].imag > 0.0), key=lambda m: order(m[0]))
+        lower = sorted((m[0].conjugate() for m in modes if m[0].imag < 0.0), key=order)
+        if [lam for lam, _ in upper] != lower:
+            return
+        self._real = tuple(
+            (lam.real, tuple(c.real for c in w)) for lam, w in modes if lam.imag == 0.0
+        )
+        self._pairs = tuple(
+            (lam.real, lam.imag, tuple(2.0 * c.real for c in w), tuple(2.0 * c.imag for c in w))
+            for lam, w in upper
+        )
+        self._real_ok = True
+
+    @property
+    def modal(self) -> bool:
+        """Whether an LQR plan is summed from its modes (else the plan's matrix exponential)."""
+        return self._real_ok
 
     def at(self, t: float) -> Reference:
         """(p, v, a, u) at time t; before t0 the start, after a minimum-time arc its end."""
         tau = t - self.t0
         if self._arcs:
             return self._mintime(tau)
-        if self._modes is not None:
+        if self._real_ok:
             x0 = x1 = x2 = 0.0
-            for lam, w in self._modes:
-                e = cmath.exp(lam * tau)
-                x0 += (e * w[0]).real
-                x1 += (e * w[1]).real
-                x2 += (e * w[2]).real
+            for lam, w in self._real:
+                e = math.exp(lam * tau)
+                x0 += e * w[0]
+                x1 += e * w[1]
+                x2 += e * w[2]
+            for sigma, omega, a, b in self._pairs:  # 2 Re(e^{(σ+iω)τ} w)
+                e = math.exp(sigma * tau)
+                c, s = e * math.cos(omega * tau), e * math.sin(omega * tau)
+                x0 += c * a[0] - s * b[0]
+                x1 += c * a[1] - s * b[1]
+                x2 += c * a[2] - s * b[2]
             k = self._k
             return x0, x1, x2, -(k[0] * x0 + k[1] * x1 + k[2] * x2)
         x = self.plan.state_at(t)
