@@ -93,8 +93,10 @@ class LqrGain:
 
 
 def lqr(A: object, B: object, Q: object, R: object) -> LqrGain:
-    """K, P from python-control's ``lqr`` (continuous time), with the prediction prepared."""
-    import control  # python-control is the independent implementation of the Riccati solution
+    """K, P of the continuous-time LQR, with the prediction prepared: P from SciPy's Riccati
+    solver (``solve_continuous_are``; python-control's ``lqr`` gives the same and is the tests'
+    independent check: importing it costs 1.7 s against SciPy's 0.3 s on this project's 2-core
+    VM, in every daemon and planner process)."""
 
     A_ = _as_matrix("A", A, (None, None))
     n = A_.shape[0]
@@ -111,12 +113,11 @@ def lqr(A: object, B: object, Q: object, R: object) -> LqrGain:
     if np.min(np.linalg.eigvalsh((R_ + R_.T) / 2)) <= 0:
         raise ValueError(f"R must be positive definite, got {R_.tolist()}")
     try:
-        K, P, E = control.lqr(A_, B_, Q_, R_)
-    except Exception as exc:  # python-control raises several types (ControlArgument, LinAlgError)
+        P = np.asarray(scipy.linalg.solve_continuous_are(A_, B_, Q_, R_), dtype=float)
+    except (ValueError, np.linalg.LinAlgError) as exc:
         raise ValueError(f"LQR has no stabilising solution for these A, B, Q, R: {exc}") from exc
-    K = np.asarray(K, dtype=float)
-    P = np.asarray(P, dtype=float)
-    E = np.asarray(E)
+    K = np.asarray(np.linalg.solve(R_, B_.T @ P), dtype=float)
+    E = np.linalg.eigvals(A_ - B_ @ K)
     if not np.all(np.real(E) < 0):
         raise ValueError(
             f"LQR gain does not stabilise: closed-loop poles {np.round(E, 6).tolist()} "
