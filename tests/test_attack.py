@@ -45,7 +45,9 @@ pytestmark = pytest.mark.sitl
 REPO = Path(__file__).resolve().parents[1]
 DOCKING = REPO / "configs" / "docking.yaml"
 NAMES = ("left", "right")
-SPEED = 1.0  # the attack must fit into the flight: about 12 s of wall time at this speed
+SPEED = 1.0  # the signed attack must fit into the flight: about 12 s of wall time at this speed
+#: the unsigned attacks are a burst each (a few dozen frames, or one): a faster flight holds them
+UNSIGNED_SPEED = 3.0
 ATTEMPTS = 10_000
 RATE_HZ = 900.0  # paced so that no target socket's buffer overflows (the counts must add up)
 SIGNED_ATTACK = ("--attempts", str(ATTEMPTS), "--rate", str(RATE_HZ))
@@ -80,11 +82,12 @@ class Run:
 def _attacked_run(
     out: Path, mode: str, *, signed: bool, spoof: bool, args: tuple[str, ...] = ()
 ) -> Run:
+    speed = SPEED if signed else UNSIGNED_SPEED
     """``etmav sitl`` flying the docking and ``tests/attacker.py`` at it, side by side."""
     with reserve_offset(len(NAMES)) as ports:
         k = str(ports.offset)
         sitl = [sys.executable, "-m", "etmav", "sitl", "--config", str(DOCKING), "--out", str(out)]
-        sitl += ["--speed", str(SPEED), "--port-offset", k, "--seed", "3", "--no-plots"]
+        sitl += ["--speed", str(speed), "--port-offset", k, "--seed", "3", "--no-plots"]
         sitl += ["--gcs-link", *(["--signing"] if signed else [])]
         attacker = [sys.executable, str(REPO / "tests" / "attacker.py"), "--out", str(out)]
         attacker += ["--offset", k, "--mode", mode, "--report", str(out / "attack.json")]
@@ -116,19 +119,12 @@ def _attacked_run(
 
 @pytest.fixture(scope="module")
 def signed(tmp_path_factory: pytest.TempPathFactory) -> Run:
+    """The signed attack; with raw sockets (root) also what each vehicle signed on its
+    ground-station link replayed into its daemon with the vehicle's address (from elsewhere it
+    is only foreign)."""
     out = tmp_path_factory.mktemp("signed_attack")
-    return _attacked_run(out, "signed", signed=True, spoof=SPOOF, args=SIGNED_ATTACK)
-
-
-@pytest.fixture(scope="module")
-def signed_other_link(tmp_path_factory: pytest.TempPathFactory) -> Run:
-    """The same attack, and what each vehicle signed on its ground-station link replayed into
-    its daemon with the vehicle's address (root only: from elsewhere it is only foreign)."""
-    if not SPOOF:
-        pytest.skip("needs raw sockets (root) to send with the simulator's address")
-    out = tmp_path_factory.mktemp("signed_other_link")
-    args = (*SIGNED_ATTACK, "--other-link")
-    return _attacked_run(out, "signed", signed=True, spoof=True, args=args)
+    args = (*SIGNED_ATTACK, "--other-link") if SPOOF else SIGNED_ATTACK
+    return _attacked_run(out, "signed", signed=True, spoof=SPOOF, args=args)
 
 
 def _counts(run: Run, target: str) -> Counter[str]:
@@ -229,8 +225,10 @@ def test_the_daemons_took_only_genuine_frames_of_their_autopilot_each_once(signe
         assert len(frames) > 1000 and all(check.check(f) for f in frames), name
 
 
-def test_the_daemons_refuse_replays_of_the_autopilots_other_link(signed_other_link: Run) -> None:
-    run = signed_other_link
+def test_the_daemons_refuse_replays_of_the_autopilots_other_link(signed: Run) -> None:
+    if not SPOOF:
+        pytest.skip("needs raw sockets (root) to send with the simulator's address")
+    run = signed
     taken = [sum(1 for f in _autopilot_frames(run, i) if f[-13] != 1) for i in range(2)]
     print(f"\nreplays of the ground-station link taken by the daemons: {taken}")
     assert taken == [0, 0] and run.code == 0 and run.summary["ok"], run.stdout

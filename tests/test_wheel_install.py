@@ -26,9 +26,12 @@ def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path)
     )
     (wheel,) = dist.glob("etmav-*.whl")
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
-    pip = [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", str(wheel)]
-    subprocess.run(pip, check=True, capture_output=True, timeout=600)
+    # a fresh environment without pip of its own: this pip installs into it (--python)
+    subprocess.run(
+        [sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120
+    )
+    pip = [sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install"]
+    subprocess.run([*pip, "-q", str(wheel)], check=True, capture_output=True, timeout=600)
     empty = tmp_path / "empty"
     empty.mkdir()
     with reserve_offset(2) as ports:
