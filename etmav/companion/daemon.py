@@ -227,7 +227,7 @@ class Daemon:
     def _on_message(self, m: Any, now: float, rx_wall: float) -> None:
         v = self.session.vehicle
         if isinstance(m, _SAMPLES):
-            if v is None or (m.system_id, m.component_id) != (v.system_id, v.component_id):
+            if v is None or m.system_id != v.system_id or m.component_id != v.component_id:
                 if v is not None:  # another vehicle's or component's (behind a router)
                     sender = (m.system_id, m.component_id)
                     self.session.ignored.note(_SAMPLE_NAMES[type(m)], sender, "not the autopilot")

@@ -242,7 +242,7 @@ class StateEstimator:
         self._version += 1
         if not self._admissible("attitude", vehicle_s, local_rx_s, *q_wxyz, *rates_frd_rad_s):
             return False
-        w, x, y, z = (float(c) for c in q_wxyz)
+        w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])
         n2 = w * w + x * x + y * y + z * z
         if not n2 > 0 or not math.isfinite(n2):
             self.counters.non_finite += 1
