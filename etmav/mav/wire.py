@@ -24,6 +24,7 @@ against pymavlink's ``decode`` 3.9-6.3 us (2.4-3.6x) and its ``parse_buffer`` 6.
 
 from __future__ import annotations
 
+import operator
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -383,30 +384,29 @@ class HighresImu(NamedTuple):
 Sample = LocalPositionNed | AttitudeQuaternion | HighresImu
 
 
-@dataclass(frozen=True)
-class _LeanDecoder:
-    """One sample type: pymavlink's unpacker, and where each of our fields sits in its output."""
+class _LeanDecoder(NamedTuple):
+    """One sample type: pymavlink's unpacker and our fields' places in its output, flat."""
 
     spec: MessageSpec
     make: Callable[..., Any]
-    picks: tuple[int, ...]
+    pick: Callable[[tuple[Any, ...]], tuple[Any, ...]]  # our fields out of the unpacked tuple
+    unpack: Callable[[bytes], tuple[Any, ...]]
+    crc_extra: int
+    size: int  # the payload's, untrimmed
 
     @classmethod
     def of(cls, value_type: type[Any], msg_id: int) -> _LeanDecoder:
         s = spec(msg_id)
         flat = [n for n, k in zip(s.fields, s.array_lengths, strict=True) for _ in range(k or 1)]
         ours = value_type._fields[2:]
-        missing = [f for f in ours if f not in flat]
-        if missing:  # pymavlink renamed a field: fail at import, not in flight
+        if missing := [f for f in ours if f not in flat]:  # renamed: fail at import, not in flight
             raise ImportError(f"{s.name} has no fields {missing} in this pymavlink")
-        return cls(s, value_type, tuple(flat.index(f) for f in ours))
+        pick = operator.itemgetter(*(flat.index(f) for f in ours))
+        return cls(s, value_type, pick, s.packer.unpack, s.crc_extra, s.size)
 
 
-_LEAN: dict[int, _LeanDecoder] = {
-    32: _LeanDecoder.of(LocalPositionNed, 32),
-    31: _LeanDecoder.of(AttitudeQuaternion, 31),
-    105: _LeanDecoder.of(HighresImu, 105),
-}
+_SAMPLE_TYPES = ((32, LocalPositionNed), (31, AttitudeQuaternion), (105, HighresImu))
+_LEAN = {i: _LeanDecoder.of(t, i) for i, t in _SAMPLE_TYPES}
 #: Message ids :func:`decode_lean` decodes.
 LEAN_IDS = frozenset(_LEAN)
 
@@ -422,16 +422,15 @@ def decode_lean(frame: bytes, *, signed: bool = False) -> Sample | None:
         return None
     plen = frame[1]
     end = HEADER_LEN_V2 + plen
-    if checksum(frame[1:end], dec.spec.crc_extra) != frame[end] | frame[end + 1] << 8:
+    if checksum(frame[1:end], dec.crc_extra) != frame[end] | frame[end + 1] << 8:
         raise FrameError("bad_crc", dec.spec.name)
     payload = frame[HEADER_LEN_V2:end]
-    size = dec.spec.size
+    size = dec.size
     if plen < size:
         payload += bytes(size - plen)  # MAVLink 2 trims trailing zero bytes
     elif plen > size:
         payload = payload[:size]  # a newer dialect's extensions
-    values = dec.spec.packer.unpack(payload)
-    return dec.make(frame[5], frame[6], *[values[k] for k in dec.picks])  # type: ignore[no-any-return]
+    return dec.make(frame[5], frame[6], *dec.pick(dec.unpack(payload)))  # type: ignore[no-any-return]
 
 
 # ---------------------------------------------------------------------------------------------

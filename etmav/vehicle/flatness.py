@@ -134,6 +134,12 @@ class SetpointLimits:
                 f"got {self.thrust_norm_min:g}",
             )
 
+    @property
+    def rate_bounds_rad_s(self) -> tuple[float, float, float]:
+        """The bounds of the body rates, in FRD order (roll, pitch, yaw)."""
+        rp = self.max_roll_pitch_rate_rad_s
+        return rp, rp, self.max_yaw_rate_rad_s
+
 
 @dataclass(frozen=True)
 class TransformConfig:
@@ -185,6 +191,8 @@ CLIP_NAMES = (
     "yaw_hold",
     "thrust",
 )
+#: The clip of each body rate, in FRD order.
+_RATE_CLIPS = ("roll_rate", "pitch_rate", "yaw_rate")
 #: Below this |cos(roll)| the heading hold is skipped (its rate would divide by ~0).
 MIN_COS_ROLL_FOR_YAW = 1e-3
 
@@ -216,9 +224,16 @@ class InputTransform:
         # mu_dot = r . w = -w_z and omega = (r x w) / mu = (w_y, -w_x, 0) / mu.
         cfg, lim = self.config, self.config.limits
         clipped: list[str] = []
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
-            (float(v) for v in row) for row in rot_ned_frd
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot_ned_frd
+        r00, r01, r02, r10, r11, r12 = (
+            float(r00),
+            float(r01),
+            float(r02),
+            float(r10),
+            float(r11),
+            float(r12),
         )
+        r20, r21, r22 = float(r20), float(r21), float(r22)
         g = STANDARD_GRAVITY_M_S2
         fx, fy, fz = (float(acc_ned_m_s2[0]), float(acc_ned_m_s2[1]), float(acc_ned_m_s2[2]) - g)
         mu = math.sqrt(fx * fx + fy * fy + fz * fz)
@@ -230,7 +245,8 @@ class InputTransform:
         if thrust_acc_ned_m_s2 is None:
             mu_cmd = mu
         else:
-            tx, ty, tz = (float(v) for v in thrust_acc_ned_m_s2)
+            t_acc = thrust_acc_ned_m_s2
+            tx, ty, tz = float(t_acc[0]), float(t_acc[1]), float(t_acc[2])
             tz -= g
             mu_cmd = math.sqrt(tx * tx + ty * ty + tz * tz)
         # Tilt limit on the planned thrust direction: rotate it toward up, keep its heading.
@@ -242,7 +258,7 @@ class InputTransform:
             st, ct = math.sin(lim.max_tilt_rad), math.cos(lim.max_tilt_rad)
             bx, by, bz = st * hx, st * hy, -ct
             clipped.append("tilt")
-        ux, uy, uz = (float(v) for v in jerk_ned_m_s3)
+        ux, uy, uz = float(jerk_ned_m_s3[0]), float(jerk_ned_m_s3[1]), float(jerk_ned_m_s3[2])
         wx = r00 * ux + r10 * uy + r20 * uz
         wy = r01 * ux + r11 * uy + r21 * uz
         wz = r02 * ux + r12 * uy + r22 * uz
@@ -273,18 +289,12 @@ class InputTransform:
             pitch = -math.asin(max(-1.0, min(1.0, r20)))
             # ZYX kinematics: yaw_dot = (sin(roll) q + cos(roll) r_z) / cos(pitch).
             om_z = (yaw_rate * math.cos(pitch) - math.sin(roll) * om_y) / math.cos(roll)
-        omega = (om_x, om_y, om_z)
-        rates = [float(v) for v in omega]
-        for i, (name, bound) in enumerate(
-            (
-                ("roll_rate", lim.max_roll_pitch_rate_rad_s),
-                ("pitch_rate", lim.max_roll_pitch_rate_rad_s),
-                ("yaw_rate", lim.max_yaw_rate_rad_s),
-            )
-        ):
-            if abs(rates[i]) > bound:
-                rates[i] = math.copysign(bound, rates[i])
-                clipped.append(name)
+        rates = [float(om_x), float(om_y), float(om_z)]
+        bounds = lim.rate_bounds_rad_s
+        for i in (0, 1, 2):
+            if abs(rates[i]) > bounds[i]:
+                rates[i] = math.copysign(bounds[i], rates[i])
+                clipped.append(_RATE_CLIPS[i])
         thrust = cfg.hover_thrust * mu_cmd / STANDARD_GRAVITY_M_S2
         if thrust > lim.thrust_norm_max or thrust < lim.thrust_norm_min:
             thrust = min(lim.thrust_norm_max, max(lim.thrust_norm_min, thrust))
