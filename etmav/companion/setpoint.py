@@ -33,6 +33,7 @@ import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from etmav.companion.plan_delay import Commitment
 from etmav.control.plan_eval import Reference
@@ -62,10 +63,10 @@ class SetpointCounters:
     last_rejection: str = ""
 
 
-@dataclass(frozen=True)
-class Composed:
+class Composed(NamedTuple):
     """A setpoint ready for the wire, the reference it answers (for the trace), and the vehicle
-    time it acts at (sent at ``vehicle_t``, it reaches the vehicle one round trip later)."""
+    time it acts at (sent at ``vehicle_t``, it reaches the vehicle one round trip later); a
+    named tuple: made for every setpoint, it costs a tuple's making, not a dataclass's."""
 
     setpoint: RateSetpoint
     reference: tuple[Reference, ...]
@@ -179,12 +180,15 @@ class SetpointComposer:
         ref_r = reference(vehicle_t + d + hold + cfg.rate_lead_s)
         ref_t = reference(vehicle_t + d + hold + cfg.thrust_lead_s)
         c = cfg.linear_drag_1_s
-        sp = self.transform(
-            [r[2] + c * r[1] for r in ref],
-            [r[3] + c * r[2] for r in ref_r],
+        (_, v0, a0, _), (_, v1, a1, _), (_, v2, a2, _) = ref
+        (_, _, ar0, j0), (_, _, ar1, j1), (_, _, ar2, j2) = ref_r
+        (_, vt0, at0, _), (_, vt1, at1, _), (_, vt2, at2, _) = ref_t
+        sp = self.transform(  # drag compensated: the rotors also beat c v (and c a, its rate)
+            (a0 + c * v0, a1 + c * v1, a2 + c * v2),
+            (j0 + c * ar0, j1 + c * ar1, j2 + c * ar2),
             rot_rows,
             yaw_ref_rad,
-            thrust_acc_ned_m_s2=[r[2] + c * r[1] for r in ref_t],
+            thrust_acc_ned_m_s2=(at0 + c * vt0, at1 + c * vt1, at2 + c * vt2),
         )
         return ref, sp
 

@@ -45,7 +45,8 @@ class Sinusoid:
     omega: float = 0.2 * math.pi
 
     def __call__(self, t: float | np.ndarray) -> float | np.ndarray:
-        return self.rho * np.sin(self.omega * t)
+        d: float | np.ndarray = self.rho * np.sin(self.omega * t)
+        return d
 
     def error_response(self, t0: float, ts: np.ndarray) -> np.ndarray:
         """∫_{t0}^{t} e^{A(t−s)} B d(s) ds of the triple integrator, exact; shape (len(ts), 3)."""

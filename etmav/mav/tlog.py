@@ -48,7 +48,7 @@ class TlogWriter:
         if self._file is None:
             return
         q = self._queue
-        q.append((self._wall_time(), frame))
+        q.append((self._wall_time(), frame if type(frame) is bytes else bytes(frame)))
         self.packets += 1
         self.bytes += len(frame)
         if len(q) >= self.QUEUE_FRAMES:
@@ -65,7 +65,7 @@ class TlogWriter:
             # Strictly increasing stamps keep tools that sort by time from reordering in and out.
             last = max(int(t * 1e6), last + 1)
             chunks.append(_STAMP.pack(last))
-            chunks.append(bytes(frame))
+            chunks.append(frame)
         self._last_us = last
         q.clear()
         f.write(b"".join(chunks))

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -160,11 +161,11 @@ class TransformConfig:
         check_number("yaw_gain_1_s", self.yaw_gain_1_s, ge=0)
 
 
-@dataclass(frozen=True)
-class RateSetpoint:
+class RateSetpoint(NamedTuple):
     """One SET_ATTITUDE_TARGET worth: body rates (FRD, rad/s) and normalised thrust (0..1);
     with ``quat_wxyz`` an attitude target (body FRD to NED) that the autopilot's attitude loop
-    flies, the rates then being the plan's feed-forward (15) at that attitude, for the record."""
+    flies, the rates then being the plan's feed-forward (15) at that attitude, for the record.
+    A named tuple: one is made for every setpoint, on the path from telemetry to the wire."""
 
     rates_frd_rad_s: tuple[float, float, float]
     thrust_norm: float
@@ -175,7 +176,11 @@ class RateSetpoint:
 
     def is_finite(self) -> bool:
         q = self.quat_wxyz or ()
-        return all(math.isfinite(v) for v in (*self.rates_frd_rad_s, self.thrust_norm, *q))
+        r = self.rates_frd_rad_s
+        # a finite sum means every term is (NaN and inf propagate); an overflow takes the test
+        return math.isfinite(r[0] + r[1] + r[2] + self.thrust_norm + sum(q)) or all(
+            math.isfinite(v) for v in (*r, self.thrust_norm, *q)
+        )
 
 
 #: ``tilt``: the planned thrust direction beyond max_tilt (turned back to it); ``tilt_feedforward``:
