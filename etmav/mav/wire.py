@@ -16,10 +16,10 @@ hand. What is written here is only what pymavlink does slowly in Python on a hot
 Everything else, MAVLink 1 included, is decoded by pymavlink (:class:`Decoder`), whose
 exceptions are mapped onto the counter names of :class:`WireCounters` here and nowhere else.
 
-Measured by ``python bench/wire.py`` (2-core VM, pymavlink 2.4.50, which already uses fastcrc):
-encoding 0.9-2.1 us a message against pymavlink's 2.7-4.1 us (2-3x); the lean decode 1.6-1.8 us
-against pymavlink's ``decode`` 3.9-6.3 us (2.4-3.6x) and its ``parse_buffer`` 6.1-9.5 us
-(3.7-5.4x); stream framing 1.6 us a frame against ``parse_buffer``'s 7.3 us.
+Measured by ``python bench/wire.py`` (2-core VM, 2026-12-23, pymavlink 2.4.50, which already uses
+fastcrc): encoding 1.5-3.4 us a message against pymavlink's 4.4-6.6 us (2.0-3.1x); the lean decode
+2.4-2.7 us against pymavlink's ``decode`` 6.4-9.5 us (2.7-3.7x) and its ``parse_buffer``
+9.0-12.4 us (3.8-4.9x); stream framing 2.6 us a frame against ``parse_buffer``'s 11.3 us.
 """
 
 from __future__ import annotations
