@@ -82,8 +82,8 @@ class Run:
 def _attacked_run(
     out: Path, mode: str, *, signed: bool, spoof: bool, args: tuple[str, ...] = ()
 ) -> Run:
-    speed = SPEED if signed else UNSIGNED_SPEED
     """``etmav sitl`` flying the docking and ``tests/attacker.py`` at it, side by side."""
+    speed = SPEED if signed else UNSIGNED_SPEED
     with reserve_offset(len(NAMES)) as ports:
         k = str(ports.offset)
         sitl = [sys.executable, "-m", "etmav", "sitl", "--config", str(DOCKING), "--out", str(out)]

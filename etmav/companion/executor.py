@@ -274,8 +274,8 @@ class AxisExecutor:
         """(p, v, a, jerk) of each axis at vehicle time t (hover before the first plan)."""
         if self._launch is not None and (self._handover_t is None or t < self._handover_t):
             return self._launch_reference(t)
-        out = []
-        for pending, ev in zip(self.pending, self.evaluators, strict=True):  # _flown_at, inline
+        out = []  # each axis flies a pending plan from its start on, else its current one
+        for pending, ev in zip(self.pending, self.evaluators, strict=True):
             flown = pending if pending is not None and t >= pending.t0 else ev
             if flown is None:
                 return list(HOVER)
@@ -285,11 +285,6 @@ class AxisExecutor:
     def _launch_reference(self, t: float) -> list[Reference]:
         assert self._launch is not None
         return [q.at(t) for q in self._launch]
-
-    def _flown_at(self, axis: int, t: float) -> PlanEvaluator | None:
-        """The plan that acts at ``t``: a pending one from its start on."""
-        ev = self.pending[axis]
-        return ev if ev is not None and t >= ev.t0 else self.evaluators[axis]
 
     # -- the trigger ----------------------------------------------------------------------------
     def check(
