@@ -22,7 +22,7 @@ from etmav.companion.setpoint import (
     SetpointComposer,
     wire_values,
 )
-from etmav.companion.timebase import TimeBaseMonitor
+from etmav.companion.timebase import RTT_KEPT, TimeBaseMonitor
 from etmav.control.controller import MODE_LQR, EventReport
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.scenario import DaemonTarget
@@ -63,13 +63,14 @@ def test_timesync_disagreeing_with_the_time_stamps_raises_one_alarm_per_episode(
     tb = TimeBaseMonitor()
     offset = 9.0  # the samples say local = vehicle + 9 s
     now = 10.0
-    for shift, alarms in ((0.0, 0), (0.5, 1), (0.6, 1), (0.0, 1), (0.4, 2)):
+    for i, (shift, alarms) in enumerate(((0.0, 0), (0.5, 1), (0.6, 1), (0.0, 1), (0.4, 2))):
         ts1 = tb.request(now)
         assert ts1 is not None
         back = now + 0.002  # a 2 ms round trip
         remote = 0.5 * (now + back) - offset - shift
         kept = tb.on_reply(ts1, remote, back, offset, vehicle_t=1.0)
-        assert tb.request(now + 0.5) is None  # once compared: one a second
+        if i >= RTT_KEPT - 1:
+            assert tb.request(now + 0.5) is None  # compared, a full window: one a second
         assert len(tb.alarms) == alarms, shift
         assert kept == (now, remote)  # within a second: the vehicle's boot clock
         now += 1.0
@@ -77,7 +78,7 @@ def test_timesync_disagreeing_with_the_time_stamps_raises_one_alarm_per_episode(
     assert tb.on_reply(12345, 0.0, now, offset, None) is None  # not ours
 
 
-def test_timesync_asks_four_times_a_second_until_the_first_comparison() -> None:
+def test_timesync_asks_four_times_a_second_until_a_comparison_and_a_full_window() -> None:
     tb = TimeBaseMonitor()
     first = tb.request(10.0)
     assert first is not None and tb.request(10.1) is None
@@ -88,7 +89,30 @@ def test_timesync_asks_four_times_a_second_until_the_first_comparison() -> None:
     third = tb.request(10.75)
     assert third is not None
     tb.on_reply(third, 0.5 * (10.75 + 10.752) - 9.0, 10.752, 9.0, None)
-    assert tb.request(11.0) is None and tb.request(11.75) is not None  # then one a second
+    assert tb.request(11.0) is not None  # compared, but two round trips of three: four a second
+    fourth = tb.request(11.25)
+    assert fourth is not None
+    tb.on_reply(fourth, 0.5 * (11.25 + 11.252) - 9.0, 11.252, 9.0, None)
+    assert tb.request(11.5) is None and tb.request(12.25) is not None  # then one a second
+
+
+def test_the_links_delay_is_unknown_until_a_full_window_and_one_slow_reply_is_no_trend() -> None:
+    """Behind a router that is still starting (MAVProxy on a loaded machine), the first reply
+    may take 300 ms; the latency failsafe must not fire on it alone."""
+    tb = TimeBaseMonitor()
+    for i, rtt in enumerate((0.304, 0.004, 0.006)):
+        assert tb.one_way_delay_s is None  # fewer than RTT_KEPT round trips: not judged yet
+        t = 10.0 + 0.25 * i
+        ts1 = tb.request(t)
+        assert ts1 is not None
+        tb.on_reply(ts1, t - 9.0, t + rtt, 9.0, None)
+    assert tb.one_way_delay_s == pytest.approx(0.003)  # half the median round trip
+    for i, rtt in enumerate((0.4, 0.5), start=1):  # a delay that builds up is one
+        t = 12.0 + i
+        ts1 = tb.request(t)
+        assert ts1 is not None
+        tb.on_reply(ts1, t - 9.0, t + rtt, 9.0, None)
+    assert tb.one_way_delay_s == pytest.approx(0.2)
 
 
 def test_a_slow_round_trip_is_recorded_but_not_judged() -> None:

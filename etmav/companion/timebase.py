@@ -23,10 +23,12 @@ TIMESYNC_ALARM_S = 0.05
 #: A reply further off than this is on another clock altogether: not fed to the aligner.
 SAME_CLOCK_S = 1.0
 REQUEST_PERIOD_S = 1.0
-#: Until the first comparison: requests this often (the preflight checklist waits for one).
+#: Until the first comparison and a full window of round trips: requests this often (the
+#: preflight checklist waits for the comparison, the latency failsafe for the window).
 FIRST_PERIOD_S = 0.25
 OUTSTANDING = 8
-#: Round trips kept: the link's delay is the median of the newest (one slow reply is no trend).
+#: Round trips kept: the link's delay is the median of the newest, and unknown until there are
+#: this many (one slow reply is no trend: a router still starting up may hold the first one).
 RTT_KEPT = 3
 
 
@@ -52,7 +54,7 @@ class TimeBaseMonitor:
         """The ts1 (ns) of a TIMESYNC request to send now, None if none is due."""
         if now < self._next:
             return None
-        self._next = now + (REQUEST_PERIOD_S if self.disagreement_s is not None else FIRST_PERIOD_S)
+        self._next = now + (REQUEST_PERIOD_S if self._settled else FIRST_PERIOD_S)
         ns = int(now * 1e9)
         self._sent[ns] = now
         if len(self._sent) > OUTSTANDING:
@@ -84,19 +86,23 @@ class TimeBaseMonitor:
         if offset_s is None:
             return None
         d = offset_s - (0.5 * (sent + now) - remote_s)
-        if self.disagreement_s is None:  # the first comparison: one a second from now on
-            self._next = max(self._next, sent + REQUEST_PERIOD_S)
         self.disagreement_s = d
+        if self._settled:  # compared, and a full window: one a second from now on
+            self._next = max(self._next, sent + REQUEST_PERIOD_S)
         if rtt <= self.alarm_s:
             self._judge(d, rtt, vehicle_t)
         return (sent, remote_s) if abs(d) < SAME_CLOCK_S else None
 
     @property
+    def _settled(self) -> bool:
+        return self.disagreement_s is not None and len(self.rtts_s) == RTT_KEPT
+
+    @property
     def one_way_delay_s(self) -> float | None:
-        """Half the median of the newest round trips (None before the first reply)."""
-        if not self.rtts_s:
+        """Half the median of the newest ``RTT_KEPT`` round trips (None until there are as many)."""
+        if len(self.rtts_s) < RTT_KEPT:
             return None
-        return 0.5 * sorted(self.rtts_s)[len(self.rtts_s) // 2]
+        return 0.5 * sorted(self.rtts_s)[RTT_KEPT // 2]
 
     def _judge(self, d: float, rtt: float, vehicle_t: float | None) -> None:
         if abs(d) > self.alarm_s and not self._alarm_on:
