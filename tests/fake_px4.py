@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from etmav.core.clock import ManualClock
 from etmav.mav import wire
-from etmav.mav.link import LinkCounters
+from etmav.mav.counters import LinkCounters
 from etmav.mav.session import PX4_MODES, custom_mode_of
 
 SAMPLE_PERIOD_S = 0.02

@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from etmav.companion.daemon import WANTED_IDS
+from etmav.companion.telemetry import WANTED_IDS
 from etmav.mav import wire
 from etmav.mav.link import Link
 from etmav.mav.tlog import TlogWriter

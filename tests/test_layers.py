@@ -1,6 +1,6 @@
 """The layers of DESIGN.md hold: import-linter checks the contracts in pyproject.toml (pure
 mathematics without I/O or clocks, the simulator apart from the controller, imports pointing
-downward only)."""
+downward only, and in etmav.companion only the daemon's shell importing a socket or a clock)."""
 
 from __future__ import annotations
 

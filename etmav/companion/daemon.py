@@ -28,11 +28,10 @@ import logging
 import math
 from typing import Any
 
-import numpy as np
-
 from etmav.companion import actions as act
 from etmav.companion.executor import AxisExecutor, hover
 from etmav.companion.flight import FlightStateMachine
+from etmav.companion.mission import Mission
 from etmav.companion.observation import NEEDS_POSITION, Observation, Phase, observe
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
@@ -42,7 +41,14 @@ from etmav.companion.preflight import Checklist, Preflight, Status
 from etmav.companion.recorder import FlightResult, Recorder
 from etmav.companion.results import flight_result
 from etmav.companion.setpoint import SET_ATTITUDE_TARGET, Rejected, SetpointCounters, wire_values
-from etmav.companion.telemetry import VehicleTelemetry
+from etmav.companion.telemetry import (
+    SAMPLE_IDS,
+    SAMPLE_NAMES,
+    SAMPLES,
+    TELEMETRY,
+    VehicleTelemetry,
+    stream_requests,
+)
 from etmav.companion.timebase import TimeBaseMonitor
 from etmav.core.clock import Clock, wall_time
 from etmav.core.daemon_config import DaemonConfig
@@ -54,14 +60,6 @@ from etmav.scheduler.plan_link import InProcessPlanLink, PlanLink
 
 log = logging.getLogger("etmav.companion.daemon")
 
-#: Telemetry the daemon asks for (message id: name, rates from ``telemetry.rates_hz``).
-TELEMETRY = {32: "LOCAL_POSITION_NED", 31: "ATTITUDE_QUATERNION", 105: "HIGHRES_IMU"}
-TELEMETRY |= {245: "EXTENDED_SYS_STATE"}
-#: Streams of PX4's onboard profile the daemon does not use: turned off to spare the link.
-UNUSED_STREAMS = (30, 33, 331, 141, 74, 83, 24)  # ATTITUDE .. GPS_RAW_INT
-#: Decoded by pymavlink besides the lean samples (HEARTBEAT, PARAM_VALUE, COMMAND_ACK,
-#: TIMESYNC, EXTENDED_SYS_STATE, STATUSTEXT); everything else is logged, not parsed.
-WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
 #: The tlog and the outputs are flushed this often (s, local clock).
 FLUSH_S = 1.0
 #: The collector runs right after a setpoint (the next is a period away), not on an allocation
@@ -70,9 +68,6 @@ FLUSH_S = 1.0
 #: the oldest (only what came after :func:`gc.freeze`) every GC_EVERY[2].
 GC_EVERY = (1, 50, 500)
 MAX_DATAGRAMS_PER_ITERATION = 64
-_SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
-_SAMPLE_IDS = dict(zip(_SAMPLES, (32, 31, 105), strict=True))
-_SAMPLE_NAMES = {s: TELEMETRY[i] for s, i in _SAMPLE_IDS.items()}
 
 
 class Daemon:
@@ -103,9 +98,10 @@ class Daemon:
         self.pacer = StreamPacer(cfg.setpoint_rate_hz)
         self.timebase = TimeBaseMonitor()
         self.plan_link: PlanLink = plan_link or InProcessPlanLink()
-        self.planner, self.executor = planner, executor
+        self.executor = executor
         self.telemetry = VehicleTelemetry(cfg, target.target_ned_m)
         self.recorder = Recorder(target, sink=outputs)
+        self.mission = Mission(cfg, target, executor, planner, self.plan_link, self.recorder)
         self.outputs = outputs
         self.setpoints = SetpointCounters()
         self._cmd: Command | None = None  # the command the state machine waits for
@@ -113,7 +109,6 @@ class Daemon:
         self._stop: str | None = None
         self._abort = False
         self._next_flush = -math.inf
-        self._alarms_logged = 0
         self._sent_wall = 0.0  # real time the newest setpoint's sendto returned
         self._collected_at = 0  # setpoints sent at the collector's last pass
         self.flight.start(clock.now())
@@ -199,8 +194,11 @@ class Daemon:
         ts1 = self.timebase.request(now) if s.vehicle is not None else None
         if ts1 is not None:
             self.link.send(self.link.mav.timesync_encode(0, ts1))
-        if self.flight.phase in (Phase.CONFIGURE, Phase.PRESTREAM):
-            self._preflight_requests(now)
+        if self.flight.phase in (Phase.CONFIGURE, Phase.PRESTREAM):  # what preflight misses
+            streams, params = self.preflight.due(now, s.params)
+            self._request_streams(now, tuple(streams))
+            for name in params:
+                s.request_param(name)
         for action in self.flight.step(self._observe(now)):
             self._do(action, now)
         deadline = self.pacer.timer_deadline(self.flight.phase.controlled)
@@ -208,13 +206,10 @@ class Daemon:
             est = self.telemetry.estimator
             assert est is not None
             self.recorder.flush_trace(est.state())
-        est = self.telemetry.estimator
-        if est is not None and len(est.plausibility.alarms) > self._alarms_logged:
-            for kind, detail in est.plausibility.alarms[self._alarms_logged :]:
-                log.warning(
-                    "%s: implausible telemetry rejected (%s): %s", self.target.name, kind, detail
-                )
-            self._alarms_logged = len(est.plausibility.alarms)
+        for kind, detail in self.telemetry.new_alarms():
+            log.warning(
+                "%s: implausible telemetry rejected (%s): %s", self.target.name, kind, detail
+            )
         if now >= self._next_flush:
             self._next_flush = now + FLUSH_S
             if self.link.tlog is not None:
@@ -226,11 +221,11 @@ class Daemon:
     # -- telemetry in ---------------------------------------------------------------------------
     def _on_message(self, m: Any, now: float, rx_wall: float) -> None:
         v = self.session.vehicle
-        if isinstance(m, _SAMPLES):
+        if isinstance(m, SAMPLES):
             if v is None or m.system_id != v.system_id or m.component_id != v.component_id:
                 if v is not None:  # another vehicle's or component's (behind a router)
                     sender = (m.system_id, m.component_id)
-                    self.session.ignored.note(_SAMPLE_NAMES[type(m)], sender, "not the autopilot")
+                    self.session.ignored.note(SAMPLE_NAMES[type(m)], sender, "not the autopilot")
                 return
             v.frame_t = now
             tel = self.telemetry
@@ -242,7 +237,7 @@ class Daemon:
                     est = tel.estimator
                     assert est is not None
                     self.recorder.on_tilt(est.rot_rows[2][2], phase == Phase.FLYING)
-            self.preflight.on_frame(_SAMPLE_IDS[type(m)], now)  # after the setpoint
+            self.preflight.on_frame(SAMPLE_IDS[type(m)], now)  # after the setpoint
             return
         self.session.on_message(m, now)
         if v is None and self.session.vehicle is not None and self.link.last_sender is not None:
@@ -281,37 +276,14 @@ class Daemon:
         assert est is not None
         if self.pacer.sample_due(est.newest_sample_t_s, now) and self._send_setpoint(now):
             self.recorder.on_latency(self._sent_wall - rx_wall)
-        st = est.state()
-        ex = self.executor
-        self.recorder.on_sample(st, ex.evaluators, ex.launching)
-        holds = len(ex.local_holds)
         comp = self.telemetry.composer  # what the setpoints sent commit the vehicle to
-        ex.check(
-            st,
-            self.plan_link,
-            NOTHING_COMMITTED if comp is None else comp.commitment(self._rtt_s()),
-        )
-        if len(ex.local_holds) > holds:
-            t, axis = ex.local_holds[-1]
-            log.warning(
-                "%s: the planner has not answered for %.2f s: axis %s holds the target with the "
-                "LQR law",
-                self.target.name,
-                self.cfg.planner_timeout_s,
-                "ned"[axis],
-            )
+        committed = NOTHING_COMMITTED if comp is None else comp.commitment(self._rtt_s())
+        self.mission.after_sample(est.state(), committed)
 
     def _serve_planner(self) -> None:
-        """The in-process planner's turn (if it is here), then the executor takes the plans;
-        an answered delta or timer report in the scenario is an event for the record."""
-        if self.planner is not None:
-            self.planner.serve(self.plan_link)
-        t0 = self.flight.scenario_t0
-        est = self.telemetry.estimator
+        est, f = self.telemetry.estimator, self.flight
         vt = None if est is None or est.newest_sample_t_s is None else self._vt(self.clock.now())
-        for answered in self.executor.accept(self.plan_link, vt):
-            if self.flight.phase == Phase.FLYING and t0 is not None:
-                self.recorder.on_event(answered, t0)
+        self.mission.serve(vt, f.scenario_t0 if f.phase == Phase.FLYING else None)
 
     # -- the state machine's view and actions ---------------------------------------------------
     def _vt(self, now: float) -> float:
@@ -323,8 +295,7 @@ class Daemon:
 
     def _observe(self, now: float) -> Observation:
         s, tel = self.session, self.telemetry
-        if tel.hover_thrust is None and "MPC_THR_HOVER" in s.params:
-            tel.set_hover_thrust(float(s.params["MPC_THR_HOVER"]))
+        if tel.take_hover_thrust(s.params):
             log.info("%s: hover thrust %.4f from MPC_THR_HOVER", self.target.name, tel.hover_thrust)
         obs = observe(
             now,
@@ -372,50 +343,16 @@ class Daemon:
             st = tel.estimator.state() if tel.estimator is not None and tel.ready else None
             self.recorder.on_final(st, self._t_rel(now))
         else:
-            self._fly(action, now)
+            assert tel.estimator is not None
+            f = self.flight
+            self.mission.start(action, tel.estimator, self._vt(now), f.launch_t0, f.scenario_t0)
 
-    def _preflight_requests(self, now: float) -> None:
-        """Ask again what the preflight checklist misses: streams, parameters."""
-        streams, params = self.preflight.due(now, self.session.params)
-        rates = dict(self.cfg.telemetry_rates_hz)
-        for msg_id in streams:
-            rate = rates[TELEMETRY[msg_id]]
-            cmd = self.session.set_message_interval(now, msg_id, rate, first=True)
-            self.preflight.asked(msg_id, cmd, again=True)
-        for name in params:
-            self.session.request_param(name)
-
-    def _request_streams(self, now: float) -> None:
-        rates = dict(self.cfg.telemetry_rates_hz)
-        for msg_id, name in TELEMETRY.items():
-            cmd = self.session.set_message_interval(now, msg_id, rates[name])
-            self.preflight.asked(msg_id, cmd)
-        if self.cfg.unused_streams_off:
-            for msg_id in UNUSED_STREAMS:
-                self.session.set_message_interval(now, msg_id, 0.0)
-
-    def _fly(self, action: act.FlyTo | act.Launch | act.StartScenario, now: float) -> None:
-        """Start a leg: the take-off, the launch, the scenario."""
-        est = self.telemetry.estimator
-        assert est is not None
-        if isinstance(action, act.Launch):
-            tgt, ex = self.target, self.executor
-            assert tgt.initial_state is not None
-            t0 = self.flight.launch_t0 if self.flight.launch_t0 is not None else self._vt(now)
-            ex.launch(est.state(), tgt.initial_state, t0, tgt.launch_s)
-            ex.plan_handover(self.plan_link, tgt.initial_state, tgt.target_ned_m, self._vt(now))
-            est.target_ned_m = np.zeros(3)  # the quintics are absolute
-            return
-        goal = action.target_ned_m if isinstance(action, act.FlyTo) else self.target.target_ned_m
-        est.target_ned_m = np.asarray(goal, dtype=float)
-        t = self._vt(now) if isinstance(action, act.FlyTo) else self.flight.scenario_t0
-        assert t is not None
-        st = est.state(t)
-        until = t + self.target.duration_s if isinstance(action, act.StartScenario) else math.inf
-        self.executor.request_plans(self.plan_link, t, st.x, until=until)
-        self._serve_planner()
-        if isinstance(action, act.StartScenario):
-            self.recorder.on_scenario_start(st, list(self.executor.evaluators))
+    def _request_streams(self, now: float, again: tuple[int, ...] | None = None) -> None:
+        """Ask for the telemetry (``again``: these streams, whose request timed out)."""
+        for msg_id, rate in stream_requests(self.cfg, again):
+            cmd = self.session.set_message_interval(now, msg_id, rate, first=again is not None)
+            if msg_id in TELEMETRY:
+                self.preflight.asked(msg_id, cmd, again=again is not None)
 
     def _rtt_s(self) -> float:
         """The link's measured round trip (TIMESYNC; 0 before the first reply)."""
@@ -443,11 +380,8 @@ class Daemon:
             tel.yaw_ref_rad,
             delay_s=self._rtt_s(),
         )
-        c = self.setpoints
         if isinstance(res, Rejected):
-            c.rejected += 1
-            c.rejected_in_row += 1
-            c.last_rejection = res.reason
+            self.setpoints.on_rejected(res.reason)
             log.warning("%s: setpoint not sent: %s", self.target.name, res.reason)
             return False
         sp = res.setpoint
@@ -457,9 +391,7 @@ class Daemon:
             SET_ATTITUDE_TARGET, wire_values(sp, boot_ms, v.system_id, v.component_id)
         )
         self._sent_wall = self.clock.wall()  # the latency's end: the bookkeeping comes after
-        c.sent += 1
-        c.bytes += self.link.counters.bytes_out - before
-        c.rejected_in_row = 0
+        self.setpoints.on_sent(self.link.counters.bytes_out - before)
         comp.sent(vt, sp.rates_frd_rad_s)
         self.pacer.sent(now, est.newest_sample_t_s, deadline=deadline)
         est.on_thrust_command(sp.thrust_norm, res.acts_t_s)  # the thrust model's input then

@@ -36,7 +36,7 @@ from etmav.companion.setpoint import SetpointCounters
 from etmav.companion.telemetry import VehicleTelemetry
 from etmav.companion.timebase import TIMESYNC_ALARM_S, TimeBaseMonitor
 from etmav.core.daemon_config import DaemonConfig
-from etmav.mav.link import LinkCounters
+from etmav.mav.counters import LinkCounters
 from etmav.mav.session import AUTOPILOT_PX4, Command, Px4Session
 
 #: The parameters read back, with what PX4 names them.

@@ -62,6 +62,16 @@ class SetpointCounters:
     rejected_in_row: int = 0
     last_rejection: str = ""
 
+    def on_sent(self, nbytes: int) -> None:
+        self.sent += 1
+        self.bytes += nbytes
+        self.rejected_in_row = 0
+
+    def on_rejected(self, reason: str) -> None:
+        self.rejected += 1
+        self.rejected_in_row += 1
+        self.last_rejection = reason
+
 
 class Composed(NamedTuple):
     """A setpoint ready for the wire, the reference it answers (for the trace), and the vehicle

@@ -1,8 +1,11 @@
-"""The vehicle as the daemon sees it: the state estimate fed from the lean sample values, the
-setpoint composer (both made once the hover thrust is known), the landed state and the heading
-to hold. Pure: samples in with their local arrival time, no clock read."""
+"""The vehicle as the daemon sees it: the telemetry it asks for, the state estimate fed from
+the lean sample values, the setpoint composer (both made once the hover thrust is known), the
+landed state and the heading to hold. Pure: samples in with their local arrival time, no clock
+read."""
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -13,6 +16,32 @@ from etmav.vehicle.estimation import StateEstimator
 
 #: MAV_LANDED_STATE_ON_GROUND
 LANDED_ON_GROUND = 1
+#: Telemetry the daemon asks for (message id: name, rates from ``telemetry.rates_hz``).
+TELEMETRY = {32: "LOCAL_POSITION_NED", 31: "ATTITUDE_QUATERNION", 105: "HIGHRES_IMU"}
+TELEMETRY |= {245: "EXTENDED_SYS_STATE"}
+#: Streams of PX4's onboard profile the daemon does not use: turned off to spare the link.
+UNUSED_STREAMS = (30, 33, 331, 141, 74, 83, 24)  # ATTITUDE .. GPS_RAW_INT
+#: Decoded by pymavlink besides the lean samples (HEARTBEAT, PARAM_VALUE, COMMAND_ACK,
+#: TIMESYNC, EXTENDED_SYS_STATE, STATUSTEXT); everything else is logged, not parsed.
+WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
+#: The samples decoded lean (:mod:`etmav.mav.wire`), their message ids and names.
+SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
+SAMPLE_IDS = dict(zip(SAMPLES, (32, 31, 105), strict=True))
+SAMPLE_NAMES = {s: TELEMETRY[i] for s, i in SAMPLE_IDS.items()}
+
+
+def stream_requests(
+    cfg: DaemonConfig, msg_ids: tuple[int, ...] | None = None
+) -> list[tuple[int, float]]:
+    """(message id, rate in Hz) of each SET_MESSAGE_INTERVAL to send: the telemetry at
+    ``telemetry.rates_hz`` (``msg_ids``: only these, asked again), and at the start the unused
+    streams off (0 Hz) when ``unused_streams_off``."""
+    rates = dict(cfg.telemetry_rates_hz)
+    ids = tuple(TELEMETRY) if msg_ids is None else msg_ids
+    out = [(i, rates[TELEMETRY[i]]) for i in ids]
+    if msg_ids is None and cfg.unused_streams_off:
+        out += [(i, 0.0) for i in UNUSED_STREAMS]
+    return out
 
 
 class VehicleTelemetry:
@@ -24,6 +53,7 @@ class VehicleTelemetry:
         self.composer: SetpointComposer | None = None
         self.landed_state = 0
         self.yaw_ref_rad: float | None = None
+        self._alarms_seen = 0
         if self.hover_thrust is not None:
             self.set_hover_thrust(self.hover_thrust)
 
@@ -34,6 +64,22 @@ class VehicleTelemetry:
             self.cfg.estimator_config(hover_thrust), np.asarray(self._target, dtype=float)
         )
         self.composer = SetpointComposer(self.cfg, hover_thrust)
+
+    def take_hover_thrust(self, params: Mapping[str, float]) -> bool:
+        """MPC_THR_HOVER from the autopilot's parameters, once it is there (and no hover thrust
+        was configured): True when taken now."""
+        if self.hover_thrust is not None or "MPC_THR_HOVER" not in params:
+            return False
+        self.set_hover_thrust(float(params["MPC_THR_HOVER"]))
+        return True
+
+    def new_alarms(self) -> list[tuple[str, str]]:
+        """The estimator's plausibility alarms (kind, detail) since the last call: to log."""
+        if self.estimator is None:
+            return []
+        alarms = self.estimator.plausibility.alarms
+        new, self._alarms_seen = alarms[self._alarms_seen :], len(alarms)
+        return new
 
     @property
     def ready(self) -> bool:

@@ -22,12 +22,12 @@ from __future__ import annotations
 
 import select
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from etmav.mav import wire
+from etmav.mav.counters import LinkCounters
 from etmav.mav.signing import REPLAYED, Verifier, sign_with
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.transport import Transport, open_transport
@@ -40,25 +40,6 @@ COMPANION_COMPONENT_ID = 191
 COMPANION_SYSTEM_ID = 245
 #: Senders whose sequence numbers are followed (a flood of forged ids must not grow memory).
 MAX_SENDERS = 64
-
-
-@dataclass
-class LinkCounters:
-    reads_in: int = 0  # datagrams (or serial reads)
-    bytes_in: int = 0
-    frames_in: int = 0  # accepted and handed on
-    skipped_in: int = 0  # well-formed frames of messages nobody reads: logged, not decoded
-    foreign_in: int = 0  # datagrams from another address than the pinned peer
-    packets_out: int = 0
-    bytes_out: int = 0
-    dropped_out: int = 0  # nobody to send to yet, or the send failed
-    wire: wire.WireCounters = field(default_factory=wire.WireCounters)
-    #: a byte stream's bytes that were no frame (noise, the rest of a corrupted frame); its
-    #: candidates whose checksum failed count as ``wire.bad_crc``
-    junk_bytes_in: int = 0
-    #: frames missing from the senders' sequence numbers (lost or corrupted on the way)
-    lost_in: int = 0
-    signed_in: int = 0  # accepted frames that carried a signature
 
 
 class _Sink:

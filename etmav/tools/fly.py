@@ -40,12 +40,13 @@ import signal
 from pathlib import Path
 from typing import Any
 
-from etmav.companion.daemon import WANTED_IDS, Daemon
+from etmav.companion.daemon import Daemon
 from etmav.companion.executor import AxisExecutor
 from etmav.companion.flight import EXIT_INTERRUPTED, EXIT_OK, EXIT_PREFLIGHT
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import finite_json
+from etmav.companion.telemetry import WANTED_IDS
 from etmav.core.clock import MonotonicClock, wall_time
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
