@@ -22,6 +22,7 @@ from etmav.companion.setpoint import (
     SetpointComposer,
     wire_values,
 )
+from etmav.companion.telemetry import TELEMETRY, UNUSED_STREAMS, VehicleTelemetry, stream_requests
 from etmav.companion.timebase import RTT_KEPT, TimeBaseMonitor
 from etmav.control.controller import MODE_LQR, EventReport
 from etmav.core.daemon_config import DaemonConfig
@@ -121,6 +122,42 @@ def test_a_slow_round_trip_is_recorded_but_not_judged() -> None:
     assert ts1 is not None
     tb.on_reply(ts1, 0.5 * (10.0 + 10.3) - 9.0 - 0.4, 10.3, 9.0, None)  # 300 ms round trip
     assert tb.disagreement_s == pytest.approx(-0.4) and tb.alarms == []
+
+
+# -- telemetry ------------------------------------------------------------------------------------
+
+
+def test_the_streams_asked_for_at_their_rates_then_the_unused_ones_off() -> None:
+    cfg = DaemonConfig(telemetry_rates_hz=(("LOCAL_POSITION_NED", 40.0),))
+    first = stream_requests(cfg)
+    assert first[0] == (32, 40.0)  # the configured rate, the others at their defaults
+    assert [i for i, _ in first] == [*TELEMETRY, *UNUSED_STREAMS]
+    assert all(hz == 0.0 for i, hz in first if i in UNUSED_STREAMS)
+    assert stream_requests(cfg, (32,)) == [(32, 40.0)]  # asked again: that stream alone
+    quiet = dataclasses.replace(cfg, unused_streams_off=False)
+    assert [i for i, _ in stream_requests(quiet)] == list(TELEMETRY)
+
+
+def test_the_hover_thrust_is_taken_from_the_parameters_once_unless_configured() -> None:
+    tel = VehicleTelemetry(DaemonConfig(hover_thrust=None), (0.0, 0.0, -3.0))
+    assert not tel.take_hover_thrust({}) and tel.estimator is None
+    assert tel.take_hover_thrust({"MPC_THR_HOVER": 0.45}) and tel.hover_thrust == 0.45
+    assert tel.estimator is not None and tel.composer is not None
+    assert not tel.take_hover_thrust({"MPC_THR_HOVER": 0.6}) and tel.hover_thrust == 0.45
+    configured = VehicleTelemetry(DaemonConfig(hover_thrust=0.5), (0.0, 0.0, -3.0))
+    assert not configured.take_hover_thrust({"MPC_THR_HOVER": 0.45})
+    assert configured.hover_thrust == 0.5
+
+
+def test_each_plausibility_alarm_is_handed_out_once() -> None:
+    tel = VehicleTelemetry(DaemonConfig(hover_thrust=0.5), (0.0, 0.0, -3.0))
+    est = tel.estimator
+    assert est is not None and tel.new_alarms() == []
+    assert est.on_position(1.0, 1.0, (0.0, 0.0, -3.0), (0.0, 0.0, 0.0))
+    assert not est.on_position(1.02, 1.02, (1e6, 0.0, -3.0), (0.0, 0.0, 0.0))  # beyond bounds
+    alarms = tel.new_alarms()
+    assert [k for k, _ in alarms] == ["beyond_bounds"]
+    assert tel.new_alarms() == []
 
 
 # -- setpoint composer ------------------------------------------------------------------------

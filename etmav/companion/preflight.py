@@ -388,7 +388,7 @@ class Preflight:
     def __init__(self, cfg: DaemonConfig, telemetry: dict[int, str], *, signed: bool) -> None:
         self.limits = PreflightLimits.of(cfg)
         self.names = dict(telemetry)
-        self.rates = dict(cfg.telemetry_rates_hz)
+        self.rates = cfg.telemetry_rates
         self.signed = signed
         self.meter = StreamMeter({i: window_s(self.rates[n]) for i, n in self.names.items()})
         self.autopilot_type: int | None = None

@@ -36,7 +36,7 @@ def stream_requests(
     """(message id, rate in Hz) of each SET_MESSAGE_INTERVAL to send: the telemetry at
     ``telemetry.rates_hz`` (``msg_ids``: only these, asked again), and at the start the unused
     streams off (0 Hz) when ``unused_streams_off``."""
-    rates = dict(cfg.telemetry_rates_hz)
+    rates = cfg.telemetry_rates
     ids = tuple(TELEMETRY) if msg_ids is None else msg_ids
     out = [(i, rates[TELEMETRY[i]]) for i in ids]
     if msg_ids is None and cfg.unused_streams_off:

@@ -166,6 +166,11 @@ class DaemonConfig:
     def transform_config(self, hover_thrust: float) -> TransformConfig:
         return TransformConfig(hover_thrust, self.attitude_gain_1_s, self.yaw_gain_1_s, self.limits)
 
+    @property
+    def telemetry_rates(self) -> dict[str, float]:
+        """Every stream's rate (Hz): the configured ones, the defaults for the others."""
+        return DEFAULT_RATES_HZ | dict(self.telemetry_rates_hz)
+
     def estimator_config(self, hover_thrust: float) -> EstimatorConfig:
         return EstimatorConfig(
             acc_source=self.acc_source,
