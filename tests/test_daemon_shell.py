@@ -191,18 +191,18 @@ class _Broken(AxisExecutor):
     """An executor with a bug that shows after a second of flight."""
 
     def check(self, st: object, link: object, committed: object = None) -> int:  # type: ignore[override]
-        if getattr(st, "t_s", 0.0) > self._flying_since + 1.0:
+        if getattr(st, "t_s", 0.0) > self.broken_after + 1.0:
             raise RuntimeError("a bug in the executor")
         return super().check(st, link)  # type: ignore[arg-type]
 
-    _flying_since = math.inf
+    broken_after = math.inf  # the test sets it: the vehicle time the bug shows a second after
 
 
 def test_an_exception_in_the_loop_is_a_failsafe_that_holds() -> None:
     ex = _Broken(CFG)
     d, ap = make(executor=ex)
     fly_until(d, Phase.FLYING)
-    ex._flying_since = d.telemetry.estimator.state().t_s  # type: ignore[union-attr]
+    ex.broken_after = d.telemetry.estimator.state().t_s  # type: ignore[union-attr]
     assert d.run() == 1
     res = d.result()
     assert [f["kind"] for f in res["failsafes"]] == ["internal_error"]

@@ -261,13 +261,9 @@ class Daemon:
             sender = (m.get_srcSystem(), m.get_srcComponent())
             self.session.ignored.note("TIMESYNC", sender, "a reply to someone else's request")
             return
-        est = self.telemetry.estimator
-        if est is None:
-            return
-        off = est.aligner.offset_s
-        same = self.timebase.on_reply(int(m.ts1), m.tc1 * 1e-9, now, off, self._vt(now))
-        if same is not None:
-            est.on_timesync(same[0], same[1], now)
+        self.telemetry.on_timesync_reply(
+            self.timebase, int(m.ts1), m.tc1 * 1e-9, now, self._vt(now)
+        )
 
     def _on_sample(self, now: float, rx_wall: float) -> None:
         """The setpoint first (from the current plan), then the state, the trace and the

@@ -10,6 +10,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from etmav.companion.setpoint import SetpointComposer
+from etmav.companion.timebase import TimeBaseMonitor
 from etmav.core.daemon_config import DaemonConfig
 from etmav.mav import wire
 from etmav.vehicle.estimation import StateEstimator
@@ -80,6 +81,19 @@ class VehicleTelemetry:
         alarms = self.estimator.plausibility.alarms
         new, self._alarms_seen = alarms[self._alarms_seen :], len(alarms)
         return new
+
+    def on_timesync_reply(
+        self, timebase: TimeBaseMonitor, ts1_ns: int, remote_s: float, now: float, vt: float
+    ) -> None:
+        """A reply to one of our TIMESYNC requests (sent at ``ts1_ns``, the autopilot's clock
+        ``remote_s``) at local ``now``, vehicle time ``vt``: the time-base monitor compares it
+        with the samples' offset, and a reply on the vehicle's boot clock feeds the aligner."""
+        est = self.estimator
+        if est is None:
+            return
+        same = timebase.on_reply(ts1_ns, remote_s, now, est.aligner.offset_s, vt)
+        if same is not None:
+            est.on_timesync(same[0], same[1], now)
 
     @property
     def ready(self) -> bool:
