@@ -160,17 +160,16 @@ class FakeLink:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.px4.hear(frame)
 
-    def wait(self, timeout_s: float) -> bool:
+    def recv_one(self, wait_s: float = 0.0) -> list[Any] | None:
+        """What the autopilot sent; with nothing sent, the clock moves on to its next message
+        (``wait_s`` at most), as a wait in the read would."""
         px4 = self.px4
         if not px4.outbox:
             clock = px4.clock
-            clock.set(min(clock.now() + max(timeout_s, 0.0), max(px4.next_event_s(), clock.now())))
+            clock.set(min(clock.now() + max(wait_s, 0.0), max(px4.next_event_s(), clock.now())))
             px4.emit_due()
-        return bool(px4.outbox)
-
-    def recv_one(self) -> list[Any] | None:
-        out = self.px4.outbox
+        out = px4.outbox
         if not out:
             return None
-        self.px4.outbox = []
+        px4.outbox = []
         return out

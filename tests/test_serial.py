@@ -104,10 +104,7 @@ def _autopilot_frames(n: int, first_seq: int = 0) -> list[bytes]:
 
 def _read_all(link: Link) -> list[Any]:
     got: list[Any] = []
-    while link.wait(0.2):
-        msgs = link.recv_one()
-        if msgs is None:
-            break
+    while (msgs := link.recv_one(0.2)) is not None:  # each read waits for bytes, as the daemon's
         got.extend(msgs)
     return got
 
