@@ -179,11 +179,21 @@ def main() -> int:
         figures = "  ".join(f"{k[:-3]} {m[k]:.3f} ms" for k in ("p50_ms", "p99_ms", "max_ms"))
         print(f"  {label:8s} {figures}")
     print(f"  p99 current / baseline = {ratio:.2f}")
+    pairs = zip(runs["baseline"], runs["current"], strict=True)
+    paired = [c["p99_ms"] / b["p99_ms"] for b, c in pairs]
+    shown = " ".join(f"{r:.2f}" for r in paired)
+    faster = sum(r < 1.0 for r in paired)
+    print(f"  per round: {shown} (current faster in {faster} of {len(paired)}: the spread")
+    print("  between rounds is the host's; judge the median's distance from 1 by it)")
     ok = all(x["exit_code"] == 0 for rs in runs.values() for x in rs)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(
-            json.dumps({"runs": runs, "medians": summary, "p99_ratio": ratio}, indent=1) + "\n"
+            json.dumps(
+                {"runs": runs, "medians": summary, "p99_ratio": ratio, "round_ratios": paired},
+                indent=1,
+            )
+            + "\n"
         )
     return 0 if ok else 1
 
