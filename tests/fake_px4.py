@@ -160,16 +160,17 @@ class FakeLink:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.px4.hear(frame)
 
-    def recv_one(self, wait_s: float = 0.0) -> list[Any] | None:
-        """What the autopilot sent; with nothing sent, the clock moves on to its next message
-        (``wait_s`` at most), as a wait in the read would."""
+    def wait(self, timeout_s: float) -> bool:
         px4 = self.px4
         if not px4.outbox:
             clock = px4.clock
-            clock.set(min(clock.now() + max(wait_s, 0.0), max(px4.next_event_s(), clock.now())))
+            clock.set(min(clock.now() + max(timeout_s, 0.0), max(px4.next_event_s(), clock.now())))
             px4.emit_due()
-        out = px4.outbox
+        return bool(px4.outbox)
+
+    def recv_one(self) -> list[Any] | None:
+        out = self.px4.outbox
         if not out:
             return None
-        px4.outbox = []
+        self.px4.outbox = []
         return out

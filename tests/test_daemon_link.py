@@ -106,26 +106,6 @@ def test_kernel_stamp_counts_the_time_queued(tmp_path: Path) -> None:
     link.close()
 
 
-def test_a_read_given_a_wait_waits_in_the_read_and_a_drain_never_blocks(tmp_path: Path) -> None:
-    """The daemon's loop reads its first datagram with a wait (the socket's own time-out, no
-    separate poll) and drains the rest without one."""
-    link, tx, ap = _pair(tmp_path)
-    t0 = time.monotonic()
-    assert link.recv_one(0.05) is None  # nothing came: the read waited its time-out
-    assert time.monotonic() - t0 >= 0.045
-    for n in range(3):
-        tx.send(ap.heartbeat_encode(2, 12, 29, n, 3).pack(ap))
-    first = link.recv_one(5.0)
-    assert first is not None and first[0].custom_mode == 0
-    rest = [link.recv_one(), link.recv_one()]
-    assert [m[0].custom_mode for m in rest if m] == [1, 2]
-    t1 = time.monotonic()
-    assert link.recv_one() is None  # drained: a read without a wait returns at once
-    assert time.monotonic() - t1 < 1.0  # (not the 5 s the first read was given)
-    assert link.counters.frames_in == 3
-    link.close()
-
-
 def test_url_carries_the_system_id() -> None:
     from etmav.core.errors import ConfigError
     from etmav.mav.link import parse_url

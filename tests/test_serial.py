@@ -104,7 +104,10 @@ def _autopilot_frames(n: int, first_seq: int = 0) -> list[bytes]:
 
 def _read_all(link: Link) -> list[Any]:
     got: list[Any] = []
-    while (msgs := link.recv_one(0.2)) is not None:  # each read waits for bytes, as the daemon's
+    while link.wait(0.2):
+        msgs = link.recv_one()
+        if msgs is None:
+            break
         got.extend(msgs)
     return got
 

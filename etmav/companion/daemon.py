@@ -162,23 +162,22 @@ class Daemon:
         planner once the socket is empty, then the timers and the state machine.
 
         Latency origin: the kernel's arrival stamp of the datagram (SO_TIMESTAMPNS, Linux UDP),
-        so that time queued in the socket counts; elsewhere the clock read right after it."""
+        so that time queued in the socket counts; elsewhere the clock read before the read."""
         now = self.clock.now()
         link = self.link
         deadline = self.pacer.timer_deadline(self.flight.phase.controlled)
-        wait = min(deadline - now, 0.02)  # for the first datagram; then only what is queued
-        for _ in range(MAX_DATAGRAMS_PER_ITERATION):
-            msgs = link.recv_one(wait)
-            if msgs is None:
-                break
-            wait = 0.0
-            rx_wall = self.clock.wall()
-            stamp = link.rx_stamp_s
-            if stamp is not None:  # the arrival on the wall clock's time base
-                rx_wall -= max(0.0, wall_time() - stamp)
-            now = self.clock.now()
-            for m in msgs:
-                self._on_message(m, now, rx_wall)
+        if link.wait(min(deadline - now, 0.02)):
+            for _ in range(MAX_DATAGRAMS_PER_ITERATION):
+                rx_wall = self.clock.wall()
+                msgs = link.recv_one()
+                if msgs is None:
+                    break
+                stamp = link.rx_stamp_s
+                if stamp is not None:  # the arrival on the wall clock's time base
+                    rx_wall = self.clock.wall() - max(0.0, wall_time() - stamp)
+                now = self.clock.now()
+                for m in msgs:
+                    self._on_message(m, now, rx_wall)
         self._serve_planner()
         self._tick(self.clock.now())
         if self.setpoints.sent != self._collected_at:  # a setpoint just went out: quiet time

@@ -81,9 +81,8 @@ class Link:
         self._lean = lean
         self.transport: Transport = open_transport(self.endpoint)
         self._framer = None if self.transport.datagrams else wire.StreamFramer()
-        # for a wait apart from the read (:meth:`wait`; the daemon waits inside the read): a
-        # socket's descriptor never changes, so epoll is registered once (a serial port's is
-        # reopened, so select is asked afresh each time)
+        # a socket's descriptor never changes: epoll, registered once, has the least to do on
+        # a wake-up (a serial port's is reopened, so select is asked afresh each time)
         self._epoll: Any = None
         if self.transport.datagrams and hasattr(select, "epoll"):
             self._epoll = select.epoll()
@@ -179,15 +178,14 @@ class Link:
         return self._verifier is not None
 
     # -- receiving ------------------------------------------------------------------------------
-    def recv_one(self, wait_s: float = 0.0) -> list[Any] | None:
-        """The messages of the next datagram, None when none came within ``wait_s`` (0: none
-        was waiting): lean sample values (:data:`wire.Sample`) and pymavlink messages, in
-        arrival order.
+    def recv_one(self) -> list[Any] | None:
+        """The messages of the next datagram (non-blocking), None when nothing is waiting: lean
+        sample values (:data:`wire.Sample`) and pymavlink messages, in arrival order.
 
         One datagram at a time, so that a caller can answer the first sample of a burst before
         the rest is even parsed.
         """
-        chunk = self.transport.read(wait_s)
+        chunk = self.transport.read()
         if chunk is None:
             return None
         c = self.counters

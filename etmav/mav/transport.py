@@ -1,10 +1,5 @@
 """Byte transports under a MAVLink link: a UDP socket (one datagram per read, the kernel's arrival
-stamp with it) or a serial port (a byte stream). A read waits at most the time its caller gives
-it (none: only what has arrived); no clock is read here.
-
-Waiting inside the read: a UDP read given a wait runs on the socket's own time-out, so that the
-poll and the read are one call into C and no Python runs between the datagram's arrival waking
-the caller and its read (``bench/loop_latency.py``: p50 about 5 % lower than a separate wait).
+stamp with it) or a serial port (a byte stream). Non-blocking; no clock is read here.
 
 Arrival stamps: on Linux a UDP socket asks the kernel to stamp every datagram on arrival
 (``SO_TIMESTAMPNS``, from ``recvmsg``'s ancillary data, CLOCK_REALTIME), so that a caller can count
@@ -16,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import select
 import socket
 import struct
 import sys
@@ -66,7 +60,6 @@ class UdpTransport:
             ) from exc
         sock.setblocking(False)
         self.sock = sock
-        self._timeout = 0.0  # the socket's time-out now (0: non-blocking)
         self.kernel_stamps = False
         if sys.platform.startswith("linux") and _ANCBUF:
             try:
@@ -82,13 +75,9 @@ class UdpTransport:
     def local_port(self) -> int:
         return int(self.sock.getsockname()[1])
 
-    def read(self, wait_s: float = 0.0) -> bytes | None:
-        """One datagram, None when none came within ``wait_s`` (0: none was queued)."""
+    def read(self) -> bytes | None:
+        """One datagram, None when nothing is waiting."""
         self.rx_stamp_s = None
-        timeout = max(0.0, wait_s)
-        if timeout != self._timeout:
-            self.sock.settimeout(timeout)
-            self._timeout = timeout
         try:
             if self.kernel_stamps:
                 data, anc, _flags, addr = self.sock.recvmsg(MAX_DATAGRAM, _ANCBUF)
@@ -98,7 +87,7 @@ class UdpTransport:
                         self.rx_stamp_s = sec + nsec * 1e-9
             else:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM)
-        except (BlockingIOError, InterruptedError, TimeoutError):
+        except (BlockingIOError, InterruptedError):
             return None
         except OSError:  # ICMP port unreachable on Linux surfaces here
             return None
@@ -166,11 +155,8 @@ class SerialTransport:
     def fileno(self) -> int:
         return self._idle_r if self.port is None else int(self.port.fileno())
 
-    def read(self, wait_s: float = 0.0) -> bytes | None:
-        """The bytes that arrived (waiting up to ``wait_s`` for the first), None if none did."""
+    def read(self) -> bytes | None:
         if self.port is None and not self._reopen():
-            return None
-        if wait_s > 0.0 and not select.select([self.fileno()], [], [], wait_s)[0]:
             return None
         try:
             data = self.port.read(SERIAL_READ_BYTES)
