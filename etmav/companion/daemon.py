@@ -351,7 +351,7 @@ class Daemon:
                 self.preflight.asked(msg_id, cmd, again=again is not None)
 
     def _rtt_s(self) -> float:
-        """The link's measured round trip (TIMESYNC; 0 before the first reply)."""
+        """The link's measured round trip (TIMESYNC; 0 until it is known, three replies in)."""
         one_way = self.timebase.one_way_delay_s
         return 0.0 if one_way is None else 2.0 * one_way
 

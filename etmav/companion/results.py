@@ -51,7 +51,7 @@ def flight_result(
         clips=dict(comp.transform.clip_counts) if comp is not None else {},
         timesync={
             "disagreement_s": timebase.disagreement_s,
-            "one_way_delay_s": timebase.one_way_delay_s,  # half the median newest round trip
+            "one_way_delay_s": timebase.one_way_delay_s,  # None until 3 replies
             "alarms": [time_alarm_json(a, t0) for a in timebase.alarms],
         },
         estimator=dataclasses.asdict(est.counters) if est is not None else {},
