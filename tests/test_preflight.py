@@ -133,7 +133,12 @@ def test_everything_right_passes_every_line() -> None:
         (_with_param("COM_OBL_RC_ACT", 3.0), "COM_OBL_RC_ACT", Status.PASS, "3 = Return"),
         (dataclasses.replace(GOOD, estimate_finite=None), "estimate", Status.WAIT, "no estimate"),
         (dataclasses.replace(GOOD, estimate_finite=False), "estimate", Status.FAIL, "not finite"),
-        (dataclasses.replace(GOOD, rtt_s=None), "clock offsets", Status.WAIT, "no TIMESYNC"),
+        (
+            dataclasses.replace(GOOD, rtt_s=None),
+            "clock offsets",
+            Status.WAIT,
+            "not 3 TIMESYNC round trips",
+        ),
         (
             dataclasses.replace(GOOD, clock_disagreement_s=0.06),
             "clock offsets",
@@ -300,7 +305,7 @@ def test_a_failed_line_refuses_at_once_and_arms_nothing() -> None:
         IN_PRESTREAM,
         now=1.3,
         preflight_failed="HIGHRES_IMU: 0.0 Hz measured",
-        preflight_waiting="clock offsets: no TIMESYNC round trip yet",
+        preflight_waiting="clock offsets: not 3 TIMESYNC round trips yet",
     )
     out = m.step(failed)
     assert _kinds(out) == ["Failsafe", "StopStream", "RecordFinal"]

@@ -34,7 +34,7 @@ from typing import Any
 
 from etmav.companion.setpoint import SetpointCounters
 from etmav.companion.telemetry import VehicleTelemetry
-from etmav.companion.timebase import TIMESYNC_ALARM_S, TimeBaseMonitor
+from etmav.companion.timebase import RTT_KEPT, TIMESYNC_ALARM_S, TimeBaseMonitor
 from etmav.core.daemon_config import DaemonConfig
 from etmav.mav.counters import LinkCounters
 from etmav.mav.session import AUTOPILOT_PX4, Command, Px4Session
@@ -151,6 +151,8 @@ class PreflightObservation:
     params: tuple[tuple[str, float | None], ...] = ()
     estimate_finite: bool | None = None  # None: no estimate yet
     clock_disagreement_s: float | None = None
+    #: the link's round trip (TIMESYNC's median, as the latency failsafe judges it; None until
+    #: the time-base monitor has its window of round trips)
     rtt_s: float | None = None
     signing_configured: bool = False
     signed_in: int = 0
@@ -310,7 +312,7 @@ def _clock(obs: PreflightObservation, lim: PreflightLimits) -> CheckLine:
     item = "clock offsets"
     d, rtt = obs.clock_disagreement_s, obs.rtt_s
     if d is None or rtt is None:
-        return CheckLine(item, Status.WAIT, "no TIMESYNC round trip yet")
+        return CheckLine(item, Status.WAIT, f"not {RTT_KEPT} TIMESYNC round trips yet")
     bound = lim.clock_alarm_s + 0.5 * rtt  # the round trip's own uncertainty on top
     figure = f"TIMESYNC and the telemetry's time stamps differ by {d * 1e3:.1f} ms"
     if abs(d) > bound:
@@ -445,7 +447,7 @@ class Preflight:
     ) -> PreflightObservation:
         """The observation from the daemon's parts (reads them; no clock, no I/O)."""
         v = session.vehicle
-        rtts = timebase.rtts_s
+        one_way = timebase.one_way_delay_s
         return PreflightObservation(
             autopilot=None if v is None else (v.system_id, v.component_id),
             autopilot_type=self.autopilot_type,
@@ -455,7 +457,7 @@ class Preflight:
             params=tuple((p, session.params.get(p)) for p in PREFLIGHT_PARAMS),
             estimate_finite=_finite(telemetry),
             clock_disagreement_s=timebase.disagreement_s,
-            rtt_s=rtts[-1] if rtts else None,
+            rtt_s=None if one_way is None else 2.0 * one_way,
             signing_configured=self.signed,
             signed_in=link.signed_in,
             frames_in=link.frames_in + link.skipped_in,
