@@ -1,5 +1,6 @@
 """The companion's pure parts, each on its own: the pacer, the time-base monitor, the setpoint
-composer, the executor's two trigger strategies and the plan link, the recorder and its sink."""
+composer, the executor's two trigger strategies and the plan link, the recorder and its sink;
+then the setpoint stream and the vehicle's parts together."""
 
 from __future__ import annotations
 
@@ -10,13 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from etmav.companion import actions as act
 from etmav.companion.executor import START, AxisExecutor, Commitment
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
+from etmav.companion.parts import VehicleParts
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import TRACE_COLUMNS, Recorder
 from etmav.companion.setpoint import (
     TYPE_MASK_ATTITUDE_THRUST,
+    TYPE_MASK_RATES_THRUST,
     Composed,
     Rejected,
     SetpointComposer,
@@ -561,3 +565,59 @@ def test_the_attitude_mode_sends_the_plans_attitude_ahead_of_the_onboard_loop() 
     )
     assert isinstance(rates, Composed) and rates.setpoint.quat_wxyz is None
     assert wire_values(rates.setpoint, 2000, 1, 1)[-1] == 128
+
+
+# -- the setpoint stream and the vehicle's parts together -----------------------------------------
+
+
+def _ready_parts() -> VehicleParts:
+    """The parts of a vehicle hovering level at 3 m, its estimate fed one of each sample."""
+    parts = VehicleParts.build(
+        DaemonConfig(hover_thrust=0.5),
+        DaemonTarget("v", (0.0, 0.0, -3.0)),
+        executor=AxisExecutor(DaemonConfig(hover_thrust=0.5)),
+        planner=None,
+    )
+    est = parts.telemetry.estimator
+    assert est is not None
+    assert est.on_position(1.0, 1.0, (0.0, 0.0, -3.0), (0.0, 0.0, 0.0))
+    assert est.on_attitude(1.0, 1.0, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert parts.telemetry.ready
+    return parts
+
+
+def test_the_stream_books_a_setpoint_only_once_it_is_sent() -> None:
+    parts = _ready_parts()
+    stream, counters = parts.stream, parts.setpoints
+    parts.carry_out(act.StartStream(), 1.0)
+    assert parts.pacer.streaming
+    values = stream.compose(1.0, 0.0, (1, 1))
+    assert values is not None
+    assert values[0] == 1000 and values[-3:] == (1, 1, TYPE_MASK_RATES_THRUST)  # ms, to 1:1
+    assert values[5:9] == pytest.approx((0.0, 0.0, 0.0, 0.5))  # before the controller: hover
+    assert counters.sent == 0 and parts.pacer.sample_due(1.0, 1.0)  # composed, not yet sent
+    stream.sent(1.0, 51)
+    assert (counters.sent, counters.bytes) == (1, 51)
+    assert not parts.pacer.sample_due(1.01, 1.01)  # the pacer saw it
+    with pytest.raises(AssertionError):
+        stream.sent(1.02, 51)  # nothing composed since: nothing to book
+
+
+def test_a_rejected_setpoint_is_counted_and_never_handed_out() -> None:
+    parts = _ready_parts()
+    parts.telemetry.yaw_ref_rad = math.nan  # a heading to hold that is no number
+    assert parts.stream.compose(1.0, 0.0, (1, 1)) is None
+    assert parts.setpoints.rejected == 1 and parts.setpoints.rejected_in_row == 1
+    assert "not finite" in parts.setpoints.last_rejection and parts.setpoints.sent == 0
+    with pytest.raises(AssertionError):
+        parts.stream.sent(1.0, 51)  # nothing to book
+
+
+def test_the_parts_carry_out_their_actions_and_refuse_the_sessions() -> None:
+    parts = _ready_parts()
+    parts.carry_out(act.StartStream(), 1.0)
+    parts.carry_out(act.StopStream(), 1.1)
+    assert not parts.pacer.streaming
+    for session_action in (act.Arm(), act.RequestStreams(), act.ConfirmHeartbeat()):
+        with pytest.raises(TypeError, match="not an action of the vehicle's parts"):
+            parts.carry_out(session_action, 1.2)

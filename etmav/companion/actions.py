@@ -1,5 +1,6 @@
-"""What the flight state machine asks the shell to do: small frozen values, carried out in
-order by :meth:`etmav.companion.daemon.Daemon._do`."""
+"""What the flight state machine asks for: small frozen values, carried out in order by the
+shell (:meth:`etmav.companion.daemon.Daemon._do`: the session's) and by the vehicle's parts
+(:meth:`etmav.companion.parts.VehicleParts.carry_out`: the stream's, the record's, the legs')."""
 
 from __future__ import annotations
 

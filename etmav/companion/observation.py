@@ -9,6 +9,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+from etmav.companion.preflight import Checklist, Status
 from etmav.companion.setpoint import SetpointCounters
 from etmav.companion.telemetry import VehicleTelemetry
 from etmav.mav.session import Command, Px4Session
@@ -119,7 +120,6 @@ def command_state(cmd: Command | None) -> CommandState:
 
 def observe(
     now: float,
-    vehicle_t: float | None,
     session: Px4Session,
     tel: VehicleTelemetry,
     setpoints: SetpointCounters,
@@ -129,7 +129,9 @@ def observe(
     with_position: bool,
     divergence_m: float = 0.0,
     latency_s: float | None = None,
+    checklist: Checklist | None = None,
 ) -> Observation:
+    """``checklist``: the preflight checklist as it stands (looked at before arming)."""
     v = session.vehicle
     est = tel.estimator
     r22 = est.rot_rows[2][2] if est is not None and tel.ready else 1.0
@@ -142,7 +144,7 @@ def observe(
         down = float(st.pos_ned_m[2])
     return Observation(
         now=now,
-        vehicle_t=vehicle_t,
+        vehicle_t=tel.vehicle_now(now) if tel.ready else None,
         autopilot=v is not None,
         heartbeat_age_s=session.heartbeat_age(now),
         heartbeats=v.heartbeats if v is not None else 0,
@@ -168,4 +170,6 @@ def observe(
         target_error_m=target_error,
         speed_m_s=speed,
         down_m=down,
+        preflight_failed=checklist.brief(Status.FAIL) if checklist is not None else "",
+        preflight_waiting=checklist.brief(Status.WAIT) if checklist is not None else "",
     )

@@ -95,6 +95,14 @@ class VehicleTelemetry:
         if same is not None:
             est.on_timesync(same[0], same[1], now)
 
+    def vehicle_now(self, now: float) -> float:
+        """The vehicle's clock at local ``now`` (the controller's time base; local ``now``
+        itself before the first sample)."""
+        est = self.estimator
+        if est is None or est.newest_sample_t_s is None:
+            return now
+        return est.vehicle_now(now)
+
     @property
     def ready(self) -> bool:
         return self.estimator is not None and self.estimator.ready
