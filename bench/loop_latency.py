@@ -11,8 +11,9 @@ against this tree's simulator; the order alternates between rounds, so that a bu
 both alike. The figure is the daemon's own measurement: for every setpoint sent in answer to a
 telemetry sample, the real time from the kernel's arrival stamp of that datagram (SO_TIMESTAMPNS
 on Linux: time queued in the socket and waking the daemon counts) to the return of the setpoint's
-sendto. Printed: p50, p99 and max per run, the median over the rounds of each, and the ratio of
-this tree's p99 to the baseline's.
+sendto. Printed: p50, p99 and max per run, the median over the rounds of each, the ratio of
+this tree's p99 to the baseline's, and, round by round, the same ratio: its median with a 95 %
+bootstrap interval and a sign test, since the host's speed drifts between rounds by 10-20 %.
 
 By default the simulator and the daemon run on separate CPUs and the daemon at SCHED_FIFO
 priority 10 when the machine allows it, as a companion computer would reserve a core for its
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -33,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from scipy.stats import binomtest
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -122,6 +125,18 @@ def _wait_bound(port: int, timeout_s: float = 60.0) -> None:
     raise RuntimeError(f"the daemon did not bind UDP port {port} within {timeout_s} s")
 
 
+def _median_interval(ratios: list[float], resamples: int = 10000) -> tuple[float, float, float]:
+    """The median of the per-round ratios and its 95 % bootstrap interval (percentile method;
+    a fixed seed, so a run's figures can be printed again from its JSON)."""
+    if not ratios:
+        return math.nan, math.nan, math.nan
+    x = np.asarray(ratios)
+    rng = np.random.default_rng(0)
+    medians = np.median(rng.choice(x, size=(resamples, x.size), replace=True), axis=1)
+    low, high = np.percentile(medians, [2.5, 97.5])
+    return float(low), float(np.median(x)), float(high)
+
+
 def _baseline_tree(rev: str, where: Path) -> Path:
     tree = where / "baseline"
     subprocess.run(
@@ -185,12 +200,23 @@ def main() -> int:
     faster = sum(r < 1.0 for r in paired)
     print(f"  per round: {shown} (current faster in {faster} of {len(paired)}: the spread")
     print("  between rounds is the host's; judge the median's distance from 1 by it)")
+    low, mid, high = _median_interval(paired)
+    sign_p = binomtest(faster, len(paired)).pvalue if paired else math.nan
+    print(f"  median per-round ratio {mid:.2f}, 95 % bootstrap interval [{low:.2f}, {high:.2f}];")
+    print(f"  sign test (no difference: faster in half the rounds) p = {sign_p:.2f}")
     ok = all(x["exit_code"] == 0 for rs in runs.values() for x in rs)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(
             json.dumps(
-                {"runs": runs, "medians": summary, "p99_ratio": ratio, "round_ratios": paired},
+                {
+                    "runs": runs,
+                    "medians": summary,
+                    "p99_ratio": ratio,
+                    "round_ratios": paired,
+                    "round_ratio_median_interval": [low, mid, high],
+                    "sign_test_p": sign_p,
+                },
                 indent=1,
             )
             + "\n"

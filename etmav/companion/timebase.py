@@ -46,6 +46,8 @@ class TimeBaseMonitor:
     #: the newest round trips (s), for the link's delay
     rtts_s: list[float] = field(default_factory=list)
     alarms: list[TimeAlarm] = field(default_factory=list)
+    #: half the median of ``rtts_s`` once it is full (kept: read with every setpoint)
+    _one_way_s: float | None = None
     _sent: dict[int, float] = field(default_factory=dict)
     _next: float = -math.inf
     _alarm_on: bool = False
@@ -83,6 +85,8 @@ class TimeBaseMonitor:
         if rtt < 0:
             return None
         self.rtts_s = [*self.rtts_s[-(RTT_KEPT - 1) :], rtt]
+        if len(self.rtts_s) == RTT_KEPT:
+            self._one_way_s = 0.5 * sorted(self.rtts_s)[RTT_KEPT // 2]
         if offset_s is None:
             return None
         d = offset_s - (0.5 * (sent + now) - remote_s)
@@ -100,9 +104,7 @@ class TimeBaseMonitor:
     @property
     def one_way_delay_s(self) -> float | None:
         """Half the median of the newest ``RTT_KEPT`` round trips (None until there are as many)."""
-        if len(self.rtts_s) < RTT_KEPT:
-            return None
-        return 0.5 * sorted(self.rtts_s)[RTT_KEPT // 2]
+        return self._one_way_s
 
     def _judge(self, d: float, rtt: float, vehicle_t: float | None) -> None:
         if abs(d) > self.alarm_s and not self._alarm_on:
