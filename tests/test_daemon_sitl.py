@@ -83,6 +83,20 @@ def docking_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[st
     return out, json.loads((out / "summary.json").read_text())
 
 
+def _flown(v: dict[str, Any]) -> str:
+    """How a vehicle's flight went, for a failed assertion: a daemon starved of the CPU (a
+    telemetry-to-setpoint latency of tens of ms where 1 ms is normal) tells from a controller
+    that got worse."""
+    d = v["details"]
+    lat, delay = d["latency"], d["timesync"]["one_way_delay_s"]
+    return (
+        f"{v['name']}: {v['final_position_error_m'] * 100:.2f} cm, "
+        f"{v['final_speed_m_s'] * 100:.2f} cm/s off at the end, {len(v['events'])} events; "
+        f"latency p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.1f} ms, "
+        f"max {lat['max_ms']:.0f} ms; one-way delay {delay}"
+    )
+
+
 def test_docking_reaches_targets(docking_run: tuple[Path, dict[str, Any]]) -> None:
     out, summary = docking_run
     assert summary["duration_s"] == 12.0 and summary["ok"]
@@ -102,8 +116,8 @@ def test_docking_reaches_targets(docking_run: tuple[Path, dict[str, Any]]) -> No
         assert issue_keys <= set(v), issue_keys - set(v)
         assert len(v["target_ned"]) == 3
         assert all(set(e) >= {"t", "axis", "reason", "mode"} for e in v["events"])
-        assert v["final_position_error_m"] < 0.03, v["name"]
-        assert v["final_speed_m_s"] < 0.03, v["name"]
+        assert v["final_position_error_m"] < 0.03, _flown(v)
+        assert v["final_speed_m_s"] < 0.03, _flown(v)
         assert v["max_tilt_deg"] <= 20.0
         assert v["failsafes"] == []
         assert v["events"] and {e["reason"] for e in v["events"]} <= {"timer", "delta"}
