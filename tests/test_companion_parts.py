@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,7 @@ from etmav.companion.telemetry import TELEMETRY, UNUSED_STREAMS, VehicleTelemetr
 from etmav.companion.timebase import RTT_KEPT, TimeBaseMonitor
 from etmav.control.controller import MODE_LQR, EventReport
 from etmav.core.daemon_config import DaemonConfig
+from etmav.core.file_worker import FileWorker
 from etmav.core.scenario import DaemonTarget
 from etmav.scheduler.messages import GainBook, PlanLinkCodec, ReportMessage
 from etmav.scheduler.plan_link import InProcessPlanLink
@@ -480,6 +482,7 @@ def test_recorder_streams_rows_to_the_sink_and_returns_a_frozen_result(tmp_path:
     rec.on_tilt(math.cos(math.radians(12.0)), flying=True)
     rec.on_tilt(math.cos(math.radians(20.0)), flying=False)
     out.flush()
+    out.wait()
     rows = (tmp_path / "v_trace.csv").read_text().splitlines()
     assert rows[0].split(",") == list(TRACE_COLUMNS) and len(rows) == 6
     assert len(rec.latencies_s) == 5
@@ -621,3 +624,28 @@ def test_the_parts_carry_out_their_actions_and_refuse_the_sessions() -> None:
     for session_action in (act.Arm(), act.RequestStreams(), act.ConfirmHeartbeat()):
         with pytest.raises(TypeError, match="not an action of the vehicle's parts"):
             parts.carry_out(session_action, 1.2)
+
+
+def test_the_outputs_wait_for_no_disk_and_lose_no_row(tmp_path: Path) -> None:
+    files = FileWorker("test-files")
+    stalled, moving = threading.Event(), threading.Event()
+
+    def stall() -> None:
+        stalled.set()
+        moving.wait()
+
+    out = OutputsWriter(tmp_path, "v", files=files)
+    files.submit(stall)
+    assert stalled.wait(10)
+    for k in range(100):
+        out.trace((0.02 * k,) + (0.0,) * (len(TRACE_COLUMNS) - 1))
+        out.latency(0.0005)
+    out.flush()
+    out.write_progress("flying", finished=False)  # all returned with the disk stalled
+    assert not files.wait(0.0) and not (tmp_path / "v.progress.json").exists()
+    moving.set()
+    out.close()
+    rows = (tmp_path / "v_trace.csv").read_text().splitlines()
+    assert len(rows) == 101 and rows[-1].startswith("1.98,")
+    assert len((tmp_path / "v_latency.csv").read_text().splitlines()) == 101
+    assert OutputsWriter.in_progress(tmp_path, "v") == "flying"

@@ -1,10 +1,13 @@
-"""The .tlog writer queues frames off the caller's path and loses none: order, stamps, copies."""
+"""The .tlog writer queues frames off the caller's path and loses none: order, stamps, copies;
+its file thread never lets a stalled disk hold up the caller."""
 
 from __future__ import annotations
 
 import itertools
+import threading
 from pathlib import Path
 
+from etmav.core.file_worker import FileWorker
 from etmav.mav.tlog import TlogWriter
 
 
@@ -26,6 +29,7 @@ def test_queued_frames_reach_the_file_in_order_with_increasing_stamps(tmp_path: 
     for f in frames[1:]:
         w.write(f)
     w.flush()
+    w.wait()
     got = _records(path)
     assert [f for _, f in got] == frames and w.packets == len(frames)
     stamps = [t for t, _ in got]
@@ -54,3 +58,40 @@ def test_a_buffer_changed_after_the_write_is_logged_as_it_was(tmp_path: Path) ->
         w.write(buf)
         buf[:] = b"XXXX"
     assert _records(path) == [(2_000_000, b"abcd")]
+
+
+def test_a_stalled_disk_does_not_stall_the_writer(tmp_path: Path) -> None:
+    """The file thread held in a write (a disk that stalls): the caller's writes and flushes
+    return at once, and everything reaches the file, in order, once the disk moves again."""
+    files = FileWorker("test-files")
+    stalled, moving = threading.Event(), threading.Event()
+
+    def stall() -> None:
+        stalled.set()
+        moving.wait()
+
+    w = TlogWriter(tmp_path / "s.tlog", lambda: 3.0, files=files)
+    files.submit(stall)
+    assert stalled.wait(10)
+    frames = [i.to_bytes(4, "big") for i in range(2 * TlogWriter.QUEUE_FRAMES + 7)]
+    for f in frames:
+        w.write(f)
+    w.flush()  # returned: the bytes wait behind the stalled write
+    assert not files.wait(0.0) and _records(tmp_path / "s.tlog") == []
+    moving.set()
+    w.close()
+    assert [f for _, f in _records(tmp_path / "s.tlog")] == frames
+
+
+def test_the_file_thread_keeps_order_and_survives_a_failed_write() -> None:
+    files = FileWorker("test-files")
+    done: list[int] = []
+
+    def fail() -> None:
+        raise OSError(28, "No space left on device")
+
+    files.submit(lambda: done.append(1))
+    files.submit(fail)
+    files.submit(lambda: done.append(2))
+    assert files.wait(10)
+    assert done == [1, 2] and files.errors == 1

@@ -6,16 +6,25 @@
 are appended as rows come and flushed every :meth:`OutputsWriter.flush`; ``NAME.json`` (the
 :class:`~etmav.companion.recorder.FlightResult`) is written at the end. A killed daemon loses at
 most the rows since the last flush.
+
+The rows are formatted into memory on the caller's thread; the files are written on a file
+thread (:class:`~etmav.core.file_worker.FileWorker`), so that a stalling disk never holds up the
+daemon's loop. :meth:`OutputsWriter.wait`: until everything handed over is in the files;
+:meth:`OutputsWriter.close` waits.
 """
 
 from __future__ import annotations
 
 import csv
+import functools
+import io
 import json
 from pathlib import Path
 from typing import Any, TextIO
 
 from etmav.companion.recorder import EVENT_COLUMNS, TRACE_COLUMNS, FlightResult
+from etmav.core import file_worker
+from etmav.core.file_worker import FileWorker
 
 #: The phases in which a flight is in progress: a daemon started again joins it.
 IN_PROGRESS = ("takeoff", "launch", "flying", "waiting")
@@ -24,24 +33,34 @@ IN_PROGRESS = ("takeoff", "launch", "flying", "waiting")
 class OutputsWriter:
     """``append``: a daemon started again on a flight in progress adds to the files."""
 
-    def __init__(self, out_dir: str | Path, name: str, *, append: bool = False) -> None:
+    def __init__(
+        self,
+        out_dir: str | Path,
+        name: str,
+        *,
+        append: bool = False,
+        files: FileWorker | None = None,
+    ) -> None:
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.name = name
         self._append = append
-        self._files: list[TextIO] = []
+        self._worker = files if files is not None else file_worker.shared()
+        #: each file, and the rows formatted for it since the last flush
+        self._files: list[tuple[TextIO, io.StringIO]] = []
         self._trace = csv.writer(self._open("trace.csv", TRACE_COLUMNS))
         self._events = csv.writer(self._open("events.csv", EVENT_COLUMNS))
         self._latency = self._open("latency.csv", ("telemetry_to_setpoint_s",))
 
-    def _open(self, suffix: str, header: tuple[str, ...]) -> TextIO:
+    def _open(self, suffix: str, header: tuple[str, ...]) -> io.StringIO:
         path = self.dir / f"{self.name}_{suffix}"
         keep = self._append and path.exists()
         f = open(path, "a" if keep else "w", newline="")  # noqa: SIM115 - closed in close()
+        rows = io.StringIO(newline="")
         if not keep:
-            f.write(",".join(header) + "\n")
-        self._files.append(f)
-        return f
+            rows.write(",".join(header) + "\n")
+        self._files.append((f, rows))
+        return rows
 
     # -- RecordSink -----------------------------------------------------------------------------
     def trace(self, row: tuple[float, ...]) -> None:
@@ -58,8 +77,17 @@ class OutputsWriter:
 
     # -- the end --------------------------------------------------------------------------------
     def flush(self) -> None:
-        for f in self._files:
-            f.flush()
+        """The rows so far, handed to the file thread."""
+        for f, rows in self._files:
+            text = rows.getvalue()
+            if text:
+                rows.seek(0)
+                rows.truncate()
+                self._worker.submit(functools.partial(_append, f, text))
+
+    def wait(self) -> None:
+        """Until everything handed over is in the files."""
+        self._worker.wait()
 
     def write_result(self, result: FlightResult) -> None:
         self._write_json(self.dir / f"{self.name}.json", result.as_json())
@@ -85,13 +113,24 @@ class OutputsWriter:
             return None
         return str(p["phase"])
 
-    @staticmethod
-    def _write_json(path: Path, obj: object) -> None:
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(obj, indent=1) + "\n")
-        tmp.replace(path)  # a reader never sees half a file
+    def _write_json(self, path: Path, obj: object) -> None:
+        self._worker.submit(functools.partial(_replace, path, json.dumps(obj, indent=1) + "\n"))
 
     def close(self) -> None:
-        for f in self._files:
-            f.close()
+        """The rows still in memory written, the files closed: waits for the file thread."""
+        self.flush()
+        for f, _ in self._files:
+            self._worker.submit(f.close)
         self._files.clear()
+        self._worker.wait()
+
+
+def _append(f: TextIO, text: str) -> None:
+    f.write(text)
+    f.flush()
+
+
+def _replace(path: Path, text: str) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)  # a reader never sees half a file

@@ -7,12 +7,14 @@ read this format.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO, Self
 
-from etmav.core import clock
+from etmav.core import clock, file_worker
+from etmav.core.file_worker import FileWorker
 
 _STAMP = struct.Struct(">Q")
 
@@ -21,9 +23,12 @@ class TlogWriter:
     """Append-only .tlog. ``wall_time`` gives seconds since the epoch (injected for tests).
 
     :meth:`write` only stamps the frame and queues it (a caller on a latency-critical path pays
-    a clock read and an append); the queue goes into the file at :meth:`drain` (a caller's quiet
-    time), at :meth:`flush` and :meth:`close`, and by itself every ``QUEUE_FRAMES`` frames, so
-    nothing is lost and the order stays the order of the calls."""
+    a clock read and an append); the queue is packed into bytes at :meth:`drain` (a caller's
+    quiet time), at :meth:`flush` and :meth:`close`, and by itself every ``QUEUE_FRAMES`` frames,
+    and those go into the file on a file thread
+    (:class:`~etmav.core.file_worker.FileWorker`: a disk that stalls never stalls the caller), so
+    nothing is lost and the order stays the order of the calls. :meth:`wait`: until it is all in
+    the file; :meth:`close` waits."""
 
     QUEUE_FRAMES = 256
 
@@ -33,12 +38,14 @@ class TlogWriter:
         wall_time: Callable[[], float] = clock.wall_time,
         *,
         append: bool = False,
+        files: FileWorker | None = None,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # closed in close()
         self._file: BinaryIO | None = open(self.path, "ab" if append else "wb")  # noqa: SIM115
         self._wall_time = wall_time
+        self._worker = files if files is not None else file_worker.shared()
         self._last_us = 0
         self._queue: list[tuple[float, bytes]] = []
         self.packets = 0
@@ -68,18 +75,24 @@ class TlogWriter:
             chunks.append(frame)
         self._last_us = last
         q.clear()
-        f.write(b"".join(chunks))
+        self._worker.submit(functools.partial(f.write, b"".join(chunks)))
 
     def flush(self) -> None:
+        """Everything queued, on its way into the file (and out of Python's buffer)."""
         if self._file is not None:
             self.drain()
-            self._file.flush()
+            self._worker.submit(self._file.flush)
+
+    def wait(self) -> None:
+        """Until everything written so far is in the file."""
+        self._worker.wait()
 
     def close(self) -> None:
         if self._file is not None:
             self.drain()
-            self._file.close()
+            self._worker.submit(self._file.close)
             self._file = None
+            self._worker.wait()
 
     def __enter__(self) -> Self:
         return self

@@ -1,0 +1,85 @@
+"""One thread that does a process's file writes, in order, off a loop that must answer within a
+millisecond.
+
+A write into the page cache can wait for the disk: the kernel throttles a process that dirties
+pages while writeback is behind. Measured on this project's 2-core machine, with another process
+writing 1.5 GB with fsync: the daemon's once-a-second flush of its tlog and CSV files took 0.6 to
+1.2 s, and the setpoint stream stopped for as long (PX4's offboard signal is lost after
+COM_OF_LOSS_T = 1 s). A companion computer's SD card stalls the same way. So the loop formats
+its rows and frames into memory and hands the finished text or bytes to this thread, which
+writes them in the order they came.
+
+Nothing is dropped: :meth:`FileWorker.wait` returns once everything handed over so far is
+written, the writers wait at their ``close``, and an interpreter that exits normally waits too
+(``atexit``). A failed write (a full disk) is logged with its traceback and counted in
+``errors``; it never stops the caller's loop.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import queue
+import threading
+from collections.abc import Callable
+
+log = logging.getLogger("etmav.files")
+
+Job = Callable[[], object]
+
+
+class FileWorker:
+    """The thread starts with the first job handed over."""
+
+    def __init__(self, name: str = "etmav-files") -> None:
+        self.name = name
+        self.errors = 0
+        self._jobs: queue.SimpleQueue[Job] = queue.SimpleQueue()
+        self._thread: threading.Thread | None = None
+        self._start_lock = threading.Lock()
+
+    def submit(self, job: Job) -> None:
+        """Run ``job`` on the thread after every job handed over before it."""
+        if self._thread is None:
+            self._start()
+        self._jobs.put(job)
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Until every job handed over so far has run (False: ``timeout_s`` passed first)."""
+        if self._thread is None:
+            return True
+        done = threading.Event()
+        self._jobs.put(done.set)
+        return done.wait(timeout_s)
+
+    def _start(self) -> None:
+        with self._start_lock:
+            if self._thread is not None:
+                return
+            # a daemon thread: a process killed by a signal does not hang on it; one that exits
+            # normally writes what it handed over first
+            self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+            self._thread.start()
+            atexit.register(self.wait)
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            try:
+                job()
+            except Exception:  # noqa: BLE001 - a full disk must not end the thread
+                self.errors += 1
+                log.exception("a file write failed (%d so far)", self.errors)
+
+
+_SHARED: FileWorker | None = None
+_SHARED_LOCK = threading.Lock()
+
+
+def shared() -> FileWorker:
+    """The process's file worker (one thread for all its writers, so their order is kept)."""
+    global _SHARED  # noqa: PLW0603 - one per process, made on first use
+    with _SHARED_LOCK:
+        if _SHARED is None:
+            _SHARED = FileWorker()
+        return _SHARED
