@@ -37,6 +37,7 @@ import json
 import logging
 import os
 import signal
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +59,10 @@ from etmav.mav.url import check_system_id, parse_url
 from etmav.scheduler.messages import GainBook
 from etmav.scheduler.remote_link import RemotePlanLink
 from etmav.tools.logs import FORMATS, configure_logging, tell
+
+#: The interpreter's switch interval in the daemon (s; Python's default is 5 ms): longer than the
+#: loop ever runs without sleeping in its wait (a planner's solve included).
+SWITCH_INTERVAL_S = 0.1
 
 log = logging.getLogger("etmav.fly")
 
@@ -209,6 +214,9 @@ def run(args: argparse.Namespace) -> int:
     outputs, tlog = _open_outputs(args, target)
     gc.collect()
     gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
+    # The loop is the thread that matters: the file thread (etmav.core.file_worker) takes the
+    # interpreter when the loop sleeps, instead of making the loop hand it over mid-path.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     signing = _signing(cfg, args.signing_key)
     try:
         plan_link = _plan_link(args.planner, sysid, cfg, signing)
