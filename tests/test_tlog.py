@@ -3,7 +3,9 @@ its file thread never lets a stalled disk hold up the caller."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+import os
 import threading
 from pathlib import Path
 
@@ -95,3 +97,21 @@ def test_the_file_thread_keeps_order_and_survives_a_failed_write() -> None:
     files.submit(lambda: done.append(2))
     assert files.wait(10)
     assert done == [1, 2] and files.errors == 1
+
+
+def test_the_file_thread_runs_below_a_real_time_loop() -> None:
+    """A loop at SCHED_FIFO (``etmav fly --realtime-priority``) starts the file thread; the
+    thread drops to the normal policy, so that the loop preempts it whenever a datagram comes.
+    Where the machine allows no real-time policy, the thread simply inherits the normal one."""
+    files = FileWorker("test-files")
+    seen: list[int] = []
+
+    def start_from_a_real_time_thread() -> None:
+        with contextlib.suppress(PermissionError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        files.submit(lambda: seen.append(os.sched_getscheduler(0)))
+
+    t = threading.Thread(target=start_from_a_real_time_thread)
+    t.start()
+    t.join()
+    assert files.wait(10) and seen == [os.SCHED_OTHER]

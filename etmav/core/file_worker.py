@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import atexit
 import logging
+import os
 import queue
 import threading
 from collections.abc import Callable
@@ -63,6 +64,7 @@ class FileWorker:
             atexit.register(self.wait)
 
     def _run(self) -> None:
+        _below_the_loop()
         while True:
             job = self._jobs.get()
             try:
@@ -70,6 +72,20 @@ class FileWorker:
             except Exception:  # noqa: BLE001 - a full disk must not end the thread
                 self.errors += 1
                 log.exception("a file write failed (%d so far)", self.errors)
+
+
+def _below_the_loop() -> None:
+    """The calling thread at the normal policy if it inherited a real-time one: the loop that
+    started it (``etmav fly --realtime-priority``) then preempts it whenever a datagram comes,
+    where a FIFO thread of the same priority on the same CPU would hold the CPU through its
+    write. Best effort (Linux: the policy is per thread)."""
+    if not hasattr(os, "sched_getscheduler"):
+        return
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError as exc:
+        log.warning("the file thread keeps the real-time policy: %s", exc)
 
 
 _SHARED: FileWorker | None = None
