@@ -35,7 +35,7 @@ from etmav.scheduler.plan_link import PlanLink
 
 log = logging.getLogger("etmav.companion.daemon")
 
-#: The tlog and the outputs are flushed this often (s, local clock).
+#: The tlog and the outputs are handed to the file thread this often (s, local clock).
 FLUSH_S = 1.0
 #: The collector runs right after a setpoint (the next is a period away), not on an allocation
 #: in the telemetry-to-setpoint path (automatic: 0.1 ms passes 10 times a second, 1.1 ms ones
@@ -159,6 +159,22 @@ class Daemon:
             self._collected_at = self.parts.setpoints.sent
             n = self._collected_at
             gc.collect(2 if n % GC_EVERY[2] == 0 else 1 if n % GC_EVERY[1] == 0 else 0)
+            self._flush(self.clock.now(), quiet=True)
+        else:
+            self._flush(self.clock.now(), quiet=not self.parts.pacer.streaming)
+
+    def _flush(self, now: float, *, quiet: bool) -> None:
+        """The files' rows and frames to the file thread, every ``FLUSH_S``: while streaming, in
+        the quiet time after a setpoint (its writes done before the next sample), unless no
+        setpoint went out for another ``FLUSH_S``."""
+        if now < self._next_flush or (not quiet and now < self._next_flush + FLUSH_S):
+            return
+        self._next_flush = now + FLUSH_S
+        if self.link.tlog is not None:
+            self.link.tlog.flush()
+        if self.outputs is not None:
+            self.outputs.flush()
+            self.outputs.write_progress(self.flight.phase.value, finished=False)
 
     def _tick(self, now: float) -> None:
         s = self.session
@@ -186,13 +202,6 @@ class Daemon:
             log.warning(
                 "%s: implausible telemetry rejected (%s): %s", self.target.name, kind, detail
             )
-        if now >= self._next_flush:
-            self._next_flush = now + FLUSH_S
-            if self.link.tlog is not None:
-                self.link.tlog.flush()
-            if self.outputs is not None:
-                self.outputs.flush()
-                self.outputs.write_progress(self.flight.phase.value, finished=False)
 
     # -- telemetry in ---------------------------------------------------------------------------
     def _on_message(self, m: Any, now: float, rx_wall: float) -> None:
