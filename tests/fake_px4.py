@@ -146,6 +146,10 @@ class FakeLink:
         self.counters = LinkCounters()
         self.last_sender: tuple[str, int] | None = ("127.0.0.1", 14580)
         self.pinned: tuple[str, int] | None = None
+        self.released = False
+
+    def release(self) -> None:
+        self.released = True
 
     def pin_peer(self, address: tuple[str, int]) -> None:
         self.pinned = address

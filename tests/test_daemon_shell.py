@@ -77,6 +77,7 @@ def test_a_whole_flight_arms_engages_flies_and_holds() -> None:
     assert 280 <= len(sps) <= 320
     assert res["final_t_s"] == pytest.approx(5.0, abs=0.05)
     assert d.link.pinned == ("127.0.0.1", 14580)  # type: ignore[attr-defined]
+    assert d.link.released  # type: ignore[attr-defined]  # the line let go when the loop ended
 
 
 def test_no_autopilot_fails_with_a_clear_message() -> None:

@@ -117,6 +117,7 @@ class Daemon:
         finally:
             if automatic:
                 gc.enable()
+            self.link.release()  # the loop is over: the line goes before the files are written
             self.write_outputs()
         return self.flight.exit_code
 

@@ -140,10 +140,16 @@ class Link:
         r, _, _ = select.select([self], [], [], max(0.0, timeout_s))
         return bool(r)
 
-    def close(self) -> None:
+    def release(self) -> None:
+        """Let go of the line now (the socket or the serial port closed: nothing more queues up
+        unread in it, and the port is free for the next program); the tlog stays open for what
+        is still to be written. Safe to call again."""
         if self._epoll is not None:
             self._epoll.close()
         self.transport.close()
+
+    def close(self) -> None:
+        self.release()
         if self.tlog is not None:
             self.tlog.close()
 
