@@ -60,8 +60,8 @@ from etmav.scheduler.messages import GainBook
 from etmav.scheduler.remote_link import RemotePlanLink
 from etmav.tools.logs import FORMATS, configure_logging, tell
 
-#: The interpreter's switch interval in the daemon (s; Python's default is 5 ms): longer than the
-#: loop ever runs without sleeping in its wait (a planner's solve included).
+#: The interpreter's switch interval in the daemon (s; Python's default is 5 ms). The loop sleeps
+#: in its wait every iteration (at most 20 ms apart), and the file thread takes its turn then.
 SWITCH_INTERVAL_S = 0.1
 
 log = logging.getLogger("etmav.fly")
