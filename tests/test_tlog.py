@@ -115,3 +115,23 @@ def test_the_file_thread_runs_below_a_real_time_loop() -> None:
     t.start()
     t.join()
     assert files.wait(10) and seen == [os.SCHED_OTHER]
+
+
+def test_a_forked_child_writes_through_a_thread_of_its_own(tmp_path: Path) -> None:
+    """A worker whose thread runs in the parent, then a fork: the child's writes still reach
+    the file (a child waiting on the parent's thread, which is not there, would hang)."""
+    files = FileWorker("test-files")
+    files.submit(lambda: None)
+    assert files.wait(10)
+    path = tmp_path / "child.txt"
+    pid = os.fork()
+    if pid == 0:  # the child: write through the worker, then leave without cleanup
+        code = 1
+        try:
+            files.submit(lambda: path.write_text("from the child"))
+            code = 0 if files.wait(10) else 1
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert path.read_text() == "from the child"

@@ -22,6 +22,7 @@ import logging
 import os
 import queue
 import threading
+import weakref
 from collections.abc import Callable
 
 log = logging.getLogger("etmav.files")
@@ -38,6 +39,7 @@ class FileWorker:
         self._jobs: queue.SimpleQueue[Job] = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         self._start_lock = threading.Lock()
+        _ALL.add(self)
 
     def submit(self, job: Job) -> None:
         """Run ``job`` on the thread after every job handed over before it."""
@@ -63,6 +65,13 @@ class FileWorker:
             self._thread.start()
             atexit.register(self.wait)
 
+    def _forget_thread(self) -> None:
+        """In a child made by fork: the parent's thread is not here, and its jobs are the
+        parent's to write; the child's first job starts a thread of its own."""
+        self._jobs = queue.SimpleQueue()
+        self._thread = None
+        self._start_lock = threading.Lock()
+
     def _run(self) -> None:
         _below_the_loop()
         while True:
@@ -87,6 +96,17 @@ def _below_the_loop() -> None:
     except OSError as exc:
         log.warning("the file thread keeps the real-time policy: %s", exc)
 
+
+_ALL: weakref.WeakSet[FileWorker] = weakref.WeakSet()
+
+
+def _forget_threads() -> None:
+    for w in list(_ALL):
+        w._forget_thread()  # noqa: SLF001 - the module's own fork hook
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_threads)
 
 _SHARED: FileWorker | None = None
 _SHARED_LOCK = threading.Lock()
