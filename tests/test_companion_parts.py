@@ -602,7 +602,7 @@ def test_the_stream_books_a_setpoint_only_once_it_is_sent() -> None:
     stream.sent(1.0, 51)
     assert (counters.sent, counters.bytes) == (1, 51)
     assert not parts.pacer.sample_due(1.01, 1.01)  # the pacer saw it
-    with pytest.raises(AssertionError):
+    with pytest.raises(RuntimeError, match="nothing to book"):
         stream.sent(1.02, 51)  # nothing composed since: nothing to book
 
 
@@ -612,7 +612,7 @@ def test_a_rejected_setpoint_is_counted_and_never_handed_out() -> None:
     assert parts.stream.compose(1.0, 0.0, (1, 1)) is None
     assert parts.setpoints.rejected == 1 and parts.setpoints.rejected_in_row == 1
     assert "not finite" in parts.setpoints.last_rejection and parts.setpoints.sent == 0
-    with pytest.raises(AssertionError):
+    with pytest.raises(RuntimeError, match="nothing to book"):
         parts.stream.sent(1.0, 51)  # nothing to book
 
 

@@ -60,7 +60,8 @@ class SetpointStream:
     def sent(self, now: float, nbytes: int, *, deadline: float | None = None) -> None:
         """The setpoint :meth:`compose` returned went out at local ``now`` (``nbytes`` on the
         wire), answering the timer's ``deadline`` if it was a timer send."""
-        assert self._composed is not None
+        if self._composed is None:
+            raise RuntimeError("no setpoint composed since the last one sent: nothing to book")
         (res, vt), self._composed = self._composed, None
         est, comp = self.telemetry.estimator, self.telemetry.composer
         assert est is not None and comp is not None
