@@ -243,6 +243,29 @@ def parse_config(r: Reader) -> SimConfig:
     return cfg
 
 
+def world_record(cfg: SimConfig) -> dict[str, Any]:
+    """The world a run flies, as plain values for a summary: the airframe (and the hover thrust
+    it needs in still air), the physics (wind, noise) and the parameters the autopilot boots
+    with, MPC_THR_HOVER included (the airframe's unless configured otherwise)."""
+    af = cfg.airframe
+    airframe: dict[str, Any] = dataclasses.asdict(af)
+    airframe["inertia_kg_m2"] = list(af.inertia_kg_m2)
+    airframe["hover_thrust_norm"] = af.hover_thrust_norm
+    wind = cfg.wind or Wind()
+    noise = cfg.noise or SensorNoise()
+    params = {"MPC_THR_HOVER": af.hover_thrust_norm, **cfg.params}
+    return {
+        "airframe": airframe,
+        "physics": {
+            "rate_hz": cfg.physics_hz,
+            "rate_loop_ideal": cfg.rate_loop_ideal,
+            "wind": {**dataclasses.asdict(wind), "mean_ned_m_s": list(wind.mean_ned_m_s)},
+            "noise": dataclasses.asdict(noise),
+        },
+        "params": params,
+    }
+
+
 def _airframe(r: Reader) -> Airframe:
     d = Airframe()
     kwargs: dict[str, Any] = {}
@@ -354,12 +377,6 @@ def _params(r: Reader, airframe: Airframe) -> dict[str, float]:
     out: dict[str, float] = {}
     store = ParamStore()
     for key in r.keys():  # noqa: SIM118 (a Reader, not a dict)
-        if key == "MPC_THR_HOVER":
-            raise r.error(
-                key,
-                f"is the airframe's hover thrust ({airframe.hover_thrust_norm:.4f}, "
-                "m g / (4 T_max)); change the airframe instead",
-            )
         if key == "MAV_SYS_ID":
             raise r.error(key, "is the vehicle instance + 1; it cannot be configured")
         if key not in store:
@@ -403,7 +420,7 @@ def parse_param_override(text: str) -> tuple[str, float]:
     if not sep:
         raise ConfigError(f"--param {text}", "must be NAME=VALUE")
     store = ParamStore()
-    if name not in store or name in ("MPC_THR_HOVER", "MAV_SYS_ID"):
+    if name not in store or name == "MAV_SYS_ID":
         raise ConfigError(f"--param {name}", "unknown or not settable parameter")
     try:
         x = float(value)

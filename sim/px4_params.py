@@ -53,7 +53,7 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
         "manual control loss action: 1 Hold, 2 Return, 3 Land, "
         "5 Terminate, 6 Disarm (used when a fallback needs the absent RC)",
     ),
-    _f("MPC_THR_HOVER", 0.5, 0.1, 0.8, "hover thrust (normalised); set from the airframe"),
+    _f("MPC_THR_HOVER", 0.5, 0.1, 0.8, "hover thrust (normalised); the airframe's unless set"),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "auto-disarm this long after landing, s (<=0 off)"),
     _f(
         "COM_DISARM_PRFLT",

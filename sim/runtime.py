@@ -78,7 +78,7 @@ class VehicleRuntime:
         self.vehicle = self._spawn(cfg, index)
         ground = (spawn.pos_ned_m[0], spawn.pos_ned_m[1], 0.0)
         values = dict(cfg.params)
-        values["MPC_THR_HOVER"] = round(cfg.airframe.hover_thrust_norm, 6)
+        values.setdefault("MPC_THR_HOVER", round(cfg.airframe.hover_thrust_norm, 6))
         values["MAV_SYS_ID"] = self.system_id
         self.params = ParamStore(values=values)
         origin = ground if cfg.local_origin == "vehicle" else (0.0, 0.0, 0.0)
@@ -125,6 +125,7 @@ class VehicleRuntime:
             noise=cfg.noise,
             seed=cfg.seed * 1000 + index,
             rate_loop_ideal=cfg.rate_loop_ideal,
+            hover_thrust_norm=cfg.params.get("MPC_THR_HOVER"),
         )
         yaw = math.radians(spawn.yaw_deg)
         if spawn.airborne:

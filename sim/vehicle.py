@@ -90,7 +90,11 @@ class SimVehicle:
         rate_gains: RateGains | None = None,
         attitude_gains: AttitudeGains | None = None,
         position_gains: PositionGains | None = None,
+        hover_thrust_norm: float | None = None,
     ) -> None:
+        """``hover_thrust_norm``: what the position controller believes the hover thrust is
+        (PX4's MPC_THR_HOVER; default the airframe's own, m g / (4 T_max)); its integrators
+        take up a wrong one, as PX4's do."""
         if not isinstance(airframe, Airframe):
             raise ValueError(  # noqa: TRY004
                 f"airframe must be an Airframe, got {type(airframe).__name__}"
@@ -118,7 +122,7 @@ class SimVehicle:
         self._pos_per_att = max(1, round(self.physics_hz / POSITION_LOOP_HZ / self._att_decimation))
         self._pc = PositionController(
             self._pos_per_att * self._att_decimation * self._dt,
-            airframe.hover_thrust_norm,
+            airframe.hover_thrust_norm if hover_thrust_norm is None else hover_thrust_norm,
             airframe.gravity_m_s2,
             position_gains,
             drag_per_mass_1_s=airframe.linear_drag_n_s_m / airframe.mass_kg,

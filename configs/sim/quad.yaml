@@ -83,8 +83,8 @@ network:
       HOME_POSITION: 0.5
       BATTERY_STATUS: 0.5
 
-params:                        # PX4 parameters at boot (MPC_THR_HOVER comes from the airframe,
-  COM_OF_LOSS_T: 1.0           # MAV_SYS_ID is instance + 1)
+params:                        # PX4 parameters at boot (MAV_SYS_ID is instance + 1; MPC_THR_HOVER
+  COM_OF_LOSS_T: 1.0           # is the airframe's hover thrust unless set here, as on a mistuned PX4)
   COM_FAIL_ACT_T: 5.0
   COM_OBL_RC_ACT: 0
   NAV_RCL_ACT: 2

@@ -40,6 +40,19 @@ def load_yaml(path: str | Path) -> Any:
     return parse_yaml(text, str(p))
 
 
+def merge_mappings(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` merged into ``base`` key by key: mappings in both are merged the same way, any
+    other value of ``over`` replaces ``base``'s. Neither argument is changed."""
+    out = dict(base)
+    for key, value in over.items():
+        old = out.get(key)
+        if isinstance(old, Mapping) and isinstance(value, Mapping):
+            out[key] = merge_mappings(old, value)
+        else:
+            out[key] = value
+    return out
+
+
 class _Loader(yaml.SafeLoader):
     """PyYAML's safe loader with YAML 1.2's floats: ``1e9``, ``+1e3`` and ``-2E-3`` are numbers
     (YAML 1.1, which PyYAML follows, reads them as strings because they lack a dot)."""

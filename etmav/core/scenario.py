@@ -31,12 +31,14 @@ from typing import Any
 import numpy as np
 
 from etmav.control.quintic import launch_start_ned_m
-from etmav.core.config_reader import Reader
+from etmav.core.config_reader import Reader, merge_mappings
 from etmav.core.daemon_config import DaemonConfig, read_daemon_config
 from etmav.core.defaults import resolve
 from etmav.core.errors import ConfigError, ParameterError, check_choice, check_number
 
 SPAWN_KINDS = ("airborne", "ground")
+#: The sections of the simulator's config that make a scenario's ``world:``.
+WORLD_SECTIONS = ("airframe", "physics", "params")
 
 
 @dataclass(frozen=True)
@@ -130,11 +132,14 @@ class Scenario:
     tolerance_m: float = 0.03
     tolerance_m_s: float = 0.03
     max_range_m: float = 50.0
-    #: the simulated world's network faults and sensor noise for `etmav sitl` (the keys of the
-    #: simulator's ``network.onboard.faults`` and ``physics.noise``, checked by the simulator's
-    #: own config reader when the run starts); the daemon does not read them
+    #: the simulated world for `etmav sitl`, in the simulator config's own sections: ``world``
+    #: (``airframe``, ``physics`` with its ``wind`` and ``noise``, ``params``), merged key by key
+    #: over the simulator's defaults; ``faults`` (its ``network.onboard.faults``) and ``noise``
+    #: (a short form of ``world.physics.noise``). The simulator's own config reader checks
+    #: them when the run starts; the daemon never reads them (it estimates the world)
     faults: Mapping[str, Any] | None = None
     noise: Mapping[str, Any] | None = None
+    world: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         check_number("duration_s", self.duration_s, gt=0, unit="s")
@@ -308,6 +313,7 @@ def read_scenario(r: Reader) -> Scenario:
             max_range_m=sc.float("max_range_m", 50.0),
             faults=_world(r, "faults"),
             noise=_world(r, "noise"),
+            world=_read_world(r),
         )
     r.done()
     return scenario.with_seed(scenario.seed)
@@ -319,6 +325,45 @@ def _world(r: Reader, key: str) -> Mapping[str, Any] | None:
     if value is not None and not isinstance(value, Mapping):
         raise r.error(key, f"must be a mapping, got {type(value).__name__}")
     return value
+
+
+def _read_world(r: Reader) -> Mapping[str, Any] | None:
+    """The ``world:`` section: only the simulator's sections a world is made of, each a
+    mapping; its noise given once (here or as the short form ``noise:``)."""
+    world = _world(r, "world")
+    if world is None:
+        return None
+    sections = check_world(world, "world")
+    physics = sections.get("physics") or {}
+    if r.has("noise") and "noise" in physics:
+        raise r.error("noise", "given twice: here and as world.physics.noise (keep one)")
+    return sections
+
+
+def check_world(world: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """``world`` if its keys are world sections and each is a mapping (a ConfigError at
+    ``where``.KEY otherwise); the values are the simulator's to check."""
+    out: dict[str, Any] = {}
+    for key, value in world.items():
+        if key not in WORLD_SECTIONS:
+            raise ConfigError(
+                f"{where}.{key}",
+                f"not a section of the world (one of {', '.join(WORLD_SECTIONS)}; network "
+                "faults are the scenario's faults:)",
+            )
+        if value is not None and not isinstance(value, Mapping):
+            raise ConfigError(f"{where}.{key}", f"must be a mapping, got {type(value).__name__}")
+        out[key] = dict(value or {})
+    return out
+
+
+def with_world(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenario:
+    """The scenario with ``overrides`` (world sections) merged key by key over its world."""
+    merged = merge_mappings(scenario.world or {}, check_world(overrides, "world"))
+    physics = merged.get("physics") or {}
+    if scenario.noise is not None and "noise" in physics:
+        raise ConfigError("world.physics.noise", "the scenario gives its noise: already")
+    return replace(scenario, world=merged)
 
 
 def load_scenario(config: str | Path) -> Scenario:

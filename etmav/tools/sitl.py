@@ -40,9 +40,10 @@ from etmav.companion.flight import (
     EXIT_PREFLIGHT,
 )
 from etmav.core import clock
+from etmav.core.config_reader import merge_mappings, parse_yaml
 from etmav.core.defaults import resolve
-from etmav.core.errors import EtmavError, options
-from etmav.core.scenario import read_scenario
+from etmav.core.errors import ConfigError, EtmavError, options
+from etmav.core.scenario import read_scenario, with_world
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
 from etmav.tools.sitl_serial import configure_serial, fly_serial, serial_options
@@ -93,11 +94,61 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="fly against an etmav planner already running at udpout:HOST:PORT (its --speed "
         "must be this run's); its accounting stays in its own --out",
     )
+    _configure_world(parser.add_argument_group("the simulated world (merged over the scenario's)"))
     configure_channel(parser.add_argument_group("the plan links' shared channel"))
     _configure_signing(parser.add_argument_group("MAVLink 2 signing"))
     configure_serial(parser.add_argument_group("serial lines (the companion on TELEM2)"))
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("-v", "--verbose", action="store_true", help="daemons log their phases")
+
+
+def _configure_world(group: Any) -> None:
+    group.add_argument(
+        "--wind",
+        metavar="N,E[,D]",
+        help="mean wind (NED, m/s): world.physics.wind.mean_ned_m_s, e.g. 2,0 (2 m/s blowing "
+        "toward north, i.e. from the south)",
+    )
+    group.add_argument(
+        "--gusts",
+        type=float,
+        metavar="STD",
+        help="gusts' standard deviation per axis (m/s): world.physics.wind.gust_std_m_s",
+    )
+    group.add_argument(
+        "--world",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="any key of the world in YAML, e.g. airframe.mass_kg=1.2, "
+        "params.MPC_THR_HOVER=0.49, airframe.motor_time_constant_s=0.1 (repeatable)",
+    )
+
+
+def world_overrides(wind: str | None, gusts: float | None, items: list[str]) -> dict[str, Any]:
+    """The world sections that ``--wind``, ``--gusts`` and ``--world PATH=VALUE`` ask for."""
+    out: dict[str, Any] = {}
+    for item in items:
+        path, sep, text = item.partition("=")
+        keys = path.strip().split(".")
+        if not sep or not all(keys):
+            raise ConfigError(f"--world {item}", "must be PATH=VALUE, e.g. airframe.mass_kg=1.2")
+        value = parse_yaml(text, f"--world {item}")
+        for key in reversed(keys):
+            value = {key: value}
+        out = merge_mappings(out, value)
+    if wind is not None:
+        try:
+            mean = [float(x) for x in wind.split(",")]
+        except ValueError:
+            mean = []
+        if len(mean) not in (2, 3):
+            raise ConfigError("--wind", f"must be N,E or N,E,D in m/s, got {wind!r}")
+        mean += [0.0] * (3 - len(mean))
+        out = merge_mappings(out, {"physics": {"wind": {"mean_ned_m_s": mean}}})
+    if gusts is not None:
+        out = merge_mappings(out, {"physics": {"wind": {"gust_std_m_s": gusts}}})
+    return out
 
 
 def _configure_signing(group: Any) -> None:
@@ -126,6 +177,9 @@ def run(args: argparse.Namespace) -> int:
     with options(names | opts_names | CHANNEL_OPTIONS | {"channel": "--channel"}):
         if args.seed is not None:
             scenario = scenario.with_seed(args.seed)
+        overrides = world_overrides(args.wind, args.gusts, args.world)
+        if overrides:
+            scenario = with_world(scenario, overrides)
         opts = SitlOptions(
             speed=args.speed,
             duration_s=scenario.duration_s if args.duration is None else args.duration,

@@ -22,13 +22,13 @@ from typing import IO, Any
 import yaml
 
 from etmav.core import clock
-from etmav.core.config_reader import Reader
+from etmav.core.config_reader import Reader, merge_mappings
 from etmav.core.errors import ConfigError, ParameterError, check_number
-from etmav.core.scenario import Scenario, VehicleSpec
+from etmav.core.scenario import WORLD_SECTIONS, Scenario, VehicleSpec
 from etmav.mav.signing import read_key, write_key
 from etmav.mav.url import parse_url
 from etmav.scheduler.channel import ChannelConfig
-from sim.config import parse_config
+from sim.config import SimConfig, parse_config, world_record
 
 #: PX4 SITL's onboard ports of instance 0 (instance i adds i): the simulator binds 14580 and
 #: sends to 14540, where the companion listens.
@@ -107,7 +107,8 @@ class SitlOptions:
 
 
 def sim_config(scenario: Scenario, *, speed: float, ideal_rates: bool) -> dict[str, Any]:
-    """The simulator's YAML for the scenario: one spawn per vehicle, one world-fixed NED frame."""
+    """The simulator's YAML for the scenario: one spawn per vehicle, one world-fixed NED frame,
+    and the scenario's world merged key by key over it."""
     spawns: list[dict[str, Any]] = []
     for v in scenario.vehicles:
         s = v.spawn
@@ -122,33 +123,46 @@ def sim_config(scenario: Scenario, *, speed: float, ideal_rates: bool) -> dict[s
                     "accel_ned_m_s2": list(s.acceleration_ned_m_s2),
                 }
             )
-    physics: dict[str, Any] = {"rate_loop_ideal": bool(ideal_rates)}
-    if scenario.noise is not None:
-        physics["noise"] = dict(scenario.noise)
     out: dict[str, Any] = {
-        "physics": physics,
+        "physics": {"rate_loop_ideal": bool(ideal_rates)},
         "home": {"local_origin": "world"},
         "spawn": {"vehicles": spawns},
         "run": {"vehicles": len(spawns), "speed": float(speed), "seed": int(scenario.seed)},
     }
+    out = merge_mappings(out, scenario.world or {})
+    if scenario.noise is not None:
+        out = merge_mappings(out, {"physics": {"noise": dict(scenario.noise)}})
     if scenario.faults is not None:
         out["network"] = {"onboard": {"faults": dict(scenario.faults)}}
     return out
 
 
-#: Where the scenario's world sections land in the simulator's config.
-_WORLD_PATHS = {"network.onboard.faults": "faults", "physics.noise": "noise"}
+def _world_paths(scenario: Scenario) -> dict[str, str]:
+    """Where the scenario's world sections land in the simulator's config (inner -> outer),
+    the most specific first."""
+    paths = {"network.onboard.faults": "faults"}
+    if scenario.noise is not None:
+        paths["physics.noise"] = "noise"
+    for section in WORLD_SECTIONS:
+        paths[section] = f"world.{section}"
+    return paths
 
 
-def check_sim_config(cfg: dict[str, Any], source: str) -> None:
-    """The simulator's own reader on the run's config: a bad ``faults`` or ``noise`` key is a
-    ConfigError at its path in the scenario file, before anything starts."""
+def check_sim_config(cfg: dict[str, Any], scenario: Scenario) -> SimConfig:
+    """The simulator's own reader on the run's config: a bad ``world``, ``faults`` or ``noise``
+    key is a ConfigError at its path in the scenario file, before anything starts. The parsed
+    config (the world flown)."""
     try:
-        parse_config(Reader(cfg, "", source))
+        return parse_config(Reader(cfg, "", scenario.source))
     except ConfigError as exc:
-        for inner, outer in _WORLD_PATHS.items():
-            if exc.path.startswith(inner):
-                raise ConfigError(outer + exc.path[len(inner) :], exc.rule, source=source) from None
+        for inner, outer in _world_paths(scenario).items():
+            if (
+                exc.path == inner
+                or exc.path.startswith(inner + ".")
+                or exc.path.startswith(inner + "[")
+            ):
+                path = outer + exc.path[len(inner) :]
+                raise ConfigError(path, exc.rule, source=scenario.source) from None
         raise
 
 
@@ -272,7 +286,7 @@ def fly_scenario(
     config.write_text(config_text)
     sim_yaml = out / "sim.yaml"
     cfg = sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates)
-    check_sim_config(cfg, scenario.source)
+    world = world_record(check_sim_config(cfg, scenario))
     sim_yaml.write_text(yaml.safe_dump(cfg))
     keys = _signing_keys(scenario, out, opts)
     children = Children(out)
@@ -307,12 +321,17 @@ def fly_scenario(
             codes[v.name] = children.wait(v.name, budget - since.wall())
     finally:
         children.stop_all()  # the planner with the rest: it writes its accounting on SIGTERM
-    return summarise(scenario, out, opts, codes)
+    return summarise(scenario, out, opts, codes, world)
 
 
 def summarise(
-    scenario: Scenario, out: Path, opts: SitlOptions, codes: dict[str, int | None]
+    scenario: Scenario,
+    out: Path,
+    opts: SitlOptions,
+    codes: dict[str, int | None],
+    world: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """``world``: the simulated world flown (:func:`sim.config.world_record`)."""
     vehicles = [_vehicle_entry(v, out, codes.get(v.name)) for v in scenario.vehicles]
     planner = _planner_accounting(out) if opts.planner_process else None
     for e in vehicles:
@@ -328,6 +347,7 @@ def summarise(
         "channel": "radio" if opts.channel is not None else "ideal",
         "channel_config": None if opts.channel is None else dataclasses.asdict(opts.channel),
         "ok": ok,
+        "world": world,
         "links": _run_links(vehicles),
         "max_queue_delay_s": max((e["links"]["max_queue_delay_s"] for e in vehicles), default=0.0),
         "planner_rejected": None if planner is None else planner.get("rejected", {}),

@@ -38,6 +38,7 @@ from etmav.tools.sitl_run import (
     sim_config,
     summarise,
 )
+from sim.config import world_record
 
 _OPEN = re.compile(r"onboard link of system (\d+) on serial (\S+) at (\d+) baud")
 _REPORT = re.compile(r"serial line of system (\d+): (\{.*\})")
@@ -97,7 +98,7 @@ def fly_serial(
     config.write_text(config_text)
     sim_yaml = out / "sim.yaml"
     cfg = sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates)
-    check_sim_config(cfg, scenario.source)
+    world = world_record(check_sim_config(cfg, scenario))
     sim_yaml.write_text(yaml.safe_dump(cfg))
     children = Children(out)
     codes: dict[str, int | None] = {}
@@ -118,7 +119,7 @@ def fly_serial(
         children.stop_all()
         reports = _read_reports(sim.stdout) if sim is not None else {}
         sim_log.close()
-    summary = summarise(scenario, out, opts, codes)
+    summary = summarise(scenario, out, opts, codes, world)
     summary["serial"] = {"baud": line.baud, "corrupt": line.corrupt, "lines": {}}
     for i, v in enumerate(scenario.vehicles):
         summary["serial"]["lines"][v.name] = reports.get(i + 1)

@@ -66,7 +66,7 @@ def test_quad_yaml_spells_out_the_defaults() -> None:
             "network.onboard.faults.uplink.loss",
         ),
         ({"network": {"onboard": {"faults": {"sideways": {}}}}}, "network.onboard.faults.sideways"),
-        ({"params": {"MPC_THR_HOVER": 0.5}}, "params.MPC_THR_HOVER"),
+        ({"params": {"MPC_THR_HOVER": 0.95}}, "params.MPC_THR_HOVER"),
         ({"params": {"MAV_SYS_ID": 3}}, "params.MAV_SYS_ID"),
         ({"params": {"COM_OF_LOSS_T": "1s"}}, "params.COM_OF_LOSS_T"),
         ({"params": {"COM_OBL_RC_ACT": 1.5}}, "params.COM_OBL_RC_ACT"),
@@ -94,7 +94,7 @@ def test_cli_config_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert "network.onboard.rates_hz.ATTITUD" in capsys.readouterr().err
     assert cli.main(["--config", str(tmp_path / "missing.yaml")]) == 2
     assert cli.main(["--param", "COM_OF_LOSS_T=abc"]) == 2
-    assert cli.main(["--param", "MPC_THR_HOVER=0.4"]) == 2
+    assert cli.main(["--param", "MPC_THR_HOVER=0.95"]) == 2
     assert cli.main(["--vehicles", "0"]) == 2
     assert cli.main(["--speed", "-1"]) == 2
     from etmav.tools.cli import main as etmav_main
