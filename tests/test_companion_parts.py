@@ -311,9 +311,9 @@ def test_the_full_model_fires_on_the_joint_error_below_each_axis_threshold() -> 
     assert ex.check(_sample(0.3, off), link) == 3
 
 
-def test_the_largest_divergence_from_the_plans_of_a_leg_is_kept() -> None:
-    """|p - p*| of the plan in force at each checked sample; the largest of the leg is kept
-    (the launch's quintics do not count), a new leg starts from zero."""
+def test_the_largest_divergence_of_every_leg_is_kept() -> None:
+    """|p - p*| of the reference in force at each checked sample (what the divergence failsafe
+    sees); the largest is kept per leg, and over the flight: a new leg does not forget it."""
     cfg = DaemonConfig(hover_thrust=0.5)
     link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
     ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
@@ -325,8 +325,10 @@ def test_the_largest_divergence_from_the_plans_of_a_leg_is_kept() -> None:
         ex.check(_sample(t, x), link)
         assert ex.divergence_m == pytest.approx(math.hypot(*dp))
     assert ex.max_divergence_m == pytest.approx(0.05)
+    assert ex.max_divergence == {"scenario": pytest.approx(0.05)}
+    ex.leg = "takeoff"
     ex.request_plans(link, 1.0, np.zeros((3, 3)))
-    assert ex.max_divergence_m == 0.0
+    assert ex.divergence_m == 0.0 and ex.max_divergence_m == pytest.approx(0.05)
 
 
 @pytest.mark.parametrize(("model", "k"), [("per_axis", 0.0), ("full", 0.0), ("per_axis", 12.0)])

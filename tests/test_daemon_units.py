@@ -120,7 +120,9 @@ def test_docking_config_is_the_papers_demo() -> None:
         p, vel, acc = (np.asarray(r) for r in v.initial_state)
         assert np.all(np.abs(p - np.array([0, 0, -5])) <= 1) and np.all(np.abs(vel) <= 1)
         assert np.all(np.abs(acc) <= 1)
-    assert sc.daemon.controller == ControllerConfig(trigger_weights=(1.0, 1.0, 1.0))
+    # the paper's controller, but for the trigger's weight on the acceleration error: a fifth,
+    # for real air (the config says why)
+    assert sc.daemon.controller == ControllerConfig(trigger_weights=(1.0, 1.0, 0.2))
     other = sc.with_seed(sc.seed + 1)
     assert other.vehicles[0].initial_state != sc.vehicles[0].initial_state
     assert sc.with_seed(sc.seed).vehicles == sc.vehicles

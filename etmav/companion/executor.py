@@ -49,7 +49,7 @@ from etmav.control.controller import (
 )
 from etmav.control.plan_eval import PlanEvaluator, Reference
 from etmav.control.quintic import QuinticReference
-from etmav.control.trigger import DELTA, TIMER, Trigger
+from etmav.control.trigger import DELTA, TIMER, Trigger, weighted_error
 from etmav.core.daemon_config import DaemonConfig
 from etmav.scheduler.plan_link import PlanLink
 from etmav.vehicle.estimation import StateSample
@@ -59,6 +59,8 @@ START = "start"
 #: Samples arrive on the autopilot's clock with its jitter: a periodic trigger fires on the
 #: sample within this of the period (so a 20 ms period at 50 Hz fires on every sample).
 PERIODIC_SLACK_S = 1e-3
+#: The launch is not flown again from the measured state this close to its end (s).
+LAUNCH_MIN_LEFT_S = 0.5
 #: The reference before any plan: hover, level.
 HOVER: tuple[Reference, ...] = ((0.0, 0.0, 0.0, 0.0),) * 3
 
@@ -110,10 +112,17 @@ class AxisExecutor:
         self._launch: list[QuinticReference] | None = None
         #: the vehicle time the launch hands over to the next leg's plans, asked for ahead
         self._handover_t: float | None = None
-        #: |p - p*| over the axes at the newest checked sample (m), and its largest on the
-        #: plans of the current leg (the launch's quintics not counted)
+        #: |p - p*| over the axes at the newest checked sample (m), what the divergence
+        #: failsafe sees, and its largest in each leg flown (take-off, launch, scenario)
         self.divergence_m = 0.0
-        self.max_divergence_m = 0.0
+        self.max_divergence: dict[str, float] = {}
+        #: the leg being flown (a key of max_divergence)
+        self.leg = "scenario"
+        #: the launch's end state (rows p, v, a; NED) and how often it was flown again from
+        #: the measured state (the launch's feedback)
+        self._launch_end: np.ndarray | None = None
+        self.launch_corrections = 0
+        self._delta, self._weights = cfg.controller.delta, cfg.controller.trigger_weights
         #: the plan link's round trip, predicted over (:mod:`etmav.companion.plan_delay`)
         self.delay = PlanLinkDelay(0.5 * cfg.planner_timeout_s)
         #: periodic MPC plans from each sample (the classical baseline)
@@ -145,7 +154,7 @@ class AxisExecutor:
         self._until = until
         handover = self._handover_t is not None
         self._launch = self._handover_t = None
-        self.divergence_m = self.max_divergence_m = 0.0
+        self.divergence_m = 0.0
         if handover:
             return
         self.pending = [None, None, None]
@@ -227,7 +236,32 @@ class AxisExecutor:
         ``duration_s`` from vehicle time ``t0``, instead of plans, until the next leg."""
         start = np.vstack([st.pos_ned_m, st.vel_ned_m_s, st.acc_ned_m_s2])
         goal = np.asarray(end, dtype=float)
+        self._launch_end = goal
         self._launch = [QuinticReference(t0, duration_s, start[:, i], goal[:, i]) for i in range(3)]
+
+    def _correct_launch(self, st: StateSample) -> None:
+        """The launch's feedback: when the measured state has strayed from the quintic by the
+        send-on-delta threshold on an axis (the trigger's own norm), the rest of the launch is
+        flown along new quintics from the measured state to the same end state at the same
+        end time (no plan link involved: the quintics are made here). Not within
+        ``LAUNCH_MIN_LEFT_S`` of the end, where a new quintic would ask for more than the
+        error is worth."""
+        assert self._launch is not None and self._launch_end is not None
+        q = self._launch[0]
+        end_t = q.t0 + q.duration_s
+        left = end_t - st.t_s
+        if left < LAUNCH_MIN_LEFT_S:
+            return
+        ref = self._launch_reference(st.t_s)
+        now = np.vstack([st.pos_ned_m, st.vel_ned_m_s, st.acc_ned_m_s2])
+        strayed = any(
+            float(weighted_error(now[:, i], np.array(ref[i][:3]), self._weights)) >= self._delta
+            for i in range(3)
+        )
+        if strayed:
+            goal = self._launch_end
+            self._launch = [QuinticReference(st.t_s, left, now[:, i], goal[:, i]) for i in range(3)]
+            self.launch_corrections += 1
 
     def plan_handover(
         self,
@@ -269,6 +303,11 @@ class AxisExecutor:
         q = [0 if ev is None else ev.plan.q for ev in self.evaluators]
         return (q[0], q[1], q[2])
 
+    @property
+    def max_divergence_m(self) -> float:
+        """The largest divergence the failsafe saw, over every leg flown."""
+        return max(self.max_divergence.values(), default=0.0)
+
     # -- reference out --------------------------------------------------------------------------
     def reference(self, t: float) -> list[Reference]:
         """(p, v, a, jerk) of each axis at vehicle time t (hover before the first plan)."""
@@ -299,9 +338,13 @@ class AxisExecutor:
             self.divergence_m = math.sqrt(
                 sum((float(st.x[i, 0]) - ref[i][0]) ** 2 for i in range(3))
             )
-        if self._launch is not None or not self.has_plans:
+            leg = self.leg
+            self.max_divergence[leg] = max(self.max_divergence.get(leg, 0.0), self.divergence_m)
+        if self._launch is not None:
+            self._correct_launch(st)
             return 0
-        self.max_divergence_m = max(self.max_divergence_m, self.divergence_m)
+        if not self.has_plans:
+            return 0
         if st.t_s + self._horizon_s(committed) + self._sample_s >= self._until:
             return 0
         if self.full:

@@ -14,7 +14,16 @@ phase's own transition on every step of the flight state machine.
 - ``tilt``: the measured tilt beyond ``limits.max_tilt_deg`` + ``failsafes.tilt_margin_deg``;
 - ``divergence``: the position farther than ``failsafes.divergence_m`` from the plan for longer
   than ``failsafes.divergence_s``;
-- ``latency``: the link's one-way delay estimate beyond ``failsafes.max_latency_s``.
+- ``latency``: the link's one-way delay estimate beyond ``failsafes.max_latency_s``;
+- ``envelope``: holding station against the estimated disturbance needs more tilt or thrust
+  than the limits allow, for ``failsafes.envelope_s``: the air asks for more than the vehicle
+  has (the detail names the limit);
+- ``floor``: lower than ``failsafes.floor_m`` above the take-off point (armed once the vehicle
+  has been above it: the take-off leaves the ground through it);
+- ``vertical_speed``: descending faster than ``failsafes.max_descent_m_s`` or climbing faster
+  than ``failsafes.max_ascent_m_s``;
+- ``oscillation``: the swings of one axis' velocity grow (:class:`OscillationMonitor`): plans
+  that oscillate with the vehicle close to them would otherwise fly it into the ground.
 
 ``mode_changed`` and ``disarmed`` read the heartbeat, and one heartbeat is one datagram (a stray
 or spoofed one on an unsigned link): they fire on the second heartbeat in a row that says so;
@@ -22,13 +31,14 @@ at the first, :attr:`FailsafeMemory.doubted_at` is set and the flight state mach
 autopilot for a heartbeat now (PX4 answers MAV_CMD_REQUEST_MESSAGE for it within a round
 trip; its 1 Hz one confirms or clears it otherwise). The other rules go on meanwhile.
 
-The last four are the flight's quality: they command ``failsafes.action`` (HOLD or LAND); the
+The quality rules (``tilt`` on): they command ``failsafes.action`` (HOLD or LAND); the
 link's and the autopilot's command HOLD, or nothing where the autopilot already took over.
 Pure: values in, a verdict out.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -58,6 +68,51 @@ class FailsafeMemory:
     diverging_since: float | None = None
     #: the heartbeat count at the first heartbeat that broke a heartbeat rule (None: none did)
     doubted_at: int | None = None
+    #: the take-off point's down coordinate (the ground the vehicle stood on; 0, the local
+    #: frame's origin, for a vehicle first seen in the air) and whether the floor is armed
+    ground_down_m: float | None = None
+    floor_armed: bool = False
+    #: the lowest height above the take-off point in the launch and the scenario (m)
+    min_height_m: float = math.inf
+    outside_envelope_since: float | None = None
+    oscillation: OscillationMonitor | None = None
+
+
+@dataclass
+class OscillationMonitor:
+    """Growing swings of each axis' velocity: a swing is the largest |v| between two sign
+    changes (with a dead band, so noise about zero makes none); ``growth`` each over the one
+    before, ``count`` in a row, the last faster than ``min_m_s``, is an oscillation that grows."""
+
+    growth: float
+    min_m_s: float
+    count: int = 4
+    dead_band_m_s: float = 0.05
+    _sign: list[int] = dataclasses.field(default_factory=lambda: [0, 0, 0])
+    _peak: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    _swings: list[list[float]] = dataclasses.field(default_factory=lambda: [[], [], []])
+
+    def update(self, vel: tuple[float, float, float]) -> str:
+        """A velocity sample; the growing swings said in words ('' if none)."""
+        for i, v in enumerate(vel):
+            sign = 1 if v > self.dead_band_m_s else -1 if v < -self.dead_band_m_s else 0
+            if sign and sign != self._sign[i]:
+                if self._sign[i]:
+                    swings = self._swings[i]
+                    swings.append(self._peak[i])
+                    del swings[: -self.count]
+                self._sign[i], self._peak[i] = sign, 0.0
+            self._peak[i] = max(self._peak[i], abs(v))
+            swings = [*self._swings[i], self._peak[i]]
+            last = swings[-self.count :]
+            if (
+                len(last) == self.count
+                and last[-1] > self.min_m_s
+                and all(b > self.growth * a for a, b in zip(last, last[1:], strict=False))
+            ):
+                said = ", ".join(f"{x:.2f}" for x in last)
+                return f"the {'ned'[i]} velocity's swings grow: {said} m/s"
+        return ""
 
 
 def failsafe(
@@ -66,6 +121,8 @@ def failsafe(
     """The first failsafe rule that ``obs`` breaks in ``phase``, None if none does."""
     if phase in (Phase.FAILED, Phase.DONE, Phase.CONNECT, Phase.ENDING, Phase.WAITING):
         return None
+    if obs.on_ground and obs.speed_m_s != math.inf and not phase.controlled:
+        mem.ground_down_m = obs.down_m  # the take-off point, before the controller flies
     said = _heartbeat_rule(phase, obs, mem)
     if said is None:
         mem.doubted_at = None
@@ -149,6 +206,9 @@ def _quality_rules(
     if obs.tilt_deg > limit:
         detail = f"tilt {obs.tilt_deg:.1f} deg beyond {limit:.1f} deg"
         return FailsafeRule("tilt", detail, _quality_mode(cfg))
+    rule = _vehicle_rules(phase, obs, cfg, mem)
+    if rule is not None:
+        return rule
     if obs.divergence_m <= fs.divergence_m:
         mem.diverging_since = None
         return None
@@ -160,4 +220,45 @@ def _quality_rules(
             f"(limit {fs.divergence_m:g} m for {fs.divergence_s:g} s)"
         )
         return FailsafeRule("divergence", detail, _quality_mode(cfg))
+    return None
+
+
+def _vehicle_rules(
+    phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
+) -> FailsafeRule | None:
+    """The rules that watch the vehicle itself, whatever the plan says: the envelope, the
+    floor, the vertical speed, growing oscillations."""
+    fs = cfg.failsafes
+    mode = _quality_mode(cfg)
+    if obs.envelope_exceeded:
+        if mem.outside_envelope_since is None:
+            mem.outside_envelope_since = obs.now
+        if obs.now - mem.outside_envelope_since >= fs.envelope_s:
+            return FailsafeRule("envelope", obs.envelope_exceeded, mode)
+    else:
+        mem.outside_envelope_since = None
+    if obs.speed_m_s == math.inf:  # no position in this phase's observation
+        return None
+    ground = 0.0 if mem.ground_down_m is None else mem.ground_down_m
+    height = ground - obs.down_m
+    if height > fs.floor_m:
+        mem.floor_armed = True
+    if phase in (Phase.LAUNCH, Phase.FLYING):
+        mem.min_height_m = min(mem.min_height_m, height)
+    if mem.floor_armed:
+        if height < fs.floor_m:
+            detail = f"{height:.2f} m above the take-off point, below the floor of {fs.floor_m:g} m"
+            return FailsafeRule("floor", detail, mode)
+    vd = obs.vel_ned_m_s[2]
+    if vd > fs.max_descent_m_s or -vd > fs.max_ascent_m_s:
+        down = vd > 0
+        which = "descending" if down else "climbing"
+        limit = fs.max_descent_m_s if down else fs.max_ascent_m_s
+        detail = f"{which} at {abs(vd):.2f} m/s (limit {limit:g} m/s)"
+        return FailsafeRule("vertical_speed", detail, mode)
+    if mem.oscillation is None:
+        mem.oscillation = OscillationMonitor(fs.oscillation_growth, fs.oscillation_min_m_s)
+    said = mem.oscillation.update(obs.vel_ned_m_s)
+    if said:
+        return FailsafeRule("oscillation", said, mode)
     return None

@@ -85,6 +85,8 @@ class _Memory:
     scenario_t0: float | None = None
     joining: bool = False  # the next engagement joins the flight in progress
     lost_at: float | None = None
+    #: the take-off's points still to reach after the current one (NED)
+    takeoff_points: list[tuple[float, float, float]] = field(default_factory=list)
 
 
 @dataclass
@@ -113,6 +115,13 @@ class FlightStateMachine:
     def scenario_t0(self) -> float | None:
         """Vehicle time of the scenario's t = 0 (None before it starts)."""
         return self._m.scenario_t0
+
+    @property
+    def min_height_m(self) -> float | None:
+        """The lowest height above the take-off point in the launch and the scenario (None:
+        neither was flown)."""
+        h = self._fs.min_height_m
+        return None if h == math.inf else h
 
     @property
     def launch_t0(self) -> float | None:
@@ -281,12 +290,36 @@ class FlightStateMachine:
         ours = ("HOLD", "OFFBOARD")
         if self._m.joining and obs.armed and obs.mode not in ours and not self.target.take_over:
             return "not_in_hold", f"the vehicle is in {obs.mode}: joining it needs --take-over"
+        low = self._below_floor(obs)
+        if low is not None:
+            return "below_floor", low
         if obs.target_error_m > self.target.max_range_m and obs.target_error_m != float("inf"):
             return (
                 "out_of_range",
                 f"the target is {obs.target_error_m:.1f} m away, beyond scenario.max_range_m = "
                 f"{self.target.max_range_m:g} m",
             )
+        return None
+
+    def _below_floor(self, obs: Observation) -> str | None:
+        """For a vehicle on the ground: the first point of the flight lower above the take-off
+        point than the floor failsafe allows (it would fire there), said; None if none is."""
+        if not (obs.on_ground or obs.down_m > GROUND_HEIGHT_M) or obs.speed_m_s == math.inf:
+            return None
+        tgt, floor = self.target, self.cfg.failsafes.floor_m
+        initial = tgt.initial_state[0] if tgt.initial_state is not None else None
+        points = (
+            ("the start point", tgt.start_ned_m),
+            ("the launch's start", tgt.launch_from_ned_m if tgt.start_ned_m is None else None),
+            ("the initial state", initial),
+            ("the target", tgt.target_ned_m),
+        )
+        for what, p in points:
+            if p is not None and obs.down_m - p[2] < floor:
+                return (
+                    f"{what} is {obs.down_m - p[2]:.2f} m above the take-off point, below "
+                    f"failsafes.floor_m = {floor:g} m: not flown from here"
+                )
         return None
 
     def _heard_since_phase(self, obs: Observation) -> bool:
@@ -314,14 +347,28 @@ class FlightStateMachine:
 
     def _engaged(self, obs: Observation) -> list[Action]:
         self._fs.engaged_at = obs.now
-        start = self.target.start_ned_m
         if self._m.joining:  # a flight in progress: from where the vehicle is, to the target
             self._m.joining = False
             return self._start_scenario(obs)
-        if start is not None and (obs.on_ground or obs.down_m > GROUND_HEIGHT_M):
-            self._to(Phase.TAKEOFF, obs.now, "on the ground")
-            return [FlyTo(start)]
+        if obs.on_ground or obs.down_m > GROUND_HEIGHT_M:
+            points = self.takeoff_points(obs)
+            if points:
+                self._m.takeoff_points = points[1:]
+                self._to(Phase.TAKEOFF, obs.now, "on the ground")
+                return [FlyTo(points[0])]
         return self._after_takeoff(obs)
+
+    def takeoff_points(self, obs: Observation) -> list[tuple[float, float, float]]:
+        """Where a vehicle on the ground at ``obs`` flies before the launch: the scenario's
+        start point; else straight up ``takeoff_height_m`` above the take-off point, then to
+        where the launch starts (none: the target itself, as the first leg)."""
+        tgt = self.target
+        if tgt.start_ned_m is not None:
+            return [tgt.start_ned_m]
+        n, e, d = obs.pos_ned_m
+        climb = (n, e, d - tgt.takeoff_height_m)
+        after = tgt.launch_from_ned_m if tgt.initial_state is not None else None
+        return [climb] if after is None else [climb, after]
 
     def _after_takeoff(self, obs: Observation) -> list[Action]:
         if self.target.initial_state is None:
@@ -338,6 +385,11 @@ class FlightStateMachine:
     def _takeoff(self, obs: Observation) -> list[Action]:
         tol = self.cfg.takeoff_tolerance_m
         if obs.target_error_m < tol and obs.speed_m_s < tol:
+            if self._m.takeoff_points:
+                point = self._m.takeoff_points.pop(0)
+                self._m.phase_t = obs.now
+                log.info("%s: take-off: on to %s", self.target.name, point)
+                return [FlyTo(point)]
             return self._after_takeoff(obs)
         if obs.now - self._m.phase_t > self.cfg.takeoff_timeout_s:
             detail = (
@@ -384,7 +436,13 @@ class FlightStateMachine:
             self.outages.append((lost, obs.now))
             # configure it again (it may have restarted), then join the flight, if it had begun
             self._m.joining = self._m.joining or self._fs.engaged_at < math.inf
-            self._fs = FailsafeMemory()  # its mode and arming are news, not someone's change
+            # its mode and arming are news, not someone's change; the ground stays where it was
+            fs = self._fs
+            self._fs = FailsafeMemory(
+                ground_down_m=fs.ground_down_m,
+                floor_armed=fs.floor_armed,
+                min_height_m=fs.min_height_m,
+            )
             self._to(Phase.CONFIGURE, obs.now, "the autopilot is back")
             return [RequestStreams()]
         if obs.now - lost > self.cfg.reconnect_window_s:

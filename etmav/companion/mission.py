@@ -57,6 +57,13 @@ class Mission:
         """Start ``leg`` at vehicle time ``vt``: the take-off to a point, the launch (from
         ``launch_t0``), the scenario (from ``scenario_t0``)."""
         tgt, ex, link = self.target, self.executor, self.plan_link
+        ex.leg = (
+            "launch"
+            if isinstance(leg, act.Launch)
+            else "takeoff"
+            if isinstance(leg, act.FlyTo)
+            else "scenario"
+        )
         if isinstance(leg, act.Launch):
             assert tgt.initial_state is not None
             t0 = vt if launch_t0 is None else launch_t0

@@ -8,11 +8,13 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from etmav.companion.preflight import Checklist, Status
 from etmav.companion.setpoint import SetpointCounters
 from etmav.companion.telemetry import VehicleTelemetry
 from etmav.mav.session import Command, Px4Session
+from etmav.vehicle.envelope import hold_envelope
 
 
 class Phase(enum.Enum):
@@ -91,6 +93,11 @@ class Observation:
     target_error_m: float = math.inf
     speed_m_s: float = math.inf
     down_m: float = 0.0
+    #: the estimated position and velocity (NED, m, m/s; zeros without the position)
+    pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: the limit that holding station against the estimated disturbance breaks ('' if none)
+    envelope_exceeded: str = ""
     #: since the newest valid frame of the autopilot (any message: the link is alive)
     autopilot_age_s: float = math.inf
     tilt_deg: float = 0.0
@@ -106,7 +113,7 @@ class Observation:
 
 #: Phases whose rules look at the position (the take-off leg, the ground check at engaging).
 NEEDS_POSITION = frozenset(
-    {Phase.PRESTREAM, Phase.ARMING, Phase.ENGAGING, Phase.TAKEOFF, Phase.FLYING}
+    {Phase.PRESTREAM, Phase.ARMING, Phase.ENGAGING, Phase.TAKEOFF, Phase.LAUNCH, Phase.FLYING}
 )
 
 
@@ -135,13 +142,7 @@ def observe(
     v = session.vehicle
     est = tel.estimator
     r22 = est.rot_rows[2][2] if est is not None and tel.ready else 1.0
-    target_error, speed, down = math.inf, math.inf, 0.0
-    if est is not None and tel.ready and with_position:
-        st = est.state()
-        x, vel = st.x, st.vel_ned_m_s
-        target_error = math.sqrt(float(x[0, 0] ** 2 + x[1, 0] ** 2 + x[2, 0] ** 2))
-        speed = math.sqrt(float(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2))
-        down = float(st.pos_ned_m[2])
+    kin = _kinematics(tel) if est is not None and tel.ready and with_position else None
     return Observation(
         now=now,
         vehicle_t=tel.vehicle_now(now) if tel.ready else None,
@@ -167,9 +168,36 @@ def observe(
         divergence_m=divergence_m,
         latency_s=0.0 if latency_s is None else latency_s,
         latency_known=latency_s is not None,
-        target_error_m=target_error,
-        speed_m_s=speed,
-        down_m=down,
+        **(kin or {}),
         preflight_failed=checklist.brief(Status.FAIL) if checklist is not None else "",
         preflight_waiting=checklist.brief(Status.WAIT) if checklist is not None else "",
     )
+
+
+def _kinematics(tel: VehicleTelemetry) -> dict[str, Any]:
+    """The observation's fields that need the position: the target's distance, the speed, the
+    position and velocity, and the limit the air breaks (if it does)."""
+    est = tel.estimator
+    assert est is not None
+    st = est.state()
+    x, vel, p = st.x, st.vel_ned_m_s, st.pos_ned_m
+    envelope = ""
+    if tel.hover_thrust is not None:
+        lim = tel.cfg.limits
+        dist = est.disturbance
+        envelope = hold_envelope(
+            dist.d,
+            tel.hover_thrust,
+            lim.max_tilt_rad,
+            lim.thrust_norm_min,
+            lim.thrust_norm_max,
+            dist.k,
+        ).exceeded
+    return {
+        "target_error_m": math.sqrt(float(x[0, 0] ** 2 + x[1, 0] ** 2 + x[2, 0] ** 2)),
+        "speed_m_s": math.sqrt(float(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)),
+        "down_m": float(p[2]),
+        "pos_ned_m": (float(p[0]), float(p[1]), float(p[2])),
+        "vel_ned_m_s": (float(vel[0]), float(vel[1]), float(vel[2])),
+        "envelope_exceeded": envelope,
+    }

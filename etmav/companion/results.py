@@ -67,6 +67,27 @@ def flight_result(
         ],
         link=link_counters,
         statustext=statustexts,
-        # the largest |p - p*| of the plan in force over the scenario (the divergence failsafe's)
+        # the largest |p - p*| from the reference in force (the divergence failsafe's), over
+        # the flight and in each leg flown (takeoff, launch, scenario)
         max_divergence_m=executor.max_divergence_m,
+        max_divergence_by_leg_m=dict(executor.max_divergence),
+        launch_corrections=executor.launch_corrections,
+        min_height_m=flight.min_height_m,
+        disturbance=_disturbance(telemetry),
     )
+
+
+def _disturbance(telemetry: VehicleTelemetry) -> dict[str, Any] | None:
+    """The disturbance observer's newest estimate: d (NED, m/s^2) and its standard
+    deviation, the drag error b (1/s) and the thrust gain error k."""
+    est = telemetry.estimator
+    if est is None:
+        return None
+    d = est.observer.estimate()
+    return {
+        "d_ned_m_s2": list(d.d),
+        "d_std_m_s2": list(d.d_std),
+        "drag_error_1_s": d.b,
+        "thrust_gain_error": d.k,
+        "updates": est.observer.updates,
+    }

@@ -39,7 +39,14 @@ from etmav.companion.plan_delay import Commitment
 from etmav.control.plan_eval import Reference
 from etmav.core.daemon_config import DaemonConfig
 from etmav.mav import wire
-from etmav.vehicle.flatness import InputTransform, RateSetpoint, attitude_target
+from etmav.vehicle.disturbance import NONE as NO_DISTURBANCE
+from etmav.vehicle.disturbance import Disturbance
+from etmav.vehicle.flatness import (
+    STANDARD_GRAVITY_M_S2,
+    InputTransform,
+    RateSetpoint,
+    attitude_target,
+)
 
 #: SET_ATTITUDE_TARGET type_mask: ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE (body rates + thrust).
 TYPE_MASK_RATES_THRUST = 128
@@ -145,17 +152,23 @@ class SetpointComposer:
         rot_rows: tuple[tuple[float, ...], ...],
         yaw_ref_rad: float | None,
         delay_s: float = 0.0,
+        disturbance: Disturbance = NO_DISTURBANCE,
     ) -> Composed | Rejected:
         """The setpoint sent at vehicle time ``vehicle_t`` for ``reference(t)`` (per axis
         (p, v, a, jerk)), with the attitude ``rot_rows`` measured at ``attitude_t``, over a
-        link whose round trip is ``delay_s``."""
+        link whose round trip is ``delay_s``; ``disturbance``: the observer's estimate of what
+        the model lacks, which the rotors are asked to make up for (:func:`compensated`)."""
         cfg = self.cfg
         d = delay_s if delay_s >= MIN_DELAY_S else 0.0
         try:
             if cfg.setpoint_mode == "attitude":
-                ref, sp = self._attitude(reference, vehicle_t + d, rot_rows, yaw_ref_rad)
+                ref, sp = self._attitude(
+                    reference, vehicle_t + d, rot_rows, yaw_ref_rad, disturbance
+                )
             else:
-                ref, sp = self._rates(reference, vehicle_t, d, attitude_t, rot_rows, yaw_ref_rad)
+                ref, sp = self._rates(
+                    reference, vehicle_t, d, attitude_t, rot_rows, yaw_ref_rad, disturbance
+                )
         except ValueError as exc:
             return Rejected(f"transformation failed: {exc}")
         lim = cfg.limits
@@ -179,6 +192,7 @@ class SetpointComposer:
         attitude_t: float | None,
         rot_rows: tuple[tuple[float, ...], ...],
         yaw_ref_rad: float | None,
+        dist: Disturbance,
     ) -> tuple[Sequence[Reference], RateSetpoint]:
         """Body rates: the feedback on the measured attitude carried forward over the delay."""
         cfg, hold = self.cfg, 0.5 * self.period_s
@@ -190,16 +204,9 @@ class SetpointComposer:
         ref_r = reference(vehicle_t + d + hold + cfg.rate_lead_s)
         ref_t = reference(vehicle_t + d + hold + cfg.thrust_lead_s)
         c = cfg.linear_drag_1_s
-        (_, v0, a0, _), (_, v1, a1, _), (_, v2, a2, _) = ref
-        (_, _, ar0, j0), (_, _, ar1, j1), (_, _, ar2, j2) = ref_r
-        (_, vt0, at0, _), (_, vt1, at1, _), (_, vt2, at2, _) = ref_t
-        sp = self.transform(  # drag compensated: the rotors also beat c v (and c a, its rate)
-            (a0 + c * v0, a1 + c * v1, a2 + c * v2),
-            (j0 + c * ar0, j1 + c * ar1, j2 + c * ar2),
-            rot_rows,
-            yaw_ref_rad,
-            thrust_acc_ned_m_s2=(at0 + c * vt0, at1 + c * vt1, at2 + c * vt2),
-        )
+        acc, jerk = compensated(ref, c, dist)[0], compensated(ref_r, c, dist)[1]
+        thrust_acc = compensated(ref_t, c, dist)[0]
+        sp = self.transform(acc, jerk, rot_rows, yaw_ref_rad, thrust_acc_ned_m_s2=thrust_acc)
         return ref, sp
 
     def _attitude(
@@ -208,6 +215,7 @@ class SetpointComposer:
         acts_t: float,
         rot_rows: tuple[tuple[float, ...], ...],
         yaw_ref_rad: float | None,
+        dist: Disturbance,
     ) -> tuple[Sequence[Reference], RateSetpoint]:
         """An attitude target: the plan's, ahead of the onboard loop's lag; the heading held
         (the one measured, before a heading is chosen)."""
@@ -216,15 +224,40 @@ class SetpointComposer:
         ref_t = reference(acts_t + hold + cfg.thrust_lead_s)
         c = cfg.linear_drag_1_s
         yaw = yaw_ref_rad if yaw_ref_rad is not None else math.atan2(rot_rows[1][0], rot_rows[0][0])
+        acc_a, jerk_a = compensated(ref_a, c, dist)
         sp = attitude_target(
-            [r[2] + c * r[1] for r in ref_a],
-            [r[3] + c * r[2] for r in ref_a],
+            list(acc_a),
+            list(jerk_a),
             yaw,
-            [r[2] + c * r[1] for r in ref_t],
+            list(compensated(ref_t, c, dist)[0]),
             self.transform.config,
             self.transform.clip_counts,
         )
         return reference(acts_t), sp
+
+
+def compensated(
+    ref: Sequence[Reference], c: float, dist: Disturbance
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The acceleration and jerk to hand the transformation (15) for the reference ``ref``
+    (per axis (p, v, a, jerk)) so that the vehicle flies the reference's a* and j*: the rotors
+    also beat the drag, nominal and estimated ((c + b) v, and its rate (c + b) a), and the
+    estimated disturbance d, and make 1 / (1 + k) of the thrust the model asks for when they
+    make (1 + k) times the modelled one. The transformation adds gravity itself (its thrust
+    vector is ``acc - g``), so the scaling keeps gravity out of it:
+    ``acc - g = s (a* - g + (c + b) v - d)`` with s = 1 / (1 + k)."""
+    cd = c + dist.b
+    s = 1.0 / (1.0 + dist.k)
+    d = dist.d
+    (_, v0, a0, j0), (_, v1, a1, j1), (_, v2, a2, j2) = ref
+    g_part = (1.0 - s) * STANDARD_GRAVITY_M_S2
+    acc = (
+        s * (a0 + cd * v0 - d[0]),
+        s * (a1 + cd * v1 - d[1]),
+        s * (a2 + cd * v2 - d[2]) + g_part,
+    )
+    jerk = (s * (j0 + cd * a0), s * (j1 + cd * a1), s * (j2 + cd * a2))
+    return acc, jerk
 
 
 def _turned(

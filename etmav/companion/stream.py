@@ -42,6 +42,7 @@ class SetpointStream:
         tel = self.telemetry
         est, comp = tel.estimator, tel.composer
         assert est is not None and comp is not None
+        est.set_control(self.flight.phase.controlled, tel.on_ground)
         res = comp.compose(
             self.executor.reference if self.flight.phase.controlled else hover,
             vt,
@@ -49,6 +50,7 @@ class SetpointStream:
             est.rot_rows,
             tel.yaw_ref_rad,
             delay_s=delay_s,
+            disturbance=est.disturbance,
         )
         if isinstance(res, Rejected):
             self.counters.on_rejected(res.reason)

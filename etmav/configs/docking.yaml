@@ -9,7 +9,11 @@ controller:                     # per axis: the paper's dual-mode MPC (REFERENCE
   tau_bar: 1.0                  # LQR timer [s]
   timer_margin_s: 1.0e-4
   jump_rule: deterministic
-  trigger_weights: [1, 1, 1]    # weights of (p, v, a) in the trigger's norm
+  trigger_weights: [1, 1, 0.2]  # weights of (p, v, a) in the trigger's norm: an acceleration
+                                # error counts a fifth (the rotors' and the attitude's lag make
+                                # 0.1 m/s^2 of it at every thrust change in real air; at weight 1
+                                # it fired the trigger several times a second; the smallest
+                                # weight Assumption 2 allows here is about 0.15)
 vehicle:
   model: per_axis               # three independent triple integrators (n, e, d)
   max_jerk_m_s3: [1.0, 1.0, 1.0]
@@ -28,16 +32,19 @@ setpoint:
                                 # (each on top of half a setpoint period: a setpoint is held)
   linear_drag_1_s: 1.0          # airframe drag / mass (PX4 SIH: 1 N/(m/s), 1 kg), compensated
 limits:
-  max_tilt_deg: 30
+  max_tilt_deg: 45              # what PX4 SIH's airframe allows (2:1 thrust to weight: thrust_max
+                                # 0.9 is 1.8 g, 1.3 g upward at 45 deg); a 6 m/s wind alone
+                                # needs 31 deg of it
   max_roll_pitch_rate_deg_s: 180
   max_yaw_rate_deg_s: 60
   thrust_min: 0.05
   thrust_max: 0.9
 estimation:
   acc_source: complementary     # thrust model corrected by HIGHRES_IMU
-  acc_filter_tau_s: 1.0         # the IMU corrects the model this slowly: a plan starts from the
-                                # estimated a, so its noise seeds each plan (bench/noise_seeds.py,
-                                # motion-capture noise, seeds 1..10: worst 1.2 cm against 2.4 at 0.3 s)
+  disturbance_tau_s: 0.1        # the disturbance observer's d follows the IMU this fast (wind,
+                                # a wrong mass, a wrong drag: fed forward through (15))
+  acc_filter_tau_s: 1.0         # until our setpoints fly it, the IMU corrects the model this
+                                # slowly (a launch starts from the estimated a)
   thrust_time_constant_s: 0.05  # rotors' lag in the thrust model (PX4 SIH: 0.05 s)
   filter: kalman                # p, v (and the fused a) filtered per axis; none: raw samples
   position_std_m: 0.005         # the autopilot's estimate's noise, and the filter's trust in it

@@ -49,6 +49,11 @@ class FailsafeConfig:
     ``limits.max_tilt_deg`` plus this. ``divergence_m`` / ``divergence_s``: the position farther
     than this from the plan for longer than that. ``max_latency_s``: the measured one-way delay
     of the link (half the TIMESYNC round trip, or the telemetry's queueing) beyond this.
+    ``floor_m``: the least height above the take-off point (armed once the vehicle is above
+    it). ``max_descent_m_s`` / ``max_ascent_m_s``: the vertical speed's bounds.
+    ``oscillation_growth``: swings of one axis' velocity that each grow by this factor, four in
+    a row, the last faster than ``oscillation_min_m_s``. ``envelope_s``: the air asks for more
+    tilt or thrust than the limits allow, just to hold station, for this long.
     """
 
     action: str = "hold"
@@ -56,6 +61,12 @@ class FailsafeConfig:
     divergence_m: float = 0.5
     divergence_s: float = 0.5
     max_latency_s: float = 0.15
+    floor_m: float = 1.0
+    max_descent_m_s: float = 3.0
+    max_ascent_m_s: float = 4.0
+    oscillation_growth: float = 1.25
+    oscillation_min_m_s: float = 0.5
+    envelope_s: float = 0.3
 
     def __post_init__(self) -> None:
         check_choice("action", self.action, END_ACTIONS)
@@ -63,9 +74,27 @@ class FailsafeConfig:
         check_number("divergence_m", self.divergence_m, gt=0, unit="m")
         check_number("divergence_s", self.divergence_s, ge=0, unit="s")
         check_number("max_latency_s", self.max_latency_s, gt=0, le=PX4_OFFBOARD_LOSS_S, unit="s")
+        check_number("floor_m", self.floor_m, ge=0, unit="m")
+        check_number("max_descent_m_s", self.max_descent_m_s, gt=0, unit="m/s")
+        check_number("max_ascent_m_s", self.max_ascent_m_s, gt=0, unit="m/s")
+        check_number("oscillation_growth", self.oscillation_growth, gt=1)
+        check_number("oscillation_min_m_s", self.oscillation_min_m_s, gt=0, unit="m/s")
+        check_number("envelope_s", self.envelope_s, ge=0, unit="s")
 
 
-FAILSAFE_KEYS = ("action", "tilt_margin_deg", "divergence_m", "divergence_s", "max_latency_s")
+FAILSAFE_KEYS = (
+    "action",
+    "tilt_margin_deg",
+    "divergence_m",
+    "divergence_s",
+    "max_latency_s",
+    "floor_m",
+    "max_descent_m_s",
+    "max_ascent_m_s",
+    "oscillation_growth",
+    "oscillation_min_m_s",
+    "envelope_s",
+)
 
 
 @dataclass(frozen=True)
@@ -104,6 +133,8 @@ class DaemonConfig:
     limits: SetpointLimits = field(default_factory=SetpointLimits)
     acc_source: str = "complementary"
     acc_filter_tau_s: float = 0.3
+    #: how fast the disturbance observer's d follows (s): etmav.vehicle.disturbance
+    disturbance_tau_s: float = 0.2
     thrust_time_constant_s: float = 0.0
     telemetry_rates_hz: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES_HZ.items())
     stale_after_s: float = 0.5
@@ -180,6 +211,7 @@ class DaemonConfig:
             stale_after_s=self.stale_after_s,
             thrust_time_constant_s=self.thrust_time_constant_s,
             kalman=self.kalman,
+            disturbance_tau_s=self.disturbance_tau_s,
         )
 
 
@@ -204,7 +236,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
         **{f: (sp, f) for f in _SETPOINT_KEYS},
         "setpoint_rate_hz": (sp, "rate_hz"),
         "setpoint_mode": (sp, "mode"),
-        **{f: (est, f) for f in ("acc_source", "acc_filter_tau_s", "thrust_time_constant_s")},
+        **{f: (est, f) for f in _ESTIMATION_KEYS},
         "stale_after_s": (tel, "stale_after_s"),
         **{f: (ses, f) for f in (*_SESSION_KEYS, "command_tries")},
     }
@@ -229,12 +261,17 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             command_tries=ses.int("command_tries", d.command_tries),
             acc_source=est.str("acc_source", d.acc_source),
             **{f: sp.float(f, getattr(d, f)) for f in _SETPOINT_KEYS if f != "hover_thrust"},
-            **{
-                f: est.float(f, getattr(d, f))
-                for f in ("acc_filter_tau_s", "thrust_time_constant_s")
-            },
+            **{f: est.float(f, getattr(d, f)) for f in _ESTIMATION_KEYS if f != "acc_source"},
             **{f: ses.float(f, getattr(d, f)) for f in _SESSION_KEYS if not f.endswith("action")},
         )
+
+
+_ESTIMATION_KEYS = (
+    "acc_source",
+    "acc_filter_tau_s",
+    "thrust_time_constant_s",
+    "disturbance_tau_s",
+)
 
 
 def _read_signing(ses: Reader) -> SigningConfig | None:

@@ -112,9 +112,16 @@ class DaemonTarget:
     resume: bool = False
     #: join a flight in progress out of any mode but PX4's RETURN and LAND (else only HOLD)
     take_over: bool = False
+    #: where the launch into ``initial_state`` starts from rest (NED; None: from wherever the
+    #: vehicle is); a vehicle on the ground climbs there before the launch
+    launch_from_ned_m: tuple[float, float, float] | None = None
+    #: a vehicle on the ground without a ``start_ned_m`` first climbs this far straight up
+    #: above the take-off point (m), then flies to the launch's start
+    takeoff_height_m: float = 2.0
 
     def __post_init__(self) -> None:
         check_number("duration_s", self.duration_s, gt=0, unit="s")
+        check_number("takeoff_height_m", self.takeoff_height_m, gt=0, unit="m")
         _check_launch(self.launch_s)
         _check_tolerances(self.tolerance_m, self.tolerance_m_s, self.max_range_m)
 
@@ -132,6 +139,8 @@ class Scenario:
     tolerance_m: float = 0.03
     tolerance_m_s: float = 0.03
     max_range_m: float = 50.0
+    #: a vehicle on the ground without a start point climbs this far first (m)
+    takeoff_height_m: float = 2.0
     #: the simulated world for `etmav sitl`, in the simulator config's own sections: ``world``
     #: (``airframe``, ``physics`` with its ``wind`` and ``noise``, ``params``), merged key by key
     #: over the simulator's defaults; ``faults`` (its ``network.onboard.faults``) and ``noise``
@@ -147,6 +156,7 @@ class Scenario:
             raise ParameterError("seed", f"must be an integer >= 0, got {self.seed!r}")
         check_number("spawn_half_width", self.spawn_half_width, ge=0)
         _check_launch(self.launch_s)
+        check_number("takeoff_height_m", self.takeoff_height_m, gt=0, unit="m")
         if not self.vehicles:
             raise ParameterError("vehicles", "must list at least one vehicle")
         names = [v.name for v in self.vehicles]
@@ -187,6 +197,8 @@ class Scenario:
             self.tolerance_m,
             self.tolerance_m_s,
             self.max_range_m,
+            launch_from_ned_m=v.spawn.position_ned_m if v.initial_state is not None else None,
+            takeoff_height_m=self.takeoff_height_m,
         )
 
     def with_seed(self, seed: int) -> Scenario:
@@ -205,6 +217,7 @@ SCENARIO_KEYS = (
     "tolerance_m",
     "tolerance_m_s",
     "max_range_m",
+    "takeoff_height_m",
 )
 
 
@@ -311,6 +324,7 @@ def read_scenario(r: Reader) -> Scenario:
             tolerance_m=sc.float("tolerance_m", 0.03),
             tolerance_m_s=sc.float("tolerance_m_s", 0.03),
             max_range_m=sc.float("max_range_m", 50.0),
+            takeoff_height_m=sc.float("takeoff_height_m", 2.0),
             faults=_world(r, "faults"),
             noise=_world(r, "noise"),
             world=_read_world(r),

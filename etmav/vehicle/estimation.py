@@ -25,9 +25,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from etmav.core.errors import check_choice, check_number
+from etmav.vehicle.disturbance import NONE, Disturbance, DisturbanceObserver
 from etmav.vehicle.flatness import STANDARD_GRAVITY_M_S2
 from etmav.vehicle.kalman import AxisKalman, KalmanConfig
 from etmav.vehicle.plausibility import PlausibilityCheck
+from etmav.vehicle.time_aligner import TimeAligner
 
 AXES = ("n", "e", "d")
 ACC_SOURCES = ("imu", "thrust_model", "complementary")
@@ -42,7 +44,8 @@ class EstimatorConfig:
     low-pass time constant. ``linear_drag_1_s`` is the airframe's drag per unit mass (PX4's SIH:
     1 N/(m/s) on 1 kg). ``thrust_time_constant_s`` models the rotors' first-order lag between
     the thrust command and the thrust (0: none). ``stale_after_s`` bounds the age of the newest
-    position sample.
+    position sample. ``disturbance_tau_s``: how fast the disturbance observer's d follows
+    (:mod:`etmav.vehicle.disturbance`; with ``complementary`` only).
     """
 
     acc_source: str = "complementary"
@@ -54,6 +57,7 @@ class EstimatorConfig:
     thrust_time_constant_s: float = 0.0
     #: filter position and velocity (and fuse the acceleration) per axis; None: raw samples
     kalman: KalmanConfig | None = None
+    disturbance_tau_s: float = 0.2
 
     def __post_init__(self) -> None:
         check_choice("acc_source", self.acc_source, ACC_SOURCES)
@@ -61,62 +65,8 @@ class EstimatorConfig:
         check_number("hover_thrust", self.hover_thrust, gt=0, lt=1)
         check_number("linear_drag_1_s", self.linear_drag_1_s, ge=0)
         check_number("thrust_time_constant_s", self.thrust_time_constant_s, ge=0)
+        check_number("disturbance_tau_s", self.disturbance_tau_s, gt=0)
         check_number("stale_after_s", self.stale_after_s, gt=0)
-
-
-class TimeAligner:
-    """Vehicle time (s since boot) to local time (s): ``local = vehicle + offset``.
-
-    The offset is the least ``local_rx - vehicle`` among the samples of the last ``window_s``
-    (the least-latency sample: a smooth clock that ignores delivery jitter, and that follows a
-    drifting, rebooted or stalled vehicle clock within one window). TIMESYNC round trips give an
-    independent estimate, ``(sent + received) / 2 - remote`` at the shortest round trip of the
-    last few, kept as :attr:`timesync_offset_s`: a cross-check, not the time base (the
-    controller runs on the samples' own stamps, so the offset it needs is the one between those
-    stamps and their arrival; the daemon raises an alarm when the two disagree).
-    """
-
-    def __init__(self, window_s: float = 1.0, syncs: int = 8) -> None:
-        if not window_s > 0:
-            raise ValueError(f"window_s must be > 0, got {window_s!r}")
-        self.window_s = window_s
-        self._minima: deque[tuple[float, float]] = deque()  # (local_rx, candidate), ascending
-        self._syncs: deque[tuple[float, float]] = deque(maxlen=syncs)  # (rtt, offset)
-
-    def observe_sample(self, vehicle_s: float, local_rx_s: float) -> None:
-        candidate = local_rx_s - vehicle_s
-        q = self._minima
-        while q and q[-1][1] >= candidate:
-            q.pop()
-        q.append((local_rx_s, candidate))
-        while q[0][0] < local_rx_s - self.window_s:
-            q.popleft()
-
-    def observe_timesync(self, local_sent_s: float, remote_s: float, local_rx_s: float) -> None:
-        rtt = local_rx_s - local_sent_s
-        if rtt < 0:
-            return
-        self._syncs.append((rtt, 0.5 * (local_sent_s + local_rx_s) - remote_s))
-
-    @property
-    def offset_s(self) -> float | None:
-        return self._minima[0][1] if self._minima else None
-
-    @property
-    def timesync_offset_s(self) -> float | None:
-        return min(self._syncs)[1] if self._syncs else None
-
-    @property
-    def disagreement_s(self) -> float | None:
-        """Least-latency offset minus TIMESYNC's (about the telemetry's least one-way delay)."""
-        off, ts = self.offset_s, self.timesync_offset_s
-        return None if off is None or ts is None else off - ts
-
-    def to_local(self, vehicle_s: float) -> float:
-        off = self.offset_s
-        if off is None:
-            raise ValueError("no sample seen yet: cannot map vehicle time")
-        return vehicle_s + off
 
 
 @dataclass(frozen=True)
@@ -169,7 +119,14 @@ class StateEstimator:
             (0.0, 0.0, 1.0),
         )
         self._imu_acc: list[float] | None = None  # low-passed R f + g
-        self._residual = [0.0, 0.0, 0.0]  # low-passed (IMU - model)
+        self._residual = [0.0, 0.0, 0.0]  # low-passed (IMU - model), before we fly it
+        self.observer = DisturbanceObserver(config.disturbance_tau_s)
+        self._dist = NONE  # the observer's newest estimate
+        # the disturbance is estimated only while the commands the thrust model is fed are the
+        # ones the rotors follow (our setpoints in control) and the vehicle is in the air (on
+        # the ground the IMU feels the ground's push; the acceleration is then the IMU's)
+        self._in_control = False
+        self._grounded = False
         self._imu_t: float | None = None
         self._thrust_norm: float | None = None  # the newest command
         # (local send time, command, lagged thrust just before it): the thrust in force at any
@@ -293,11 +250,15 @@ class StateEstimator:
         self._imu_acc = (
             acc if prev is None else [p + alpha * (a - p) for p, a in zip(prev, acc, strict=True)]
         )
-        if self._thrust_norm is not None:
-            model = self._model_acc(t)
-            self._residual = [
-                r + alpha * (a - m - r) for r, a, m in zip(self._residual, acc, model, strict=True)
-            ]
+        if self._thrust_norm is not None and not self._grounded:
+            f = self._thrust_acc(t)
+            c, v = self.config.linear_drag_1_s, self._vel
+            y = [acc[0] - f[0] + c * v[0], acc[1] - f[1] + c * v[1], acc[2] - f[2] + c * v[2]]
+            y[2] -= STANDARD_GRAVITY_M_S2
+            self._residual = [r + alpha * (e - r) for r, e in zip(self._residual, y, strict=True)]
+            if self._observing:
+                self.observer.update(t, y, v, f)
+                self._dist = self.observer.estimate()
         return True
 
     def on_thrust_command(self, thrust_norm: float, t_s: float | None = None) -> None:
@@ -334,26 +295,68 @@ class StateEstimator:
         self.aligner.observe_timesync(local_sent_s, remote_s, local_rx_s)
 
     # -- outputs --------------------------------------------------------------------------------
-    def _model_acc(self, t: float) -> list[float]:
-        """R r mu + g - c v at vehicle time t, with r = (0, 0, -1) and mu from the thrust then."""
-        thrust = self.thrust_at(t)
-        mu = thrust / self.config.hover_thrust * STANDARD_GRAVITY_M_S2
-        c = self.config.linear_drag_1_s
+    def _thrust_acc(self, t: float) -> list[float]:
+        """f = R r mu at vehicle time t, with r = (0, 0, -1) and mu from the thrust then."""
+        mu = self.thrust_at(t) / self.config.hover_thrust * STANDARD_GRAVITY_M_S2
         r = self._rot_t
+        return [-r[0][2] * mu, -r[1][2] * mu, -r[2][2] * mu]
+
+    def _model_acc(self, t: float) -> list[float]:
+        """f + g - c v at vehicle time t, plus, while the observer runs, the unmodelled
+        acceleration it found (not low-passed: a plan must start from the acceleration the
+        vehicle has; one that started from a lagging estimate would carry the lag into the
+        plan, and the vehicle, which flies the plan, with it: tried, the plans ran away in
+        gusts). Before: nothing (the complementary filter adds the IMU's residual)."""
+        f = self._thrust_acc(t)
+        c = self.config.linear_drag_1_s
         v = self._vel
-        return [
-            -r[0][2] * mu - c * v[0],
-            -r[1][2] * mu - c * v[1],
-            -r[2][2] * mu + STANDARD_GRAVITY_M_S2 - c * v[2],
-        ]
+        out = [f[0] - c * v[0], f[1] - c * v[1], f[2] + STANDARD_GRAVITY_M_S2 - c * v[2]]
+        if self._observing:
+            u = self._dist.acceleration(v, f)
+            out = [o + x for o, x in zip(out, u, strict=True)]
+        return out
+
+    def set_control(self, in_control: bool, grounded: bool) -> None:
+        """Whether the setpoints sent (the thrust model's input) are the ones the rotors follow,
+        and whether the vehicle is on the ground. The disturbance estimate starts afresh when
+        both begin to hold: before, the residual measures the autopilot's own thrust against
+        commands it ignored."""
+        before = self._observing
+        self._in_control, self._grounded = in_control, grounded
+        if self._observing and not before:
+            self.observer.restart()
+            self._dist = NONE
+
+    @property
+    def _observing(self) -> bool:
+        return self.config.acc_source == "complementary" and self._in_control and not self._grounded
+
+    @property
+    def disturbance(self) -> Disturbance:
+        """The disturbance observer's estimate (:mod:`etmav.vehicle.disturbance`): what the
+        rotors must also make, fed forward by the setpoint composer. None (all zero) unless
+        the acceleration is ``complementary`` (the only source that compares the IMU with the
+        model), our setpoints in control and the vehicle in the air."""
+        return self._dist if self._observing else NONE
+
+    @property
+    def disturbance_ned_m_s2(self) -> tuple[float, float, float]:
+        """The observer's d (NED, m/s^2): the wind's force and whatever else is steady."""
+        return self.disturbance.d
 
     def _acc(self, t: float | None = None) -> list[float]:
         src = self.config.acc_source
-        if src == "imu" or (src == "complementary" and self._thrust_norm is None):
+        if (
+            src == "imu"
+            or (src == "complementary" and self._thrust_norm is None)
+            or (src == "complementary" and self._grounded)
+        ):
             return list(self._imu_acc) if self._imu_acc is not None else [0.0, 0.0, 0.0]
         if t is None:
             t = self._newest_t if self._newest_t is not None else 0.0
         if src == "thrust_model":
+            return self._model_acc(t)
+        if self._observing:  # the observer explains the IMU: no low-pass lag
             return self._model_acc(t)
         return [m + r for m, r in zip(self._model_acc(t), self._residual, strict=True)]
 
