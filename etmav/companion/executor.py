@@ -236,6 +236,7 @@ class AxisExecutor:
         ``duration_s`` from vehicle time ``t0``, instead of plans, until the next leg."""
         start = np.vstack([st.pos_ned_m, st.vel_ned_m_s, st.acc_ned_m_s2])
         goal = np.asarray(end, dtype=float)
+        self.leg = "launch"
         self._launch_end = goal
         self._launch = [QuinticReference(t0, duration_s, start[:, i], goal[:, i]) for i in range(3)]
 

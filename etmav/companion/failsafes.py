@@ -245,10 +245,9 @@ def _vehicle_rules(
         mem.floor_armed = True
     if phase in (Phase.LAUNCH, Phase.FLYING):
         mem.min_height_m = min(mem.min_height_m, height)
-    if mem.floor_armed:
-        if height < fs.floor_m:
-            detail = f"{height:.2f} m above the take-off point, below the floor of {fs.floor_m:g} m"
-            return FailsafeRule("floor", detail, mode)
+    if mem.floor_armed and height < fs.floor_m:
+        detail = f"{height:.2f} m above the take-off point, below the floor of {fs.floor_m:g} m"
+        return FailsafeRule("floor", detail, mode)
     vd = obs.vel_ned_m_s[2]
     if vd > fs.max_descent_m_s or -vd > fs.max_ascent_m_s:
         down = vd > 0
