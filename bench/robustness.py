@@ -136,6 +136,8 @@ def fly(w: World, seed: int, speed: float, tmp: Path, config: Path) -> list[dict
     scenario["world"] = {k: v for k, v in w.world.items()}
     if "noise" in w.extra:
         scenario.setdefault("world", {}).setdefault("physics", {})["noise"] = dict(w.extra["noise"])
+    if w.tolerance_m > 0.03:  # the flight's own verdict at the world's figure
+        scenario["scenario"]["tolerance_m"] = scenario["scenario"]["tolerance_m_s"] = w.tolerance_m
     if w.faults is not None:
         scenario["faults"] = {"uplink": dict(w.faults), "downlink": dict(w.faults)}
     tag = "".join(c if c.isalnum() else "_" for c in w.name)
@@ -202,7 +204,13 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--set", default="all", help="the worlds: a set's name or all")
     ap.add_argument("--seeds", default="1:6", help="A:B, seeds A..B-1 (default 1:6)")
-    ap.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)))
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="flights at a time (default 1: each flight is four processes, and on a 2-core "
+        "machine two flights at once starve each other enough to change verdicts)",
+    )
     ap.add_argument("--speed", type=float, default=2.0)
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
     ap.add_argument(

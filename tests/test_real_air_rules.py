@@ -10,7 +10,7 @@ import dataclasses
 import pytest
 
 from etmav.companion import actions as act
-from etmav.companion.failsafes import OscillationMonitor
+from etmav.companion.failsafes import FailsafeMemory, OscillationMonitor, failsafe
 from etmav.companion.observation import CommandState as C
 from etmav.companion.observation import Phase as P
 from tests.test_flight_state_machine import AIR, CFG, kinds, machine_in, obs
@@ -112,6 +112,30 @@ def test_growing_oscillation_ends_the_flight() -> None:
             vd = (1 if k % 2 == 0 else -1) * peak * math.sin(math.pi * i / 20)
             out += kinds(m.step(obs(now=t, vehicle_t=11.0, vel_ned_m_s=(0.0, 0.0, vd))))
     assert "Failsafe(oscillation)" in out and "the d velocity's swings grow" in m.message
+
+
+def _swings_through(phases: list[P], peaks: list[float]) -> list[str]:
+    """Velocity swings of the given peaks (one per phase) through the failsafe rules."""
+    import math
+
+    mem, fired, t = FailsafeMemory(), [], 100.0
+    for k, (phase, peak) in enumerate(zip(phases, peaks, strict=True)):
+        for i in range(1, 20):
+            t += 0.02
+            vd = (1 if k % 2 == 0 else -1) * peak * math.sin(math.pi * i / 20)
+            rule = failsafe(phase, obs(now=t, vehicle_t=11.0, vel_ned_m_s=(0.0, 0.0, vd)), CFG, mem)
+            if rule is not None:
+                fired.append(rule.kind)
+    return fired
+
+
+def test_swings_of_different_phases_are_no_oscillation() -> None:
+    # a take-off's climb and its move to the launch's start, then the launch: planned swings
+    # that grow from one phase to the next; each phase counts its own (the false alarm seen
+    # in a 6 m/s wind, at the first sample of the scenario)
+    peaks = [0.3, 0.45, 0.7, 1.1]
+    assert _swings_through([P.TAKEOFF, P.TAKEOFF, P.LAUNCH, P.FLYING], peaks) == []
+    assert set(_swings_through([P.FLYING] * 4, peaks)) == {"oscillation"}
 
 
 def test_the_default_config_has_the_rules_on() -> None:

@@ -75,7 +75,10 @@ class FailsafeMemory:
     #: the lowest height above the take-off point in the launch and the scenario (m)
     min_height_m: float = math.inf
     outside_envelope_since: float | None = None
+    #: the swings of the phase being flown (each phase's own: a take-off's climb, its move to
+    #: the launch's start and the launch are planned swings, not an oscillation's)
     oscillation: OscillationMonitor | None = None
+    oscillation_phase: Phase | None = None
 
 
 @dataclass
@@ -255,8 +258,9 @@ def _vehicle_rules(
         limit = fs.max_descent_m_s if down else fs.max_ascent_m_s
         detail = f"{which} at {abs(vd):.2f} m/s (limit {limit:g} m/s)"
         return FailsafeRule("vertical_speed", detail, mode)
-    if mem.oscillation is None:
+    if mem.oscillation is None or mem.oscillation_phase is not phase:
         mem.oscillation = OscillationMonitor(fs.oscillation_growth, fs.oscillation_min_m_s)
+        mem.oscillation_phase = phase
     said = mem.oscillation.update(obs.vel_ned_m_s)
     if said:
         return FailsafeRule("oscillation", said, mode)
