@@ -29,7 +29,6 @@ import collections
 import concurrent.futures
 import json
 import math
-import os
 import subprocess
 import sys
 import tempfile
