@@ -3,7 +3,8 @@
 motor lag, motion-capture noise, link delay) over seeds, and the table printed.
 
     python bench/robustness.py [--set wind|gusts|mass|drag|motor|combo|beyond|still|all]
-                               [--seeds 1:6] [--jobs 2] [--speed 2] [--json FILE]
+                               [--only TEXT] [--seeds 1:6] [--repeat N] [--speed 2]
+                               [--json FILE]
 
 Per flight and vehicle: docked (exit 0), the final distance and speed, send-on-delta events a
 second, the largest divergence from the plan the failsafe saw, the failsafe (if one fired) and
@@ -19,7 +20,9 @@ the lowest height above the ground. The requirement per set (exit 1 if any fligh
 - ``beyond``: 12 m/s wind: a named failsafe, exit 1, no excursion over 0.5 m from the plan;
 
 every docked flight under 2 send-on-delta events a second per vehicle, and no flight ever
-below 0.3 m above the ground.
+below 0.3 m above the ground. With ``--repeat N`` every flight is flown N times and the table
+also says, per world, seed and vehicle, whether the verdict was the same every time and how far
+the final error spread.
 """
 
 from __future__ import annotations
@@ -129,8 +132,11 @@ def worlds(which: str) -> list[World]:
     return sets[which]
 
 
-def fly(w: World, seed: int, speed: float, tmp: Path, config: Path) -> list[dict[str, Any]]:
-    """One flight in world ``w`` with the scenario ``config``; a row per vehicle."""
+def fly(
+    w: World, seed: int, speed: float, tmp: Path, config: Path, run: int = 0
+) -> list[dict[str, Any]]:
+    """One flight (the ``run``-th of its world and seed) in world ``w`` with the scenario
+    ``config``; a row per vehicle."""
     scenario = yaml.safe_load(config.read_text())
     scenario["world"] = {k: v for k, v in w.world.items()}
     if "noise" in w.extra:
@@ -139,7 +145,7 @@ def fly(w: World, seed: int, speed: float, tmp: Path, config: Path) -> list[dict
         scenario["scenario"]["tolerance_m"] = scenario["scenario"]["tolerance_m_s"] = w.tolerance_m
     if w.faults is not None:
         scenario["faults"] = {"uplink": dict(w.faults), "downlink": dict(w.faults)}
-    tag = "".join(c if c.isalnum() else "_" for c in w.name)
+    tag = "".join(c if c.isalnum() else "_" for c in w.name) + f"_{run}"
     flown = tmp / f"{tag}_{seed}.yaml"
     flown.write_text(yaml.safe_dump(scenario))
     out = tmp / f"{tag}_{seed}"
@@ -210,6 +216,10 @@ def main() -> int:
         help="flights at a time (default 1: each flight is four processes, and on a 2-core "
         "machine two flights at once starve each other enough to change verdicts)",
     )
+    ap.add_argument("--only", default="", help="only the worlds whose name contains this")
+    ap.add_argument(
+        "--repeat", type=int, default=1, help="fly each world and seed this many times (>= 1)"
+    )
     ap.add_argument("--speed", type=float, default=2.0)
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
     ap.add_argument(
@@ -220,15 +230,22 @@ def main() -> int:
     )
     args = ap.parse_args()
     a, b = (int(x) for x in args.seeds.split(":"))
-    ws = worlds(args.set)
-    runs = [(w, s) for w in ws for s in range(a, b)]
+    if args.repeat < 1:
+        raise SystemExit(f"--repeat: at least 1, got {args.repeat}")
+    ws = [w for w in worlds(args.set) if args.only in w.name]
+    if not ws:
+        raise SystemExit(f"--only: no world of set {args.set!r} has {args.only!r} in its name")
+    runs = [(w, s, k) for w in ws for s in range(a, b) for k in range(args.repeat)]
     rows: list[tuple[World, dict[str, Any]]] = []
     print(f"{len(runs)} flights, {args.jobs} at a time", file=sys.stderr)
     with (
         tempfile.TemporaryDirectory(prefix="etmav-robust-") as tmp,
         concurrent.futures.ThreadPoolExecutor(args.jobs) as pool,
     ):
-        futs = {pool.submit(fly, w, s, args.speed, Path(tmp), args.config): (w, s) for w, s in runs}
+        futs = {
+            pool.submit(fly, w, s, args.speed, Path(tmp), args.config, k): (w, s)
+            for w, s, k in runs
+        }
         for k, fut in enumerate(concurrent.futures.as_completed(futs), 1):
             w, s = futs[fut]
             for row in fut.result():
@@ -258,6 +275,18 @@ def main() -> int:
         worst = max((r["error_m"] for r in rs), default=math.nan) * 100
         dps = max((r["delta_per_s"] for r in rs), default=math.nan)
         print(f"{w.name:46s} {met:3d}/{len(by_world[w.name]):<3d} {worst:9.2f} {dps:8.2f}")
+    if args.repeat > 1:
+        print(f"\nthe same flight {args.repeat} times: verdicts, final error (min-max cm)")
+        same: dict[tuple[str, int, str], list[dict[str, Any]]] = collections.defaultdict(list)
+        for w, r in rows:
+            same[(w.name, r["seed"], r["name"])].append(r)
+        for (name, seed, vehicle), rs in same.items():
+            w = next(x for x in ws if x.name == name)
+            met = sum(1 for r in rs if not verdict(w, r))
+            errs = [r["error_m"] * 100 for r in rs if "error" not in r]
+            agree = "same" if met in (0, len(rs)) else "DIFFERS"
+            spread = f"{min(errs):.2f}-{max(errs):.2f}" if errs else "-"
+            print(f"{name:46s} seed {seed:2d} {vehicle:6s} {met}/{len(rs)} met {agree:8s} {spread}")
     if args.json is not None:
         tmp_path = args.json.with_suffix(args.json.suffix + ".tmp")
         tmp_path.write_text(json.dumps([r for _, r in rows], indent=1))
