@@ -25,6 +25,7 @@ from typing import Any, TextIO
 from etmav.companion.recorder import EVENT_COLUMNS, TRACE_COLUMNS, FlightResult
 from etmav.core import file_worker
 from etmav.core.file_worker import FileWorker
+from etmav.core.files import write_text_atomic
 
 #: The phases in which a flight is in progress: a daemon started again joins it.
 IN_PROGRESS = ("takeoff", "launch", "flying", "waiting")
@@ -131,6 +132,4 @@ def _append(f: TextIO, text: str) -> None:
 
 
 def _replace(path: Path, text: str) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)  # a reader never sees half a file
+    write_text_atomic(path, text)  # a reader never sees half a file

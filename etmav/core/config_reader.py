@@ -53,14 +53,95 @@ def merge_mappings(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str
     return out
 
 
-class _Loader(yaml.SafeLoader):
-    """PyYAML's safe loader with YAML 1.2's floats: ``1e9``, ``+1e3`` and ``-2E-3`` are numbers
-    (YAML 1.1, which PyYAML follows, reads them as strings because they lack a dot)."""
+#: A config larger than this is refused before it is parsed (bytes): the largest shipped is
+#: under 10 kB; a list of millions of entries would otherwise take a minute to be refused.
+MAX_CONFIG_BYTES = 1_000_000
+#: A document whose values, with every alias expanded, number more than this is refused before
+#: anything is built from it (a "billion laughs" nests aliases to expand to 10^9 values).
+MAX_CONFIG_VALUES = 20_000
+#: libyaml's parser where PyYAML has it (10x faster than the pure-Python one, which takes
+#: seconds for a 20,000-value document on a slow machine).
+_BASE: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # type: ignore[assignment]
 
 
-_Loader.yaml_implicit_resolvers = {
-    k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
-}
+class _RefusedError(Exception):
+    """A document refused while it was read (a duplicate key, too many values)."""
+
+
+class _Loader(_BASE):  # type: ignore[valid-type,misc]
+    """PyYAML's safe loader with YAML 1.2's floats (``1e9``, ``+1e3`` and ``-2E-3`` are numbers;
+    YAML 1.1, which PyYAML follows, reads them as strings because they lack a dot), that refuses
+    a key given twice in one mapping (PyYAML keeps the last silently) and a document that
+    expands to more than ``MAX_CONFIG_VALUES`` values."""
+
+    def get_single_data(self) -> Any:
+        node = self.get_single_node()
+        if node is None:
+            return None
+        n = _expanded_size(node)
+        if n > MAX_CONFIG_VALUES:
+            raise _RefusedError(
+                f"with its aliases expanded the document holds more than the "
+                f"{MAX_CONFIG_VALUES} values a config may hold (aliases nested into a YAML bomb?)"
+            )
+        return self.construct_document(node)
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # << merges are overridden by the mapping's own keys, by design
+            key = self.construct_object(key_node, deep=True)
+            line = key_node.start_mark.line + 1
+            try:
+                first = seen.setdefault(key, line)
+            except TypeError:  # an unhashable key: PyYAML's own error says so
+                continue
+            if first != line:
+                raise _RefusedError(f"key {key!r} given twice, on line {first} and on line {line}")
+        return super().construct_mapping(node, deep=deep)  # type: ignore[no-any-return]
+
+
+def _count_values(text: str) -> None:
+    """Refuse a document of more than ``MAX_CONFIG_VALUES`` values from its parse events, as
+    they come: a huge list is refused after its first values, not once it is all built."""
+    for n, _ in enumerate(yaml.parse(text, Loader=_BASE), 1):
+        if n > MAX_CONFIG_VALUES + 8:  # a scalar is one event, a collection two
+            raise _RefusedError(f"more than the {MAX_CONFIG_VALUES} values a config may hold")
+
+
+def _expanded_size(root: yaml.Node) -> int:
+    """How many nodes the document holds with every alias expanded (a node reached twice
+    counts twice), stopping once past ``MAX_CONFIG_VALUES``; each distinct node is visited
+    once, so a bomb is measured without being expanded."""
+    memo: dict[int, int] = {}
+    limit = MAX_CONFIG_VALUES + 1
+
+    def size(node: yaml.Node, depth: int) -> int:
+        key = id(node)
+        if key in memo:
+            return memo[key]
+        if depth > 200:
+            raise _RefusedError("the document nests deeper than 200 levels")
+        memo[key] = limit  # a node inside itself (a recursive alias) counts as too many
+        total = 1
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                total += size(k, depth + 1) + size(v, depth + 1)
+                if total >= limit:
+                    break
+        elif isinstance(node, yaml.SequenceNode):
+            for v in node.value:
+                total += size(v, depth + 1)
+                if total >= limit:
+                    break
+        memo[key] = min(total, limit)
+        return memo[key]
+
+    return size(root, 0)
+
+
+_Loader.yaml_implicit_resolvers = {k: list(v) for k, v in _BASE.yaml_implicit_resolvers.items()}
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
@@ -69,9 +150,19 @@ _Loader.add_implicit_resolver(
 
 
 def parse_yaml(text: str, source: str) -> Any:
-    """One YAML document from text; a syntax error becomes a ConfigError naming ``source``."""
+    """One YAML document from text; a syntax error, a key given twice, a text over
+    ``MAX_CONFIG_BYTES`` or a document over ``MAX_CONFIG_VALUES`` values becomes a ConfigError
+    naming ``source``."""
+    size = len(text.encode("utf-8", errors="replace"))
+    if size > MAX_CONFIG_BYTES:
+        raise ConfigError(
+            "", f"{size} bytes, more than the {MAX_CONFIG_BYTES} a config may be", source=source
+        )
     try:
+        _count_values(text)
         return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader
+    except _RefusedError as exc:
+        raise ConfigError("", str(exc), source=source) from None
     except yaml.YAMLError as exc:
         raise ConfigError("", f"not valid YAML: {exc}", source=source) from exc
 

@@ -39,6 +39,8 @@ from etmav.core.errors import ConfigError, ParameterError, check_choice, check_n
 SPAWN_KINDS = ("airborne", "ground")
 #: The sections of the simulator's config that make a scenario's ``world:``.
 WORLD_SECTIONS = ("airframe", "physics", "params")
+#: The longest flight a scenario may ask for (s): a multirotor's battery lasts well under it.
+MAX_DURATION_S = 3600.0
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,7 @@ class DaemonTarget:
     takeoff_height_m: float = 2.0
 
     def __post_init__(self) -> None:
-        check_number("duration_s", self.duration_s, gt=0, unit="s")
+        check_number("duration_s", self.duration_s, gt=0, le=MAX_DURATION_S, unit="s")
         check_number("takeoff_height_m", self.takeoff_height_m, gt=0, unit="m")
         _check_launch(self.launch_s)
         _check_tolerances(self.tolerance_m, self.tolerance_m_s, self.max_range_m)
@@ -151,7 +153,7 @@ class Scenario:
     world: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        check_number("duration_s", self.duration_s, gt=0, unit="s")
+        check_number("duration_s", self.duration_s, gt=0, le=MAX_DURATION_S, unit="s")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ParameterError("seed", f"must be an integer >= 0, got {self.seed!r}")
         check_number("spawn_half_width", self.spawn_half_width, ge=0)

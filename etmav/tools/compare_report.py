@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from etmav.core.files import write_text_atomic
 from etmav.tools.compare_plan import FLEET, PAIRS, RunSpec
 
 #: the event-triggered controller is judged against periodic MPC at this period (50 Hz)
@@ -174,9 +175,7 @@ def _mean(xs: Any) -> float:
 
 
 def write_json(path: Path, doc: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_finite(doc), indent=1) + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(_finite(doc), indent=1) + "\n")
 
 
 def _finite(x: Any) -> Any:

@@ -23,6 +23,7 @@ import numpy as np
 from etmav.companion.planner import AxisPlanner
 from etmav.core.clock import Clock
 from etmav.core.daemon_config import DaemonConfig
+from etmav.core.files import write_text_atomic
 from etmav.mav.transport import UdpTransport
 from etmav.mav.url import parse_url
 from etmav.scheduler.channel import PLAN, REPORT, Channel, ChannelConfig, Message
@@ -207,9 +208,7 @@ class PlannerServer:
     def _flush(self) -> None:
         for f, _ in self._files.values():
             f.flush()
-        tmp = self.out / "planner.json.tmp"
-        tmp.write_text(json.dumps(self.summary(), indent=1) + "\n")
-        tmp.replace(self.out / "planner.json")
+        write_text_atomic(self.out / "planner.json", json.dumps(self.summary(), indent=1) + "\n")
 
     def close(self) -> None:
         ch = self.channel or self.ideal

@@ -12,7 +12,9 @@ Writes into OUT: ``summary.json`` (per vehicle: final position error and speed a
 scenario, max tilt, events, failsafes, setpoints sent), one ``NAME.tlog`` per vehicle (every
 MAVLink packet in and out), ``NAME_events.csv``, ``NAME_trace.csv``, ``NAME.json``, the
 simulator's config and log, and the figures ``trajectories_3d.png``, ``thrust.png``,
-``errors.png``.
+``errors.png``. These names are the run's: an earlier run's files of the same names are
+replaced; nothing else in OUT is touched. Every JSON result is written whole or not at all
+(a full disk leaves the earlier file or none, and the error names the path).
 
 The plan links: in each daemon's process by default; with ``--planner-process`` one
 ``etmav planner`` serves every vehicle over UDP, and with ``--channel radio`` every plan and
@@ -43,6 +45,7 @@ from etmav.core import clock
 from etmav.core.config_reader import merge_mappings, parse_yaml
 from etmav.core.defaults import resolve
 from etmav.core.errors import ConfigError, EtmavError, options
+from etmav.core.files import write_text_atomic
 from etmav.core.scenario import read_scenario, with_world
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
@@ -197,8 +200,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        for old in out.glob("*.json"):
-            old.unlink()
+        for name in result_names([v.name for v in scenario.vehicles]):
+            (out / name).unlink(missing_ok=True)  # an earlier run's: never read as this one's
     except OSError as exc:
         raise EtmavError(f"cannot write into --out {out}: {exc.strerror or exc}") from exc
     wall = clock.MonotonicClock()
@@ -208,10 +211,13 @@ def run(args: argparse.Namespace) -> int:
         summary = fly_serial(scenario, out, opts, line, source.text)
     summary["wall_s"] = wall.wall()
     text = json.dumps(summary, indent=1) + "\n"
-    (out / "summary.json").write_text(text)
+    write_text_atomic(out / "summary.json", text)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text)
+        try:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise EtmavError(f"cannot write --json {args.json}: {exc.strerror or exc}") from exc
+        write_text_atomic(args.json, text)
     if not args.no_plots:
         from etmav.tools.sitl_plots import plot_run  # matplotlib only when figures are asked for
 
@@ -220,6 +226,14 @@ def run(args: argparse.Namespace) -> int:
         print(_line(v, opts.duration_s))
     print(f"wall {summary['wall_s']:.1f} s; wrote {out / 'summary.json'}")
     return exit_code([v["exit_code"] for v in summary["vehicles"]])
+
+
+def result_names(vehicles: list[str]) -> list[str]:
+    """The JSON results a run writes into OUT, by name: an earlier run's are removed before
+    the flight (a daemon that died without writing its own must not be read from the last
+    run's); every other file in OUT is left alone."""
+    per_vehicle = [f"{n}{suffix}" for n in vehicles for suffix in (".json", ".progress.json")]
+    return ["summary.json", "sim_summary.json", "planner.json", *per_vehicle]
 
 
 def exit_code(codes: list[int | None]) -> int:

@@ -40,6 +40,7 @@ from etmav.control.controller import (
 from etmav.control.lqr import LqrGain, lqr
 from etmav.control.modes import ModeGraph
 from etmav.control.trigger import DELTA, TIMER, PeriodicTrigger, Trigger
+from etmav.core.config_reader import load_yaml
 from etmav.core.controller_config import ControllerConfig
 from etmav.core.errors import AssumptionError, ConfigError, EtmavError
 from etmav.hybrid.closed_loop import I_Q, I_X, ClosedLoop, Sinusoid
@@ -234,7 +235,7 @@ def run_sitl(point: SweepPoint, sitl: SitlSettings, slot: int) -> SweepRow:
     """One flight; ``slot`` picks its ports, distinct for flights that run at the same time."""
     out = Path(sitl.work_dir) / point.key
     out.mkdir(parents=True, exist_ok=True)
-    base = yaml.safe_load(Path(sitl.base_config).read_text(encoding="utf-8"))
+    base = load_yaml(sitl.base_config)
     config = out / "scenario.yaml"
     config.write_text(yaml.safe_dump(sitl_scenario(base, point), sort_keys=False))
     summary_path = out / "summary.json"

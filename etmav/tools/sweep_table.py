@@ -14,13 +14,14 @@ its outcome (:class:`etmav.tools.sweep_points.SweepOutcome`).
 from __future__ import annotations
 
 import csv
-import os
+import io
 from collections.abc import Callable, Iterable
 from dataclasses import astuple, fields
 from pathlib import Path
 from typing import IO, Any
 
 from etmav.core.errors import ConfigError
+from etmav.core.files import write_text_atomic
 from etmav.tools.sweep_points import SweepOutcome, SweepRow
 from etmav.tools.sweep_space import SweepPoint
 
@@ -85,12 +86,11 @@ def read_table(path: Path) -> tuple[list[SweepRow], int]:
 def write_table(path: Path, rows: Iterable[SweepRow]) -> None:
     """Replace the table by ``rows`` atomically (a temporary file renamed over it)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f)
-        w.writerow(COLUMNS)
-        w.writerows(row_cells(r) for r in rows)
-    os.replace(tmp, path)
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(COLUMNS)
+    w.writerows(row_cells(r) for r in rows)
+    write_text_atomic(path, buf.getvalue())
 
 
 class TableAppender:
