@@ -61,7 +61,7 @@ MAX_CONFIG_BYTES = 1_000_000
 MAX_CONFIG_VALUES = 20_000
 #: libyaml's parser where PyYAML has it (10x faster than the pure-Python one, which takes
 #: seconds for a 20,000-value document on a slow machine).
-_BASE: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # type: ignore[assignment]
+_BASE: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 class _RefusedError(Exception):
