@@ -228,6 +228,18 @@ FAILSAFES = [
         "no_telemetry",
         ["Failsafe(no_telemetry)", "StopStream", "RecordFinal"],
     ),
+    (  # a wrong key: nothing verifies, frames fail their signature
+        P.CONNECT,
+        obs(now=5.5, autopilot=False, signing=True, bad_signatures=40, bad_signature_from=1),
+        "bad_key",
+        ["Failsafe(bad_key)", "StopStream", "RecordFinal"],
+    ),
+    (  # no key: the autopilot's frames are signed, and it answers nothing unsigned
+        P.CONFIGURE,
+        obs(now=6.5, estimate_ready=False, hover_thrust_known=False, signed_in=30),
+        "no_key",
+        ["Failsafe(no_key)", "StopStream", "RecordFinal"],
+    ),
 ]
 
 
@@ -468,3 +480,30 @@ def test_an_autopilot_that_stays_away_is_a_failsafe_after_the_window() -> None:
         "RecordFinal",
         "SetMode(HOLD, final)",
     ]
+
+
+def test_a_key_mismatch_is_named_after_five_seconds_not_before() -> None:
+    m = machine_in(P.CONNECT)
+    wrong = {"autopilot": False, "signing": True, "bad_signatures": 12, "bad_signature_from": 1}
+    assert m.step(obs(now=4.5, **wrong)) == []  # frames that fail: not yet said
+    m.step(obs(now=5.5, **wrong))
+    assert "frames arrive from system 1 but fail their signature (12 refused): wrong key?" in (
+        m.message
+    )
+    # a signed daemon that hears signed frames is not told it has no key
+    m = machine_in(P.CONFIGURE)
+    m.step(obs(now=7.0, signing=True, signed_in=30, hover_thrust_known=False, estimate_ready=False))
+    assert m.phase == P.CONFIGURE
+    # nor an unsigned one whose autopilot answered (MPC_THR_HOVER known)
+    m = machine_in(P.CONFIGURE)
+    m.step(obs(now=7.0, signed_in=30, hover_thrust_known=True, estimate_ready=False))
+    assert m.phase == P.CONFIGURE
+
+
+def test_no_key_is_named() -> None:
+    m = machine_in(P.CONFIGURE)
+    m.step(obs(now=7.0, signed_in=30, hover_thrust_known=False, estimate_ready=False))
+    assert m.phase == P.FAILED
+    assert "the autopilot signs its frames (30 signed)" in m.message and "no signing key?" in (
+        m.message
+    )

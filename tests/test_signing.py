@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from etmav.core.errors import ConfigError
 from etmav.mav import wire
 from etmav.mav.link import Link
-from etmav.mav.signing import Verifier, read_key, sign_with, write_key
+from etmav.mav.signing import Verifier, follow_clock, read_key, sign_with, timestamp, write_key
 
 KEY = bytes(range(32))
 
@@ -132,5 +132,43 @@ def test_a_pinned_signed_link_takes_only_its_peers_link_id() -> None:
         assert link.wait(2.0)
         got.extend(link.recv_one() or [])
     assert len(got) == 1 and link.counters.wire.other_link == 1
+    link.close()
+    peer.close()
+
+
+def _stamp(frame: bytes) -> int:
+    return int.from_bytes(frame[-12:-6], "little")
+
+
+def test_the_signing_timestamp_follows_the_clock_and_never_goes_back() -> None:
+    t0 = 1.8e9
+    mav = _signer(KEY, t0)
+    first = _stamp(_frame(mav))
+    follow_clock(mav, t0 + 70.0)  # a minute and more of slow traffic: pymavlink adds 1 a frame
+    later = _stamp(_frame(mav))
+    assert first == timestamp(t0) and later == timestamp(t0 + 70.0)
+    follow_clock(mav, t0)  # a clock stepped back: the stamps still grow
+    assert _stamp(_frame(mav)) == later + 1
+
+
+@pytest.mark.sitl
+def test_a_link_quiet_for_a_minute_is_taken_by_an_autopilot_started_again() -> None:
+    now = [time.time()]
+    link = Link("udpin:127.0.0.1:0", signing=(KEY, 3, now[0]), wall_clock=lambda: now[0])
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    link.pin_peer(peer.getsockname())
+    spec = wire.spec("SET_ATTITUDE_TARGET")
+    values = (5, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.5, 1, 1, 128)
+    link.send_values(spec, values)
+    before = peer.recv(512)
+    now[0] += 70.0  # the autopilot is restarted 70 s later: its verifier starts at its clock
+    link.send_values(spec, values)
+    link.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    after, heartbeat = peer.recv(512), peer.recv(512)
+    restarted = Verifier(KEY, now[0])
+    assert not restarted.check(before)  # over a minute old: a replayer's
+    assert restarted.check(after) and restarted.check(heartbeat)
+    assert _stamp(heartbeat) > _stamp(after) >= timestamp(now[0])
     link.close()
     peer.close()

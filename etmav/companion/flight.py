@@ -61,6 +61,9 @@ log = logging.getLogger("etmav.companion.flight")
 GROUND_HEIGHT_M = -0.3
 #: MAVSDK's parameter read retry, used for MPC_THR_HOVER.
 PARAM_RETRY_S = 0.5
+#: A signing key that does not match the autopilot's is said after this long (s): frames that
+#: fail their signature, or an autopilot that signs while this daemon has no key.
+SIGNING_DIAGNOSIS_S = 5.0
 #: PX4's own failsafe modes: the daemon never takes the vehicle out of them.
 AUTOPILOT_FAILSAFE_MODES = ("RETURN", "LAND")
 EXIT_OK, EXIT_FAILSAFE, EXIT_OUT_OF_TOLERANCE, EXIT_INTERRUPTED = 0, 1, 3, 4
@@ -220,7 +223,16 @@ class FlightStateMachine:
         if obs.autopilot:
             self._to(Phase.CONFIGURE, obs.now, "autopilot found")
             return [RequestStreams()]
-        if obs.now - self._m.phase_t > self.cfg.connect_timeout_s:
+        waited = obs.now - self._m.phase_t
+        if obs.bad_signatures and waited > SIGNING_DIAGNOSIS_S:
+            who = "" if obs.bad_signature_from is None else f" from system {obs.bad_signature_from}"
+            detail = (
+                f"frames arrive{who} but fail their signature ({obs.bad_signatures} refused): "
+                "wrong key? (session.signing.key_file or --signing-key must hold the "
+                "autopilot's key)"
+            )
+            return self._refused(obs, "bad_key", detail)
+        if waited > self.cfg.connect_timeout_s:
             detail = (
                 f"no PX4 heartbeat within {self.cfg.connect_timeout_s:g} s (is the autopilot "
                 "running, is this its port, does --system-id match?)"
@@ -229,6 +241,19 @@ class FlightStateMachine:
         return []
 
     def _configure(self, obs: Observation) -> list[Action]:
+        waited = obs.now - self._m.phase_t
+        if (
+            not obs.signing
+            and obs.signed_in
+            and not obs.hover_thrust_known
+            and waited > SIGNING_DIAGNOSIS_S
+        ):
+            detail = (
+                f"the autopilot signs its frames ({obs.signed_in} signed) and answers nothing "
+                "this daemon sends unsigned: no signing key? (session.signing.key_file or "
+                "--signing-key)"
+            )
+            return self._refused(obs, "no_key", detail)
         out: list[Action] = []
         if not obs.hover_thrust_known and obs.now >= self._m.param_next:
             self._m.param_next = obs.now + PARAM_RETRY_S

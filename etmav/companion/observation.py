@@ -13,6 +13,7 @@ from typing import Any
 from etmav.companion.preflight import Checklist, Status
 from etmav.companion.setpoint import SetpointCounters
 from etmav.companion.telemetry import VehicleTelemetry
+from etmav.mav.counters import LinkCounters
 from etmav.mav.session import Command, Px4Session
 from etmav.vehicle.envelope import hold_envelope
 
@@ -109,6 +110,12 @@ class Observation:
     #: at before arming or engaging (:mod:`etmav.companion.preflight`)
     preflight_failed: str = ""
     preflight_waiting: str = ""
+    #: the link's signing: whether it signs, the frames refused for their signature and the
+    #: system of the newest of them, and the frames accepted that carried a signature
+    signing: bool = False
+    bad_signatures: int = 0
+    bad_signature_from: int | None = None
+    signed_in: int = 0
 
 
 #: Phases whose rules look at the position (the take-off leg, the ground check at engaging).
@@ -125,7 +132,7 @@ def command_state(cmd: Command | None) -> CommandState:
     return CommandState.ACCEPTED if cmd.accepted else CommandState.REFUSED
 
 
-def observe(
+def observe(  # noqa: PLR0913 - one argument per source of the observation
     now: float,
     session: Px4Session,
     tel: VehicleTelemetry,
@@ -137,8 +144,10 @@ def observe(
     divergence_m: float = 0.0,
     latency_s: float | None = None,
     checklist: Checklist | None = None,
+    link: LinkCounters | None = None,
 ) -> Observation:
-    """``checklist``: the preflight checklist as it stands (looked at before arming)."""
+    """``checklist``: the preflight checklist as it stands (looked at before arming);
+    ``link``: the link's counters (its signing)."""
     v = session.vehicle
     est = tel.estimator
     r22 = est.rot_rows[2][2] if est is not None and tel.ready else 1.0
@@ -171,7 +180,17 @@ def observe(
         **(kin or {}),
         preflight_failed=checklist.brief(Status.FAIL) if checklist is not None else "",
         preflight_waiting=checklist.brief(Status.WAIT) if checklist is not None else "",
+        **(_signing(link) if link is not None else {}),
     )
+
+
+def _signing(link: LinkCounters) -> dict[str, Any]:
+    return {
+        "signing": link.signing,
+        "bad_signatures": link.wire.rejections["bad_signature"],
+        "bad_signature_from": link.bad_signature_from,
+        "signed_in": link.signed_in,
+    }
 
 
 def _kinematics(tel: VehicleTelemetry) -> dict[str, Any]:

@@ -118,6 +118,7 @@ class VehicleParts:
             divergence_m=self.executor.divergence_m,
             latency_s=self.timebase.one_way_delay_s,
             checklist=self.check(now, session, link) if phase == Phase.PRESTREAM else None,
+            link=link,
         )
 
     def check(self, now: float, session: Px4Session, link: LinkCounters) -> Checklist:

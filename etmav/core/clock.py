@@ -57,7 +57,8 @@ class ManualClock:
 
 
 def wall_time() -> float:
-    """Seconds since the epoch, for log file names and tlog timestamps only."""
+    """Seconds since the epoch: for log file names, tlog timestamps and MAVLink signing
+    timestamps only (never for control: that runs on the monotonic clock)."""
     return time.time()
 
 

@@ -25,3 +25,7 @@ class LinkCounters:
     #: frames missing from the senders' sequence numbers (lost or corrupted on the way)
     lost_in: int = 0
     signed_in: int = 0  # accepted frames that carried a signature
+    #: whether this link signs and verifies (a key was given)
+    signing: bool = False
+    #: the system id of the newest frame refused for its signature (None: none was)
+    bad_signature_from: int | None = None

@@ -26,9 +26,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from etmav.core import clock
 from etmav.mav import wire
 from etmav.mav.counters import LinkCounters
-from etmav.mav.signing import REPLAYED, Verifier, sign_with
+from etmav.mav.signing import REPLAYED, Verifier, follow_clock, sign_with
 from etmav.mav.tlog import TlogWriter
 from etmav.mav.transport import Transport, open_transport
 from etmav.mav.url import parse_url
@@ -62,12 +63,15 @@ class Link:
         wanted_ids: frozenset[int] | None = None,
         lean: bool = True,
         signing: tuple[bytes, int, float] | None = None,
+        wall_clock: Callable[[], float] = clock.wall_time,
     ) -> None:
         """``wanted_ids``: the message ids decoded by pymavlink (None: all); the others are
         logged and counted only. ``lean``: decode the hot samples with the wire module.
         ``signing``: (key, link id, Unix time now): sign everything sent, accept only frames
-        signed with the key and newer than their stream (:mod:`etmav.mav.signing`)."""
+        signed with the key and newer than their stream (:mod:`etmav.mav.signing`), each
+        frame's timestamp at least ``wall_clock()``'s (Unix seconds)."""
         self.url = url
+        self._wall_clock = wall_clock
         self.endpoint = parse_url(url)
         self.tlog = tlog
         self.counters = LinkCounters()
@@ -99,6 +103,7 @@ class Link:
             sign_with(self.mav, key, link_id, now_unix_s)
             self._verifier = Verifier(key, now_unix_s)
             self.send_values = self._send_signed
+            self.counters.signing = True
 
     # -- transport ------------------------------------------------------------------------------
     def fileno(self) -> int:
@@ -166,6 +171,8 @@ class Link:
 
     def send(self, msg: Any) -> None:
         """Encode and send one pymavlink message (signed when signing is set up)."""
+        if self._verifier is not None:
+            follow_clock(self.mav, self._wall_clock())
         self.mav.send(msg)
 
     def _send_lean(self, s: wire.MessageSpec, values: tuple[Any, ...]) -> None:
@@ -177,6 +184,7 @@ class Link:
         self._write(frame)
 
     def _send_signed(self, s: wire.MessageSpec, values: tuple[Any, ...]) -> None:
+        follow_clock(self.mav, self._wall_clock())
         self.mav.send(s.message_class(**s.by_name(values)))
 
     @property
@@ -241,6 +249,8 @@ class Link:
             rejection = self._unverified(frame, self._verifier)
             if rejection is not None:
                 c.wire.count(rejection)
+                if rejection == "bad_signature" and len(frame) > 6:
+                    c.bad_signature_from = frame[5] if frame[0] == wire.STX_V2 else frame[3]
                 return None
         try:
             m = wire.decode_lean(frame, signed=self._verifier is not None) if self._lean else None

@@ -6,8 +6,9 @@ timestamp). A receiver keeps the newest timestamp per stream (link id, system, c
 accepts a frame only if its signature verifies and its timestamp is newer (a replay is not); a
 stream it has not seen must not be older than a minute behind its own clock.
 
-Outgoing frames are signed by pymavlink (``MAVLink.signing``, :func:`sign_with`) where a link
-sends pymavlink messages, and by :class:`Signer` where frames come from the wire module's lean
+Outgoing frames are signed by pymavlink (``MAVLink.signing``, :func:`sign_with`; the timestamp
+kept up with the clock by :func:`follow_clock`, as the spec asks) where a link sends pymavlink
+messages, and by :class:`Signer` where frames come from the wire module's lean
 encoder (the simulator): byte for byte what pymavlink writes for the same timestamp. Incoming
 ones are checked here, by :class:`Verifier`, because pymavlink's ``check_signature`` records a
 stream's timestamp before it has verified the signature: one forged frame with a far-future
@@ -165,6 +166,15 @@ class Signer:
         head.append(self.link_id)
         head += _STAMP.pack(self.stamp & 0xFFFFFFFF, self.stamp >> 32)
         return bytes(head) + hashlib.sha256(self._key + head).digest()[:6]
+
+
+def follow_clock(mav: Any, now_unix_s: float) -> None:
+    """Move pymavlink's signing timestamp up to the clock (never back): pymavlink only adds one
+    a frame, so without this a link's stamps fall behind the clock by a minute after a minute
+    of quiet or slow traffic, and an autopilot started again then refuses the link as a
+    replayer (a new stream may be at most a minute behind its receiver's clock)."""
+    stamp = timestamp(now_unix_s)
+    mav.signing.timestamp = max(mav.signing.timestamp, stamp)
 
 
 def sign_with(mav: Any, key: bytes, link_id: int, now_unix_s: float) -> None:
