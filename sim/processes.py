@@ -17,11 +17,11 @@ import os
 import queue
 import signal
 import subprocess
-import sys
 import threading
 from collections.abc import Sequence
 from typing import Any
 
+from etmav.core.child import python_module
 from etmav.core.clock import MonotonicClock
 from sim.config import SimConfig
 from sim.server import SimServer, default_processes
@@ -148,4 +148,4 @@ def _collect(results: Any, procs: list[Any], into: list[dict[str, Any]]) -> None
 
 def start_subprocess(args: Sequence[str], **popen: Any) -> subprocess.Popen[bytes]:
     """Start ``python -m sim ARGS`` with this interpreter (stop it with SIGTERM or SIGINT)."""
-    return subprocess.Popen([sys.executable, "-m", "sim", *args], **popen)
+    return subprocess.Popen(python_module("sim", *args), **popen)

@@ -14,7 +14,6 @@ import os
 import select
 import signal
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -22,6 +21,7 @@ from typing import IO, Any
 import yaml
 
 from etmav.core import clock
+from etmav.core.child import python_module
 from etmav.core.config_reader import Reader, merge_mappings
 from etmav.core.errors import ConfigError, ParameterError, check_number
 from etmav.core.scenario import WORLD_SECTIONS, Scenario, VehicleSpec
@@ -215,7 +215,7 @@ class Children:
 def _daemon_command(
     v: VehicleSpec, i: int, config: Path, out: Path, opts: SitlOptions, seed: int
 ) -> list[str]:
-    cmd = [sys.executable, "-m", "etmav", "fly", "--connect"]
+    cmd = [*python_module("etmav", "fly"), "--connect"]
     cmd += [f"udpin:127.0.0.1:{ONBOARD_SEND_PORT + opts.port_offset + i}"]
     cmd += ["--config", str(config), "--vehicle", v.name, "--out", str(out)]
     cmd += ["--speed", repr(opts.speed), "--seed", str(seed), "--system-id", str(i + 1)]
@@ -230,7 +230,7 @@ def _daemon_command(
 
 
 def _planner_command(config: Path, out: Path, opts: SitlOptions) -> list[str]:
-    cmd = [sys.executable, "-m", "etmav", "planner", "--listen", f"udpin:{opts.planner_url}"]
+    cmd = python_module("etmav", "planner", "--listen", f"udpin:{opts.planner_url}")
     cmd += ["--config", str(config), "--out", str(out), "--speed", repr(opts.speed)]
     ch = opts.channel
     if ch is not None:
@@ -310,7 +310,7 @@ def fly_scenario(
             os.close(w)
             ready.append(r)
         _wait_ready(ready, READY_TIMEOUT_S)
-        sim_cmd = [sys.executable, "-m", "sim", "--config", str(sim_yaml)]
+        sim_cmd = python_module("sim", "--config", str(sim_yaml))
         sim_cmd += [] if opts.gcs_link else ["--no-gcs"]
         sim_cmd += ["--log-level", "WARNING", "--port-offset", str(opts.port_offset)]
         sim_cmd += ["--summary", str(out / "sim_summary.json"), *_key_args(keys)]

@@ -18,7 +18,6 @@ import os
 import re
 import select
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -26,6 +25,7 @@ from typing import IO, Any
 import yaml
 
 from etmav.core import clock
+from etmav.core.child import python_module
 from etmav.core.errors import EtmavError, ParameterError, check_number
 from etmav.core.scenario import Scenario
 from etmav.tools.sitl_run import (
@@ -129,7 +129,7 @@ def fly_serial(
 def _start_sim(
     children: Children, sim_yaml: Path, opts: SitlOptions, line: SerialOptions, log: IO[bytes]
 ) -> subprocess.Popen[bytes]:
-    cmd = [sys.executable, "-m", "sim", "--config", str(sim_yaml), "--no-gcs"]
+    cmd = python_module("sim", "--config", str(sim_yaml), "--no-gcs")
     cmd += ["--log-level", "WARNING", "--port-offset", str(opts.port_offset)]
     cmd += ["--serial", "pty", "--baud", str(line.baud)]
     cmd += ["--serial-corrupt", repr(line.corrupt)] if line.corrupt else []

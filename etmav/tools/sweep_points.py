@@ -23,7 +23,6 @@ import functools
 import json
 import math
 import subprocess
-import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -40,6 +39,7 @@ from etmav.control.controller import (
 from etmav.control.lqr import LqrGain, lqr
 from etmav.control.modes import ModeGraph
 from etmav.control.trigger import DELTA, TIMER, PeriodicTrigger, Trigger
+from etmav.core.child import python_module
 from etmav.core.config_reader import load_yaml
 from etmav.core.controller_config import ControllerConfig
 from etmav.core.errors import AssumptionError, ConfigError, EtmavError
@@ -241,10 +241,7 @@ def run_sitl(point: SweepPoint, sitl: SitlSettings, slot: int) -> SweepRow:
     summary_path = out / "summary.json"
     summary_path.unlink(missing_ok=True)
     cmd = [
-        sys.executable,
-        "-m",
-        "etmav",
-        "sitl",
+        *python_module("etmav", "sitl"),
         "--config",
         str(config),
         "--seed",
