@@ -36,7 +36,9 @@ def test_a_steady_wind_is_estimated_and_cancelled(tmp_path: Path) -> None:
     code, summary = fly(tmp_path, 1, world=_wind(s, s))
     assert code == 0, summary
     assert summary["world"]["physics"]["wind"]["mean_ned_m_s"] == pytest.approx([s, s, 0.0])
+    assert summary["tolerance_m"] == summary["tolerance_m_s"] == 0.03  # the verdict's figures
     for v in summary["vehicles"]:
+        assert v["docked"] is True
         assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03, v["name"]
         assert _delta_per_s(v) < 2.0, v["name"]
         d = v["details"]["disturbance"]["d_ned_m_s2"]  # c w: 1 N/(m/s) on 1 kg
@@ -64,8 +66,9 @@ def test_air_beyond_the_envelope_ends_in_a_named_failsafe_before_any_excursion(
     tmp_path: Path,
 ) -> None:
     code, summary = fly(tmp_path, 1, world=_wind(12.0, 0.0))
-    assert code == 1
+    assert code == 1 and summary["ok"] is False
     for v in summary["vehicles"]:
+        assert v["docked"] is False
         kinds = [f["kind"] for f in v["failsafes"]]
         assert kinds == ["envelope"], v["failsafes"]
         assert "deg of tilt, beyond the tilt limit of 45 deg" in v["failsafes"][0]["detail"]

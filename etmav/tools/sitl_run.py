@@ -336,7 +336,9 @@ def summarise(
     planner = _planner_accounting(out) if opts.planner_process else None
     for e in vehicles:
         e["links"] = _vehicle_links(e, planner)
-    ok = all(e["exit_code"] == 0 and not e["failsafes"] for e in vehicles)
+        # exit 0 is the daemon's own verdict: within both tolerances at the scenario's end
+        e["docked"] = e["exit_code"] == 0 and not e["failsafes"]
+    ok = all(e["docked"] for e in vehicles)
     return {
         "duration_s": opts.duration_s,
         "wall_s": None,
@@ -347,6 +349,8 @@ def summarise(
         "channel": "radio" if opts.channel is not None else "ideal",
         "channel_config": None if opts.channel is None else dataclasses.asdict(opts.channel),
         "ok": ok,
+        "tolerance_m": scenario.tolerance_m,
+        "tolerance_m_s": scenario.tolerance_m_s,
         "world": world,
         "links": _run_links(vehicles),
         "max_queue_delay_s": max((e["links"]["max_queue_delay_s"] for e in vehicles), default=0.0),
