@@ -9,8 +9,6 @@ killed with SIGKILL leaves no simulator behind. A worker that does not stop on S
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import logging
 import multiprocessing
 import os
@@ -21,14 +19,13 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-from etmav.core.child import python_module
+from etmav.core.child import die_with_parent, python_module
 from etmav.core.clock import MonotonicClock
 from sim.config import SimConfig
 from sim.server import SimServer, default_processes
 
 __all__ = ["banner", "default_processes", "run_processes", "start_subprocess"]
 
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
 STOP_GRACE_S = 5.0
 WATCH_INTERVAL_S = 0.2
 
@@ -57,16 +54,6 @@ def banner(config: SimConfig, speed: float) -> str:
     return "; ".join(parts)
 
 
-def _die_with_parent() -> None:
-    """Linux: the kernel sends SIGTERM when the parent dies (prctl PR_SET_PDEATHSIG); elsewhere
-    the loop's parent check (:class:`~sim.server.SimServer` ``parent_pid``) does it alone."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
-
-
 def _worker(  # noqa: PLR0913 - a process entry point's arguments
     config: SimConfig,
     indices: list[int],
@@ -76,7 +63,7 @@ def _worker(  # noqa: PLR0913 - a process entry point's arguments
     results: Any = None,
 ) -> None:
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    _die_with_parent()
+    die_with_parent()  # the kernel's SIGTERM when the parent dies; the loop checks too
     server = SimServer(config, vehicle_indices=indices, speed=speed, parent_pid=parent_pid)
     signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
     signal.signal(signal.SIGINT, lambda *_: server.request_stop())

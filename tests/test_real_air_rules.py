@@ -91,8 +91,10 @@ def _swing(mon: OscillationMonitor, peaks: list[float]) -> str:
 
 
 def test_growing_swings_are_an_oscillation_and_settling_ones_are_not() -> None:
-    grow = _swing(OscillationMonitor(1.25, 0.5), [0.2, 0.3, 0.45, 0.7])
-    assert grow.startswith("the n velocity's swings grow: 0.20, 0.30, 0.45, ")  # mid-swing
+    grow = _swing(OscillationMonitor(1.25, 0.5), [0.3, 0.4, 0.55, 0.75])
+    assert grow.startswith("the n velocity's swings grow: 0.30, 0.40, 0.55, ")  # mid-swing
+    # a hover's wobble, then one planned move (a launch into a moving state): no oscillation
+    assert _swing(OscillationMonitor(1.25, 0.5), [0.06, 0.09, 0.15, 1.0]) == ""
     assert _swing(OscillationMonitor(1.25, 0.5), [1.0, 0.6, 0.4, 0.2, 0.1]) == ""
     # growing, but still slow (under oscillation_min_m_s): not yet
     assert _swing(OscillationMonitor(1.25, 0.5), [0.1, 0.15, 0.22, 0.33]) == ""

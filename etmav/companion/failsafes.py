@@ -85,7 +85,10 @@ class FailsafeMemory:
 class OscillationMonitor:
     """Growing swings of each axis' velocity: a swing is the largest |v| between two sign
     changes (with a dead band, so noise about zero makes none); ``growth`` each over the one
-    before, ``count`` in a row, the last faster than ``min_m_s``, is an oscillation that grows."""
+    before, ``count`` in a row, each at least half of ``min_m_s`` and the last faster than
+    it, is an oscillation that grows. (Without the floor on every swing, a hover's few cm/s
+    of wobble followed by one planned move, a launch into a moving state, read as growing:
+    seen in a 6 m/s wind, 0.06, 0.09, 0.15 then 1 m/s.)"""
 
     growth: float
     min_m_s: float
@@ -111,6 +114,7 @@ class OscillationMonitor:
             if (
                 len(last) == self.count
                 and last[-1] > self.min_m_s
+                and min(last) >= 0.5 * self.min_m_s
                 and all(b > self.growth * a for a, b in zip(last, last[1:], strict=False))
             ):
                 said = ", ".join(f"{x:.2f}" for x in last)

@@ -5,9 +5,25 @@ or ``sim``, a checkout or a results folder, would be imported instead)."""
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
+import signal
 import sys
+
+#: prctl's option that asks the kernel for a signal when the parent dies (linux/prctl.h).
+PR_SET_PDEATHSIG = 1
 
 
 def python_module(module: str, *args: str) -> list[str]:
     """The command line that runs ``python -m module args`` as a child of this process."""
     return [sys.executable, "-P", "-m", module, *args]
+
+
+def die_with_parent() -> None:
+    """In a child (``preexec_fn``, or its own start): Linux sends it SIGTERM when its parent
+    dies, whatever killed the parent (prctl PR_SET_PDEATHSIG). Elsewhere nothing: the child's
+    own parent check must do it."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)

@@ -48,7 +48,7 @@ from etmav.core.errors import ConfigError, EtmavError, options
 from etmav.core.files import write_text_atomic
 from etmav.core.scenario import read_scenario, with_world
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
-from etmav.tools.sitl_run import SitlOptions, fly_scenario
+from etmav.tools.sitl_run import SitlOptions, fly_scenario, stop_signals
 from etmav.tools.sitl_serial import configure_serial, fly_serial, serial_options
 
 
@@ -205,10 +205,11 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise EtmavError(f"cannot write into --out {out}: {exc.strerror or exc}") from exc
     wall = clock.MonotonicClock()
-    if line is None:
-        summary = fly_scenario(scenario, out, opts, source.text)
-    else:
-        summary = fly_serial(scenario, out, opts, line, source.text)
+    with stop_signals():  # SIGINT, SIGTERM, SIGHUP: every child stopped, the summary written
+        if line is None:
+            summary = fly_scenario(scenario, out, opts, source.text)
+        else:
+            summary = fly_serial(scenario, out, opts, line, source.text)
     summary["wall_s"] = wall.wall()
     text = json.dumps(summary, indent=1) + "\n"
     write_text_atomic(out / "summary.json", text)
@@ -225,6 +226,9 @@ def run(args: argparse.Namespace) -> int:
     for v in summary["vehicles"]:
         print(_line(v, opts.duration_s))
     print(f"wall {summary['wall_s']:.1f} s; wrote {out / 'summary.json'}")
+    if summary.get("interrupted"):
+        print(f"interrupted by {summary['interrupted']}: every process of the run stopped")
+        return EXIT_INTERRUPTED
     return exit_code([v["exit_code"] for v in summary["vehicles"]])
 
 

@@ -8,12 +8,15 @@ simulator, so that its first telemetry finds every socket open and read.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import select
 import signal
 import subprocess
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -21,7 +24,7 @@ from typing import IO, Any
 import yaml
 
 from etmav.core import clock
-from etmav.core.child import python_module
+from etmav.core.child import die_with_parent, python_module
 from etmav.core.config_reader import Reader, merge_mappings
 from etmav.core.errors import ConfigError, ParameterError, check_number
 from etmav.core.scenario import WORLD_SECTIONS, Scenario, VehicleSpec
@@ -166,8 +169,44 @@ def check_sim_config(cfg: dict[str, Any], scenario: Scenario) -> SimConfig:
         raise
 
 
+class RunInterrupted(Exception):  # noqa: N818 - a stop request, not an error
+    """SIGINT, SIGTERM or SIGHUP arrived while the run flew (``signal_name`` says which)."""
+
+    def __init__(self, signal_name: str) -> None:
+        self.signal_name = signal_name
+        super().__init__(signal_name)
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextlib.contextmanager
+def stop_signals() -> Iterator[None]:
+    """SIGINT, SIGTERM and SIGHUP become :class:`RunInterrupted`, once (a second signal while
+    the children are being stopped does not interrupt their stopping), the handlers before
+    restored afterwards. Only the main thread can take signals: elsewhere nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    raised: list[int] = []
+
+    def handler(signum: int, _frame: Any) -> None:
+        if not raised:
+            raised.append(signum)
+            raise RunInterrupted(signal.Signals(signum).name)
+
+    before = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+
+
 class Children:
-    """The run's child processes and their logs; :meth:`stop_all` leaves none behind."""
+    """The run's child processes and their logs; :meth:`stop_all` leaves none behind, and a
+    child outlives this process by no more than its SIGTERM handling (a daemon then lands its
+    vehicle in HOLD; :func:`~etmav.core.child.die_with_parent`)."""
 
     def __init__(self, out: Path) -> None:
         self.out = out
@@ -180,7 +219,12 @@ class Children:
         log = open(self.out / f"{name}.log", "wb")  # noqa: SIM115 - closed in stop_all
         self._logs.append(log)
         self.procs[name] = subprocess.Popen(
-            cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env, pass_fds=pass_fds
+            cmd,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=self.env,
+            pass_fds=pass_fds,
+            preexec_fn=die_with_parent,  # noqa: PLW1509 - no thread holds a lock here yet
         )
 
     def wait(self, name: str, timeout_s: float) -> int:
@@ -201,6 +245,14 @@ class Children:
             except subprocess.TimeoutExpired:
                 proc.kill()
         return proc.wait()
+
+    def collect(self, codes: dict[str, int | None], names: list[str]) -> None:
+        """The exit codes of the children ``names`` that were stopped before they were waited
+        for (an interrupted run: a daemon stopped by SIGTERM records its own exit 4)."""
+        for name in names:
+            proc = self.procs.get(name)
+            if codes.get(name) is None and proc is not None:
+                codes[name] = proc.returncode
 
     def stop_all(self) -> None:
         """The daemons first (SIGTERM lands a vehicle in HOLD: the simulator must still run,
@@ -319,9 +371,16 @@ def fly_scenario(
         since = clock.MonotonicClock()
         for v in scenario.vehicles:
             codes[v.name] = children.wait(v.name, budget - since.wall())
+    except RunInterrupted as exc:
+        interrupted: str | None = exc.signal_name
+    else:
+        interrupted = None
     finally:
         children.stop_all()  # the planner with the rest: it writes its accounting on SIGTERM
-    return summarise(scenario, out, opts, codes, world)
+    children.collect(codes, [v.name for v in scenario.vehicles])
+    summary = summarise(scenario, out, opts, codes, world)
+    summary["interrupted"] = interrupted
+    return summary
 
 
 def summarise(

@@ -32,6 +32,7 @@ from etmav.tools.sitl_run import (
     FLIGHT_MARGIN_S,
     READY_TIMEOUT_S,
     Children,
+    RunInterrupted,
     SitlOptions,
     _daemon_command,
     check_sim_config,
@@ -115,11 +116,17 @@ def fly_serial(
         since = clock.MonotonicClock()
         for v in scenario.vehicles:
             codes[v.name] = children.wait(v.name, budget - since.wall())
+    except RunInterrupted as exc:
+        interrupted: str | None = exc.signal_name
+    else:
+        interrupted = None
     finally:
         children.stop_all()
         reports = _read_reports(sim.stdout) if sim is not None else {}
         sim_log.close()
+    children.collect(codes, [v.name for v in scenario.vehicles])
     summary = summarise(scenario, out, opts, codes, world)
+    summary["interrupted"] = interrupted
     summary["serial"] = {"baud": line.baud, "corrupt": line.corrupt, "lines": {}}
     for i, v in enumerate(scenario.vehicles):
         summary["serial"]["lines"][v.name] = reports.get(i + 1)

@@ -1,0 +1,92 @@
+"""A run owns its processes: SIGINT, SIGTERM or SIGHUP to `etmav sitl` in the middle of a flight
+stops every process of the run (checked in the process table, by the run's process group),
+exits 4 as documented and writes a summary.json that says what happened."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from etmav.core.child import python_module
+from tests.conditions import wait_for
+
+pytestmark = pytest.mark.sitl
+
+
+def _group(pgid: int) -> list[int]:
+    """The live processes of process group ``pgid`` (zombies excluded)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            out.append(int(entry))
+    return out
+
+
+def _phase(progress: Path) -> str | None:
+    """The phase a daemon's progress file says (written whole: etmav.core.files)."""
+    try:
+        return str(json.loads(progress.read_text())["phase"])
+    except FileNotFoundError:
+        return None
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
+def test_a_stop_signal_leaves_no_process_and_a_summary(
+    sig: signal.Signals, tmp_path: Path, port_offset: int
+) -> None:
+    out = tmp_path / "out"
+    cmd = python_module("etmav", "sitl", "--out", str(out), "--speed", "2", "--no-plots")
+    cmd += ["--port-offset", str(port_offset)]
+    run = subprocess.Popen(  # its own process group: every process it starts is in it
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    try:
+        wait_for(lambda: _phase(out / "left.progress.json") == "flying", 90.0, "left flying")
+        assert len(_group(run.pid)) >= 4  # sitl, two daemons, the simulator (and its workers)
+        run.send_signal(sig)
+        code = run.wait(30.0)
+        wait_for(lambda: not _group(run.pid), 5.0, "every process of the run gone")
+    finally:
+        if run.poll() is None or _group(run.pid):
+            os.killpg(run.pid, signal.SIGKILL)
+        run.communicate()
+    assert code == 4, code
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] == sig.name and summary["ok"] is False
+    assert [v["exit_code"] for v in summary["vehicles"]] == [4, 4]  # each daemon's own verdict
+    assert not list(out.glob(".*.tmp")) and not list(out.glob("*.tmp"))
+
+
+def test_sys_executable_is_this_interpreter() -> None:  # the children run what the tests run
+    assert python_module("etmav")[0] == sys.executable
+
+
+def test_a_killed_run_leaves_no_process(tmp_path: Path, port_offset: int) -> None:
+    # SIGKILL cannot be handled: the children are told by the kernel (a parent-death signal)
+    out = tmp_path / "out"
+    cmd = python_module("etmav", "sitl", "--out", str(out), "--speed", "2", "--no-plots")
+    cmd += ["--port-offset", str(port_offset)]
+    run = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    try:
+        wait_for(lambda: _phase(out / "left.progress.json") == "flying", 90.0, "left flying")
+        run.kill()
+        run.wait(10.0)
+        wait_for(lambda: not _group(run.pid), 15.0, "every child of the killed run gone")
+    finally:
+        if _group(run.pid):
+            os.killpg(run.pid, signal.SIGKILL)
