@@ -24,7 +24,9 @@ setpoint:
                                 # thrust, PX4 closes it onboard (for links of 50 ms and more one
                                 # way; no rate feed-forward: attitude_lead_s)
   hover_thrust: autopilot       # MPC_THR_HOVER read from the autopilot, or a number in (0, 1)
-  attitude_gain_1_s: 12.0       # turns the thrust axis toward the planned one (0: feed-forward only)
+  attitude_gain_1_s: 8.0        # turns the thrust axis toward the planned one (0: feed-forward only);
+                                # closed over the link, so the rotors' lag is in the loop: at 12/s
+                                # it oscillated at 2 Hz with a motor time constant of 0.1 s
   yaw_gain_1_s: 2.0             # holds the heading
   rate_lead_s: 0.07             # rate feed-forward taken this far ahead (the rate loop's lag)
   thrust_lead_s: 0.04           # thrust magnitude taken this far ahead (the rotors' lag)
