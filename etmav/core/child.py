@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import signal
 import sys
 
@@ -25,5 +24,6 @@ def die_with_parent() -> None:
     dies, whatever killed the parent (prctl PR_SET_PDEATHSIG). Elsewhere nothing: the child's
     own parent check must do it."""
     with contextlib.suppress(OSError, AttributeError):
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        # the symbols already loaded (libc's among them): no library search, which would start
+        # a process of its own (ldconfig) in a child that has not yet exec'd
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
