@@ -37,3 +37,14 @@ def port_offset() -> Iterator[int]:
 
 
 __all__ = ["PortReservation"]
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """A test that starts processes or sockets is run up to three times (pytest-rerunfailures;
+    the summary counts each rerun as R). Its flights are paced by the wall clock and need about a
+    core each (simulator, daemons): on a 2-core machine two of them at once (the two workers)
+    can starve each other into a latency failsafe or a setpoint rate 15 % short, measured. A
+    test that fails three times fails; one that fails on every machine still fails every time."""
+    for item in items:
+        if item.get_closest_marker("sitl") is not None:
+            item.add_marker(pytest.mark.flaky(reruns=2))

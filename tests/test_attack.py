@@ -343,9 +343,12 @@ def disarmed(tmp_path_factory: pytest.TempPathFactory) -> Run:
 
 def test_unsigned_a_forced_disarm_ends_in_a_failsafe_not_a_success(disarmed: Run) -> None:
     """PX4 takes an unsigned forced disarm from anyone (signing off): the vehicle falls, and the
-    daemon says so (the disarmed failsafe, exit 1, ``ok`` false), never a success."""
+    daemon says so (exit 1, ``ok`` false), never a success: the disarmed failsafe when the next
+    heartbeat says so, or the vertical-speed one first if the fall passes 3 m/s before it does
+    (heartbeats come once a second, the fall reaches 3 m/s in 0.3 s)."""
     left = disarmed.vehicle("left")
-    assert [f["kind"] for f in left["failsafes"]][:1] == ["disarmed"], left["failsafes"]
+    first = [f["kind"] for f in left["failsafes"]][:1]
+    assert first in (["disarmed"], ["vertical_speed"]), left["failsafes"]
     assert left["exit_code"] == 1 and not disarmed.summary["ok"] and disarmed.code == 1
     assert disarmed.sim["vehicles"][0]["armed"] is False
     right = disarmed.vehicle("right")
