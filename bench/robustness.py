@@ -44,14 +44,10 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from noise_seeds import MOCAP_NOISE  # noqa: E402 - the motion-capture noise of that bench
+
 from etmav.core.ports import reserve_offset  # noqa: E402
 
-MOCAP_NOISE = {
-    "pos_std_m": 0.005,
-    "vel_std_m_s": 0.01,
-    "accel_std_m_s2": 0.05,
-    "gyro_std_rad_s": 0.002,
-}
 #: PX4 SIH's airframe (the simulator's default): mass, drag and motor lag the worlds scale.
 NOMINAL_MASS_KG = 1.0
 NOMINAL_DRAG_N_S_M = 1.0
