@@ -4,7 +4,7 @@ is an injected :class:`~sim.actuator.Actuator`, and everything said to the groun
 :class:`StatusText`. What the vehicle flies outside OFFBOARD is the
 :class:`~sim.navigator.Navigator`'s.
 
-Behaviour follows PX4's commander and failsafe framework as described in ``PX4.md``:
+Behaviour follows PX4's commander and failsafe framework, as in PX4's own source:
 
 - Boot mode HOLD. Disarmed: every supported mode is accepted. Armed: OFFBOARD only with a live
   setpoint signal (a SET_ATTITUDE_TARGET with thrust, or an accepted SET_POSITION_TARGET_*,
@@ -21,7 +21,7 @@ Behaviour follows PX4's commander and failsafe framework as described in ``PX4.m
   COM_FAIL_ACT_T <= 0.1 s, act at once without the Hold (as PX4's failsafe framework does).
 - Auto-disarm: COM_DISARM_LAND after landing (any mode), COM_DISARM_PRFLT after arming without
   take-off. PX4's land detector only reports "landed" about a second after arming
-  (:data:`LAND_DETECTOR_ARMING_DELAY_S`), which is why PX4.md measures 11 s for the 10 s default.
+  (:data:`LAND_DETECTOR_ARMING_DELAY_S`), so a real PX4 disarms after 11 s with the 10 s default.
 - STATUSTEXTs are PX4's own words, tab-terminated as PX4 sends every text that is also an event
   ("Arming denied: Resolve system health failures first", "Failsafe activated, entering Hold for
   5 seconds", ...). PX4 sends none for a mode change as such; the log here records every one.

@@ -32,7 +32,8 @@ ONBOARD_SEND_PORT = 14540
 GCS_BIND_PORT = 18570
 GCS_SEND_PORT = 14550
 
-# PX4's "onboard" profile defaults (Hz), as in PX4.md; HEARTBEAT is fixed at 1 Hz on every link.
+# PX4's "onboard" profile defaults (Hz), as its mavlink module sets them; HEARTBEAT: 1 Hz on every
+# link.
 ONBOARD_RATES_HZ: dict[str, float] = {
     "ATTITUDE": 100.0,
     "ATTITUDE_QUATERNION": 50.0,

@@ -1,6 +1,6 @@
 """Rotations of the simulator, in one place: quaternions, rotation matrices, ZYX Euler angles.
 
-Conventions (DESIGN.md): inertial NED, body FRD; a quaternion ``(w, x, y, z)`` (Hamilton) rotates
+Conventions (the project's): NED, body FRD; a quaternion ``(w, x, y, z)`` (Hamilton) rotates
 body vectors into NED, ``v_ned = R(q) v_frd``; Euler angles are PX4's ZYX (yaw about down, then
 pitch, then roll). ``tests/sim/test_sim_rotation.py`` checks every function here against
 ``scipy.spatial.transform.Rotation`` over a seeded random sweep.

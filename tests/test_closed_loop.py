@@ -16,7 +16,7 @@ from etmav.hybrid.closed_loop import I_TAU, I_X, ClosedLoop, Sinusoid, free_erro
 from etmav.tools.paper import run_paper
 
 X0 = (-0.2949, 0.1868, 0.1704)
-T_MIN = 1.619474  # Ruckig, REFERENCE.md
+T_MIN = 1.619474  # the minimum time, as Ruckig computes it
 
 
 @pytest.fixture(scope="module")

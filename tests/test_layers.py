@@ -1,4 +1,4 @@
-"""The layers of DESIGN.md hold: import-linter checks the contracts in pyproject.toml (pure
+"""The project's layers hold: import-linter checks the contracts in pyproject.toml (pure
 mathematics without I/O or clocks, the simulator apart from the controller, imports pointing
 downward only, and in etmav.companion only the daemon's shell importing a socket or a clock)."""
 

@@ -21,7 +21,7 @@ Q = np.diag([1.0, 1e-2, 1e-4])
 
 def test_gain_and_riccati_match_reference_and_python_control() -> None:
     g = lqr(A, B, Q, 1.0)
-    # REFERENCE.md's numbers (python-control)
+    # the paper's numbers, checked against python-control
     np.testing.assert_allclose(g.K, [[1.0, 2.003346, 2.001697]], atol=1e-6)
     np.testing.assert_allclose(
         g.P,

@@ -1,6 +1,6 @@
 # The paper's docking demonstration (figure 2), flown by two PX4 vehicles with the companion daemon:
 # `etmav sitl` starts the simulator and one `etmav fly` per vehicle.
-controller:                     # per axis: the paper's dual-mode MPC (REFERENCE.md)
+controller:                     # per axis: the paper's dual-mode MPC (its section V values)
   Q: [[1, 0, 0], [0, 1.0e-2, 0], [0, 0, 1.0e-4]]
   R: 1.0
   eps_bar: 0.1                  # U2 = {x'Px < eps_bar}

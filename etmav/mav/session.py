@@ -2,8 +2,8 @@
 
 A state holder with time passed in: :meth:`Px4Session.on_message` takes every received message,
 :meth:`Px4Session.poll` resends commands that have not been acknowledged. It sends through a
-callable, so tests can run it without sockets. The rules it follows are PX4's (see
-``shared/PX4.md``): COMMAND_ACK per command id, MAVSDK's 0.5 s x 4 retry schedule, custom_mode =
+callable, so tests can run it without sockets. The rules it follows are PX4's (its commander and
+MAVSDK's client): COMMAND_ACK per command id, MAVSDK's 0.5 s x 4 retry schedule, custom_mode =
 main << 16 | sub << 24, STATUSTEXT for every refusal.
 """
 

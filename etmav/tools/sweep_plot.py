@@ -6,7 +6,7 @@ messages per second (log scales). Rows: one per disturbance amplitude ρ (all ρ
 the sweep has more than ``MAX_RHO_ROWS``). In each panel: the points of every trigger kind (small
 markers), their medians (large markers; for the event trigger one per δ, joined into a curve),
 the periodic kinds' medians joined by a dashed line, and a black star at the median of the points
-with the paper's parameters (REFERENCE.md). Errors below ``FLOOR`` (zero up to rounding, e.g.
+with the paper's parameters (its section V). Errors below ``FLOOR`` (zero up to rounding, e.g.
 without disturbance) are drawn at the floor.
 """
 
@@ -23,7 +23,7 @@ from etmav.tools.sweep_space import TRIGGER_EVENT, period_of
 
 FLOOR = 1e-9
 MAX_RHO_ROWS = 4
-#: the paper's section V (REFERENCE.md): δ, τ̄, ε̄, ε, max jerk
+#: the paper's section V: δ, τ̄, ε̄, ε, max jerk
 PAPER = {"delta": 0.05, "tau_bar": 1.0, "eps_bar": 0.1, "eps": 0.05, "max_jerk": 1.0}
 _CLOSED_LOOP_PANELS = (
     ("max_tracking_error", r"max tracking error $\max_t\,|x - x^\star(\tau)|$"),

@@ -35,7 +35,8 @@ REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 245, 190  # MAVSDK's ground-station identity
 NAN = math.nan
 
-# PX4's "onboard" profile (PX4.md), plus the simulated GNSS at 5 Hz and the fixed 1 Hz heartbeat
+# PX4's "onboard" profile (its mavlink module's defaults), plus the simulated GNSS at 5 Hz and
+# the fixed 1 Hz heartbeat
 ONBOARD_HZ = {
     "ATTITUDE": 100,
     "ATTITUDE_QUATERNION": 50,

@@ -286,7 +286,7 @@ def test_statustexts_and_acks_in_px4s_words() -> None:
         assert _cmd(c, 176, 1, main, sub, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED
         assert texts()[-1] == text
     n = len(c.outbox)
-    assert _cmd(c, 176, 1, 99, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # (PX4.md)
+    assert _cmd(c, 176, 1, 99, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # (as PX4 answers)
     assert len(c.outbox) == n  # no words for it in PX4
     assert _cmd(c, 176, 1, 4, 3, t=0.0, st=st) == MAV_RESULT_ACCEPTED
     assert len(c.outbox) == n  # PX4 says nothing about a mode change itself
