@@ -48,7 +48,7 @@ from etmav.core.errors import ConfigError, EtmavError, options
 from etmav.core.files import write_text_atomic
 from etmav.core.scenario import read_scenario, with_world
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
-from etmav.tools.sitl_run import SitlOptions, fly_scenario, stop_signals
+from etmav.tools.sitl_run import RunInterrupted, SitlOptions, fly_scenario, stop_signals
 from etmav.tools.sitl_serial import configure_serial, fly_serial, serial_options
 
 
@@ -205,11 +205,15 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise EtmavError(f"cannot write into --out {out}: {exc.strerror or exc}") from exc
     wall = clock.MonotonicClock()
-    with stop_signals():  # SIGINT, SIGTERM, SIGHUP: every child stopped, the summary written
-        if line is None:
-            summary = fly_scenario(scenario, out, opts, source.text)
-        else:
-            summary = fly_serial(scenario, out, opts, line, source.text)
+    try:
+        with stop_signals():  # SIGINT, SIGTERM, SIGHUP: every child stopped, the summary written
+            if line is None:
+                summary = fly_scenario(scenario, out, opts, source.text)
+            else:
+                summary = fly_serial(scenario, out, opts, line, source.text)
+    except RunInterrupted as exc:  # before any child was started: nothing flown, nothing to say
+        print(f"interrupted by {exc.signal_name} before the flight started: nothing was flown")
+        return EXIT_INTERRUPTED
     summary["wall_s"] = wall.wall()
     text = json.dumps(summary, indent=1) + "\n"
     write_text_atomic(out / "summary.json", text)
