@@ -240,6 +240,7 @@ def test_the_daemons_refuse_replays_of_the_autopilots_other_link(signed: Run) ->
 
 def test_no_key_in_any_log_tlog_or_summary(signed: Run) -> None:
     keys = [read_key(signed.out / f"{n}.key", n) for n in NAMES]
+    keys.append(read_key(signed.out / "signing.key", "the run's secret"))
     for path in signed.out.iterdir():
         if path.suffix == ".key":
             assert path.stat().st_mode & 0o777 == 0o600

@@ -74,7 +74,10 @@ def _tlog_messages(path: Path) -> list[Any]:
 def docking_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("sitl")
     with reserve_offset(2) as ports:
-        cmd = _etmav("sitl", "--config", str(DOCKING), "--out", str(out), "--speed", str(SPEED))
+        # at the vehicles' own pace: the setpoint rate is measured in every second of this
+        # flight, and at twice the pace a daemon that loses the CPU for 80 ms on a loaded 2-core
+        # machine (another test's flight beside it) misses 8 setpoints of a second, measured
+        cmd = _etmav("sitl", "--config", str(DOCKING), "--out", str(out), "--speed", "1")
         cmd += ["--port-offset", str(ports.offset), "--seed", "3"]
         proc = subprocess.run(
             cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=180
@@ -178,6 +181,7 @@ class Flight:
         config: Path = DOCKING,
         noise: dict[str, float] | None = None,
         params: dict[str, float] | None = None,
+        speed: float = SPEED,
     ) -> None:
         self.out = tmp
         self._logs: list[Any] = []
@@ -185,7 +189,7 @@ class Flight:
         self.offset = self._ports.offset
         scenario = load_scenario(config).with_seed(seed)
         scenario = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
-        cfg = sim_config(scenario, speed=SPEED, ideal_rates=ideal)
+        cfg = sim_config(scenario, speed=speed, ideal_rates=ideal)
         if noise is not None:
             cfg.setdefault("physics", {})["noise"] = dict(noise)
         if params is not None:
@@ -203,7 +207,7 @@ class Flight:
             "--out",
             str(tmp),
             "--speed",
-            str(SPEED),
+            str(speed),
             "--seed",
             str(seed),
             "--duration",
@@ -305,7 +309,9 @@ def flight(tmp_path: Path) -> Iterator[Any]:
 
 
 def test_ideal_rate_loop_follows_the_triple_integrator(flight: Any) -> None:
-    f = flight(ideal=True, duration=8.0, seed=5)
+    # the vehicles' own pace: the open-loop arc is as exact as its setpoints are on time (at
+    # twice the pace, with another flight beside it on 2 cores: 1.4 and 2.2 cm measured)
+    f = flight(ideal=True, duration=8.0, seed=5, speed=1.0)
     code, res = f.result()
     assert code == 0, (f.out / "daemon.out").read_text()
     first = res["first_plan"]

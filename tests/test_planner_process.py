@@ -23,6 +23,7 @@ import pytest
 
 from etmav.core.ports import reserve_offset
 from etmav.core.scenario import load_scenario
+from etmav.mav.signing import derive_key, read_key
 from etmav.tools.sitl_run import PLANNER_PORT
 from tests.conditions import wait_for
 
@@ -56,9 +57,11 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_planner_process_docks_and_both_ends_count_alike(tmp_path: Path) -> None:
+    """Signed: the plan links with the run's secret (the planner's), each autopilot link with
+    its vehicle's own key derived from it."""
     with reserve_offset(2) as ports:
         proc = subprocess.run(
-            _sitl(tmp_path, ports.offset, "--planner-process"),
+            _sitl(tmp_path, ports.offset, "--planner-process", "--signing"),
             check=False,
             cwd=REPO,
             capture_output=True,
@@ -88,6 +91,15 @@ def test_planner_process_docks_and_both_ends_count_alike(tmp_path: Path) -> None
         assert min(int(r["wire_bytes"]) for r in mine) > 12
         assert links["setpoint"]["messages"] == v["setpoints_sent"]
     assert len(rows) == summary["links"]["plan"]["messages"]
+    secret = read_key(tmp_path / "signing.key", "secret")
+    keys = {
+        v["name"]: read_key(tmp_path / f"{v['name']}.key", v["name"]) for v in summary["vehicles"]
+    }
+    assert keys == {name: derive_key(secret, name) for name in keys}
+    assert len(set(keys.values()) | {secret}) == len(keys) + 1
+    for v in summary["vehicles"]:  # every autopilot frame verified with the vehicle's own key
+        link = v["details"]["link"]
+        assert link["signing"] is True and link["signed_in"] > 500, link
 
 
 def test_planner_killed_mid_flight_the_vehicles_hold_with_lqr(tmp_path: Path) -> None:

@@ -30,7 +30,9 @@ pytestmark = [pytest.mark.sitl]
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKING = REPO / "configs" / "docking.yaml"
-SPEED = 2.0
+#: the vehicles' own pace: MAVProxy forwards every frame in Python, and at twice the pace, beside
+#: another test's flight on 2 cores, it lost half of them (measured)
+SPEED = 1.0
 GCS = (250, 190)  # the other client: a ground station's component id, a system id of its own
 OWN = (1, 191)  # the daemon: the vehicle's system id and MAV_COMP_ID_ONBOARD_COMPUTER
 #: COMMAND_LONGs of the other client, in turn (SET_MESSAGE_INTERVAL of a stream the daemon turns

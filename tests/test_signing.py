@@ -16,7 +16,15 @@ from pymavlink.dialects.v20 import common as mavlink2
 from etmav.core.errors import ConfigError
 from etmav.mav import wire
 from etmav.mav.link import Link
-from etmav.mav.signing import Verifier, follow_clock, read_key, sign_with, timestamp, write_key
+from etmav.mav.signing import (
+    Verifier,
+    derive_key,
+    follow_clock,
+    read_key,
+    sign_with,
+    timestamp,
+    write_key,
+)
 
 KEY = bytes(range(32))
 
@@ -172,3 +180,35 @@ def test_a_link_quiet_for_a_minute_is_taken_by_an_autopilot_started_again() -> N
     assert _stamp(heartbeat) > _stamp(after) >= timestamp(now[0])
     link.close()
     peer.close()
+
+
+def test_derived_keys_are_the_vehicles_own_and_one_opens_no_other_link() -> None:
+    left, right = derive_key(KEY, "left"), derive_key(KEY, "right")
+    assert left == derive_key(KEY, "left") and len({left, right, KEY}) == 3
+    assert derive_key(bytes(32), "left") != left  # the secret matters, not only the name
+    now = time.time()
+    frames = [_frame(_signer(left, now), k) for k in range(3)]
+    at_right = Verifier(right, now)
+    assert not any(at_right.check(f) for f in frames) and at_right.bad == 3
+    assert all(Verifier(left, now).check(f) for f in frames[:1])
+    with pytest.raises(ValueError, match="32 bytes"):
+        derive_key(b"short", "left")
+
+
+def test_keygen_derives_a_vehicles_key_from_the_fleets_secret(tmp_path: Path) -> None:
+    import argparse
+
+    from etmav.tools import keygen
+
+    secret = tmp_path / "fleet.secret"
+    write_key(secret, KEY)
+    args = argparse.Namespace(
+        file=str(tmp_path / "left.key"), force=False, secret=str(secret), vehicle="left"
+    )
+    assert keygen.run(args) == 0
+    assert read_key(tmp_path / "left.key", "k") == derive_key(KEY, "left")
+    with pytest.raises(ConfigError, match="exists"):
+        keygen.run(args)
+    lone = argparse.Namespace(file=str(tmp_path / "x.key"), force=False, secret=None, vehicle="x")
+    with pytest.raises(ConfigError, match="--from.*must be given with --vehicle"):
+        keygen.run(lone)

@@ -43,6 +43,19 @@ def _phase(progress: Path) -> str | None:
         return None
 
 
+def _wait_flying(out: Path, run: subprocess.Popen[bytes]) -> None:
+    """Until left flies; a run that ended or a flight that failed before fails the test at once
+    (not after the whole timeout), naming the phase it reached."""
+    ended = ("failed", "done")
+    wait_for(
+        lambda: _phase(out / "left.progress.json") in ("flying", *ended) or run.poll() is not None,
+        90.0,
+        "left flying",
+    )
+    phase = _phase(out / "left.progress.json")
+    assert phase == "flying" and run.poll() is None, (phase, run.poll())
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_a_stop_signal_leaves_no_process_and_a_summary(
     sig: signal.Signals, tmp_path: Path, port_offset: int
@@ -54,7 +67,7 @@ def test_a_stop_signal_leaves_no_process_and_a_summary(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
     try:
-        wait_for(lambda: _phase(out / "left.progress.json") == "flying", 90.0, "left flying")
+        _wait_flying(out, run)
         assert len(_group(run.pid)) >= 4  # sitl, two daemons, the simulator (and its workers)
         run.send_signal(sig)
         code = run.wait(30.0)
@@ -83,7 +96,7 @@ def test_a_killed_run_leaves_no_process(tmp_path: Path, port_offset: int) -> Non
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )
     try:
-        wait_for(lambda: _phase(out / "left.progress.json") == "flying", 90.0, "left flying")
+        _wait_flying(out, run)
         run.kill()
         run.wait(10.0)
         wait_for(lambda: not _group(run.pid), 15.0, "every child of the killed run gone")

@@ -66,6 +66,23 @@ def write_key(path: str | Path, key: bytes | None = None) -> bytes:
     return key
 
 
+#: What :func:`derive_key` mixes into a vehicle's key besides the secret and the name.
+DERIVATION_LABEL = b"etmav vehicle signing key v1\x00"
+
+
+def derive_key(secret: bytes, vehicle: str) -> bytes:
+    """The signing key of one vehicle's link, derived from a shared secret and the vehicle's
+    name: HMAC-SHA256(secret, label + name). Every vehicle's autopilot and companion share their
+    own key, so that one vehicle's genuine frames fail their signature at any other (one key for
+    all would make them one stream, where one companion's frames replayed into the other
+    vehicle are accepted and lock its own companion out as a replayer)."""
+    if len(secret) != KEY_BYTES:
+        raise ValueError(f"a signing secret has {KEY_BYTES} bytes, got {len(secret)}")
+    if not vehicle:
+        raise ValueError("a vehicle name to derive a key for must not be empty")
+    return hmac.new(secret, DERIVATION_LABEL + vehicle.encode(), hashlib.sha256).digest()
+
+
 def read_key(path: str | Path, option: str) -> bytes:
     """The key in ``path`` (64 hex digits); errors name ``option``, never the key."""
     p = Path(path)

@@ -103,12 +103,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "MAV_COMP_ID_ONBOARD_COMPUTER; 192..194 for a second to fourth onboard computer on the "
         "same vehicle); never 1, the autopilot's",
     )
-    link.add_argument(
-        "--signing-key",
-        metavar="FILE",
-        help="sign with this key and accept only frames signed with it (etmav keygen); "
-        "overrides session.signing.key_file",
-    )
+    _configure_keys(link)
     link.add_argument(
         "--planner",
         metavar="URL",
@@ -124,6 +119,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     _configure_what(parser)
     _configure_process(parser)
+
+
+def _configure_keys(link: Any) -> None:
+    link.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="sign with this key and accept only frames signed with it (etmav keygen); "
+        "overrides session.signing.key_file",
+    )
+    link.add_argument(
+        "--plan-signing-key",
+        metavar="FILE",
+        help="sign the plan link (--planner) with this key instead of the autopilot link's: "
+        "the planner's, shared by every vehicle's daemon (their streams differ by system id) "
+        "while each autopilot link has its own",
+    )
 
 
 def _configure_what(parser: argparse.ArgumentParser) -> None:
@@ -219,7 +230,10 @@ def run(args: argparse.Namespace) -> int:
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     signing = _signing(cfg, args.signing_key)
     try:
-        plan_link = _plan_link(args.planner, sysid, cfg, signing)
+        plan_signing = signing
+        if args.plan_signing_key is not None:
+            plan_signing = (read_key(args.plan_signing_key, "--plan-signing-key"), 1, wall_time())
+        plan_link = _plan_link(args.planner, sysid, cfg, plan_signing)
         link = Link(
             args.connect,
             system_id=args.source_system,

@@ -1,11 +1,16 @@
 """Make a MAVLink 2 signing key: 32 random bytes as 64 hex digits in FILE, readable by its owner
-only (mode 0600).
+only (mode 0600); or, with ``--from SECRET --vehicle NAME``, the key of one vehicle derived from a
+shared secret (HMAC-SHA256 of the secret and the name), so that every vehicle's link has its own
+key while one secret is kept.
 
-    etmav keygen vehicle.key
-    etmav fly --signing-key vehicle.key ...      # or session.signing.key_file in the config
-    etmav sim --signing-key vehicle.key          # the simulator signs and checks with it too
+    etmav keygen fleet.secret                                       # once, for the fleet
+    etmav keygen left.key --from fleet.secret --vehicle left       # for left's PX4 and companion
+    etmav fly --signing-key left.key ...         # or session.signing.key_file in the config
+    etmav sim --signing-key left.key             # the simulator signs and checks with it too
 
-The key itself is never printed, logged or written anywhere else.
+Give each vehicle its own key (derived or random): with one key for all, one companion's genuine
+frames replayed into another vehicle are accepted there. The key itself is never printed, logged
+or written anywhere else.
 """
 
 from __future__ import annotations
@@ -14,21 +19,39 @@ import argparse
 from pathlib import Path
 
 from etmav.core.errors import ConfigError, EtmavError
-from etmav.mav.signing import write_key
+from etmav.mav.signing import derive_key, read_key, write_key
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE", help="where to write the key")
     parser.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    parser.add_argument(
+        "--from",
+        dest="secret",
+        metavar="SECRET",
+        help="derive the key from this key file (a fleet's shared secret) and --vehicle",
+    )
+    parser.add_argument("--vehicle", metavar="NAME", help="the vehicle whose key is derived")
 
 
 def run(args: argparse.Namespace) -> int:
     path = Path(args.file)
     if path.exists() and not args.force:
         raise ConfigError("FILE", f"{path} exists; pass --force to replace it")
+    if (args.secret is None) != (args.vehicle is None):
+        given, missing = (
+            ("--from", "--vehicle") if args.vehicle is None else ("--vehicle", "--from")
+        )
+        raise ConfigError(missing, f"must be given with {given} (a derived key needs both)")
+    key = None
+    if args.secret is not None:
+        if not args.vehicle:
+            raise ConfigError("--vehicle", "must not be empty")
+        key = derive_key(read_key(args.secret, "--from"), args.vehicle)
     try:
-        write_key(path)
+        write_key(path, key)
     except OSError as exc:
         raise EtmavError(f"cannot write {path}: {exc.strerror or exc}") from exc
-    print(f"wrote a signing key to {path} (mode 0600)")
+    how = "a signing key" if key is None else f"{args.vehicle}'s signing key"
+    print(f"wrote {how} to {path} (mode 0600)")
     return 0

@@ -46,10 +46,10 @@ from etmav.core.config_reader import merge_mappings, parse_yaml
 from etmav.core.defaults import resolve
 from etmav.core.errors import ConfigError, EtmavError, options
 from etmav.core.files import write_text_atomic
-from etmav.core.scenario import read_scenario, with_world
+from etmav.core.scenario import Scenario, read_scenario, with_world
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
 from etmav.tools.sitl_run import RunInterrupted, SitlOptions, fly_scenario, stop_signals
-from etmav.tools.sitl_serial import configure_serial, fly_serial, serial_options
+from etmav.tools.sitl_serial import SerialOptions, configure_serial, fly_serial, serial_options
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -158,11 +158,15 @@ def _configure_signing(group: Any) -> None:
     group.add_argument(
         "--signing",
         action="store_true",
-        help="fly signed (MAV_SIGN_CFG 1): a new key (etmav keygen's, mode 0600) per vehicle in "
-        "OUT/NAME.key for it and its daemon (one OUT/signing.key for all with a planner process)",
+        help="fly signed (MAV_SIGN_CFG 1): a new secret in OUT/signing.key (mode 0600) and, "
+        "derived from it and the vehicle's name (etmav keygen --from), each vehicle's own key in "
+        "OUT/NAME.key for its autopilot and its daemon; the planner process and the plan links "
+        "sign with the secret",
     )
     group.add_argument(
-        "--signing-key", metavar="FILE", help="fly signed with this key file, one for all"
+        "--signing-key",
+        metavar="FILE",
+        help="fly signed with this secret (the vehicles' keys derived from it, as --signing)",
     )
     group.add_argument(
         "--gcs-link",
@@ -171,9 +175,11 @@ def _configure_signing(group: Any) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
-    source = resolve(args.config)
-    scenario = read_scenario(source.reader())
+def _read_options(
+    args: argparse.Namespace, scenario: Scenario
+) -> tuple[Scenario, SitlOptions, SerialOptions | None]:
+    """The scenario with the command line's seed and world, the run's options and the serial
+    line, each bad value named by its option."""
     names = {"seed": "--seed", "duration_s": "--duration", "speed": "--speed"}
     opts_names = {"port_offset": "--port-offset", "external_planner": "--planner"}
     opts_names |= {"serial": "--serial", "baud": "--baud", "corrupt": "--serial-corrupt"}
@@ -197,13 +203,24 @@ def run(args: argparse.Namespace) -> int:
             gcs_link=args.gcs_link,
         )
         line = serial_options(args)
-    out = Path(args.out)
+    return scenario, opts, line
+
+
+def _prepare_out(out: Path, vehicles: list[str]) -> None:
+    """OUT made, and an earlier run's results in it removed (never read as this run's)."""
     try:
         out.mkdir(parents=True, exist_ok=True)
-        for name in result_names([v.name for v in scenario.vehicles]):
-            (out / name).unlink(missing_ok=True)  # an earlier run's: never read as this one's
+        for name in result_names(vehicles):
+            (out / name).unlink(missing_ok=True)
     except OSError as exc:
         raise EtmavError(f"cannot write into --out {out}: {exc.strerror or exc}") from exc
+
+
+def run(args: argparse.Namespace) -> int:
+    source = resolve(args.config)
+    scenario, opts, line = _read_options(args, read_scenario(source.reader()))
+    out = Path(args.out)
+    _prepare_out(out, [v.name for v in scenario.vehicles])
     wall = clock.MonotonicClock()
     try:
         with stop_signals():  # SIGINT, SIGTERM, SIGHUP: every child stopped, the summary written

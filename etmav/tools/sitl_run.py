@@ -28,7 +28,7 @@ from etmav.core.child import die_with_parent, python_module
 from etmav.core.config_reader import Reader, merge_mappings
 from etmav.core.errors import ConfigError, ParameterError, check_number
 from etmav.core.scenario import WORLD_SECTIONS, Scenario, VehicleSpec
-from etmav.mav.signing import read_key, write_key
+from etmav.mav.signing import derive_key, read_key, write_key
 from etmav.mav.url import parse_url
 from etmav.scheduler.channel import ChannelConfig
 from sim.config import SimConfig, parse_config, world_record
@@ -307,27 +307,37 @@ def _wait_ready(fds: list[int], timeout_s: float) -> None:
             os.close(fd)
 
 
-def _signing_keys(scenario: Scenario, out: Path, opts: SitlOptions) -> list[str]:
-    """Every vehicle's key file (none: unsigned): ``opts.signing_key`` for all, one key for all
-    in ``out`` with a planner process (it holds one key), else a new key per vehicle in ``out``
-    (``NAME.key``): companions that share a key and their ids are one stream to every vehicle,
-    so that one's frames replayed into another would be taken there (and could lock it out)."""
+@dataclass(frozen=True)
+class SigningFiles:
+    """The key files of a signed run: each vehicle's own (``OUT/NAME.key``, for its simulated
+    autopilot and its daemon) and the shared secret they are derived from (the planner's, for
+    the plan link); no vehicle's key opens another vehicle's link."""
+
+    vehicles: list[str]
+    secret: str
+
+
+def _signing_keys(scenario: Scenario, out: Path, opts: SitlOptions) -> SigningFiles | None:
+    """A signed run's keys (None: unsigned): the secret is ``opts.signing_key`` or a new one in
+    ``OUT/signing.key``; every vehicle's key is derived from it and its name (etmav keygen
+    --from), so that companions never share a stream: with one key for all, one companion's
+    genuine frames replayed into the other vehicle were accepted and locked its own out."""
     if not opts.signing:
-        return []
+        return None
     if opts.signing_key is not None:
-        read_key(opts.signing_key, "--signing-key")  # a bad key file stops the run here
-        return [opts.signing_key] * len(scenario.vehicles)
-    if opts.planner_process:
-        write_key(out / "signing.key")
-        return [str(out / "signing.key")] * len(scenario.vehicles)
+        secret = read_key(opts.signing_key, "--signing-key")  # a bad key file stops the run here
+        secret_path = opts.signing_key
+    else:
+        secret_path = str(out / "signing.key")
+        secret = write_key(secret_path)
     paths = [out / f"{v.name}.key" for v in scenario.vehicles]
-    for path in paths:
-        write_key(path)
-    return [str(path) for path in paths]
+    for v, path in zip(scenario.vehicles, paths, strict=True):
+        write_key(path, derive_key(secret, v.name))
+    return SigningFiles([str(p) for p in paths], secret_path)
 
 
-def _key_args(keys: list[str]) -> list[str]:
-    return [a for k in keys for a in ("--signing-key", k)]
+def _key_args(keys: list[str], option: str = "--signing-key") -> list[str]:
+    return [a for k in keys for a in (option, k)]
 
 
 def fly_scenario(
@@ -340,7 +350,9 @@ def fly_scenario(
     cfg = sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates)
     world = world_record(check_sim_config(cfg, scenario))
     sim_yaml.write_text(yaml.safe_dump(cfg))
-    keys = _signing_keys(scenario, out, opts)
+    signed = _signing_keys(scenario, out, opts)
+    keys = [] if signed is None else signed.vehicles
+    secret = [] if signed is None else [signed.secret]
     children = Children(out)
     codes: dict[str, int | None] = {}
     try:
@@ -348,7 +360,7 @@ def fly_scenario(
             r, w = os.pipe()
             children.start(
                 "planner",
-                _planner_command(config, out, opts) + ["--ready-fd", str(w), *_key_args(keys[:1])],
+                _planner_command(config, out, opts) + ["--ready-fd", str(w), *_key_args(secret)],
                 pass_fds=(w,),
             )
             os.close(w)
@@ -358,6 +370,8 @@ def fly_scenario(
             r, w = os.pipe()
             cmd = _daemon_command(v, i, config, out, opts, scenario.seed) + ["--ready-fd", str(w)]
             cmd += _key_args(keys[i : i + 1])
+            if opts.planner_process:  # the plan link: the planner's key, not the vehicle's
+                cmd += _key_args(secret, "--plan-signing-key")
             children.start(v.name, cmd, pass_fds=(w,))
             os.close(w)
             ready.append(r)

@@ -286,22 +286,32 @@ def test_one_key_per_vehicle_and_another_vehicles_frames_are_wrongly_signed(
 
 
 def test_etmav_sitl_gives_every_vehicle_a_key_of_its_own(tmp_path: Path) -> None:
-    """``etmav sitl --signing``: a new key per vehicle, mode 0600 (companions that share a key
-    and their ids would be one stream to every vehicle); one for all with a planner process
-    (it holds one key) or a key file given."""
+    """``etmav sitl --signing``: a new secret and, derived from it and the vehicle's name, a key
+    per vehicle, mode 0600 (companions that share a key and their ids would be one stream to
+    every vehicle); the same with a planner process (it and the plan links hold the secret) or a
+    secret given."""
     from etmav.core.scenario import load_scenario
+    from etmav.mav.signing import derive_key
     from etmav.tools.sitl_run import SitlOptions, _signing_keys
 
     scenario = load_scenario(REPO / "configs" / "docking.yaml")
-    assert _signing_keys(scenario, tmp_path, SitlOptions()) == []
-    files = _signing_keys(scenario, tmp_path, SitlOptions(signing=True))
-    assert files == [str(tmp_path / f"{v.name}.key") for v in scenario.vehicles]
-    keys = {read_key(f, "x") for f in files}
-    assert len(keys) == len(files) == 2
-    assert all(Path(f).stat().st_mode & 0o777 == 0o600 for f in files)
-    shared = _signing_keys(scenario, tmp_path, SitlOptions(signing=True, planner_process=True))
-    assert shared == [str(tmp_path / "signing.key")] * 2
-    given = _signing_keys(scenario, tmp_path, SitlOptions(signing=True, signing_key=files[0]))
-    assert given == [files[0]] * 2
+    assert _signing_keys(scenario, tmp_path, SitlOptions()) is None
+    for planner in (False, True):
+        out = tmp_path / str(planner)
+        out.mkdir()
+        files = _signing_keys(scenario, out, SitlOptions(signing=True, planner_process=planner))
+        assert files is not None and files.secret == str(out / "signing.key")
+        assert files.vehicles == [str(out / f"{v.name}.key") for v in scenario.vehicles]
+        secret = read_key(files.secret, "secret")
+        keys = [read_key(f, "x") for f in files.vehicles]
+        assert keys == [derive_key(secret, v.name) for v in scenario.vehicles]
+        assert len({*keys, secret}) == 3
+        assert all(Path(f).stat().st_mode & 0o777 == 0o600 for f in [*files.vehicles, files.secret])
+    given_dir = tmp_path / "given"
+    given_dir.mkdir()
+    secret_file = str(tmp_path / "False" / "signing.key")
+    given = _signing_keys(scenario, given_dir, SitlOptions(signing=True, signing_key=secret_file))
+    assert given is not None and given.secret == secret_file
+    assert read_key(given.vehicles[0], "x") == read_key(tmp_path / "False" / "left.key", "x")
     with pytest.raises(ConfigError, match="--signing-key"):
         _signing_keys(scenario, tmp_path, SitlOptions(signing=True, signing_key="/nonexistent"))
