@@ -59,6 +59,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="simulated time runs F times faster than wall time (config: run.speed, default 1)",
     )
     parser.add_argument("--seed", type=int, metavar="S", help="random seed (noise, wind, faults)")
+    parser.add_argument(
+        "--uid",
+        metavar="HEX",
+        help="this run's id, up to 14 hex digits: every vehicle's AUTOPILOT_VERSION uid is it "
+        "with the system id in the low byte (etmav sitl gives one, and its daemons fly only a "
+        "simulator that reports it)",
+    )
     _configure_links(parser)
     parser.add_argument(
         "--param",
@@ -183,7 +190,20 @@ def _run_changes(args: argparse.Namespace) -> dict[str, object]:
         changes["seed"] = args.seed
     if args.host is not None:
         changes["host"] = args.host
+    if args.uid is not None:
+        changes["run_uid"] = parse_run_uid(args.uid, "--uid")
     return changes
+
+
+def parse_run_uid(text: str, option: str) -> int:
+    """A run id: 1 to 14 hex digits, not zero."""
+    try:
+        value = int(text, 16)
+    except ValueError:
+        value = -1
+    if not 0 < value < 1 << 56:
+        raise ConfigError(option, f"must be 1 to 14 hex digits, not zero, got {text!r}")
+    return value
 
 
 def _link_changes(args: argparse.Namespace, cfg: SimConfig) -> dict[str, object]:
@@ -238,7 +258,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             server = SimServer(cfg, transport_for=_serial_transports(args, cfg))
         except OSError as exc:
-            print(f"sim: cannot open the simulator's links: {exc}", file=sys.stderr)
+            print(f"sim: cannot open the simulator's links: {exc.strerror or exc}", file=sys.stderr)
             return 1
         log.info("%s", banner(cfg, cfg.speed))
         return _run_here(server, stop, args.summary, serial=args.serial is not None)

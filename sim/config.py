@@ -142,6 +142,8 @@ class SimConfig:
     vehicles: int = 1
     speed: float = 1.0
     seed: int = 0
+    #: the run's own id (56 bits, ``--uid``): every vehicle's AUTOPILOT_VERSION uid carries it
+    run_uid: int | None = None
 
     def spawn_for(self, index: int) -> SpawnConfig:
         """The configured spawn of vehicle ``index``; beyond the list, a row along east."""

@@ -15,6 +15,7 @@ import os
 import queue
 import signal
 import subprocess
+import sys
 import threading
 from collections.abc import Sequence
 from typing import Any
@@ -64,7 +65,11 @@ def _worker(  # noqa: PLR0913 - a process entry point's arguments
 ) -> None:
     logging.basicConfig(level=log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     die_with_parent()  # the kernel's SIGTERM when the parent dies; the loop checks too
-    server = SimServer(config, vehicle_indices=indices, speed=speed, parent_pid=parent_pid)
+    try:
+        server = SimServer(config, vehicle_indices=indices, speed=speed, parent_pid=parent_pid)
+    except OSError as exc:  # one line, as in one process (a traceback hid the port)
+        print(f"sim: cannot open the simulator's links: {exc.strerror or exc}", file=sys.stderr)
+        raise SystemExit(1) from None
     signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
     signal.signal(signal.SIGINT, lambda *_: server.request_stop())
     try:

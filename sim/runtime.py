@@ -25,6 +25,7 @@ from sim.mav.endpoint import VehicleEndpoint
 from sim.mav.link import Link, Transport, UdpTransport
 from sim.mav.link_signing import VehicleSigning
 from sim.mav.serial_link import stream_rate_scale
+from sim.mav.telemetry import autopilot_uid
 from sim.mission import MissionStore
 from sim.params import ParamStore
 from sim.sim_time import TIME_TOLERANCE_S, is_due
@@ -108,6 +109,7 @@ class VehicleRuntime:
             name=self.name,
             mission=self.mission,
             signing=self.signing,
+            uid=autopilot_uid(cfg.run_uid, self.system_id),
         )
         if spawn.airborne:
             st = self.vehicle.state

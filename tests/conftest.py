@@ -48,3 +48,15 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if item.get_closest_marker("sitl") is not None:
             item.add_marker(pytest.mark.flaky(reruns=2))
+        if _uses_a_module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
+def _uses_a_module_fixture(item: pytest.Item) -> bool:
+    """Whether a test shares a fixture with its module (a flight flown once for all its tests):
+    with ``--dist loadgroup`` the tests that share one run on one worker, so that the flight is
+    flown once, while every other test goes to whichever worker is free (the load balances)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(d.scope == "module" for defs in info.name2fixturedefs.values() for d in defs)

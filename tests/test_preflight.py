@@ -24,14 +24,13 @@ from etmav.companion.preflight import (
     PREFLIGHT_WAIT_S,
     STREAM_REQUESTS,
     Checklist,
-    Preflight,
     PreflightLimits,
     PreflightObservation,
     Status,
     StreamFigure,
-    StreamMeter,
     checklist,
 )
+from etmav.companion.preflight_feed import Preflight, StreamMeter
 from etmav.core.clock import ManualClock
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.scenario import DaemonTarget
@@ -396,3 +395,20 @@ def test_stream_requests_queue_newest_first_and_asked_again_at_the_head() -> Non
     assert a.accepted and d.accepted and c.accepted
     asked = [(m.param1, m.param2) for m in sent if m.get_type() == "COMMAND_LONG"]
     assert asked == [(32.0, 2e4), (31.0, 4e4), (32.0, 1e5)]  # b never went out
+
+
+def test_the_identity_line_is_there_only_when_an_autopilot_uid_is_expected() -> None:
+    """``--autopilot-uid`` (``etmav sitl`` gives one per run): waited for until AUTOPILOT_VERSION
+    came, refused when it is another autopilot's (a simulator left over on the same ports)."""
+    assert "identity" not in [c.item for c in checklist(GOOD, LIM).lines]
+    expected = dataclasses.replace(GOOD, expected_uid=0xABC01)
+    assert _line(checklist(expected, LIM), "identity")[0] == Status.WAIT
+    mine = dataclasses.replace(expected, autopilot_uid=0xABC01)
+    assert _line(checklist(mine, LIM), "identity") == (
+        Status.PASS,
+        "uid 0x00000000000abc01, as expected",
+    )
+    other = checklist(dataclasses.replace(expected, autopilot_uid=0x53494D0000000001), LIM)
+    status, words = _line(other, "identity")
+    assert status == Status.FAIL and not other.passed
+    assert "0x53494d0000000001 is not 0x00000000000abc01" in words and "left over" in words

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from etmav.core.child import python_module
+from etmav.core.ports import udp_port_holder
 from tests.conditions import wait_for
 
 pytestmark = pytest.mark.sitl
@@ -103,3 +104,37 @@ def test_a_killed_run_leaves_no_process(tmp_path: Path, port_offset: int) -> Non
     finally:
         if _group(run.pid):
             os.killpg(run.pid, signal.SIGKILL)
+
+
+def test_a_leftover_simulator_on_the_ports_ends_the_run_at_once_naming_it(
+    tmp_path: Path, port_offset: int
+) -> None:
+    """Another simulator already holds the run's ports: the run starts nothing and ends at once
+    with exit 1 and one line naming the port and the process holding it (a multiprocessing
+    worker by its parent), never a flight of the leftover reported as a success."""
+    leftover = subprocess.Popen(
+        python_module("sim", "--vehicles", "2", "--port-offset", str(port_offset), "--no-gcs"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    port = 14580 + port_offset  # the simulator's onboard link of vehicle 1
+    try:
+        wait_for(lambda: udp_port_holder(port) is not None, 30.0, "the leftover bound")
+        out = tmp_path / "out"
+        cmd = python_module("etmav", "sitl", "--out", str(out), "--speed", "2", "--no-plots")
+        proc = subprocess.run(
+            [*cmd, "--port-offset", str(port_offset)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+    finally:
+        os.killpg(leftover.pid, signal.SIGKILL)
+        leftover.wait()
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    (line,) = proc.stderr.splitlines()
+    assert f"127.0.0.1:{port} is held by pid " in line, line
+    assert f"a worker of pid {leftover.pid}: " in line and " -m sim " in line, line
+    assert not (out / "summary.json").exists() and not list(out.glob("*.log"))  # nothing started

@@ -1,5 +1,11 @@
 """A regular install works anywhere: the wheel, installed into a fresh virtual environment, flies
-``etmav sitl`` from an empty directory (the default configs come from the package)."""
+``etmav sitl`` from an empty directory (the default configs come from the package).
+
+The environment borrows the dependencies of the one running the tests (a path file to its
+site-packages, whose own path files, this checkout's editable install among them, are not read):
+copying numpy, scipy and the rest into it took 20 s of a 40 s test, and the declared dependencies
+are what CI's own install resolves. What is tested is the wheel: its files, its entry point, its
+configs, run from its own copy (checked)."""
 
 from __future__ import annotations
 
@@ -30,8 +36,25 @@ def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path)
     subprocess.run(
         [sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120
     )
-    pip = [sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install"]
+    python = venv / "bin" / "python"
+    purelib = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    borrowed = [p for p in sys.path if p.endswith("site-packages")]
+    (Path(purelib) / "borrowed_dependencies.pth").write_text("\n".join(borrowed) + "\n")
+    pip = [sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps"]
     subprocess.run([*pip, "-q", str(wheel)], check=True, capture_output=True, timeout=600)
+    where = subprocess.run(
+        [str(python), "-P", "-c", "import etmav, sim; print(etmav.__file__, sim.__file__)"],
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
+    assert all(w.startswith(purelib) for w in where), where  # the wheel's copy, not this checkout
     empty = tmp_path / "empty"
     empty.mkdir()
     with reserve_offset(2) as ports:

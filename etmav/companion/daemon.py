@@ -14,6 +14,7 @@ from __future__ import annotations
 import gc
 import logging
 import math
+from dataclasses import dataclass
 from typing import Any
 
 from etmav.companion import actions as act
@@ -37,12 +38,24 @@ log = logging.getLogger("etmav.companion.daemon")
 
 #: The tlog and the outputs are handed to the file thread this often (s, local clock).
 FLUSH_S = 1.0
+#: how often AUTOPILOT_VERSION is asked for again until it came (``expected_uid``)
+UID_RETRY_S = 1.0
 #: The collector runs right after a setpoint (the next is a period away), not on an allocation
 #: in the telemetry-to-setpoint path (automatic: 0.1 ms passes 10 times a second, 1.1 ms ones
 #: every 5 s): the youngest generation each time, the middle one every GC_EVERY[1] setpoints,
 #: the oldest (only what came after :func:`gc.freeze`) every GC_EVERY[2].
 GC_EVERY = (1, 50, 500)
 MAX_DATAGRAMS_PER_ITERATION = 64
+
+
+@dataclass(frozen=True)
+class ExpectedAutopilot:
+    """Which autopilot to fly: its system id (None: the first PX4 heard) and its
+    AUTOPILOT_VERSION uid (None: any; else the preflight refuses another, such as a simulator
+    left over from another run on the same ports)."""
+
+    system_id: int | None = None
+    uid: int | None = None
 
 
 class Daemon:
@@ -61,12 +74,12 @@ class Daemon:
         planner: AxisPlanner | None,
         plan_link: PlanLink | None = None,
         outputs: OutputsWriter | None = None,
-        target_system: int | None = None,
+        autopilot: ExpectedAutopilot = ExpectedAutopilot(),
         preflight_only: bool = False,
     ) -> None:
         self.cfg, self.target, self.link, self.clock = cfg, target, link, clock
         self.session = Px4Session(
-            link.mav, link.send, target_system=target_system, tries=cfg.command_tries
+            link.mav, link.send, target_system=autopilot.system_id, tries=cfg.command_tries
         )
         self.parts = p = VehicleParts.build(
             cfg,
@@ -77,11 +90,14 @@ class Daemon:
             outputs=outputs,
             signed=link.signed,
             preflight_only=preflight_only,
+            expected_uid=autopilot.uid,
         )
+        self._uid_next = -math.inf  # when to ask for AUTOPILOT_VERSION again
         self.flight, self.telemetry, self.outputs = p.flight, p.telemetry, outputs
         self._cmd: Command | None = None  # the command the state machine waits for
         self._final: Command | None = None  # the HOLD/LAND that ends the flight
         self._stop: str | None = None
+        self._last: Observation | None = None  # the newest observation (for the progress file)
         self._abort = False
         self._next_flush = -math.inf
         self._sent_wall = 0.0  # real time the newest setpoint's sendto returned
@@ -175,7 +191,13 @@ class Daemon:
             self.link.tlog.flush()
         if self.outputs is not None:
             self.outputs.flush()
-            self.outputs.write_progress(self.flight.phase.value, finished=False)
+            obs = self._last
+            self.outputs.write_progress(
+                self.flight.phase.value,
+                finished=False,
+                target_error_m=None if obs is None else obs.target_error_m,
+                speed_m_s=None if obs is None else obs.speed_m_s,
+            )
 
     def _tick(self, now: float) -> None:
         s = self.session
@@ -192,7 +214,13 @@ class Daemon:
             self._request_streams(now, tuple(streams))
             for name in params:
                 s.request_param(name)
-        for action in self.flight.step(self._observe(now)):
+            unknown = p.preflight.expected_uid is not None and s.autopilot_uid is None
+            if unknown and now >= self._uid_next and s.vehicle is not None:
+                self._uid_next = now + UID_RETRY_S
+                s.request_autopilot_version(now)
+        obs = self._observe(now)
+        self._last = obs
+        for action in self.flight.step(obs):
             self._do(action, now)
         deadline = p.pacer.timer_deadline(self.flight.phase.controlled)
         if now >= deadline and self._send_setpoint(now, deadline=deadline):

@@ -19,6 +19,7 @@ import csv
 import functools
 import io
 import json
+import math
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -93,10 +94,25 @@ class OutputsWriter:
     def write_result(self, result: FlightResult) -> None:
         self._write_json(self.dir / f"{self.name}.json", result.as_json())
 
-    def write_progress(self, phase: str, finished: bool) -> None:
-        """Where the flight is (``NAME.progress.json``): a daemon started again reads it."""
+    def write_progress(
+        self,
+        phase: str,
+        finished: bool,
+        *,
+        target_error_m: float | None = None,
+        speed_m_s: float | None = None,
+    ) -> None:
+        """Where the flight is (``NAME.progress.json``, about once a second): a daemon started
+        again reads its phase, ``etmav sitl`` shows it with the distance to the target and the
+        speed (null while not known)."""
         self._write_json(
-            self.progress_path(self.dir, self.name), {"phase": phase, "finished": finished}
+            self.progress_path(self.dir, self.name),
+            {
+                "phase": phase,
+                "finished": finished,
+                "target_error_m": _known(target_error_m),
+                "speed_m_s": _known(speed_m_s),
+            },
         )
 
     @staticmethod
@@ -133,3 +149,8 @@ def _append(f: TextIO, text: str) -> None:
 
 def _replace(path: Path, text: str) -> None:
     write_text_atomic(path, text)  # a reader never sees half a file
+
+
+def _known(x: float | None) -> float | None:
+    """A finite value, else None (null in JSON: not known yet)."""
+    return x if x is not None and math.isfinite(x) else None

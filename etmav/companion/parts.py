@@ -19,7 +19,8 @@ from etmav.companion.outputs import OutputsWriter
 from etmav.companion.pacer import StreamPacer
 from etmav.companion.plan_delay import NOTHING_COMMITTED
 from etmav.companion.planner import AxisPlanner
-from etmav.companion.preflight import Checklist, Preflight
+from etmav.companion.preflight import Checklist
+from etmav.companion.preflight_feed import Preflight
 from etmav.companion.recorder import FlightResult, Recorder
 from etmav.companion.results import flight_result
 from etmav.companion.setpoint import SetpointCounters
@@ -63,6 +64,7 @@ class VehicleParts:
         outputs: OutputsWriter | None = None,
         signed: bool = False,
         preflight_only: bool = False,
+        expected_uid: int | None = None,
     ) -> VehicleParts:
         """``planner``: the in-process planner (None: ``plan_link`` is served elsewhere)."""
         link = plan_link or InProcessPlanLink()
@@ -73,7 +75,7 @@ class VehicleParts:
         return cls(
             target=target,
             flight=flight,
-            preflight=Preflight(cfg, TELEMETRY, signed=signed),
+            preflight=Preflight(cfg, TELEMETRY, signed=signed, expected_uid=expected_uid),
             pacer=pacer,
             timebase=TimeBaseMonitor(),
             telemetry=tel,

@@ -24,7 +24,7 @@ TELEMETRY |= {245: "EXTENDED_SYS_STATE"}
 UNUSED_STREAMS = (30, 33, 331, 141, 74, 83, 24)  # ATTITUDE .. GPS_RAW_INT
 #: Decoded by pymavlink besides the lean samples (HEARTBEAT, PARAM_VALUE, COMMAND_ACK,
 #: TIMESYNC, EXTENDED_SYS_STATE, STATUSTEXT); everything else is logged, not parsed.
-WANTED_IDS = frozenset({0, 22, 77, 111, 245, 253})
+WANTED_IDS = frozenset({0, 22, 77, 111, 148, 245, 253})
 #: The samples decoded lean (:mod:`etmav.mav.wire`), their message ids and names.
 SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
 SAMPLE_IDS = dict(zip(SAMPLES, (32, 31, 105), strict=True))

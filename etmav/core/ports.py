@@ -10,6 +10,7 @@ outside etmav still shows as a bind error when the run starts.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
 import random
@@ -70,3 +71,57 @@ def reserve_offset(width: int = 1) -> PortReservation:
             continue
         return PortReservation(k, handle)
     raise RuntimeError(f"every port offset in {directory} is held by another etmav process")
+
+
+def udp_port_holder(port: int, proc: Path = Path("/proc")) -> str | None:
+    """Who holds UDP ``port`` on this machine, for an error message: "pid 1234: python -m sim
+    ..." (None when nobody holds it, or the table cannot be read: not on Linux). Read
+    from the kernel's socket table (``/proc/net/udp``, ``udp6``) and the processes' descriptors;
+    nothing is bound or sent."""
+    inodes = set()
+    for table in ("udp", "udp6"):
+        try:
+            lines = (proc / "net" / table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            cols = line.split()
+            if len(cols) > 9 and int(cols[1].rsplit(":", 1)[1], 16) == port:
+                inodes.add(f"socket:[{cols[9]}]")
+    if not inodes:
+        return None
+    for entry in proc.iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fds = list((entry / "fd").iterdir())
+            if any(os.readlink(fd) in inodes for fd in fds):
+                return _describe(proc, entry.name)
+        except OSError:
+            continue
+    return "a process this user cannot see"
+
+
+def _describe(proc: Path, pid: str) -> str:
+    """ "pid N: its command line"; a multiprocessing worker is told with its parent's (its own
+    says only that it was spawned)."""
+    command = _command_line(proc, pid)
+    if "multiprocessing" in command:
+        stat = (proc / pid / "stat").read_text()
+        parent = stat[stat.rindex(")") + 2 :].split()[1]
+        return f"pid {pid}, a worker of pid {parent}: {_command_line(proc, parent)}"
+    return f"pid {pid}: {command}"
+
+
+def _command_line(proc: Path, pid: str) -> str:
+    argv = (proc / pid / "cmdline").read_bytes().split(b"\0")
+    return " ".join(b" ".join(argv).decode(errors="replace").split())[:160]
+
+
+def bind_error(host: str, port: int, exc: OSError) -> str:
+    """The one line a failed bind is told in: the address, the reason, and who holds it."""
+    text = f"cannot bind {host}:{port}: {exc.strerror or exc}"
+    if exc.errno == errno.EADDRINUSE:
+        holder = udp_port_holder(port)
+        text += f" (held by {holder})" if holder else ""
+    return text

@@ -221,6 +221,8 @@ class Px4Session:
         self._texts = TextAssembler()
         self.on_mode_change = on_mode_change
         self.params: dict[str, float] = {}
+        #: AUTOPILOT_VERSION's uid, once the autopilot sent one (None: not yet)
+        self.autopilot_uid: int | None = None
         self._last_heartbeat_sent = -math.inf
         #: what was heard and not acted on (behind a router: everyone else's traffic)
         self.ignored = IgnoredTraffic(log)
@@ -263,6 +265,8 @@ class Px4Session:
             text = self._texts.add(msg)
             if text is not None:
                 self._on_text(now, int(msg.severity), text)
+        elif kind == "AUTOPILOT_VERSION":
+            self.autopilot_uid = int(msg.uid)
         elif kind == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode()
             self.params[name.rstrip("\x00")] = param_value(msg.param_value, int(msg.param_type))
@@ -377,6 +381,16 @@ class Px4Session:
     def set_mode(self, now: float, name: str) -> Command:
         main, sub = PX4_MODES[name]
         return self.command(now, mavlink.MAV_CMD_DO_SET_MODE, MODE_FLAG_CUSTOM, main, sub)
+
+    def request_autopilot_version(self, now: float) -> Command:
+        """AUTOPILOT_VERSION now (MAV_CMD_REQUEST_MESSAGE): its uid tells which autopilot this
+        is (``autopilot_uid`` once it came)."""
+        return self.command(
+            now,
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            queue=True,
+        )
 
     def request_heartbeat(self, now: float) -> Command:
         """A heartbeat now, beside the 1 Hz ones (MAV_CMD_REQUEST_MESSAGE)."""

@@ -17,6 +17,7 @@ import sys
 from typing import Any
 
 from etmav.core.errors import ConfigError, ProtocolError
+from etmav.core.ports import bind_error
 from etmav.mav.url import Endpoint
 
 MAX_DATAGRAM = 65535
@@ -53,10 +54,10 @@ class UdpTransport:
                 self.peer = (socket.gethostbyname(ep.host), ep.port)
         except OSError as exc:
             sock.close()
-            what = "bind" if ep.kind == "udpin" else "resolve"
+            if ep.kind == "udpin":
+                raise ProtocolError(bind_error(ep.host, ep.port, exc)) from exc
             raise ProtocolError(
-                f"cannot {what} {ep.host}:{ep.port}: {exc.strerror or exc}"
-                + (" (is another etmav or MAVLink client on that port?)" if what == "bind" else "")
+                f"cannot resolve {ep.host}:{ep.port}: {exc.strerror or exc}"
             ) from exc
         sock.setblocking(False)
         self.sock = sock

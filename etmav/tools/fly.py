@@ -41,7 +41,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from etmav.companion.daemon import Daemon
+from etmav.companion.daemon import Daemon, ExpectedAutopilot
 from etmav.companion.executor import AxisExecutor
 from etmav.companion.flight import EXIT_INTERRUPTED, EXIT_OK, EXIT_PREFLIGHT
 from etmav.companion.outputs import OutputsWriter
@@ -121,12 +121,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
     _configure_process(parser)
 
 
+def _autopilot_uid(text: str | None) -> int | None:
+    """--autopilot-uid: 1 to 16 hex digits (AUTOPILOT_VERSION's 64-bit uid)."""
+    if text is None:
+        return None
+    try:
+        value = int(text, 16)
+    except ValueError:
+        value = -1
+    if not 0 < value < 1 << 64:
+        raise ConfigError("--autopilot-uid", f"must be 1 to 16 hex digits, not zero, got {text!r}")
+    return value
+
+
 def _configure_keys(link: Any) -> None:
     link.add_argument(
         "--signing-key",
         metavar="FILE",
         help="sign with this key and accept only frames signed with it (etmav keygen); "
         "overrides session.signing.key_file",
+    )
+    link.add_argument(
+        "--autopilot-uid",
+        metavar="HEX",
+        help="fly only the autopilot whose AUTOPILOT_VERSION uid is this (the preflight asks for "
+        "it and refuses any other: etmav sitl gives its simulator and daemons one per run, so "
+        "that a simulator left over on the same ports is never flown)",
     )
     link.add_argument(
         "--plan-signing-key",
@@ -257,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
         planner=planner,
         plan_link=plan_link,
         outputs=outputs,
-        target_system=sysid,
+        autopilot=ExpectedAutopilot(sysid, _autopilot_uid(args.autopilot_uid)),
         preflight_only=args.preflight,
     )
     _notify_ready(args.ready_fd)

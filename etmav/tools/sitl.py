@@ -48,7 +48,8 @@ from etmav.core.errors import ConfigError, EtmavError, options
 from etmav.core.files import write_text_atomic
 from etmav.core.scenario import Scenario, read_scenario, with_world
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
-from etmav.tools.sitl_run import RunInterrupted, SitlOptions, fly_scenario, stop_signals
+from etmav.tools.run_children import RunInterrupted, stop_signals
+from etmav.tools.sitl_run import SitlOptions, fly_scenario
 from etmav.tools.sitl_serial import SerialOptions, configure_serial, fly_serial, serial_options
 
 
@@ -201,6 +202,7 @@ def _read_options(
             signing=args.signing or args.signing_key is not None,
             signing_key=args.signing_key,
             gcs_link=args.gcs_link,
+            progress=True,
         )
         line = serial_options(args)
     return scenario, opts, line
@@ -220,6 +222,7 @@ def run(args: argparse.Namespace) -> int:
     source = resolve(args.config)
     scenario, opts, line = _read_options(args, read_scenario(source.reader()))
     out = Path(args.out)
+    started = clock.wall_time()
     _prepare_out(out, [v.name for v in scenario.vehicles])
     wall = clock.MonotonicClock()
     try:
@@ -240,17 +243,33 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise EtmavError(f"cannot write --json {args.json}: {exc.strerror or exc}") from exc
         write_text_atomic(args.json, text)
+    if summary.get("simulator_failed"):  # nothing was flown that this run can vouch for
+        print(f"etmav sitl: error: the simulator stopped: {summary['simulator_failed']}")
+        print(f"wrote into {out}: {', '.join(written(out, started))}")
+        return 1
     if not args.no_plots:
         from etmav.tools.sitl_plots import plot_run  # matplotlib only when figures are asked for
 
         plot_run(out, summary["vehicles"])
     for v in summary["vehicles"]:
         print(_line(v, opts.duration_s))
-    print(f"wall {summary['wall_s']:.1f} s; wrote {out / 'summary.json'}")
+    print(f"wall {summary['wall_s']:.1f} s; wrote into {out}: {', '.join(written(out, started))}")
     if summary.get("interrupted"):
         print(f"interrupted by {summary['interrupted']}: every process of the run stopped")
         return EXIT_INTERRUPTED
     return exit_code([v["exit_code"] for v in summary["vehicles"]])
+
+
+def written(out: Path, since_unix_s: float) -> list[str]:
+    """The files of OUT this run wrote (changed since it started), by name."""
+    names = []
+    for path in sorted(out.iterdir()):
+        try:
+            if path.is_file() and path.stat().st_mtime >= since_unix_s - 1e-3:
+                names.append(path.name)
+        except OSError:
+            continue
+    return names
 
 
 def result_names(vehicles: list[str]) -> list[str]:

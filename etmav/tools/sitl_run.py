@@ -8,30 +8,35 @@ simulator, so that its first telemetry finds every socket open and read.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
-import select
-import signal
-import subprocess
-import threading
-from collections.abc import Iterator
+import secrets
+import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import yaml
 
 from etmav.core import clock
-from etmav.core.child import die_with_parent, python_module
+from etmav.core.child import python_module
 from etmav.core.config_reader import Reader, merge_mappings
 from etmav.core.errors import ConfigError, ParameterError, check_number
 from etmav.core.scenario import WORLD_SECTIONS, Scenario, VehicleSpec
 from etmav.mav.signing import derive_key, read_key, write_key
 from etmav.mav.url import parse_url
 from etmav.scheduler.channel import ChannelConfig
+from etmav.tools.run_children import (
+    Children,
+    RunInterrupted,
+    check_ports_free,
+    last_line,
+    wait_ready,
+)
+from etmav.tools.sitl_progress import ProgressLine
 from sim.config import SimConfig, parse_config, world_record
+from sim.mav.telemetry import autopilot_uid
 
 #: PX4 SITL's onboard ports of instance 0 (instance i adds i): the simulator binds 14580 and
 #: sends to 14540, where the companion listens.
@@ -39,11 +44,13 @@ ONBOARD_SEND_PORT = 14540
 #: ``etmav planner``'s port (plus the run's offset): 9 mod 20, so that it meets no other run's
 #: port block (PX4's bases are 0 and 10 mod 20, a block adds the vehicle index) below 9 vehicles
 PLANNER_PORT = 15009
+#: where the simulator binds vehicle i's onboard and ground-station links (plus K + i)
+SIM_ONBOARD_BIND_PORT = 14580
+SIM_GCS_BIND_PORT = 18570
 #: How long a daemon may take from its start to an open link (imports, the controller).
 READY_TIMEOUT_S = 60.0
 #: connect + prestream + take-off and ending, in simulated seconds, on top of launch + scenario
 FLIGHT_MARGIN_S = 50.0
-STOP_TIMEOUT_S = 10.0
 MAX_SPEED = 50.0
 MAX_PORT_OFFSET = 40000
 SUMMARY_KEYS = (
@@ -77,6 +84,8 @@ class SitlOptions:
     signing_key: str | None = None
     #: the simulator's ground-station links too (``etmav sim`` without ``--no-gcs``)
     gcs_link: bool = False
+    #: show every vehicle's phase and distance while it flies (etmav.tools.sitl_progress)
+    progress: bool = False
 
     def __post_init__(self) -> None:
         check_number("speed", self.speed, gt=0, le=MAX_SPEED)
@@ -169,101 +178,6 @@ def check_sim_config(cfg: dict[str, Any], scenario: Scenario) -> SimConfig:
         raise
 
 
-class RunInterrupted(Exception):  # noqa: N818 - a stop request, not an error
-    """SIGINT, SIGTERM or SIGHUP arrived while the run flew (``signal_name`` says which)."""
-
-    def __init__(self, signal_name: str) -> None:
-        self.signal_name = signal_name
-        super().__init__(signal_name)
-
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-
-
-@contextlib.contextmanager
-def stop_signals() -> Iterator[None]:
-    """SIGINT, SIGTERM and SIGHUP become :class:`RunInterrupted`, once (a second signal while
-    the children are being stopped does not interrupt their stopping), the handlers before
-    restored afterwards. Only the main thread can take signals: elsewhere nothing changes."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    raised: list[int] = []
-
-    def handler(signum: int, _frame: Any) -> None:
-        if not raised:
-            raised.append(signum)
-            raise RunInterrupted(signal.Signals(signum).name)
-
-    before = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for s, h in before.items():
-            signal.signal(s, h)
-
-
-class Children:
-    """The run's child processes and their logs; :meth:`stop_all` leaves none behind, and a
-    child outlives this process by no more than its SIGTERM handling (a daemon then lands its
-    vehicle in HOLD; :func:`~etmav.core.child.die_with_parent`)."""
-
-    def __init__(self, out: Path) -> None:
-        self.out = out
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
-        self._logs: list[IO[bytes]] = []
-        self.env = dict(os.environ)
-        self.env.setdefault("PYTHONUNBUFFERED", "1")
-
-    def start(self, name: str, cmd: list[str], pass_fds: tuple[int, ...] = ()) -> None:
-        log = open(self.out / f"{name}.log", "wb")  # noqa: SIM115 - closed in stop_all
-        self._logs.append(log)
-        self.procs[name] = subprocess.Popen(
-            cmd,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=self.env,
-            pass_fds=pass_fds,
-            preexec_fn=die_with_parent,  # noqa: PLW1509 - no thread holds a lock here yet
-        )
-
-    def wait(self, name: str, timeout_s: float) -> int:
-        """The exit code; a child still running after ``timeout_s`` is stopped (SIGTERM: a
-        daemon then lands its vehicle in HOLD), then killed."""
-        proc = self.procs[name]
-        try:
-            return proc.wait(max(timeout_s, 0.0))
-        except subprocess.TimeoutExpired:
-            return self.stop(name)
-
-    def stop(self, name: str) -> int:
-        proc = self.procs[name]
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        return proc.wait()
-
-    def collect(self, codes: dict[str, int | None], names: list[str]) -> None:
-        """The exit codes of the children ``names`` that were stopped before they were waited
-        for (an interrupted run: a daemon stopped by SIGTERM records its own exit 4)."""
-        for name in names:
-            proc = self.procs.get(name)
-            if codes.get(name) is None and proc is not None:
-                codes[name] = proc.returncode
-
-    def stop_all(self) -> None:
-        """The daemons first (SIGTERM lands a vehicle in HOLD: the simulator must still run,
-        and a planner may still answer), then the planner, the simulator last."""
-        last = ("planner", "sim")
-        for name in [n for n in self.procs if n not in last] + [n for n in last if n in self.procs]:
-            self.stop(name)
-        for log in self._logs:
-            log.close()
-
-
 def _daemon_command(
     v: VehicleSpec, i: int, config: Path, out: Path, opts: SitlOptions, seed: int
 ) -> list[str]:
@@ -290,21 +204,6 @@ def _planner_command(config: Path, out: Path, opts: SitlOptions) -> list[str]:
         cmd += ["--latency", repr(ch.latency_s), "--loss", repr(ch.loss)]
         cmd += ["--policy", ch.policy, "--loss-seed", str(ch.seed)]
     return cmd
-
-
-def _wait_ready(fds: list[int], timeout_s: float) -> None:
-    """Until every daemon wrote its ready line (or died: EOF); the pipes are closed."""
-    pending = list(fds)
-    since = clock.MonotonicClock()
-    try:
-        while pending and since.wall() < timeout_s:
-            readable, _, _ = select.select(pending, [], [], max(0.0, timeout_s - since.wall()))
-            for fd in readable:
-                os.read(fd, 64)  # the ready line, or b"" when the daemon exited first
-                pending.remove(fd)
-    finally:
-        for fd in fds:
-            os.close(fd)
 
 
 @dataclass(frozen=True)
@@ -351,50 +250,90 @@ def fly_scenario(
     world = world_record(check_sim_config(cfg, scenario))
     sim_yaml.write_text(yaml.safe_dump(cfg))
     signed = _signing_keys(scenario, out, opts)
-    keys = [] if signed is None else signed.vehicles
-    secret = [] if signed is None else [signed.secret]
     children = Children(out)
     codes: dict[str, int | None] = {}
+    names = [v.name for v in scenario.vehicles]
+    run_uid = secrets.randbits(56) | 1  # this run's: its daemons fly no other simulator
+    check_ports_free(run_ports(opts, len(names)))
     try:
-        if opts.planner_process:  # first: the daemons' first reports find it listening
-            r, w = os.pipe()
-            children.start(
-                "planner",
-                _planner_command(config, out, opts) + ["--ready-fd", str(w), *_key_args(secret)],
-                pass_fds=(w,),
-            )
-            os.close(w)
-            _wait_ready([r], READY_TIMEOUT_S)
-        ready = []
-        for i, v in enumerate(scenario.vehicles):
-            r, w = os.pipe()
-            cmd = _daemon_command(v, i, config, out, opts, scenario.seed) + ["--ready-fd", str(w)]
-            cmd += _key_args(keys[i : i + 1])
-            if opts.planner_process:  # the plan link: the planner's key, not the vehicle's
-                cmd += _key_args(secret, "--plan-signing-key")
-            children.start(v.name, cmd, pass_fds=(w,))
-            os.close(w)
-            ready.append(r)
-        _wait_ready(ready, READY_TIMEOUT_S)
-        sim_cmd = python_module("sim", "--config", str(sim_yaml))
-        sim_cmd += [] if opts.gcs_link else ["--no-gcs"]
-        sim_cmd += ["--log-level", "WARNING", "--port-offset", str(opts.port_offset)]
-        sim_cmd += ["--summary", str(out / "sim_summary.json"), *_key_args(keys)]
-        children.start("sim", sim_cmd)
+        _start_children(children, scenario, out, opts, signed, run_uid)
         budget = (FLIGHT_MARGIN_S + scenario.launch_s + opts.duration_s) / opts.speed + 30.0
-        since = clock.MonotonicClock()
-        for v in scenario.vehicles:
-            codes[v.name] = children.wait(v.name, budget - since.wall())
+        shown = ProgressLine(out, names, sys.stdout, clock.MonotonicClock().wall)
+        try:
+            sim_ended = children.wait_while(
+                names, "sim", budget, codes, shown.tick if opts.progress else lambda: None
+            )
+        finally:
+            shown.close()
     except RunInterrupted as exc:
         interrupted: str | None = exc.signal_name
+        sim_ended = False
     else:
         interrupted = None
     finally:
         children.stop_all()  # the planner with the rest: it writes its accounting on SIGTERM
-    children.collect(codes, [v.name for v in scenario.vehicles])
+    children.collect(codes, names)
     summary = summarise(scenario, out, opts, codes, world)
     summary["interrupted"] = interrupted
+    summary["run_uid"] = f"{run_uid:014x}"
+    summary["simulator_failed"] = last_line(out / "sim.log") if sim_ended else None
+    if sim_ended:
+        summary["ok"] = False
+        for v in summary["vehicles"]:
+            v["docked"] = False
     return summary
+
+
+def _start_children(
+    children: Children,
+    scenario: Scenario,
+    out: Path,
+    opts: SitlOptions,
+    signed: SigningFiles | None,
+    run_uid: int,
+) -> None:
+    """The planner (if in a process of its own), the daemons, each ready, then the simulator;
+    the simulator's vehicles report ``run_uid`` and the daemons fly only those."""
+    config = out / "scenario.yaml"
+    keys = [] if signed is None else signed.vehicles
+    secret = [] if signed is None else [signed.secret]
+    if opts.planner_process:  # first: the daemons' first reports find it listening
+        r, w = os.pipe()
+        children.start(
+            "planner",
+            _planner_command(config, out, opts) + ["--ready-fd", str(w), *_key_args(secret)],
+            pass_fds=(w,),
+        )
+        os.close(w)
+        wait_ready([r], READY_TIMEOUT_S)
+    ready = []
+    for i, v in enumerate(scenario.vehicles):
+        r, w = os.pipe()
+        cmd = _daemon_command(v, i, config, out, opts, scenario.seed) + ["--ready-fd", str(w)]
+        cmd += _key_args(keys[i : i + 1])
+        cmd += ["--autopilot-uid", f"{autopilot_uid(run_uid, i + 1):x}"]
+        if opts.planner_process:  # the plan link: the planner's key, not the vehicle's
+            cmd += _key_args(secret, "--plan-signing-key")
+        children.start(v.name, cmd, pass_fds=(w,))
+        os.close(w)
+        ready.append(r)
+    wait_ready(ready, READY_TIMEOUT_S)
+    sim_cmd = python_module("sim", "--config", str(out / "sim.yaml"))
+    sim_cmd += [] if opts.gcs_link else ["--no-gcs"]
+    sim_cmd += ["--log-level", "WARNING", "--port-offset", str(opts.port_offset)]
+    sim_cmd += ["--uid", f"{run_uid:x}"]
+    sim_cmd += ["--summary", str(out / "sim_summary.json"), *_key_args(keys)]
+    children.start("sim", sim_cmd)
+
+
+def run_ports(opts: SitlOptions, vehicles: int) -> list[int]:
+    """Every UDP port the run's processes bind on 127.0.0.1."""
+    k = opts.port_offset
+    ports = [ONBOARD_SEND_PORT + k + i for i in range(vehicles)]
+    ports += [SIM_ONBOARD_BIND_PORT + k + i for i in range(vehicles)]
+    ports += [SIM_GCS_BIND_PORT + k + i for i in range(vehicles)] if opts.gcs_link else []
+    ports += [PLANNER_PORT + k] if opts.planner_process else []
+    return ports
 
 
 def summarise(

@@ -28,11 +28,10 @@ from etmav.core import clock
 from etmav.core.child import python_module
 from etmav.core.errors import EtmavError, ParameterError, check_number
 from etmav.core.scenario import Scenario
+from etmav.tools.run_children import Children, RunInterrupted
 from etmav.tools.sitl_run import (
     FLIGHT_MARGIN_S,
     READY_TIMEOUT_S,
-    Children,
-    RunInterrupted,
     SitlOptions,
     _daemon_command,
     check_sim_config,

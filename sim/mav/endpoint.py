@@ -75,6 +75,7 @@ class VehicleEndpoint:
         name: str,
         mission: MissionStore | None = None,
         signing: VehicleSigning | None = None,
+        uid: int | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.commander = commander
@@ -92,6 +93,7 @@ class VehicleEndpoint:
             local_origin_ned_m=local_origin_ned_m,
             home_ned_m=home_ned_m,
             boot_unix_s=boot_unix_s,
+            uid=uid,
         )
         self.origin = self.telemetry.origin
         self._decoder = Decoder()

@@ -25,6 +25,7 @@ from collections import deque
 from collections.abc import Mapping
 from typing import Protocol
 
+from etmav.core.ports import bind_error
 from etmav.mav.wire import Encoder
 from sim.counts import Counts
 from sim.faults import PERFECT, FaultChannel, FaultSpec
@@ -64,9 +65,9 @@ class UdpTransport:
             pass
         try:
             sock.bind((host, port))
-        except OSError:
+        except OSError as exc:
             sock.close()
-            raise
+            raise OSError(exc.errno, bind_error(host, port, exc)) from exc
         sock.setblocking(False)
         self.sock = sock
 

@@ -117,8 +117,11 @@ class Telemetry:
         local_origin_ned_m: Sequence[float],
         home_ned_m: Sequence[float],
         boot_unix_s: float,
+        uid: int | None = None,
     ) -> None:
         self.vehicle = vehicle
+        #: AUTOPILOT_VERSION's uid: a run's own (``--uid``), else "SIM" and the system id
+        self.uid = autopilot_uid(None, system_id) if uid is None else uid
         self.commander = commander
         self.system_id = system_id
         self.geo = geo
@@ -432,10 +435,9 @@ class Telemetry:
         )
 
     def _autopilot_version(self, st: VehicleState, t: float) -> Built:
-        uid = 0x5349_4D00_0000_0000 | self.system_id
         return C_AUTOPILOT_VERSION, (
             CAPABILITIES,
-            uid,
+            self.uid,
             FLIGHT_SW_VERSION,
             0,
             0,
@@ -463,3 +465,11 @@ class Telemetry:
             *([0] * 8),
             *([0] * 8),
         )
+
+
+def autopilot_uid(run_uid: int | None, system_id: int) -> int:
+    """The uid a vehicle reports in AUTOPILOT_VERSION: the run's 56-bit id (``--uid``) and the
+    system id in the low byte, so that a client that knows the run's id can tell its own
+    simulator from one left over on the same ports; without one, "SIM" and the system id."""
+    base = 0x5349_4D00_0000_00 if run_uid is None else run_uid
+    return (base << 8 | system_id) & 0xFFFF_FFFF_FFFF_FFFF
