@@ -15,12 +15,15 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
+import queue
 import socket
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from etmav.core.child import die_with_parent
+from etmav.core.ports import reserve_offset
 from sim.config import SimConfig
 from sim.server import SimServer, default_processes
 
@@ -38,8 +41,13 @@ def _sinks(cfg: SimConfig, indices: list[int]) -> list[socket.socket]:
 
 
 def _worker(cfg: SimConfig, indices: list[int], seconds: float, q: multiprocessing.Queue) -> None:
-    sinks = _sinks(cfg, indices)
-    server = SimServer(cfg, vehicle_indices=indices, speed=FLAT_OUT)
+    die_with_parent()
+    try:
+        sinks = _sinks(cfg, indices)
+        server = SimServer(cfg, vehicle_indices=indices, speed=FLAT_OUT)
+    except OSError as exc:  # a port another process holds: one line, at once
+        print(f"sim_speed: {exc.strerror or exc}", file=sys.stderr)
+        raise SystemExit(1) from None
     try:
         stats = server.run(duration_wall_s=seconds)
         msgs = sum(v["links"][name]["tx_packets"] for v in stats.per_vehicle for name in v["links"])
@@ -58,7 +66,16 @@ def measure(vehicles: int, processes: int, seconds: float, port_offset: int) -> 
     procs = [ctx.Process(target=_worker, args=(cfg, c, seconds, q)) for c in chunks]
     for p in procs:
         p.start()
-    results = [q.get(timeout=seconds + 60) for _ in procs]
+    results = []
+    while len(results) < len(procs):  # every worker's figures, or the first that failed
+        try:
+            results.append(q.get(timeout=0.2))
+        except queue.Empty:
+            failed = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+            if failed:
+                for p in procs:
+                    p.terminate()
+                raise SystemExit(f"sim_speed: a worker failed (exit {failed[0]})") from None
     for p in procs:
         p.join()
     factor = min(sim / wall for sim, wall, _ in results)
@@ -72,8 +89,17 @@ def main() -> int:
     )
     ap.add_argument("--seconds", type=float, default=5.0, help="wall seconds per configuration")
     ap.add_argument("--vehicles", type=int, nargs="+", default=[1, 4])
-    ap.add_argument("--port-offset", type=int, default=3000)
+    ap.add_argument(
+        "--port-offset", type=int, help="the ports' offset (default: one no other run holds)"
+    )
     args = ap.parse_args()
+    if args.port_offset is None:
+        with reserve_offset(max(args.vehicles)) as ports:
+            return _run(args, ports.offset)
+    return _run(args, args.port_offset)
+
+
+def _run(args: argparse.Namespace, port_offset: int) -> int:
     print(f"sim_speed: 400 Hz physics, onboard + normal telemetry profiles, {os.cpu_count()} CPUs")
     goals = {1: 50.0, 4: 20.0}
     missed = 0
@@ -82,7 +108,7 @@ def main() -> int:
         if default_processes(n) != 1:
             rows.append((1, "1proc"))
         for procs, label in rows:
-            factor, mps = measure(n, procs, args.seconds, args.port_offset)
+            factor, mps = measure(n, procs, args.seconds, port_offset)
             goal = goals.get(n)
             if goal is not None and procs == default_processes(n) and factor < goal:
                 missed += 1  # the goal is for the default process split

@@ -49,7 +49,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         if item.get_closest_marker("sitl") is not None:
             item.add_marker(pytest.mark.flaky(reruns=2))
         if _uses_a_module_fixture(item):
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
 
 def _uses_a_module_fixture(item: pytest.Item) -> bool:
@@ -60,3 +60,19 @@ def _uses_a_module_fixture(item: pytest.Item) -> bool:
     if info is None:
         return False
     return any(d.scope == "module" for defs in info.name2fixturedefs.values() for d in defs)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Any:
+    """A flying test that failed forgets its module's shared flight, so that its rerun flies
+    again: a rerun that read the same starved flight once more would fail the same way (the
+    fixture is cached per module, and pytest-rerunfailures re-runs only fixtures that raised).
+    The tests that passed on the old flight keep their verdicts; the later ones read the new."""
+    report = yield
+    if report.when == "call" and report.failed and item.get_closest_marker("sitl") is not None:
+        info = getattr(item, "_fixtureinfo", None)
+        for defs in [] if info is None else info.name2fixturedefs.values():
+            for d in defs:
+                if d.scope == "module":
+                    d.cached_result = None
+    return report

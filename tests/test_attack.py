@@ -47,7 +47,7 @@ DOCKING = REPO / "configs" / "docking.yaml"
 NAMES = ("left", "right")
 SPEED = 1.0  # the signed attack must fit into the flight: about 12 s of wall time at this speed
 #: the unsigned attacks are a burst each (a few dozen frames, or one): a faster flight holds them
-UNSIGNED_SPEED = 3.0
+UNSIGNED_SPEED = 2.0
 ATTEMPTS = 10_000
 RATE_HZ = 900.0  # paced so that no target socket's buffer overflows (the counts must add up)
 SIGNED_ATTACK = ("--attempts", str(ATTEMPTS), "--rate", str(RATE_HZ))

@@ -194,21 +194,21 @@ def _raw_final_state(msgs: list[Any], target: list[float]) -> tuple[float, float
 
 
 def test_mocap_noise_docks_within_3_cm_with_few_delta_events(tmp_path: Path) -> None:
-    """Seeds 1 and 2 (``bench/noise_seeds.py`` flies 1..10): issue 8's fewer than 2 delta events
-    a second, on every vehicle (measured: 0-0.9 a second on seeds 1..10; 2.1-2.9 before the
-    first plans were asked for ahead of t = 0, and chattering along the switching curve, 41 in
-    12 s before the committed horizon, would fail it too)."""
-    rates = []
-    for seed in (1, 2):
-        code, summary = fly(tmp_path / str(seed), seed, noise=MOCAP_NOISE)
-        assert code == 0 and summary["ok"], summary
-        for v in summary["vehicles"]:
-            assert_docked(v, 0.03, 0.03)
-            msgs = tlog(tmp_path / str(seed) / "out" / v["tlog"])
-            err, speed, scatter = _raw_final_state(msgs, v["target_ned"])
-            assert 0.002 < scatter < 0.01, (v["name"], scatter)  # the 5 mm noise was there
-            assert err < 0.03 and speed < 0.03, (v["name"], err, speed)
-            assert abs(err - v["final_position_error_m"]) < 0.01, v["name"]  # the estimate agrees
-            deltas = collections.Counter(e["reason"] for e in v["events"])["delta"]
-            rates.append(deltas / summary["duration_s"])
-            assert rates[-1] < 2.0, (seed, v["name"], rates[-1])
+    """Seed 1 here (``bench/noise_seeds.py`` flies 1..10, and this test flew 1 and 2 until the
+    suite outgrew CI's time): issue 8's fewer than 2 delta events a second, on every vehicle
+    (measured: 0-0.9 a second on seeds 1..10; 2.1-2.9 before the first plans were asked for
+    ahead of t = 0, and chattering along the switching curve, 41 in 12 s before the committed
+    horizon, would fail it too)."""
+    seed = 1
+    code, summary = fly(tmp_path / str(seed), seed, noise=MOCAP_NOISE)
+    assert code == 0 and summary["ok"], summary
+    for v in summary["vehicles"]:
+        assert_docked(v, 0.03, 0.03)
+        msgs = tlog(tmp_path / str(seed) / "out" / v["tlog"])
+        err, speed, scatter = _raw_final_state(msgs, v["target_ned"])
+        assert 0.002 < scatter < 0.01, (v["name"], scatter)  # the 5 mm noise was there
+        assert err < 0.03 and speed < 0.03, (v["name"], err, speed)
+        assert abs(err - v["final_position_error_m"]) < 0.01, v["name"]  # the estimate agrees
+        deltas = collections.Counter(e["reason"] for e in v["events"])["delta"]
+        rate = deltas / summary["duration_s"]
+        assert rate < 2.0, (seed, v["name"], rate)

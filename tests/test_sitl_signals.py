@@ -138,3 +138,70 @@ def test_a_leftover_simulator_on_the_ports_ends_the_run_at_once_naming_it(
     assert f"127.0.0.1:{port} is held by pid " in line, line
     assert f"a worker of pid {leftover.pid}: " in line and " -m sim " in line, line
     assert not (out / "summary.json").exists() and not list(out.glob("*.log"))  # nothing started
+
+
+def test_a_stopped_comparison_stops_its_run_and_flies_no_other(tmp_path: Path) -> None:
+    """``etmav compare`` stopped by SIGTERM in its first run: every process of the run gone
+    within 5 s, exit 4, and no run of it in the report (the stopped one kept aside)."""
+    out = tmp_path / "cmp"
+    cmd = python_module("etmav", "compare", "--out", str(out), "--seeds", "1", "--no-plots")
+    cmd += ["--controllers", "event", "--vehicles", "none", "--speed", "2"]
+    run = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    try:
+        wait_for(
+            lambda: (
+                any(_phase(p) == "flying" for p in out.glob("runs/*/left.progress.json"))
+                or run.poll() is not None
+            ),
+            120.0,
+            "the comparison's first run flying",
+        )
+        assert run.poll() is None, run.communicate()
+        run.send_signal(signal.SIGTERM)
+        code = run.wait(30.0)
+        wait_for(lambda: not _group(run.pid), 5.0, "every process of the comparison gone")
+    finally:
+        if run.poll() is None or _group(run.pid):
+            os.killpg(run.pid, signal.SIGKILL)
+        stdout, _ = run.communicate()
+    assert code == 4, stdout
+    (stopped,) = out.glob("runs/*/interrupted.json")
+    assert json.loads(stopped.read_text())["interrupted"] == "SIGTERM"
+    assert not list(out.glob("runs/*/summary.json"))
+
+
+def test_a_stopped_sitl_sweep_leaves_no_worker_and_no_flight(
+    tmp_path: Path, port_offset: int
+) -> None:
+    """``etmav sweep --sitl`` stopped by SIGTERM while a point flies: its flight's processes and
+    the sweep's gone within 5 s, exit 4, the unfinished point not in the table."""
+    table = tmp_path / "sweep.csv"
+    cmd = python_module("etmav", "sweep", "--sitl", "--seeds", "1:3", "--horizon", "12")
+    cmd += ["--sitl-speed", "2", "--sitl-port-offset", str(port_offset), "--workers", "1"]
+    cmd += ["--out", str(table), "--no-progress"]
+    run = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
+    )
+    flights = tmp_path / "sweep_sitl"
+    try:
+        wait_for(
+            lambda: (
+                any(_phase(p) == "flying" for p in flights.glob("*/left.progress.json"))
+                or run.poll() is not None
+            ),
+            120.0,
+            "the sweep's first point flying",
+        )
+        assert run.poll() is None, run.communicate()
+        run.send_signal(signal.SIGTERM)
+        code = run.wait(30.0)
+        wait_for(lambda: not _group(run.pid), 5.0, "every process of the sweep gone")
+    finally:
+        if run.poll() is None or _group(run.pid):
+            os.killpg(run.pid, signal.SIGKILL)
+        stdout, _ = run.communicate()
+    assert code == 4, stdout
+    rows = table.read_text().splitlines() if table.exists() else []
+    assert len(rows) <= 1, rows  # at most the header: no point finished

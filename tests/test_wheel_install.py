@@ -10,6 +10,7 @@ configs, run from its own copy (checked)."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -37,6 +38,7 @@ def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path)
         [sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120
     )
     python = venv / "bin" / "python"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the wheel's copy only
     purelib = subprocess.run(
         [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
         check=True,
@@ -53,6 +55,7 @@ def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path)
         check=True,
         capture_output=True,
         text=True,
+        env=env,
     ).stdout.split()
     assert all(w.startswith(purelib) for w in where), where  # the wheel's copy, not this checkout
     empty = tmp_path / "empty"
@@ -65,6 +68,7 @@ def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path)
             capture_output=True,
             text=True,
             timeout=300,
+            env=env,
         )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((empty / "out" / "summary.json").read_text())

@@ -19,6 +19,10 @@ per controller over the seeds, ``largest_fleet``), the figures ``pairs_links.png
 ``pairs_errors.png``, ``fleet.png``, and ``runs/NAME/``: each run's ``etmav sitl`` output. The
 report is rewritten after every run (an interrupted comparison keeps what it flew);
 ``--resume`` skips the runs already in OUT with the same scenario.
+
+SIGINT, SIGTERM or SIGHUP stops the run flying (every process of it: its simulator, planner and
+daemons), flies no other, keeps the report of the runs flown before it (the stopped run's own
+summary in ``runs/NAME/interrupted.json``, never in the report) and exits 4.
 """
 
 from __future__ import annotations
@@ -30,10 +34,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from etmav.companion.flight import EXIT_INTERRUPTED
 from etmav.core import clock
 from etmav.core.config_reader import Reader, parse_yaml
 from etmav.core.defaults import resolve
 from etmav.core.errors import EtmavError, ParameterError, options
+from etmav.core.files import write_text_atomic
 from etmav.core.ports import reserve_offset
 from etmav.core.scenario import Scenario, read_scenario
 from etmav.scheduler.channel import ChannelConfig
@@ -48,6 +54,7 @@ from etmav.tools.compare_plan import (
 )
 from etmav.tools.compare_report import aggregate, run_record, write_json
 from etmav.tools.planner import CHANNEL_OPTIONS, configure_channel
+from etmav.tools.run_children import RunInterrupted, stop_signals
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
 
 DEFAULT_CONTROLLERS = "event,periodic:0.1,periodic:0.05,periodic:0.02"
@@ -137,7 +144,17 @@ def run(args: argparse.Namespace) -> int:
         "pairs_channel": args.channel,
         "channel_config": dataclasses.asdict(radio),
     }
-    runs = _fly_all(specs, doc, scenario, out, args, radio, duration, head)
+    try:
+        with stop_signals():  # SIGINT, SIGTERM, SIGHUP: the run flying stopped, the rest not flown
+            runs, stopped = _fly_all(specs, doc, scenario, out, args, radio, duration, head)
+    except RunInterrupted as exc:  # between two runs: the report already holds every one flown
+        runs, stopped = [], exc.signal_name
+    if stopped is not None:
+        print(
+            f"interrupted by {stopped}: every process stopped; {out / 'report.md'} holds the "
+            "runs flown before it (--resume flies the rest)"
+        )
+        return EXIT_INTERRUPTED
     print(f"wrote {out / 'report.md'} and {out / 'report.json'} ({len(runs)} runs)")
     return 0
 
@@ -151,7 +168,9 @@ def _fly_all(
     radio: ChannelConfig,
     duration: float,
     head: dict[str, Any],
-) -> list[dict[str, Any]]:
+) -> tuple[list[dict[str, Any]], str | None]:
+    """Every run's record, and the stop signal that ended the study early (None: it did not);
+    the report is written after every run, so an interrupted study leaves what it flew."""
     from tqdm import tqdm
 
     runs: list[dict[str, Any]] = []
@@ -167,6 +186,8 @@ def _fly_all(
                 bar.update(1)  # a larger fleet of a controller that already failed: not flown
                 continue
             record = _fly_one(spec, doc, out, args, radio, duration, ports.offset)
+            if record.get("interrupted"):  # a stop signal in the flight: not a result to report
+                return runs, str(record["interrupted"])
             runs.append(record)
             if spec.vehicles is not None and not record["all_docked"]:
                 failed_fleet.add(spec.controller.key)
@@ -174,7 +195,7 @@ def _fly_all(
             bar.update(1)
             tqdm.write(_line(record))
     _write_report(out, head, runs, plots=not args.no_plots)
-    return runs
+    return runs, None
 
 
 def _fly_one(
@@ -208,8 +229,11 @@ def _fly_one(
     )
     wall = clock.MonotonicClock()
     summary = fly_scenario(scenario, run_dir, opts, text)
+    if summary.get("interrupted"):  # stopped part-way: kept for the record, never reported
+        write_text_atomic(run_dir / "interrupted.json", json.dumps(summary, indent=1) + "\n")
+        return {"interrupted": summary["interrupted"]}
     summary["wall_s"] = wall.wall()
-    done.write_text(json.dumps(summary, indent=1) + "\n")
+    write_text_atomic(done, json.dumps(summary, indent=1) + "\n")
     return run_record(spec, summary, run_dir, scenario.tolerance_m)
 
 

@@ -6,7 +6,15 @@ vehicles, one companion daemon (`etmav fly`) per vehicle, then a summary and fig
 
 Exit codes: those of ``etmav fly`` (the worst of the daemons': 1 a failsafe, 5 a failed
 preflight, 3 outside the tolerance, 4 interrupted; 0 when every vehicle docked within the
-tolerance).
+tolerance); 1 also when a port of the run is held by another process (the line names the port
+and the process: a run left over? nothing is started) or the simulator stopped before the
+daemons did (its last line said why).
+
+Every run has an id of its own (``run_uid`` in the summary): the simulator reports it in every
+vehicle's AUTOPILOT_VERSION uid and each daemon's preflight refuses any other autopilot, so a
+simulator left over on the same ports is never flown. While it flies, each vehicle's phase and
+distance to its target are shown (redrawn once a second on a terminal, a line per change
+elsewhere); at the end, the files written.
 
 Writes into OUT: ``summary.json`` (per vehicle: final position error and speed at the end of the
 scenario, max tilt, events, failsafes, setpoints sent), one ``NAME.tlog`` per vehicle (every

@@ -1,5 +1,6 @@
 """Figures of an `etmav sitl` run (matplotlib, headless): 3-D trajectories with the modules drawn
-at intervals (the paper's figure 2), thrust over time, per-axis error with event markers.
+at intervals (the paper's figure 2) and a top view beside them, thrust over time, per-axis error
+with event markers.
 
 Input: the daemons' ``NAME_trace.csv`` and ``NAME.json`` in the run directory.
 """
@@ -76,24 +77,31 @@ def plot_run(
 def _trajectories(
     plt: Any, vehicles: Sequence[dict[str, Any]], traces: Traces, module_every_s: float
 ) -> Any:
-    """3-D trajectories (north, east, up), the modules drawn every ``module_every_s``."""
-    fig = plt.figure(figsize=(7.5, 6.5))
-    ax = fig.add_subplot(projection="3d")
+    """3-D trajectories (north, east, up), the modules drawn every ``module_every_s``, and a
+    top view beside them (east to the right, north up) where no module hides a target."""
+    fig = plt.figure(figsize=(14.0, 6.0))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    top = fig.add_subplot(1, 2, 2)
     for k, v in enumerate(vehicles):
-        tr = traces.get(v["name"])
-        if tr is None or tr["t_s"].size == 0:
-            continue
         c = COLOURS[k % len(COLOURS)]
-        n, e, up = tr["pos_n_m"], tr["pos_e_m"], -tr["pos_d_m"]
-        ax.plot(n, e, up, color=c, lw=1.2, label=f"{v['name']}")
-        t = tr["t_s"]
-        marks = np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, module_every_s))
-        for j in np.unique(np.clip(marks, 0, t.size - 1)):
-            sq = _module_outline(np.array([n[j], e[j], up[j]]), MODULE_SIDE_M)
-            ax.plot(sq[:, 0], sq[:, 1], sq[:, 2], color=c, lw=1.0)
-        ax.scatter([n[0]], [e[0]], [up[0]], color=c, marker="o", s=20)
+        tr = traces.get(v["name"])
+        if tr is not None and tr["t_s"].size:
+            _flown(ax, top, tr, c, v["name"], module_every_s)
         tgt = v["target_ned"]
-        ax.scatter([tgt[0]], [tgt[1]], [-tgt[2]], color=c, marker="x", s=40)
+        # drawn last and larger than a module, edged in black: on top of the squares around it
+        style = {"color": c, "marker": "X", "s": 110, "edgecolors": "black", "linewidths": 0.8}
+        ax.scatter([tgt[0]], [tgt[1]], [-tgt[2]], depthshade=False, **style)
+        top.scatter([tgt[1]], [tgt[0]], zorder=5, **style)
+        side = -1 if k % 2 == 0 else 1  # neighbours' labels on either side of their marks
+        top.annotate(
+            f"{v['name']}'s target",
+            (tgt[1], tgt[0]),
+            textcoords="offset points",
+            xytext=(10 * side, 10 * side),
+            ha="right" if side < 0 else "left",
+            fontsize=8,
+            color=c,
+        )
     ax.set_xlabel("north [m]")
     ax.set_ylabel("east [m]")
     ax.set_zlabel("up [m]")
@@ -101,9 +109,33 @@ def _trajectories(
     lims = np.array([ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d()])
     spans = np.maximum(lims[:, 1] - lims[:, 0], 0.3)
     ax.set_box_aspect(tuple(spans / spans.max()))
-    ax.set_title(f"docking: trajectories, modules (0.1 m) every {module_every_s:.1f} s, targets x")
+    ax.set_title(f"trajectories, modules (0.1 m) every {module_every_s:.1f} s")
     ax.legend(loc="upper left")
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("east [m]")
+    top.set_ylabel("north [m]")
+    top.grid(True, alpha=0.3)
+    top.set_title("from above: starts o, targets X")
+    fig.suptitle("docking")
+    fig.subplots_adjust(wspace=0.4)
     return fig
+
+
+def _flown(
+    ax: Any, top: Any, tr: dict[str, np.ndarray], c: str, name: str, module_every_s: float
+) -> None:
+    """One vehicle's path in both views, its modules every ``module_every_s`` and its start."""
+    n, e, up = tr["pos_n_m"], tr["pos_e_m"], -tr["pos_d_m"]
+    ax.plot(n, e, up, color=c, lw=1.2, label=name)
+    top.plot(e, n, color=c, lw=1.2, label=name)
+    t = tr["t_s"]
+    marks = np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, module_every_s))
+    for j in np.unique(np.clip(marks, 0, t.size - 1)):
+        sq = _module_outline(np.array([n[j], e[j], up[j]]), MODULE_SIDE_M)
+        ax.plot(sq[:, 0], sq[:, 1], sq[:, 2], color=c, lw=1.0)
+        top.plot(sq[:, 1], sq[:, 0], color=c, lw=0.8, alpha=0.6)
+    ax.scatter([n[0]], [e[0]], [up[0]], color=c, marker="o", s=20)
+    top.scatter([e[0]], [n[0]], color=c, marker="o", s=20)
 
 
 def _thrust(plt: Any, vehicles: Sequence[dict[str, Any]], traces: Traces) -> Any:

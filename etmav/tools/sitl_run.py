@@ -322,6 +322,8 @@ def _start_children(
     sim_cmd += [] if opts.gcs_link else ["--no-gcs"]
     sim_cmd += ["--log-level", "WARNING", "--port-offset", str(opts.port_offset)]
     sim_cmd += ["--uid", f"{run_uid:x}"]
+    if len(scenario.vehicles) <= 2:  # a pair hovers on a fifth of a core: no worker to spawn
+        sim_cmd += ["--processes", "1"]
     sim_cmd += ["--summary", str(out / "sim_summary.json"), *_key_args(keys)]
     children.start("sim", sim_cmd)
 

@@ -25,7 +25,9 @@ re-run with the same --out skips the points already in it. Reproducible: the sam
 the same rows, bit for bit, in this process, on --workers processes or on a Dask cluster.
 
 Exit status: 0 when every point ran to its end, 1 when some did not (the status column says
-why), 2 for a bad option (the message names it, its value and the rule).
+why), 2 for a bad option (the message names it, its value and the rule), 4 when SIGINT, SIGTERM
+or SIGHUP stopped it: the points running then are stopped with their workers and flights (none
+outlives the sweep), those finished stay in the table.
 """
 
 from __future__ import annotations
@@ -41,7 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
+from etmav.companion.flight import EXIT_INTERRUPTED
 from etmav.core.errors import ConfigError
+from etmav.tools.run_children import RunInterrupted, stop_signals
 from etmav.tools.sweep_exec import default_workers, execute
 from etmav.tools.sweep_points import FINISHED, SitlSettings, SweepRow, check_controllers
 from etmav.tools.sweep_space import (
@@ -386,14 +390,22 @@ def run(args: argparse.Namespace) -> int:
     _check(workers >= 1, "--workers", workers, "must be an integer >= 1")
     where = f"Dask at {args.dask}" if args.dask else f"{workers} worker(s)"
     print(f"etmav sweep: {len(points)} points ({settings.runner}) on {where} -> {args.out}")
-    report = run_sweep(
-        points,
-        args.out,
-        workers=workers,
-        dask_address=args.dask,
-        sitl=sitl,
-        progress=not args.no_progress,
-    )
+    try:
+        with stop_signals():  # SIGINT, SIGTERM, SIGHUP: the points running stopped, rows kept
+            report = run_sweep(
+                points,
+                args.out,
+                workers=workers,
+                dask_address=args.dask,
+                sitl=sitl,
+                progress=not args.no_progress,
+            )
+    except RunInterrupted as exc:
+        print(
+            f"interrupted by {exc.signal_name}: every worker and flight stopped; the points that "
+            f"finished are in {args.out} (run it again to run the rest)"
+        )
+        return EXIT_INTERRUPTED
     print(f"ran {report.ran}, skipped {report.skipped} already in {args.out}")
     _print_summary(report.rows)
     if args.plot is not None:

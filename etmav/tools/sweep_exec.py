@@ -14,6 +14,7 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
+from etmav.core.child import die_with_parent
 from etmav.core.errors import ConfigError
 from etmav.tools.sweep_points import SitlSettings, SweepRow, run_closed_loop, run_sitl
 from etmav.tools.sweep_space import SweepPoint
@@ -76,12 +77,19 @@ def _on_processes(
     # spawn, not fork: the parent may hold threads (the progress bar's), which fork does not copy
     ctx = multiprocessing.get_context("spawn")
     jobs = batches(points, workers, sitl=sitl is not None)
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+    # a worker dies with this process (and its flight's ``etmav sitl`` with the worker)
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=die_with_parent
+    ) as pool:
         try:
             for rows in _completed(pool.submit(run_batch, b, sitl) for b in jobs):
                 on_rows(rows)
         except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
+            # stopped (a signal, an error): the points running now are not waited for; their
+            # workers are stopped, each flight's etmav sitl with them (its parent-death signal)
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
             raise
 
 

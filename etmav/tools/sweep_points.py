@@ -39,7 +39,7 @@ from etmav.control.controller import (
 from etmav.control.lqr import LqrGain, lqr
 from etmav.control.modes import ModeGraph
 from etmav.control.trigger import DELTA, TIMER, PeriodicTrigger, Trigger
-from etmav.core.child import python_module
+from etmav.core.child import die_with_parent, python_module
 from etmav.core.config_reader import load_yaml
 from etmav.core.controller_config import ControllerConfig
 from etmav.core.errors import AssumptionError, ConfigError, EtmavError
@@ -258,15 +258,34 @@ def run_sitl(point: SweepPoint, sitl: SitlSettings, slot: int) -> SweepRow:
     ]
     budget_s = (60.0 + 2 * point.horizon_s) / sitl.speed + 120.0
     with open(out / "sweep_sitl.log", "wb") as log:
+        # dies with this process (a sweep worker); stopped with it when the sweep is stopped
+        proc = subprocess.Popen(
+            cmd,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            preexec_fn=die_with_parent,  # noqa: PLW1509 - no thread holds a lock at this point
+        )
         try:
-            code = subprocess.run(
-                cmd, stdout=log, stderr=subprocess.STDOUT, timeout=budget_s
-            ).returncode
+            code = proc.wait(budget_s)
         except subprocess.TimeoutExpired:
+            _stop(proc)
             return SweepRow(point, _failed(f"etmav sitl ran over {budget_s:.0f} s"))
+        except BaseException:  # a stop signal: etmav sitl stops its flight's processes, exit 4
+            _stop(proc)
+            raise
     if not summary_path.exists():
         return SweepRow(point, _failed(f"etmav sitl exited {code} without a summary (see {out})"))
     return SweepRow(point, sitl_outcome(json.loads(summary_path.read_text()), point.horizon_s))
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    """SIGTERM (etmav sitl then stops every process of its flight), SIGKILL after 15 s."""
+    proc.terminate()
+    try:
+        proc.wait(15.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def sitl_outcome(summary: dict[str, Any], duration_s: float) -> SweepOutcome:
