@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from etmav.core.child import python_module
-from etmav.core.ports import udp_port_holder
+from etmav.core.ports import reserve_offset, udp_port_holder
 from tests.conditions import wait_for
 
 pytestmark = pytest.mark.sitl
@@ -172,14 +172,13 @@ def test_a_stopped_comparison_stops_its_run_and_flies_no_other(tmp_path: Path) -
     assert not list(out.glob("runs/*/summary.json"))
 
 
-def test_a_stopped_sitl_sweep_leaves_no_worker_and_no_flight(
-    tmp_path: Path, port_offset: int
-) -> None:
+def test_a_stopped_sitl_sweep_leaves_no_worker_and_no_flight(tmp_path: Path) -> None:
     """``etmav sweep --sitl`` stopped by SIGTERM while a point flies: its flight's processes and
     the sweep's gone within 5 s, exit 4, the unfinished point not in the table."""
     table = tmp_path / "sweep.csv"
+    ports = reserve_offset(2, below=30000)  # sweep's own limit: its points' slots go above it
     cmd = python_module("etmav", "sweep", "--sitl", "--seeds", "1:3", "--horizon", "12")
-    cmd += ["--sitl-speed", "2", "--sitl-port-offset", str(port_offset), "--workers", "1"]
+    cmd += ["--sitl-speed", "2", "--sitl-port-offset", str(ports.offset), "--workers", "1"]
     cmd += ["--out", str(table), "--no-progress"]
     run = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
@@ -202,6 +201,7 @@ def test_a_stopped_sitl_sweep_leaves_no_worker_and_no_flight(
         if run.poll() is None or _group(run.pid):
             os.killpg(run.pid, signal.SIGKILL)
         stdout, _ = run.communicate()
+        ports.close()
     assert code == 4, stdout
     rows = table.read_text().splitlines() if table.exists() else []
     assert len(rows) <= 1, rows  # at most the header: no point finished

@@ -24,6 +24,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 @pytest.mark.sitl
 def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the wheel's copy only
     dist = tmp_path / "dist"
     subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(REPO), "-w", str(dist)],
@@ -38,7 +39,6 @@ def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path)
         [sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120
     )
     python = venv / "bin" / "python"
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the wheel's copy only
     purelib = subprocess.run(
         [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
         check=True,
@@ -48,7 +48,7 @@ def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path)
     borrowed = [p for p in sys.path if p.endswith("site-packages")]
     (Path(purelib) / "borrowed_dependencies.pth").write_text("\n".join(borrowed) + "\n")
     pip = [sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps"]
-    subprocess.run([*pip, "-q", str(wheel)], check=True, capture_output=True, timeout=600)
+    subprocess.run([*pip, "-q", str(wheel)], check=True, capture_output=True, timeout=600, env=env)
     where = subprocess.run(
         [str(python), "-P", "-c", "import etmav, sim; print(etmav.__file__, sim.__file__)"],
         cwd=tmp_path,

@@ -54,12 +54,13 @@ def _directory() -> Path:
     return d
 
 
-def reserve_offset(width: int = 1) -> PortReservation:
-    """An offset K whose ``width`` consecutive ports above every base no other etmav process
-    holds. ``width`` (the vehicles of the run) must fit in one step of OFFSET_STEP."""
+def reserve_offset(width: int = 1, below: int = OFFSET_MAX) -> PortReservation:
+    """An offset K (< ``below``) whose ``width`` consecutive ports above every base no other
+    etmav process holds. ``width`` (the vehicles of the run) must fit in one step of
+    OFFSET_STEP."""
     if not 1 <= width <= OFFSET_STEP:
         raise ValueError(f"width must be in 1..{OFFSET_STEP}, got {width}")
-    candidates = list(range(OFFSET_MIN, OFFSET_MAX, OFFSET_STEP))
+    candidates = list(range(OFFSET_MIN, min(below, OFFSET_MAX), OFFSET_STEP))
     random.Random(os.getpid()).shuffle(candidates)
     directory = _directory()
     for k in candidates:
