@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from etmav.companion.flight import EXIT_CODES
+from etmav.core.exits import EXIT_CODES
 from etmav.tools.cli import build_parser
 from etmav.tools.logs import JsonLines
 

@@ -53,6 +53,14 @@ from etmav.companion.failsafes import FailsafeMemory, FailsafeRule, failsafe, in
 from etmav.companion.observation import CommandState, Observation, Phase
 from etmav.companion.preflight import PREFLIGHT_WAIT_S
 from etmav.core.daemon_config import DaemonConfig
+from etmav.core.exits import (  # noqa: F401 - the flight's verdicts, named where they are made
+    EXIT_CODES,
+    EXIT_FAILSAFE,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_OUT_OF_TOLERANCE,
+    EXIT_PREFLIGHT,
+)
 from etmav.core.scenario import DaemonTarget
 
 log = logging.getLogger("etmav.companion.flight")
@@ -66,16 +74,6 @@ PARAM_RETRY_S = 0.5
 SIGNING_DIAGNOSIS_S = 5.0
 #: PX4's own failsafe modes: the daemon never takes the vehicle out of them.
 AUTOPILOT_FAILSAFE_MODES = ("RETURN", "LAND")
-EXIT_OK, EXIT_FAILSAFE, EXIT_OUT_OF_TOLERANCE, EXIT_INTERRUPTED = 0, 1, 3, 4
-EXIT_PREFLIGHT = 5
-EXIT_CODES = {
-    EXIT_OK: "flown, within the scenario's tolerance at its end (--preflight: passed)",
-    EXIT_FAILSAFE: "a failsafe ended the flight (or the autopilot refused it)",
-    2: "bad usage or config: nothing was flown",
-    EXIT_OUT_OF_TOLERANCE: "flown to the end, outside the scenario's tolerance",
-    EXIT_INTERRUPTED: "interrupted by a stop request (SIGINT/SIGTERM)",
-    EXIT_PREFLIGHT: "the preflight checklist failed: nothing was armed, no mode commanded",
-}
 
 
 @dataclass

@@ -34,11 +34,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from etmav.companion.flight import EXIT_INTERRUPTED
 from etmav.core import clock
 from etmav.core.config_reader import Reader, parse_yaml
 from etmav.core.defaults import resolve
 from etmav.core.errors import EtmavError, ParameterError, options
+from etmav.core.exits import EXIT_INTERRUPTED
 from etmav.core.files import write_text_atomic
 from etmav.core.ports import reserve_offset
 from etmav.core.scenario import Scenario, read_scenario

@@ -43,7 +43,6 @@ from typing import Any
 
 from etmav.companion.daemon import Daemon, ExpectedAutopilot
 from etmav.companion.executor import AxisExecutor
-from etmav.companion.flight import EXIT_INTERRUPTED, EXIT_OK, EXIT_PREFLIGHT
 from etmav.companion.outputs import OutputsWriter
 from etmav.companion.planner import AxisPlanner
 from etmav.companion.recorder import finite_json
@@ -51,6 +50,7 @@ from etmav.companion.telemetry import WANTED_IDS
 from etmav.core.clock import MonotonicClock, wall_time
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
+from etmav.core.exits import EXIT_INTERRUPTED, EXIT_OK, EXIT_PREFLIGHT
 from etmav.core.scenario import DaemonTarget, load_scenario
 from etmav.mav.link import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID, Link
 from etmav.mav.signing import read_key

@@ -31,7 +31,6 @@ from etmav.core.errors import ConfigError, options
 from etmav.core.scenario import load_scenario
 from etmav.mav.signing import read_key
 from etmav.scheduler.channel import POLICIES, RADIO_BYTES_S, ChannelConfig
-from etmav.tools.planner_server import PlannerServer
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -129,6 +128,8 @@ def run(args: argparse.Namespace) -> int:
     signing = None
     if args.signing_key is not None:
         signing = (read_key(args.signing_key, "--signing-key"), 0, wall_time())
+    from etmav.tools.planner_server import PlannerServer  # the controller: only when serving
+
     server = PlannerServer(
         scenario.daemon,
         args.listen,

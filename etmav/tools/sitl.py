@@ -41,7 +41,11 @@ import math
 from pathlib import Path
 from typing import Any
 
-from etmav.companion.flight import (
+from etmav.core import clock
+from etmav.core.config_reader import merge_mappings, parse_yaml
+from etmav.core.defaults import resolve
+from etmav.core.errors import ConfigError, EtmavError, options
+from etmav.core.exits import (
     EXIT_CODES,
     EXIT_FAILSAFE,
     EXIT_INTERRUPTED,
@@ -49,10 +53,6 @@ from etmav.companion.flight import (
     EXIT_OUT_OF_TOLERANCE,
     EXIT_PREFLIGHT,
 )
-from etmav.core import clock
-from etmav.core.config_reader import merge_mappings, parse_yaml
-from etmav.core.defaults import resolve
-from etmav.core.errors import ConfigError, EtmavError, options
 from etmav.core.files import write_text_atomic
 from etmav.core.scenario import Scenario, read_scenario, with_world
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel

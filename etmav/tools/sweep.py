@@ -43,8 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from etmav.companion.flight import EXIT_INTERRUPTED
 from etmav.core.errors import ConfigError
+from etmav.core.exits import EXIT_INTERRUPTED
 from etmav.tools.run_children import RunInterrupted, stop_signals
 from etmav.tools.sweep_exec import default_workers, execute
 from etmav.tools.sweep_points import FINISHED, SitlSettings, SweepRow, check_controllers
