@@ -212,3 +212,6 @@ def test_mocap_noise_docks_within_3_cm_with_few_delta_events(tmp_path: Path) -> 
         deltas = collections.Counter(e["reason"] for e in v["events"])["delta"]
         rate = deltas / summary["duration_s"]
         assert rate < 2.0, (seed, v["name"], rate)
+        # and what the noise on every sensor of tests/test_daemon_sitl.py was held to (this
+        # noise is larger on each: that flight is no longer flown on its own)
+        assert len(v["events"]) <= 60 and v["max_tilt_deg"] <= 20.0, v["name"]

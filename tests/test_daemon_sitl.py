@@ -179,7 +179,6 @@ class Flight:
         duration: float = 12.0,
         seed: int = 5,
         config: Path = DOCKING,
-        noise: dict[str, float] | None = None,
         params: dict[str, float] | None = None,
         speed: float = SPEED,
     ) -> None:
@@ -190,8 +189,6 @@ class Flight:
         scenario = load_scenario(config).with_seed(seed)
         scenario = type(scenario)(**{**scenario.__dict__, "vehicles": scenario.vehicles[:1]})
         cfg = sim_config(scenario, speed=speed, ideal_rates=ideal)
-        if noise is not None:
-            cfg.setdefault("physics", {})["noise"] = dict(noise)
         if params is not None:
             cfg.setdefault("params", {}).update(params)
         (tmp / "sim.yaml").write_text(yaml.safe_dump(cfg))
@@ -324,26 +321,6 @@ def test_ideal_rate_loop_follows_the_triple_integrator(flight: Any) -> None:
     assert full >= 2, first
 
 
-#: White sensor noise of the simulator (sim config ``physics.noise``): an EKF-like position and
-#: velocity, a noisy accelerometer and gyro.
-NOISE = {"pos_std_m": 0.002, "vel_std_m_s": 0.004, "accel_std_m_s2": 0.05, "gyro_std_rad_s": 0.002}
-
-
-def test_docking_with_sensor_noise(flight: Any) -> None:
-    """Noise on every sensor: the targets are still met, and the send-on-delta trigger fires a
-    bounded number of times (the acceleration is filtered; the noise alone, some 0.5 % of the
-    threshold per component, does not fire it: noise-free runs have 3-5 delta events)."""
-    f = flight(seed=7, noise=NOISE)
-    code, res = f.result(timeout=90)
-    assert code == 0, (f.out / "daemon.out").read_text()
-    assert res["failsafes"] == [] and res["final_t_s"] >= 12.0 - 1e-6
-    assert res["final_position_error_m"] < 0.03 and res["final_speed_m_s"] < 0.03
-    assert res["max_tilt_deg"] <= 20.0
-    delta = [e for e in res["events"] if e["reason"] == "delta"]
-    assert len(delta) <= 24, len(delta)  # at most 2 a second over the 12 s scenario
-    assert len(res["events"]) <= 60
-
-
 def test_an_autopilot_that_freezes_and_comes_back_is_joined_again(flight: Any) -> None:
     """The simulator stops dead (SIGSTOP): the daemon stops streaming and waits; when the
     autopilot is back it configures it again and joins the flight from where the vehicle is."""
@@ -457,25 +434,6 @@ def test_sigint_commands_the_signal_action_and_stops_the_stream(
     sps = [i for i, m in enumerate(msgs) if m.get_type() == "SET_ATTITUDE_TARGET"]
     assert sps and sps[-1] < ends[0], "a setpoint followed the mode command"
     assert msgs[sps[-1]]._timestamp >= t_signal - 0.2  # the stream ran up to the signal
-
-
-def test_takeoff_from_the_ground(tmp_path: Path) -> None:
-    """A vehicle on the ground: arm, OFFBOARD, climb to the start point, then the scenario."""
-    data = yaml.safe_load(DOCKING.read_text())
-    data["vehicles"] = [
-        {
-            "name": "solo",
-            "spawn": {"ground_ne_m": [0.0, 0.0], "start_ned_m": [0.0, 0.0, -3.0]},
-            "target_ned_m": [0.5, 0.3, -3.0],
-        }
-    ]
-    cfg = tmp_path / "ground.yaml"
-    cfg.write_text(yaml.safe_dump(data))
-    v = _fly_one(cfg, tmp_path, "--duration", "8")
-    assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03
-    msgs = _tlog_messages(tmp_path / "solo.tlog")
-    arm = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
-    assert arm and arm[0].param1 == 1
 
 
 def test_full_vehicle_model_flies(tmp_path: Path) -> None:

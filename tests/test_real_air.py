@@ -80,7 +80,8 @@ def test_air_beyond_the_envelope_ends_in_a_named_failsafe_before_any_excursion(
 def test_the_readme_flight_takes_off_from_the_ground_and_docks(tmp_path: Path) -> None:
     """README's example as written, on reserved ports: `etmav sim` (its vehicles on the ground,
     as a real PX4's are) and `etmav fly --config configs/docking.yaml --vehicle left`, whose
-    spawn is drawn (`random`): it climbs, flies to the launch's start, launches, docks."""
+    spawn is drawn (`random`): it arms, climbs, flies to the launch's start, launches, docks
+    (the take-off from the ground that tests/test_daemon_sitl.py flew on its own before)."""
     import json
     import subprocess
     import sys
@@ -111,3 +112,8 @@ def test_the_readme_flight_takes_off_from_the_ground_and_docks(tmp_path: Path) -
     res = json.loads((tmp_path / "left.json").read_text())
     assert res["final_position_error_m"] < 0.03 and res["failsafes"] == []
     assert set(res["max_divergence_by_leg_m"]) == {"takeoff", "launch", "scenario"}
+    from tests.test_daemon_sitl import _tlog_messages  # the daemon armed it, once
+
+    msgs = _tlog_messages(tmp_path / "left.tlog")
+    arm = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
+    assert arm and arm[0].param1 == 1
