@@ -166,3 +166,15 @@ def test_timesync_disagreement_is_the_least_latency() -> None:
         al.observe_sample(0.01 * k, 100.0 + 0.01 * k + 0.003 + 0.001 * (k % 3))
     al.observe_timesync(local_sent_s=100.6, remote_s=0.6005, local_rx_s=100.601)
     assert al.disagreement_s == pytest.approx(0.003, abs=1e-9)
+
+
+def test_a_clock_that_goes_back_seconds_is_a_restarted_autopilot() -> None:
+    """A sample a little older than the newest is a reordering on the link; one seconds older is
+    an autopilot whose clock (time_boot_ms) began again: told once, with both times."""
+    est = StateEstimator(EstimatorConfig(extrapolate=False), np.zeros(3))
+    assert est.on_position(70.0, 10.0, np.zeros(3), np.zeros(3))
+    assert not est.on_position(69.99, 10.02, np.zeros(3), np.zeros(3))
+    assert est.counters.clock_went_back is None  # reordered, not restarted
+    assert not est.on_position(0.2, 11.5, np.zeros(3), np.zeros(3))
+    assert not est.on_position(0.3, 11.6, np.zeros(3), np.zeros(3))
+    assert est.counters.clock_went_back == (70.0, 0.2) and est.counters.out_of_order == 3

@@ -507,3 +507,13 @@ def test_no_key_is_named() -> None:
     assert "the autopilot signs its frames (30 signed)" in m.message and "no signing key?" in (
         m.message
     )
+
+
+def test_a_restarted_autopilot_is_named_as_such_not_as_stale_telemetry() -> None:
+    """Back after a restart (its clock began again, the old boot's samples now stale): the
+    flight holds with the reason that is true."""
+    m = machine_in(P.PRESTREAM)
+    said = "its clock went back from 62.0 s to 0.2 s: the autopilot restarted"
+    acts = m.step(obs(autopilot_restarted=said, telemetry_stale=True, position_age_s=1.9))
+    assert kinds(acts)[0] == "Failsafe(autopilot_restarted)" and m.phase == P.FAILED
+    assert m.failsafes[0].detail == said

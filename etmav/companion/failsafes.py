@@ -178,6 +178,8 @@ def _link_rules(
         # nothing at all from the autopilot (not just no position): it is gone, not blind
         detail = f"no frame from the autopilot for {obs.autopilot_age_s:.1f} s"
         return FailsafeRule("autopilot_lost", detail, "HOLD")
+    if obs.autopilot_restarted:  # before staleness: the old boot's samples are what is stale
+        return FailsafeRule("autopilot_restarted", obs.autopilot_restarted, "HOLD")
     if phase.streaming and obs.hover_thrust_known and obs.telemetry_stale:
         detail = f"newest position sample {obs.position_age_s:.2f} s old"
         return FailsafeRule("telemetry_stale", detail, "HOLD")

@@ -16,6 +16,7 @@ from etmav.companion.telemetry import VehicleTelemetry
 from etmav.mav.counters import LinkCounters
 from etmav.mav.session import Command, Px4Session
 from etmav.vehicle.envelope import hold_envelope
+from etmav.vehicle.estimation import StateEstimator
 
 
 class Phase(enum.Enum):
@@ -81,6 +82,8 @@ class Observation:
     hover_thrust_known: bool = False
     estimate_ready: bool = False
     telemetry_stale: bool = False
+    #: the autopilot restarted (its clock went back): what it said, '' if it did not
+    autopilot_restarted: str = ""
     position_age_s: float = math.inf
     #: since the older of the newest position and attitude (what makes the telemetry stale)
     telemetry_age_s: float = math.inf
@@ -164,6 +167,7 @@ def observe(  # noqa: PLR0913 - one argument per source of the observation
         hover_thrust_known=est is not None,
         estimate_ready=tel.ready,
         telemetry_stale=est is not None and est.is_stale(now),
+        autopilot_restarted=_restarted(est),
         position_age_s=est.position_age_s(now) if est is not None else math.inf,
         telemetry_age_s=est.telemetry_age_s(now) if est is not None else math.inf,
         setpoints_sent=setpoints.sent,
@@ -181,6 +185,16 @@ def observe(  # noqa: PLR0913 - one argument per source of the observation
         preflight_failed=checklist.brief(Status.FAIL) if checklist is not None else "",
         preflight_waiting=checklist.brief(Status.WAIT) if checklist is not None else "",
         **(_signing(link) if link is not None else {}),
+    )
+
+
+def _restarted(est: StateEstimator | None) -> str:
+    went = None if est is None else est.counters.clock_went_back
+    if went is None:
+        return ""
+    return (
+        f"its clock went back from {went[0]:.1f} s to {went[1]:.1f} s: the autopilot restarted, "
+        "and the state it flew with is gone"
     )
 
 

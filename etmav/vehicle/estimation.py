@@ -10,9 +10,9 @@ Sample times stay on the vehicle's clock (time_boot_ms / time_usec): the control
 (:meth:`StateEstimator.vehicle_now`), so the autopilot's timers and the plans agree whatever the
 companion's clock does. :class:`TimeAligner` maps vehicle time onto the local clock through the
 least-latency offset of the samples; TIMESYNC round trips are measured too, as a cross-check
-(the daemon raises an alarm when they disagree), not as the time base.
-Samples that are older than the newest of their kind are rejected and counted; the state is
-*stale* when the newest position sample arrived longer ago than ``stale_after_s`` (local time).
+(the daemon raises an alarm when they disagree), not as the time base. Samples older than the
+newest of their kind are rejected and counted (seconds older: the autopilot restarted); the
+state is *stale* when the newest position arrived over ``stale_after_s`` ago (local time).
 """
 
 from __future__ import annotations
@@ -82,10 +82,14 @@ class StateSample:
     rot_t_s: float = math.nan  # vehicle time of the attitude sample behind rot_ned_frd
 
 
+RESTART_BACKSTEP_S = 2.0  # a sample this much older than the newest (s): a restarted autopilot
+
+
 @dataclass
 class EstimatorCounters:
     out_of_order: int = 0
     non_finite: int = 0
+    clock_went_back: tuple[float, float] | None = None
     samples: dict[str, int] = field(
         default_factory=lambda: {"position": 0, "attitude": 0, "imu": 0}
     )
@@ -156,6 +160,8 @@ class StateEstimator:
         last = self._last_vehicle.get(kind)
         if last is not None and vehicle_s <= last[0]:
             self.counters.out_of_order += 1
+            if vehicle_s < last[0] - RESTART_BACKSTEP_S and self.counters.clock_went_back is None:
+                self.counters.clock_went_back = (last[0], vehicle_s)
             return False
         return last is None or self.plausibility.timing(vehicle_s - last[0], local_rx_s - last[1])
 
