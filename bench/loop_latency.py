@@ -40,6 +40,7 @@ from scipy.stats import binomtest
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from etmav.core.child import exit_on_stop_signals  # noqa: E402
 from etmav.core.ports import reserve_offset  # noqa: E402
 from etmav.core.scenario import load_scenario  # noqa: E402
 from etmav.tools.sitl_run import sim_config  # noqa: E402
@@ -148,6 +149,7 @@ def _baseline_tree(rev: str, where: Path) -> Path:
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

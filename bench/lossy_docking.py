@@ -22,6 +22,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from etmav.core.child import exit_on_stop_signals  # noqa: E402
 from tests.test_bad_network import both_ways, fly  # noqa: E402
 
 TOLERANCE = {"tolerance_m": 0.05, "tolerance_m_s": 0.05}
@@ -35,6 +36,7 @@ def one_flight(_: int) -> tuple[int, list[tuple[str, float, float]]]:
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

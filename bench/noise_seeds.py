@@ -30,6 +30,7 @@ from pymavlink import mavutil
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from etmav.core.child import exit_on_stop_signals  # noqa: E402
 from etmav.core.ports import reserve_offset  # noqa: E402
 
 MOCAP_NOISE = {
@@ -99,6 +100,7 @@ def meets(r: dict[str, Any]) -> bool:
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from etmav.core.child import exit_on_stop_signals
+
 GOAL_RATIO = 10.0
 GOAL_PEAK_MB = 200.0
 
@@ -100,6 +102,7 @@ def _child(cmd: list[str]) -> tuple[float, float, int, bytes]:
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tlog", type=Path, help="the real tlog to repeat (default: fly one)")
     parser.add_argument("--mb", type=float, default=200.0, help="size of the big tlog (MB)")

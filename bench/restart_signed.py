@@ -27,12 +27,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from etmav.core.child import python_module
+from etmav.core.child import exit_on_stop_signals, python_module
 from etmav.core.ports import reserve_offset
 from etmav.mav.signing import write_key
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

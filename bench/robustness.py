@@ -46,6 +46,7 @@ sys.path.insert(0, str(REPO))
 
 from noise_seeds import MOCAP_NOISE  # noqa: E402 - the motion-capture noise of that bench
 
+from etmav.core.child import exit_on_stop_signals  # noqa: E402
 from etmav.core.ports import reserve_offset  # noqa: E402
 
 #: PX4 SIH's airframe (the simulator's default): mass, drag and motor lag the worlds scale.
@@ -202,6 +203,7 @@ def verdict(w: World, row: dict[str, Any]) -> str:  # noqa: PLR0911 - one return
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--set", default="all", help="the worlds: a set's name or all")
     ap.add_argument("--seeds", default="1:6", help="A:B, seeds A..B-1 (default 1:6)")

@@ -31,6 +31,7 @@ sys.path.insert(0, str(REPO))
 
 from loop_latency import _wait_bound  # noqa: E402 - the latency bench's own wait, beside this file
 
+from etmav.core.child import exit_on_stop_signals  # noqa: E402
 from etmav.core.ports import reserve_offset  # noqa: E402
 from etmav.core.scenario import load_scenario  # noqa: E402
 from etmav.tools.sitl_run import sim_config  # noqa: E402
@@ -118,6 +119,7 @@ def figures(samples: list[tuple[float, int, str | None]], speed: float) -> dict[
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

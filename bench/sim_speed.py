@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from etmav.core.child import die_with_parent
+from etmav.core.child import die_with_parent, exit_on_stop_signals
 from etmav.core.ports import reserve_offset
 from sim.config import SimConfig
 from sim.server import SimServer, default_processes
@@ -84,6 +84,7 @@ def measure(vehicles: int, processes: int, seconds: float, port_offset: int) -> 
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

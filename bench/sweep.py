@@ -25,6 +25,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from etmav.core.child import exit_on_stop_signals
 from etmav.tools.sweep import run_sweep
 from etmav.tools.sweep_points import FINISHED, check_controllers
 from etmav.tools.sweep_space import Axis, RunSettings, SweepSpace, parse_trigger
@@ -34,6 +35,7 @@ SERIAL_SAMPLE = 300
 
 
 def main() -> int:
+    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--points", type=int, default=10_000)
     parser.add_argument("--workers", type=int, default=2)

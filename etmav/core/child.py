@@ -27,3 +27,16 @@ def die_with_parent() -> None:
         # the symbols already loaded (libc's among them): no library search, which would start
         # a process of its own (ldconfig) in a child that has not yet exec'd
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
+def exit_on_stop_signals(code: int = 4) -> None:
+    """For a script that starts processes (the benchmarks): SIGTERM and SIGHUP end it as
+    Ctrl-C does, by an exception in its main thread, so that its ``finally`` blocks and
+    ``subprocess.run`` stop the children it started (each of which stops its own), then exit
+    ``code``."""
+
+    def stop(signum: int, _frame: object) -> None:
+        raise SystemExit(code)
+
+    for s in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, stop)
