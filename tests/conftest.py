@@ -71,8 +71,9 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
     report = yield
     if report.when == "call" and report.failed and item.get_closest_marker("sitl") is not None:
         info = getattr(item, "_fixtureinfo", None)
-        for defs in [] if info is None else info.name2fixturedefs.values():
+        request = getattr(item, "_request", None)
+        for defs in [] if info is None or request is None else info.name2fixturedefs.values():
             for d in defs:
-                if d.scope == "module":
-                    d.cached_result = None
+                if d.scope == "module" and d.cached_result is not None:
+                    d.finish(request)  # its finalizers run, its value forgotten
     return report
