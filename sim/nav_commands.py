@@ -4,8 +4,10 @@ DO_SET_MISSION_CURRENT.
 
 Command parameters arrive as COMMAND_LONG's seven floats (COMMAND_INT's x and y already divided
 by 1e7, as PX4's receiver does); NaN means "not given". Latitude, longitude and altitude name a
-position in the frame of COMMAND_INT (GLOBAL: altitude AMSL, GLOBAL_RELATIVE_ALT: above home),
-AMSL for COMMAND_LONG. A position that is not given is the vehicle's own.
+position; the altitude is AMSL whatever COMMAND_INT's frame says, because PX4's receiver copies z
+into param 7 without reading the frame. MAVSDK's do_orbit sends an AMSL altitude in a relative
+frame: read as relative, home's altitude was added twice and the vehicle climbed at 3 m/s (181 m
+a minute into the orbit). A position that is not given is the vehicle's own.
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from sim.actuator import StateView
-from sim.mission import RELATIVE_ALT_FRAMES
 from sim.modes import (
     MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_DO_ORBIT,
@@ -58,11 +59,7 @@ def _target(c: Commander, p: Sequence[float], state: StateView, frame: int | Non
         n, e, _ = c.geo.to_ned(lat, lon, 0.0)
     else:
         n, e = here[0], here[1]
-    if _given(alt):
-        amsl = alt + c.home.alt_amsl_m if frame in RELATIVE_ALT_FRAMES else alt
-        down = c.geo.alt_amsl_m - amsl
-    else:
-        down = here[2]
+    down = c.geo.alt_amsl_m - alt if _given(alt) else here[2]  # AMSL: the frame is not read
     return n, e, down
 
 

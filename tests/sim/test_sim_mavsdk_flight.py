@@ -282,6 +282,8 @@ def test_goto_location_orbit_and_return_home(drone10: Drone) -> None:
     for _ in range(20):
         d.watch.pump()
         assert abs(math.dist(d.ned()[:2], (north, east)) - 4.0) < 0.5
+        # at the altitude asked (AMSL, as MAVSDK sends it in a relative frame and PX4 reads it)
+        assert abs(-d.ned()[2] - 5.0) < 0.5, d.ned()
         speeds.append(math.hypot(*d.vel()[:2]))
         time.sleep(0.05)  # sampling the orbit
     assert sum(speeds) / len(speeds) == pytest.approx(2.0, abs=0.3)
