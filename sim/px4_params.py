@@ -81,12 +81,14 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     _f("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0, "maximum tilt in the air, deg"),
     _f("MPC_LAND_ALT1", 10.0, 0.0, 122.0, "landing: slow down below this height, m"),
     _f("MPC_LAND_ALT2", 5.0, 0.0, 122.0, "landing: MPC_LAND_SPEED below this height, m"),
-    # navigator (navigator_params.c, mission_params.c, rtl_params.c)
-    _f("NAV_ACC_RAD", 10.0, 0.05, 200.0, "waypoint acceptance radius, m"),
+    # navigator (navigator_params.c, mission_params.c, rtl_params.c), with the values PX4's
+    # multicopter defaults (rc.mc_defaults) set over the generic ones: NAV_ACC_RAD 2 (10),
+    # RTL_RETURN_ALT 30 (60), RTL_DESCEND_ALT 10 (30)
+    _f("NAV_ACC_RAD", 2.0, 0.05, 200.0, "waypoint acceptance radius, m"),
     _f("NAV_MC_ALT_RAD", 0.8, 0.05, 5.0, "multicopter altitude acceptance radius, m"),
     _i("NAV_DLL_ACT", 0, 0, 6, "data link loss action (not simulated: the link never drops)"),
-    _f("RTL_RETURN_ALT", 60.0, 0.0, 150.0, "Return: altitude above home to fly back at, m"),
-    _f("RTL_DESCEND_ALT", 30.0, 2.0, 100.0, "Return: loiter altitude above home, m"),
+    _f("RTL_RETURN_ALT", 30.0, 0.0, 150.0, "Return: altitude above home to fly back at, m"),
+    _f("RTL_DESCEND_ALT", 10.0, 2.0, 100.0, "Return: loiter altitude above home, m"),
     _f("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "Return: hover before landing, s (-1: never land)"),
     _f("RTL_MIN_DIST", 10.0, 0.5, 100.0, "Return: inside this radius the cone applies, m"),
     _i("RTL_CONE_ANG", 45, 0, 90, "Return: half angle of the return cone, deg (0: no cone)"),

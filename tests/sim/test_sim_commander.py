@@ -459,7 +459,9 @@ def test_return_climbs_flies_home_and_lands_there() -> None:
     ],
 )
 def test_return_altitude_is_px4s_cone(xy: tuple[float, float], alt: float, want: float) -> None:
-    c = Commander(ParamStore(), FakeActuator())
+    """PX4's generic navigator values (NAV_ACC_RAD 10, RTL_RETURN_ALT 60), set here: the cone."""
+    generic = ParamStore(values={"NAV_ACC_RAD": 10.0, "RTL_RETURN_ALT": 60.0})
+    c = Commander(generic, FakeActuator())
     st = FakeState(landed=False, z=-alt)
     st.pos_ned_m = (xy[0], xy[1], -alt)
     assert -c.navigator.return_altitude_down(st) == pytest.approx(want)
@@ -498,3 +500,9 @@ def test_mission_start_arms_and_orbit_needs_a_flying_vehicle() -> None:
     assert c.armed and c.mode is Mode.MISSION  # PX4: MISSION_START arms if needed
     assert _cmd(c, 34, 5.0, 1.0, t=0.0, st=st) == MAV_RESULT_TEMPORARILY_REJECTED  # landed
     assert _texts(c)[-1] == "Switching to Orbit is currently not available\t"
+
+
+def test_the_navigator_defaults_are_px4s_multicopter_ones() -> None:
+    """rc.mc_defaults over the generic values: waypoints reached within 2 m, Return at 30 m."""
+    p = ParamStore()
+    assert (p["NAV_ACC_RAD"], p["RTL_RETURN_ALT"], p["RTL_DESCEND_ALT"]) == (2.0, 30.0, 10.0)

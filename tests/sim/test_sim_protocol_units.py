@@ -78,7 +78,7 @@ def test_param_list_ends_with_px4s_hash_check(v: Vehicle) -> None:
     again = v.send(mavlink2.MAVLink_param_request_read_message(1, 1, b"_HASH_CHECK", -1))
     assert _of(again, "PARAM_VALUE")[0].param_value == pytest.approx(hc.param_value, nan_ok=True)
     before = param_hash(v.rt.params)
-    v.send(mavlink2.MAVLink_param_set_message(1, 1, b"RTL_RETURN_ALT", 30.0, 9))
+    v.send(mavlink2.MAVLink_param_set_message(1, 1, b"RTL_RETURN_ALT", 45.0, 9))
     assert param_hash(v.rt.params) != before  # a cache of the old values is stale
 
 
