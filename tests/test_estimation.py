@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from etmav.vehicle.clock_restart import RESTART_SAMPLES
 from etmav.vehicle.estimation import EstimatorConfig, StateEstimator, TimeAligner
 
 HOVER_FORCE_FRD = np.array([0.0, 0.0, -9.80665])
@@ -169,12 +170,17 @@ def test_timesync_disagreement_is_the_least_latency() -> None:
 
 
 def test_a_clock_that_goes_back_seconds_is_a_restarted_autopilot() -> None:
-    """A sample a little older than the newest is a reordering on the link; one seconds older is
-    an autopilot whose clock (time_boot_ms) began again: told once, with both times."""
+    """A sample a little older than the newest is a reordering on the link, one seconds older
+    alone a replay; a run of them on a new rising clock is an autopilot whose time_boot_ms began
+    again: told once, with the newest time before and the new clock's first."""
     est = StateEstimator(EstimatorConfig(extrapolate=False), np.zeros(3))
     assert est.on_position(70.0, 10.0, np.zeros(3), np.zeros(3))
-    assert not est.on_position(69.99, 10.02, np.zeros(3), np.zeros(3))
-    assert est.counters.clock_went_back is None  # reordered, not restarted
-    assert not est.on_position(0.2, 11.5, np.zeros(3), np.zeros(3))
-    assert not est.on_position(0.3, 11.6, np.zeros(3), np.zeros(3))
-    assert est.counters.clock_went_back == (70.0, 0.2) and est.counters.out_of_order == 3
+    assert not est.on_position(69.99, 10.02, np.zeros(3), np.zeros(3))  # reordered
+    assert not est.on_position(12.0, 10.03, np.zeros(3), np.zeros(3))  # one old frame replayed
+    assert est.on_position(70.02, 10.04, np.zeros(3), np.zeros(3))
+    assert est.counters.clock_went_back is None
+    for k in range(RESTART_SAMPLES):
+        assert not est.on_position(0.2 + 0.02 * k, 11.5 + 0.02 * k, np.zeros(3), np.zeros(3))
+        restarted = k == RESTART_SAMPLES - 1
+        assert (est.counters.clock_went_back is not None) == restarted
+    assert est.counters.clock_went_back == (70.02, 0.2)

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -140,32 +141,39 @@ def test_a_leftover_simulator_on_the_ports_ends_the_run_at_once_naming_it(
     assert not (out / "summary.json").exists() and not list(out.glob("*.log"))  # nothing started
 
 
+def _terminated_while_flying(cmd: list[str], progress: Callable[[], list[Path]]) -> tuple[int, str]:
+    """Start ``cmd`` in a process group of its own, SIGTERM it once a flight of it flies (a
+    ``progress`` file says so), and wait until every process of the group is gone (5 s at most):
+    its exit code and output."""
+    run = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
+    )
+    try:
+        wait_for(
+            lambda: any(_phase(p) == "flying" for p in progress()) or run.poll() is not None,
+            120.0,
+            "a flight of it flying",
+        )
+        assert run.poll() is None, run.communicate()
+        run.send_signal(signal.SIGTERM)
+        code = run.wait(30.0)
+        wait_for(lambda: not _group(run.pid), 5.0, "every process of it gone")
+    finally:
+        if run.poll() is None or _group(run.pid):
+            os.killpg(run.pid, signal.SIGKILL)
+        stdout, _ = run.communicate()
+    return code, stdout.decode(errors="replace")
+
+
 def test_a_stopped_comparison_stops_its_run_and_flies_no_other(tmp_path: Path) -> None:
     """``etmav compare`` stopped by SIGTERM in its first run: every process of the run gone
     within 5 s, exit 4, and no run of it in the report (the stopped one kept aside)."""
     out = tmp_path / "cmp"
     cmd = python_module("etmav", "compare", "--out", str(out), "--seeds", "1", "--no-plots")
     cmd += ["--controllers", "event", "--vehicles", "none", "--speed", "2"]
-    run = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    code, stdout = _terminated_while_flying(
+        cmd, lambda: list(out.glob("runs/*/left.progress.json"))
     )
-    try:
-        wait_for(
-            lambda: (
-                any(_phase(p) == "flying" for p in out.glob("runs/*/left.progress.json"))
-                or run.poll() is not None
-            ),
-            120.0,
-            "the comparison's first run flying",
-        )
-        assert run.poll() is None, run.communicate()
-        run.send_signal(signal.SIGTERM)
-        code = run.wait(30.0)
-        wait_for(lambda: not _group(run.pid), 5.0, "every process of the comparison gone")
-    finally:
-        if run.poll() is None or _group(run.pid):
-            os.killpg(run.pid, signal.SIGKILL)
-        stdout, _ = run.communicate()
     assert code == 4, stdout
     (stopped,) = out.glob("runs/*/interrupted.json")
     assert json.loads(stopped.read_text())["interrupted"] == "SIGTERM"
@@ -176,32 +184,14 @@ def test_a_stopped_sitl_sweep_leaves_no_worker_and_no_flight(tmp_path: Path) -> 
     """``etmav sweep --sitl`` stopped by SIGTERM while a point flies: its flight's processes and
     the sweep's gone within 5 s, exit 4, the unfinished point not in the table."""
     table = tmp_path / "sweep.csv"
-    ports = reserve_offset(2, below=30000)  # sweep's own limit: its points' slots go above it
-    cmd = python_module("etmav", "sweep", "--sitl", "--seeds", "1:3", "--horizon", "12")
-    cmd += ["--sitl-speed", "2", "--sitl-port-offset", str(ports.offset), "--workers", "1"]
-    cmd += ["--out", str(table), "--no-progress"]
-    run = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
-    )
     flights = tmp_path / "sweep_sitl"
-    try:
-        wait_for(
-            lambda: (
-                any(_phase(p) == "flying" for p in flights.glob("*/left.progress.json"))
-                or run.poll() is not None
-            ),
-            120.0,
-            "the sweep's first point flying",
+    with reserve_offset(2, below=30000) as ports:  # sweep's limit: its points' slots go above
+        cmd = python_module("etmav", "sweep", "--sitl", "--seeds", "1:3", "--horizon", "12")
+        cmd += ["--sitl-speed", "2", "--sitl-port-offset", str(ports.offset), "--workers", "1"]
+        cmd += ["--out", str(table), "--no-progress"]
+        code, stdout = _terminated_while_flying(
+            cmd, lambda: list(flights.glob("*/left.progress.json"))
         )
-        assert run.poll() is None, run.communicate()
-        run.send_signal(signal.SIGTERM)
-        code = run.wait(30.0)
-        wait_for(lambda: not _group(run.pid), 5.0, "every process of the sweep gone")
-    finally:
-        if run.poll() is None or _group(run.pid):
-            os.killpg(run.pid, signal.SIGKILL)
-        stdout, _ = run.communicate()
-        ports.close()
     assert code == 4, stdout
     rows = table.read_text().splitlines() if table.exists() else []
     assert len(rows) <= 1, rows  # at most the header: no point finished

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from etmav.core.errors import check_choice, check_number
+from etmav.vehicle.clock_restart import ClockRestart
 from etmav.vehicle.disturbance import NONE, Disturbance, DisturbanceObserver
 from etmav.vehicle.flatness import STANDARD_GRAVITY_M_S2
 from etmav.vehicle.kalman import AxisKalman, KalmanConfig
@@ -82,9 +83,6 @@ class StateSample:
     rot_t_s: float = math.nan  # vehicle time of the attitude sample behind rot_ned_frd
 
 
-RESTART_BACKSTEP_S = 2.0  # a sample this much older than the newest (s): a restarted autopilot
-
-
 @dataclass
 class EstimatorCounters:
     out_of_order: int = 0
@@ -107,6 +105,7 @@ class StateEstimator:
         self.aligner = aligner or TimeAligner()
         self.counters = EstimatorCounters()
         self._last_vehicle: dict[str, tuple[float, float]] = {}  # (vehicle, local rx)
+        self.restart = ClockRestart()  # the autopilot's clock begun again (it restarted)
         # sample times on the vehicle's clock (the controller's time base) and local receive
         # times (for staleness)
         self._pos_t: float | None = None
@@ -160,9 +159,10 @@ class StateEstimator:
         last = self._last_vehicle.get(kind)
         if last is not None and vehicle_s <= last[0]:
             self.counters.out_of_order += 1
-            if vehicle_s < last[0] - RESTART_BACKSTEP_S and self.counters.clock_went_back is None:
-                self.counters.clock_went_back = (last[0], vehicle_s)
+            self.restart.older(kind, last[0], vehicle_s)
+            self.counters.clock_went_back = self.restart.went_back
             return False
+        self.restart.in_order(kind)
         return last is None or self.plausibility.timing(vehicle_s - last[0], local_rx_s - last[1])
 
     def _commit(self, kind: str, vehicle_s: float, local_rx_s: float) -> float:
