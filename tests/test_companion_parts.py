@@ -365,8 +365,8 @@ def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(
     assert report.t == pytest.approx(t + L) and report.x == pytest.approx(want, abs=1e-12)
     planner.serve(link)
     ex.accept(link)
-    new = ex.pending[1]  # taken, to act from its start
-    assert new is not None and new.t0 == pytest.approx(t + L)
+    [new] = ex.pending[1]  # taken, to act from its start
+    assert new.t0 == pytest.approx(t + L)
     assert ex.reference(t + 0.05)[1] == old[1].at(t + 0.05)  # before its start: the old plan
     assert ex.reference(t + L + 0.01)[1] == new.at(t + L + 0.01)
     far = np.array([r[:3] for r in ex.reference(t + 0.06)])
@@ -377,16 +377,40 @@ def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(
     assert ex.check(_sample(t + L + 0.02, later), link, committed) >= 1
 
 
-def test_periodic_mpc_plans_from_the_sample_whatever_is_committed() -> None:
+def test_periodic_mpc_plans_where_its_plan_will_act_and_queues_the_plans_on_their_way() -> None:
+    """Periodic MPC is given the event-triggered executor's prediction: each report carries the
+    time its plan will act (sample + commitment) and the state predicted there along the plan
+    flown; with a horizon longer than the period several plans are on their way, and each one
+    flies from its start until the next one's (none is lost by a newer one's arrival)."""
     ctl = DaemonConfig().controller
-    cfg = DaemonConfig(hover_thrust=0.5, controller=type(ctl)(trigger="periodic", period_s=0.1))
+    cfg = DaemonConfig(hover_thrust=0.5, controller=type(ctl)(trigger="periodic", period_s=0.05))
     link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
     ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
     planner.serve(link)
-    ex.accept(link)
-    x = np.array([r[:3] for r in ex.reference(0.1)])
-    assert ex.check(_sample(0.1, x), link, Commitment(0.12, (12.0, 12.0, 0.0))) == 3
-    assert [r.t for r in ex.awaiting.values()] == [0.1] * 3
+    ex.accept(link, 0.0)
+    first = ex.evaluators[0]
+    assert first is not None
+    committed, L = Commitment(0.12, (12.0, 12.0, 0.0)), 0.12
+    for t in (0.05, 0.1):  # two periods, both reports on their way before either is answered
+        x = np.array([r[:3] for r in ex.reference(t)])
+        assert ex.check(_sample(t, x), link, committed) == 3
+    reports = link.reports_for_planner()
+    assert [r.t for axis, r in reports if axis == 0] == [pytest.approx(0.05 + L), 0.1 + L]
+    at = first.at(0.05 + L)  # on the plan: the state there is the plan's own
+    assert [r.x for axis, r in reports if axis == 0][0] == pytest.approx(at[:3], abs=1e-12)
+    for axis, r in reports:
+        link.send_report(axis, r)
+    planner.serve(link)
+    assert ex.accept(link, 0.11)  # both arrive before either starts: both queued
+    assert [q.t0 for q in ex.pending[0]] == [pytest.approx(0.05 + L), pytest.approx(0.1 + L)]
+    a, b = ex.pending[0]
+    assert ex.reference(0.05 + L + 0.01)[0] == a.at(0.05 + L + 0.01)
+    assert ex.reference(0.1 + L + 0.01)[0] == b.at(0.1 + L + 0.01)
+    ex.take_due(0.1 + L)
+    assert ex.evaluators[0] is b and ex.pending[0] == []
+    # each plan's round trip is measured from its own report's send time
+    assert ex.delay.max_rtt_s == pytest.approx(0.11 - 0.05)
+    assert ex.delay.last_rtt_s == pytest.approx(0.11 - 0.1)
 
 
 class _WireLink(InProcessPlanLink):

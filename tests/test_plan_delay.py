@@ -94,8 +94,8 @@ def test_on_a_slow_link_reports_predict_and_plans_act_at_their_start() -> None:
     assert report.x[0] == pytest.approx(ahead[0] + 0.1 * 0.15)  # 10 cm/s for 150 ms
     link.send_plan(1, planner.plan(1, report.t, np.asarray(report.x)))
     ex.accept(link, 0.43)  # arrives 20 ms early: waits for its start
-    pending = ex.pending[1]
-    assert pending is not None and ex.evaluators[1] is first
+    [pending] = ex.pending[1]
+    assert ex.evaluators[1] is first
     assert ex.reference(0.44)[1] == first.at(0.44)
     assert ex.reference(0.45)[1] == pending.at(0.45)
     # no second report on the axis while its plan waits, then the plan flies
@@ -103,19 +103,27 @@ def test_on_a_slow_link_reports_predict_and_plans_act_at_their_start() -> None:
     still_off[1, 1] += 0.1
     assert ex.check(_sample(0.44, still_off), link, committed) == 0
     ex.check(_sample(0.45, np.array([r[:3] for r in ex.reference(0.45)])), link, committed)
-    assert ex.pending[1] is None and ex.evaluators[1] is pending
+    assert ex.pending[1] == [] and ex.evaluators[1] is pending
 
 
-def test_periodic_mpc_plans_from_the_sample_even_on_a_slow_link() -> None:
+def test_periodic_mpc_plans_ahead_over_a_slow_link_as_the_event_trigger_does() -> None:
+    """Periodic MPC's reports look as far ahead as the event-triggered executor's: the
+    setpoints' commitment plus the plan link's round trip, measured; on the plan, the state
+    reported is the plan's own there."""
     ctl = dataclasses.replace(DaemonConfig().controller, trigger="periodic", period_s=0.1)
     cfg = DaemonConfig(hover_thrust=0.5, controller=ctl)
     link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
     x = np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]])
     ex.request_plans(link, 0.0, x, Commitment(0.05))
-    assert {r.t for _, r in link._to_planner} == {0.0}
+    assert {r.t for _, r in link._to_planner} == {0.05}  # no round trip measured yet
     planner.serve(link)
-    ex.accept(link, 0.2)  # late: flown at once, from the sample
-    assert ex.has_plans and ex.pending == [None, None, None]
+    ex.accept(link, 0.2)  # late: flown at once; a round trip of 0.2 s measured
+    assert ex.has_plans and ex.pending == [[], [], []]
+    ahead = 0.05 + ex.delay.horizon_s
+    assert ex.delay.horizon_s > 0.0
     sample = np.array([r[:3] for r in ex.reference(0.3)])
     assert ex.check(_sample(0.3, sample), link, Commitment(0.05)) == 3
-    assert {r.t for _, r in link.reports_for_planner()} == {0.3}
+    reports = link.reports_for_planner()
+    assert [r.t for _, r in reports] == [pytest.approx(0.3 + ahead)] * 3
+    for axis, r in reports:
+        assert r.x == pytest.approx(ex.reference(0.3 + ahead)[axis][:3], abs=1e-12)

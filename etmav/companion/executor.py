@@ -12,14 +12,18 @@ Two strategies:
 
 Periodic MPC (``controller.trigger: periodic``) is time-triggered: an axis reports every
 ``period_s`` of its own sample times, answered or not (as a sampled-data controller on a
-network does: the sampler does not wait for the channel), and flies the newest plan that
-arrives; a plan older than the one it flies is stale and refused (counted).
+network does: the sampler does not wait for the channel); a plan older than the newest one
+it has is stale and refused (counted).
 
 A new plan starts where the setpoints already sent stop flying the old one and the plan link
 has brought it back (:mod:`etmav.companion.plan_delay`): a report carries that time and the state
 predicted there; until then the old plan stays the reference and the axis' trigger waits.
-Periodic MPC plans from the sample, as the classical baseline does (a horizon longer than its
-period would queue plans on top of each other).
+Periodic MPC is given the same prediction (a baseline without the delay compensation the
+event-triggered executor has would be a straw man): its reports, too, carry the state
+predicted where their plan will act, along the plan flown at the sample. With a horizon
+longer than its period several plans are on their way at once: each is queued on its arrival
+and flies from its start until the next one's. Its modes and jump map are the planner's, the
+same as the event-triggered controller's.
 
 Before the scenario a leg may be flown along a launch quintic instead of plans (see
 :mod:`etmav.control.quintic`). Pure: no I/O, no clock.
@@ -28,6 +32,7 @@ Before the scenario a leg may be flown along a launch quintic instead of plans (
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -61,6 +66,10 @@ START = "start"
 PERIODIC_SLACK_S = 1e-3
 #: The launch is not flown again from the measured state this close to its end (s).
 LAUNCH_MIN_LEFT_S = 0.5
+#: Reports remembered per axis while on their way (periodic MPC at 100 Hz over a 1 s round trip).
+IN_FLIGHT_MAX = 128
+#: A plan answers the report whose plan start it has, to within this (s; the wire's float).
+MATCH_S = 1e-4
 #: The reference before any plan: hover, level.
 HOVER: tuple[Reference, ...] = ((0.0, 0.0, 0.0, 0.0),) * 3
 
@@ -125,12 +134,12 @@ class AxisExecutor:
         self._delta, self._weights = cfg.controller.delta, cfg.controller.trigger_weights
         #: the plan link's round trip, predicted over (:mod:`etmav.companion.plan_delay`)
         self.delay = PlanLinkDelay(0.5 * cfg.planner_timeout_s)
-        #: periodic MPC plans from each sample (the classical baseline)
-        self._committing = not self.periodic
-        #: plans that arrived before their start (their report's horizon): they take over then
-        self.pending: list[PlanEvaluator | None] = [None, None, None]
-        #: when each awaited report went out (vehicle time): the round trip's start
-        self._sent_at: dict[int, float] = {}
+        #: plans that arrived before their start (their report's horizon), in the order of
+        #: their starts (periodic MPC may have several): each takes over at its start
+        self.pending: list[list[PlanEvaluator]] = [[], [], []]
+        #: each axis's reports on their way: (the plan start asked for, when it went out);
+        #: the oldest one's send time is the round trip's start
+        self._in_flight: dict[int, deque[tuple[float, float]]] = {}
         #: the current leg's end (vehicle time) and a sample's period: no report near it
         self._until = math.inf
         self._sample_s = 1.0 / cfg.setpoint_rate_hz
@@ -157,7 +166,7 @@ class AxisExecutor:
         self.divergence_m = 0.0
         if handover:
             return
-        self.pending = [None, None, None]
+        self.pending = [[], [], []]
         ahead = self._horizon_s(committed)
         for axis in range(3):
             xp = carried(x[axis], ahead, committed.acc_decay_1_s[axis]) if ahead else x[axis]
@@ -165,14 +174,31 @@ class AxisExecutor:
 
     def _horizon_s(self, committed: Commitment) -> float:
         """How far past a sample its plan can act: the setpoints' commitment and the plan
-        link's round trip (0 for periodic MPC)."""
-        return committed.ahead_s + self.delay.horizon_s if self._committing else 0.0
+        link's round trip."""
+        return committed.ahead_s + self.delay.horizon_s
 
     def _send(self, link: PlanLink, axis: int, report: EventReport, sent_at: float) -> None:
         link.send_report(axis, report)
         self.awaiting.setdefault(axis, report)  # the oldest unanswered: the outage's start
-        self._sent_at.setdefault(axis, sent_at)
+        self._in_flight.setdefault(axis, deque(maxlen=IN_FLIGHT_MAX)).append((report.t, sent_at))
         self._last_report_t[axis] = sent_at
+
+    def _answered(self, axis: int, t0: float) -> float | None:
+        """The send time of the report the plan starting at ``t0`` answers (None: not one
+        of ours, e.g. a duplicate); older reports still on their way were lost."""
+        q = self._in_flight.get(axis)
+        while q:
+            t, sent = q[0]
+            if t > t0 + MATCH_S:
+                return None
+            q.popleft()
+            if abs(t - t0) <= MATCH_S:
+                return sent
+        return None
+
+    def _oldest_sent(self, axis: int, default: float) -> float:
+        q = self._in_flight.get(axis)
+        return q[0][1] if q else default
 
     def _report_ahead(
         self,
@@ -200,19 +226,19 @@ class AxisExecutor:
         its start on (:meth:`take_due`), the old plan until then."""
         out = []
         for axis, plan in link.plans_for_executor():
-            old = self.evaluators[axis]
-            newest = self.pending[axis] or old
+            old, queue = self.evaluators[axis], self.pending[axis]
+            newest = queue[-1] if queue else old
             if newest is not None and plan.t0 < newest.t0:
                 self.stale_plans += 1  # overtaken by a newer plan (or the axis's own hold)
                 continue
-            sent = self._sent_at.pop(axis, None)
+            sent = self._answered(axis, plan.t0)
             if t is not None and sent is not None:
                 self.delay.observe(t - sent)
             report = self.awaiting.pop(axis, None)
             if old is not None and (t is None or plan.t0 > t):  # (None: due at its t0)
-                self.pending[axis] = PlanEvaluator(plan)
+                queue.append(PlanEvaluator(plan))
             else:
-                self.pending[axis] = None
+                queue.clear()
                 self.evaluators[axis] = PlanEvaluator(plan)
             if report is not None:
                 out.append(Answered(axis, report, 0 if old is None else old.plan.q, plan))
@@ -220,10 +246,9 @@ class AxisExecutor:
 
     def take_due(self, t: float) -> None:
         """Plans that arrived ahead of their start take over once it has come (vehicle time)."""
-        for axis, ev in enumerate(self.pending):
-            if ev is not None and t >= ev.t0:
-                self.evaluators[axis] = ev
-                self.pending[axis] = None
+        for axis, queue in enumerate(self.pending):
+            while queue and t >= queue[0].t0:
+                self.evaluators[axis] = queue.pop(0)
 
     def launch(
         self,
@@ -314,9 +339,13 @@ class AxisExecutor:
         """(p, v, a, jerk) of each axis at vehicle time t (hover before the first plan)."""
         if self._launch is not None and (self._handover_t is None or t < self._handover_t):
             return self._launch_reference(t)
-        out = []  # each axis flies a pending plan from its start on, else its current one
-        for pending, ev in zip(self.pending, self.evaluators, strict=True):
-            flown = pending if pending is not None and t >= pending.t0 else ev
+        out = []  # each axis flies the newest pending plan that has started, else its current
+        for queue, ev in zip(self.pending, self.evaluators, strict=True):
+            flown = ev
+            for pending in queue:
+                if t < pending.t0:
+                    break
+                flown = pending
             if flown is None:
                 return list(HOVER)
             out.append(flown.at(t))
@@ -379,7 +408,7 @@ class AxisExecutor:
         """A report the planner has not answered for ``session.planner_timeout_s``: fly the
         current plan to its end, then hold the target with the LQR law (the paper's terminal
         mode) from the state now; the next trigger asks the planner again. The axis's plan."""
-        silent = st.t_s - self._sent_at.get(axis, st.t_s) > self._planner_timeout_s
+        silent = st.t_s - self._oldest_sent(axis, st.t_s) > self._planner_timeout_s
         if not silent or st.t_s - ev.t0 < ev.eta:
             return ev
         x = st.x[axis]
@@ -387,13 +416,13 @@ class AxisExecutor:
         local = Plan(-(len(self.local_holds) + 1), float(st.t_s), MODE_LQR, MODE_LQR, trajectory)
         self.evaluators[axis] = hold = PlanEvaluator(local)
         self.awaiting.pop(axis)
-        self._sent_at.pop(axis, None)
+        self._in_flight.pop(axis, None)
         self.local_holds.append((float(st.t_s), axis))
         return hold
 
     def _check_full(self, st: StateSample, link: PlanLink, committed: Commitment) -> int:
         """The 9-state trigger: the weighted error over all axes, the earliest timer."""
-        if self.awaiting or any(ev is not None for ev in self.pending):
+        if self.awaiting or any(self.pending):
             return 0
         reason = None
         err2 = 0.0
