@@ -159,10 +159,21 @@ class Planner:
         self._rng = np.random.default_rng(seed) if rule == "random" else None
         self._seq = 0
 
-    def plan(self, t: float, x: object, *, mode: int | None = None) -> Plan:
-        """Plan from x at time t. ``mode`` forces q' (it must contain x); else G chooses."""
+    def plan(
+        self,
+        t: float,
+        x: object,
+        *,
+        mode: int | None = None,
+        edge: tuple[int, int] | None = None,
+    ) -> Plan:
+        """Plan from x at time t. ``mode`` forces q' (it must contain x); ``edge`` continues
+        the arc of that edge, re-solved from x whether x is still in its set or not (a
+        periodic re-plan of an arc whose timer has not run out); else G chooses."""
         xv = _state(x, self.graph.dim)
-        if mode is None:
+        if edge is not None:
+            q, p = edge
+        elif mode is None:
             choice = self.graph.choose(xv, self._rng)
             q, p = choice.q, choice.p
         else:

@@ -162,7 +162,7 @@ class PlannerServer:
         v = self.vehicles[msg.vehicle]
         if msg.kind == REPORT:
             report = msg.payload
-            plan = v.planner.plan(msg.axis, report.t, np.asarray(report.x))
+            plan = v.planner.plan(msg.axis, report.t, np.asarray(report.x), report.reason)
             frame = self.codec.pack(PlanMessage(msg.vehicle, msg.axis, plan))
             reply = Message(PLAN, msg.vehicle, msg.axis, len(frame), frame, now)
             (self.channel or self.ideal).submit(reply)
