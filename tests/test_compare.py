@@ -237,6 +237,52 @@ def test_event_against_50_hz_periodic_ratios() -> None:
     assert v["final_error_ratio"] == 0.5  # event's worst 1 cm against periodic's worst 2 cm
 
 
+def test_a_ratio_is_never_taken_against_a_run_that_did_not_dock() -> None:
+    runs = [
+        _rec(PAIRS, "event", 2, True, plan_messages_per_s=10.0),
+        _rec(PAIRS, "periodic_0.02", 2, False, plan_messages_per_s=600.0),
+    ]
+    agg = aggregate(runs)
+    assert agg["event_vs_periodic"]["no_ratio"].startswith("the baseline did not dock")
+    assert "messages_ratio" not in agg["event_vs_periodic"]
+    eq = agg["equal_accuracy"]
+    assert eq["periodic"] is None and eq["plan_messages_ratio"] is None
+    assert eq["verdict"].startswith("no periodic rate flown (periodic_0.02)")
+
+
+def test_the_equal_accuracy_saving_is_against_the_cheapest_periodic_rate_as_good() -> None:
+    def periodic(period: float, err: float, ttt: float, docked: bool = True) -> dict[str, Any]:
+        return _rec(
+            PAIRS,
+            f"periodic_{period:g}",
+            2,
+            docked,
+            period_s=period,
+            plan_messages_per_s=6.0 / period,
+            plan_bytes_per_s=400.0 / period,
+            ocp_solves=int(30 / period),
+            max_final_position_error_m=err,
+            time_to_target_s=ttt,
+        )
+
+    runs = [
+        _rec(PAIRS, "event", 2, True, plan_messages_per_s=10.0, plan_bytes_per_s=700.0),
+        periodic(0.2, 0.02, 3.0),  # cheapest, but less accurate: not a match
+        periodic(0.1, 0.01, 4.0),  # as accurate, but slower to the target: not a match
+        periodic(0.05, 0.01, 3.0),  # the match
+        periodic(0.01, 0.005, 2.0),  # better still, but dearer
+        periodic(0.04, 0.001, 1.0, docked=False),  # never a match
+    ]
+    eq = aggregate(runs)["equal_accuracy"]
+    assert eq["periodic"]["key"] == "periodic_0.05" and eq["periodic"]["period_s"] == 0.05
+    assert eq["plan_messages_ratio"] == pytest.approx(120.0 / 10.0)
+    assert eq["plan_bytes_ratio"] == pytest.approx(8000.0 / 700.0)
+    assert eq["ocp_solves_ratio"] == pytest.approx(60.0 / 1.0)  # 600 solves / 10 s against 10
+    assert eq["criterion"] and eq["verdict"] == "matched by periodic_0.05"
+    bad = aggregate([{**runs[0], "all_docked": False}, *runs[1:]])["equal_accuracy"]
+    assert bad["periodic"] is None and "event-triggered controller did not dock" in bad["verdict"]
+
+
 # -- end to end ------------------------------------------------------------------------------
 
 

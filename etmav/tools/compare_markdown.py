@@ -19,6 +19,7 @@ def markdown(doc: dict[str, Any], figures: list[str]) -> str:
         "planner's process (`etmav planner`); the setpoint link by each daemon.",
         "",
     ]
+    lines += _equal(agg.get("equal_accuracy"))
     lines += _versus(agg.get("event_vs_periodic"))
     lines += _pairs(agg["pairs"], doc)
     lines += _fleet(doc["runs"], agg["largest_fleet"], doc)
@@ -35,6 +36,11 @@ def markdown(doc: dict[str, Any], figures: list[str]) -> str:
         "- *tracking error*: the largest distance between the flown position and the plan's.",
         "- *time to target*: from when the worst vehicle stays within the tolerance.",
         "- *docked*: exit code 0, no failsafe, within the tolerance at the end.",
+        "- *periodic MPC*: the same planner, modes, setpoint path and prediction over the plan "
+        "link's delay and the setpoints' commitment as the event-triggered executor. Its re-plans "
+        "stay on a minimum-time arc until the arc's timer runs out or the state is where arcs end "
+        "(x + δB inside M2); then the jump map G decides, as for the event-triggered controller. "
+        "It samples on telemetry (50 Hz), so a faster period re-plans at 50 Hz.",
         "- the fleet study's radio carries the plan links only; its queueing delay is the longest "
         "a message waited for the channel.",
         "",
@@ -42,9 +48,38 @@ def markdown(doc: dict[str, Any], figures: list[str]) -> str:
     return "\n".join(lines)
 
 
+def _equal(e: dict[str, Any] | None) -> list[str]:
+    if e is None:
+        return []
+    out = ["## The saving at equal accuracy", "", f"Criterion: {e['criterion']}.", ""]
+    ev, per = e["event"], e["periodic"]
+    out.append(
+        f"- event-triggered: {ev['plan_messages_per_s']:.1f} plan messages/s, worst final error "
+        f"{100 * ev['max_final_position_error_m']:.2f} cm"
+    )
+    if per is None:
+        return [*out, f"- **{e['verdict']}**", ""]
+    return [
+        *out,
+        f"- matched by {per['key']} ({1.0 / per['period_s']:g} Hz): "
+        f"{per['plan_messages_per_s']:.1f} plan messages/s, worst final error "
+        f"{100 * per['max_final_position_error_m']:.2f} cm",
+        f"- plan-link messages **{_times(e['plan_messages_ratio'])}** fewer, bytes "
+        f"**{_times(e['plan_bytes_ratio'])}**, OCP solves **{_times(e['ocp_solves_ratio'])}**",
+        "",
+    ]
+
+
+def _times(r: float | None) -> str:
+    return "n/a" if r is None else f"{r:.1f}x"
+
+
 def _versus(v: dict[str, Any] | None) -> list[str]:
     if v is None:
         return []
+    if "no_ratio" in v:
+        head = "## Event-triggered against 50 Hz periodic MPC"
+        return [head, "", f"- no ratio: {v['no_ratio']}", ""]
     return [
         "## Event-triggered against 50 Hz periodic MPC",
         "",

@@ -131,10 +131,69 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
             "ocp_solves_per_s": _mean(r["ocp_solves"] / r["duration_s"] for r in rs),
             "all_docked": all(r["all_docked"] for r in rs),
             "failsafes": sorted({f for r in rs for f in r["failsafes"]}),
+            "period_s": rs[0].get("period_s"),
         }
     out: dict[str, Any] = {"pairs": pairs, "largest_fleet": largest_fleet(runs)}
     out["event_vs_periodic"] = _versus(pairs)
+    out["equal_accuracy"] = equal_accuracy(pairs)
     return out
+
+
+#: how the periodic rate the saving is measured against is chosen
+EQUAL_ACCURACY = (
+    "the periodic rate with the fewest plan-link messages a second that docked every vehicle on "
+    "every seed with a worst final error and a worst time to target no larger than the "
+    "event-triggered controller's"
+)
+_FIGURES = (
+    "plan_messages_per_s",
+    "plan_bytes_per_s",
+    "ocp_solves_per_s",
+    "max_final_position_error_m",
+    "max_time_to_target_s",
+)
+
+
+def equal_accuracy(pairs: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The saving at equal accuracy (:data:`EQUAL_ACCURACY`): the ratios of plan-link messages,
+    bytes and OCP solves against the matched periodic rate; no ratio (``verdict`` says why)
+    where the event-triggered controller failed to dock or no periodic rate flown matched."""
+    ev = pairs.get("event")
+    if ev is None:
+        return None
+    doc: dict[str, Any] = {
+        "criterion": EQUAL_ACCURACY,
+        "event": {k: ev[k] for k in _FIGURES},
+        "periodic": None,
+        "plan_messages_ratio": None,
+        "plan_bytes_ratio": None,
+        "ocp_solves_ratio": None,
+    }
+    if not ev["all_docked"]:
+        doc["verdict"] = "the event-triggered controller did not dock every vehicle: no ratio"
+        return doc
+    matched = [
+        (k, p)
+        for k, p in pairs.items()
+        if k != "event"
+        and p["all_docked"]
+        and p["max_final_position_error_m"] <= ev["max_final_position_error_m"]
+        and p["max_time_to_target_s"] <= ev["max_time_to_target_s"]
+    ]
+    if not matched:
+        flown = ", ".join(k for k in pairs if k != "event") or "none"
+        doc["verdict"] = f"no periodic rate flown ({flown}) was as accurate: no ratio"
+        return doc
+    key, p = min(matched, key=lambda kp: kp[1]["plan_messages_per_s"])
+    doc["periodic"] = {"key": key, "period_s": p["period_s"], **{k: p[k] for k in _FIGURES}}
+    for name, field in (
+        ("plan_messages_ratio", "plan_messages_per_s"),
+        ("plan_bytes_ratio", "plan_bytes_per_s"),
+        ("ocp_solves_ratio", "ocp_solves_per_s"),
+    ):
+        doc[name] = p[field] / ev[field] if ev[field] > 0 else None
+    doc["verdict"] = f"matched by {key}"
+    return doc
 
 
 def largest_fleet(runs: list[dict[str, Any]]) -> dict[str, int]:
@@ -161,6 +220,12 @@ def _versus(pairs: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
     ev = pairs.get("event")
     if base is None or ev is None:
         return None
+    failed = [name for name, p in (("event", ev), ("the baseline", base)) if not p["all_docked"]]
+    if failed:  # a ratio against a run that did not dock measures nothing
+        return {
+            "baseline": f"periodic_{BASELINE_PERIOD_S:g}",
+            "no_ratio": f"{' and '.join(failed)} did not dock every vehicle on every seed",
+        }
     return {
         "baseline": f"periodic_{BASELINE_PERIOD_S:g}",
         "messages_ratio": base["plan_messages_per_s"] / ev["plan_messages_per_s"],
