@@ -27,7 +27,8 @@ def _late_on_the_arc(planner: AxisPlanner) -> tuple[float, np.ndarray, float]:
     mode) but x + δB is not yet inside M2; and the arc's timer."""
     arc = planner.plan(0, 0.0, START_X, "start")
     assert arc.q != arc.p  # a minimum-time arc
-    P, level = planner._settled[0]
+    hold = planner._holds[0]
+    P, level = hold.P, hold.level
     eps = DaemonConfig().controller.eps
     for tau in np.linspace(0.0, arc.eta, 2001)[::-1]:
         x = arc.state_at(float(tau))

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from etmav.control.controller import Planner, dual_mode_triple_integrator
+from etmav.control.controller import ArcHold, Planner, dual_mode_triple_integrator
 from etmav.control.trigger import NO_DELTA, TIMER, PeriodicTrigger, Trigger
 from etmav.core.controller_config import ControllerConfig, PaperConfig
 from etmav.hybrid.closed_loop import I_TAU, I_X, I_XHAT, ClosedLoop, Sinusoid
@@ -75,6 +75,33 @@ def test_periodic_mpc_without_disturbance_tracks_exactly_and_reaches_lqr() -> No
     assert np.max(res.tracking_error()) < 1e-9
     assert res.events[-1].mode_after == 2
     assert np.linalg.norm(res.solution.final[I_X]) < 0.05
+
+
+@pytest.mark.parametrize("period", [0.1, 0.02])
+def test_with_the_arc_hold_periodic_mpc_switches_where_the_event_trigger_does(
+    period: float,
+) -> None:
+    """G at every periodic jump takes the LQR mode at U2's boundary, before the minimum-time
+    arc has ended, and ends farther from the origin; with the event-triggered mode logic the
+    periodic loop leaves the arc at its end, as the event-triggered loop does, and ends as near
+    the origin (ρ = 0)."""
+    graph, trigger = dual_mode_triple_integrator(ControllerConfig())
+    P = graph.modes[2].region.P  # type: ignore[attr-defined]
+
+    def switch_and_final(loop: ClosedLoop) -> tuple[float, float]:
+        res = loop.run(X0, 10.0)
+        t = next(e.t for e in res.events if e.mode_before != e.mode_after)
+        return t, float(np.linalg.norm(res.solution.final[I_X]))
+
+    ev_t, ev_x = switch_and_final(ClosedLoop(Planner(graph), trigger, Sinusoid(0.0)))
+    g_t, g_x = switch_and_final(ClosedLoop(Planner(graph), PeriodicTrigger(period), Sinusoid(0.0)))
+    held = ClosedLoop(
+        Planner(graph), PeriodicTrigger(period), Sinusoid(0.0), arc_hold=ArcHold(P, 0.0)
+    )
+    h_t, h_x = switch_and_final(held)
+    assert g_t < ev_t - 0.3 and g_x > 100 * ev_x  # G alone: early, and far
+    assert abs(h_t - ev_t) <= period + 1e-6  # the first sample at or after the arc's end
+    assert h_x <= ev_x + 1e-9
 
 
 @pytest.mark.parametrize("trigger", [Trigger(0.05), PeriodicTrigger(0.1)])

@@ -188,6 +188,42 @@ class Planner:
         return Plan(self._seq, float(t), q, p, trajectory)
 
 
+@dataclass(frozen=True, eq=False)
+class ArcHold:
+    """Periodic MPC's mode logic, the event-triggered controller's own.
+
+    The event-triggered controller takes the jump map G at its events: a minimum-time arc is
+    flown until its timer η (near its end, deep in M2), and then G picks the LQR mode. A
+    periodic MPC that took G at every re-plan would switch to the LQR mode at U2's boundary,
+    where the LQR plans converge slowly, and its final error would grow with its rate (a
+    faster sampler finds the boundary sooner). Here a periodic re-plan re-solves the edge of
+    the arc flown instead, even where x has left the arc's set (the event-triggered arc flies
+    on there too). G decides again once that arc's timer has run out, or once x + δB lies in
+    M2 = {xᵀPx <= eps}, the condition the timer stands for (``level``). The second rule is
+    for measured states: an arc re-solved from a state a few millimetres off the origin is a
+    new bang-bang arc of a few tenths of a second at every period, and it never ends. In the
+    exact closed loop a re-plan from a state on the arc is the same arc (Bellman's principle)
+    and ends at its timer: ``level`` 0 there.
+    """
+
+    P: np.ndarray
+    #: xᵀPx at or below this: x + δB lies in M2 (an arc's end)
+    level: float
+
+    @classmethod
+    def of(cls, P: np.ndarray, eps: float, trigger: Trigger) -> ArcHold:
+        """For M2 = {xᵀPx <= eps} and the δ-ball of the event trigger ``trigger``."""
+        r = math.sqrt(eps) - trigger.delta * math.sqrt(trigger.unit_ball_P_bound(P))
+        return cls(np.asarray(P, dtype=float), max(r, 0.0) ** 2)
+
+    def edge(self, flown: Plan | None, t: float, x: np.ndarray) -> tuple[int, int] | None:
+        """The edge to re-solve from x at time t after the plan ``flown``; None: G decides."""
+        if flown is None or flown.q == flown.p or t >= flown.t0 + flown.eta:
+            return None
+        xv = np.asarray(x, dtype=float)
+        return (flown.q, flown.p) if float(xv @ self.P @ xv) > self.level else None
+
+
 class Executor:
     """Runs the current plan open loop and fires the trigger on samples."""
 

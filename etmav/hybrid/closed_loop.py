@@ -7,7 +7,9 @@ tracking error obeys ė = Ae + Bd(t) independently of the plan, and e has an exa
 
 Jump-set functions: the trigger's own, g_0 = ``trigger.delta_function(x, x*(τ))`` (send-on-delta)
 and g_1 = ``trigger.timer_function(τ, η)`` (timer); :class:`etmav.control.trigger.Trigger` makes
-the paper's event-triggered loop, :class:`etmav.control.trigger.PeriodicTrigger` periodic MPC.
+the paper's event-triggered loop, :class:`etmav.control.trigger.PeriodicTrigger` periodic MPC
+(with ``arc_hold``, :class:`etmav.control.controller.ArcHold`, the event-triggered mode logic
+for its re-plans; without, G at every jump).
 Along an exact flow x − x*(τ) = e(t), so the loop hands the simulator g along the flow from e
 alone (``exact_jump_functions``), without evaluating the plan.
 """
@@ -23,6 +25,7 @@ import numpy as np
 from etmav.control.controller import (
     TRIPLE_INTEGRATOR_A,
     TRIPLE_INTEGRATOR_B,
+    ArcHold,
     Event,
     Plan,
     Planner,
@@ -98,6 +101,7 @@ class ClosedLoop:
         disturbance: Sinusoid | Callable[[float], float] = Sinusoid(0.0),
         *,
         exact: bool = True,
+        arc_hold: ArcHold | None = None,
     ) -> None:
         if planner.graph.dim != N:
             raise ValueError(
@@ -110,6 +114,8 @@ class ClosedLoop:
             )
         self.planner = planner
         self.trigger = trigger
+        #: periodic MPC's mode logic (the event-triggered controller's); None: G at every jump
+        self.arc_hold = arc_hold
         self.disturbance = disturbance
         self._plans: dict[tuple[bytes, int, int], Plan] = {}
         self._segment: tuple[tuple[float, bytes], Plan, np.ndarray] | None = None
@@ -223,7 +229,8 @@ class ClosedLoop:
 
     def _jump_map(self, t: float, xi: np.ndarray) -> np.ndarray:
         x = xi[I_X]
-        plan = self.planner.plan(t, x)
+        edge = None if self.arc_hold is None else self.arc_hold.edge(self.plan_of(xi), t, x)
+        plan = self.planner.plan(t, x, edge=edge)
         xi_plus = np.concatenate([x, x, [plan.q, plan.p, 0.0]])
         self._plans[self._key(xi_plus)] = plan
         return xi_plus

@@ -31,8 +31,10 @@ import numpy as np
 import yaml
 
 from etmav.control.controller import (
+    MODE_LQR,
     TRIPLE_INTEGRATOR_A,
     TRIPLE_INTEGRATOR_B,
+    ArcHold,
     Planner,
     dual_mode_triple_integrator,
 )
@@ -151,10 +153,16 @@ def check_controllers(points: list[SweepPoint]) -> None:
 def run_closed_loop(point: SweepPoint) -> SweepRow:
     """The point's closed loop over its horizon; an error inside a run is its outcome."""
     x0 = point.initial_state()
-    graph, event_trigger = _controller(controller_config(point), point.max_jerk)
+    cfg = controller_config(point)
+    graph, event_trigger = _controller(cfg, point.max_jerk)
     period = point.period_s
     trigger = event_trigger if period is None else PeriodicTrigger(period)
-    loop = ClosedLoop(Planner(graph), trigger, Sinusoid(point.rho, point.disturbance_rad_s))
+    hold = None
+    if period is not None:  # the event-triggered mode logic for periodic MPC's re-plans
+        P = graph.modes[MODE_LQR].region.P  # type: ignore[attr-defined]
+        hold = ArcHold(P, 0.0)  # exact states: a re-solved arc is the arc, and ends at its timer
+    disturbance = Sinusoid(point.rho, point.disturbance_rad_s)
+    loop = ClosedLoop(Planner(graph), trigger, disturbance, arc_hold=hold)
     try:
         res = loop.run(x0, point.horizon_s, max_jumps=point.max_jumps)
         tracking = np.asarray(res.tracking_error())
