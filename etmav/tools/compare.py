@@ -54,6 +54,7 @@ from etmav.tools.compare_plan import (
 )
 from etmav.tools.compare_report import aggregate, run_record, write_json
 from etmav.tools.planner import CHANNEL_OPTIONS, configure_channel
+from etmav.tools.provenance import commit, utc_date
 from etmav.tools.run_children import RunInterrupted, stop_signals
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
 
@@ -138,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
         "scenario": source.name,
         "command": "etmav compare "
         + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["compare"] else sys.argv[1:]),
+        "commit": commit(),
+        "date": utc_date(),
         "duration_s": duration,
         "speed": args.speed,
         "tolerance_m": scenario.tolerance_m,

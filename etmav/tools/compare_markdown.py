@@ -14,7 +14,8 @@ def markdown(doc: dict[str, Any], figures: list[str]) -> str:
         "# Event-triggered against periodic MPC",
         "",
         f"Scenario `{doc['scenario']}`, {doc['duration_s']:g} s per run; made by "
-        f"`{doc['command']}`.",
+        f"`{doc['command']}` at commit {doc.get('commit', 'unknown')} on "
+        f"{doc.get('date', 'an unknown date')}.",
         "Every plan-link message is counted on the wire (MAVLink 2 framing included) by the "
         "planner's process (`etmav planner`); the setpoint link by each daemon.",
         "",
