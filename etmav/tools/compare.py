@@ -251,7 +251,7 @@ def _write_report(
 
         figures = plot_report(doc, out)
     write_json(out / "report.json", doc)
-    (out / "report.md").write_text(markdown(doc, figures))
+    write_text_atomic(out / "report.md", markdown(doc, figures))
 
 
 def _line(r: dict[str, Any]) -> str:

@@ -41,7 +41,11 @@ def markdown(doc: dict[str, Any], figures: list[str]) -> str:
         "link's delay and the setpoints' commitment as the event-triggered executor. Its re-plans "
         "stay on a minimum-time arc until the arc's timer runs out or the state is where arcs end "
         "(x + δB inside M2); then the jump map G decides, as for the event-triggered controller. "
-        "It samples on telemetry (50 Hz), so a faster period re-plans at 50 Hz.",
+        "It samples on telemetry (50 Hz), so a faster period re-plans at 50 Hz. Each of its "
+        "re-plans starts from the state measured then, tracking and estimation errors "
+        "included, where an event-triggered plan is flown to its end unless the error reaches "
+        "δ; in the exact closed loop (`etmav sweep`, exact states) the two are equally accurate "
+        "in still air.",
         "- the fleet study's radio carries the plan links only; its queueing delay is the longest "
         "a message waited for the channel.",
         "",
