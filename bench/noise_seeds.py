@@ -31,6 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from etmav.core.child import exit_on_stop_signals  # noqa: E402
+from etmav.core.files import write_text_atomic  # noqa: E402
 from etmav.core.ports import reserve_offset  # noqa: E402
 
 MOCAP_NOISE = {
@@ -106,14 +107,21 @@ def main() -> int:
     )
     ap.add_argument("--seeds", default="1:11", help="START:STOP (Python range), default 1:11")
     ap.add_argument("--speed", type=float, default=2.0, help="simulator speed (default 2)")
-    ap.add_argument("--json", help="write the rows here")
+    ap.add_argument(
+        "--json", help="write the rows here, after every flight (an interrupted run keeps them)"
+    )
     args = ap.parse_args()
     start, stop = (int(x) for x in args.seeds.split(":"))
     rows: list[dict[str, Any]] = []
     print("seed vehicle  error cm (raw)   speed cm/s (raw)  delta/s  max |p-p*| cm  ok")
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(start, stop):
-            for r in fly(seed, args.speed, Path(tmp)):
+            flown = fly(seed, args.speed, Path(tmp))
+            if args.json:
+                doc = {"complete": seed == stop - 1, "seeds_flown": seed - start + 1}
+                doc["rows"] = [*rows, *flown]
+                write_text_atomic(args.json, json.dumps(doc, indent=1) + "\n")
+            for r in flown:
                 rows.append(r)
                 print(
                     f"{seed:4d} {r['name']:7s} {r['error_m'] * 100:6.2f} "
@@ -129,8 +137,6 @@ def main() -> int:
         f"raw, {worst['delta_per_s']:.2f} delta events/s; "
         f"{sum(meets(r) for r in rows)}/{len(rows)} vehicles meet the requirement"
     )
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0 if all(meets(r) for r in rows) else 1
 
 

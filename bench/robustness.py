@@ -47,6 +47,7 @@ sys.path.insert(0, str(REPO))
 from noise_seeds import MOCAP_NOISE  # noqa: E402 - the motion-capture noise of that bench
 
 from etmav.core.child import exit_on_stop_signals  # noqa: E402
+from etmav.core.files import write_text_atomic  # noqa: E402
 from etmav.core.ports import reserve_offset  # noqa: E402
 
 #: PX4 SIH's airframe (the simulator's default): mass, drag and motor lag the worlds scale.
@@ -219,7 +220,12 @@ def main() -> int:
         "--repeat", type=int, default=1, help="fly each world and seed this many times (>= 1)"
     )
     ap.add_argument("--speed", type=float, default=2.0)
-    ap.add_argument("--json", type=Path, default=None, help="write the rows here")
+    ap.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        help="write the rows here, after every flight (an interrupted run keeps what it flew)",
+    )
     ap.add_argument(
         "--config",
         type=Path,
@@ -246,8 +252,10 @@ def main() -> int:
         }
         for k, fut in enumerate(concurrent.futures.as_completed(futs), 1):
             w, s = futs[fut]
-            for row in fut.result():
-                rows.append((w, row))
+            flown = fut.result()
+            rows += [(w, row) for row in flown]
+            _save(args.json, [r for _, r in rows], k, len(runs))
+            for row in flown:
                 miss = verdict(w, row)
                 print(
                     f"[{k}/{len(runs)}] {w.name:46s} seed {s:2d} {row['name']:6s} "
@@ -285,11 +293,14 @@ def main() -> int:
             agree = "same" if met in (0, len(rs)) else "DIFFERS"
             spread = f"{min(errs):.2f}-{max(errs):.2f}" if errs else "-"
             print(f"{name:46s} seed {seed:2d} {vehicle:6s} {met}/{len(rs)} met {agree:8s} {spread}")
-    if args.json is not None:
-        tmp_path = args.json.with_suffix(args.json.suffix + ".tmp")
-        tmp_path.write_text(json.dumps([r for _, r in rows], indent=1))
-        tmp_path.replace(args.json)
     return 1 if misses else 0
+
+
+def _save(path: Path | None, rows: list[dict[str, Any]], flown: int, planned: int) -> None:
+    """The rows so far, atomically: ``complete`` once every flight planned is in."""
+    if path is not None:
+        doc = {"complete": flown == planned, "flights": flown, "planned": planned, "rows": rows}
+        write_text_atomic(path, json.dumps(doc, indent=1) + "\n")
 
 
 if __name__ == "__main__":
