@@ -47,3 +47,22 @@ def test_config_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert "--force" in capsys.readouterr().err
     assert main(["config", "copy", "docking", str(copied), "--force"]) == 0
     assert main(["config", "show", "nope"]) == 2
+
+
+def test_the_service_flies_the_shipped_first_flight_from_the_ground_with_its_start_stated() -> None:
+    """deploy/etmav.env names a vehicle of the scenario the docs tell the user to copy there
+    (`etmav config copy tethered /etc/etmav/scenario.yaml`): on the ground, a start stated,
+    never a random launch on a real vehicle; and no install step names a package index."""
+    env = dict(
+        line.split("=", 1)
+        for line in (REPO / "deploy" / "etmav.env").read_text().splitlines()
+        if line and not line.startswith("#")
+    )
+    docs = (REPO / "docs" / "real-vehicle.md").read_text()
+    assert "etmav config copy tethered /etc/etmav/scenario.yaml" in docs
+    assert env["ETMAV_CONFIG"] == "/etc/etmav/scenario.yaml"
+    scenario = load_scenario("tethered")
+    [vehicle] = [v for v in scenario.vehicles if v.name == env["ETMAV_VEHICLE"]]
+    assert not vehicle.random_spawn and vehicle.spawn.kind == "ground"
+    assert vehicle.spawn.start_ned_m is not None
+    assert "pip install 'etmav[" not in docs and "pip install etmav" not in docs

@@ -18,6 +18,10 @@ from etmav.core.errors import ConfigError
 #: name -> (file inside etmav/configs, what it is)
 DEFAULTS: dict[str, tuple[str, str]] = {
     "docking": ("docking.yaml", "the paper's two-module docking (figure 2), for etmav sitl / fly"),
+    "tethered": (
+        "tethered.yaml",
+        "a first flight on a real vehicle: from the ground to 1 m, 0.3 m across, land",
+    ),
     "paper": (
         "paper.yaml",
         "figure 1: the triple integrator under three disturbances (etmav paper)",
