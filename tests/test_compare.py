@@ -329,5 +329,29 @@ def test_a_small_comparison_writes_its_report_from_what_was_flown(tmp_path: Path
     assert event["links"]["plan"]["messages"] < periodic["links"]["plan"]["messages"] / 2.5
     assert set(doc["largest_fleet"]) == {"event"}
     md = (out / "report.md").read_text()
-    for fig in ("pairs_links.png", "pairs_errors.png", "fleet.png", "queue_delay.png"):
+    for fig in (
+        "pairs_links.png",
+        "pairs_errors.png",
+        "tradeoff.png",
+        "fleet.png",
+        "queue_delay.png",
+    ):
         assert (out / fig).stat().st_size > 10_000 and f"]({fig})" in md
+
+
+def test_the_trade_off_puts_sitl_per_axis_and_leaves_out_runs_that_did_not_dock() -> None:
+    from etmav.tools.compare_tradeoff import exact_points, sitl_points
+
+    runs = [
+        _rec(PAIRS, "event", 2, True, plan_messages_per_s=12.0, max_tracking_error_m=0.02),
+        _rec(PAIRS, "periodic_0.1", 2, True, plan_messages_per_s=120.0),
+        _rec(PAIRS, "periodic_0.1", 2, False, plan_messages_per_s=120.0),
+        _rec(FLEET, "event", 3, True),
+    ]
+    pts = sitl_points(runs)
+    # 12 messages a second: 6 reports and 6 plans, over 3 axes and 2 vehicles
+    assert pts["event"] == [(1.0, 0.01, 0.02)]
+    assert pts["periodic_0.1"] == [(10.0, 0.01, 0.1)]  # the run that missed is not a point
+    # the exact loop of 10 Hz periodic MPC re-plans 10 times a second on its axis
+    exact = exact_points("periodic_0.1", 0.1, 5.0)
+    assert exact and all(abs(p[0] - 10.0) < 0.5 for p in exact)

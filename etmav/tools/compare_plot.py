@@ -7,6 +7,8 @@
 - ``fleet.png``: against the fleet size N on one radio, the worst final error (with the
   tolerance), the longest queueing delay, and the plan-link bytes carried (with the radio's
   capacity);
+- ``tradeoff.png``: events per second per axis against the final and the tracking error, SITL
+  and the exact closed loop on the same axes (:mod:`etmav.tools.compare_tradeoff`);
 - ``queue_delay.png``: every plan-link message's wait for the radio over the flight, in the
   largest fleet each controller flew (a queue that grows is a radio that is too slow).
 """
@@ -18,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from etmav.tools.compare_plan import FLEET, PAIRS
+from etmav.tools.compare_tradeoff import plot_tradeoff
 
 #: errors below this (zero up to rounding) are drawn at it on log scales, missing ones (a
 #: daemon that died) at CEILING_M
@@ -36,6 +39,8 @@ def plot_report(doc: dict[str, Any], out: Path) -> list[str]:
     fleet = [r for r in doc["runs"] if r["study"] == FLEET]
     if pairs:
         names += [_pairs_links(pairs, out), _pairs_errors(pairs, doc["tolerance_m"], out)]
+        tradeoff = plot_tradeoff(doc, out)
+        names += [tradeoff] if tradeoff else []
     if fleet:
         names += [_fleet(fleet, doc, out), _queue_delay(fleet, out)]
     return names
