@@ -87,34 +87,10 @@ def plot_tradeoff(doc: dict[str, Any], out: Path, floor_m: float = 1e-7) -> str 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, key in enumerate(labels):
-        c = colors[i % len(colors)]
         exact = exact_points(key, periods[key], float(doc["duration_s"]))
+        pts = sitl.get(key, [])
         for ax, k in zip(axes, (1, 2), strict=True):
-            pts = sitl.get(key, [])
-            ax.scatter(
-                [p[0] for p in pts],
-                [max(p[k], floor_m) for p in pts],
-                color=c,
-                marker="o",
-                label=f"{labels[key]}, SITL",
-            )
-            ax.scatter(
-                [p[0] for p in exact],
-                [max(p[k], floor_m) for p in exact],
-                facecolors="none",
-                edgecolors=c,
-                marker="s",
-                label=f"{labels[key]}, exact loop",
-            )
-            if key == "event" and pts:
-                ax.annotate(
-                    f"the paper's setting\n(δ = {PAPER_DELTA:g}, τ̄ = {PAPER_TAU_BAR:g} s)",
-                    (pts[0][0], max(pts[0][k], floor_m)),
-                    textcoords="offset points",
-                    xytext=(30, 25),
-                    fontsize=8,
-                    arrowprops={"arrowstyle": "->", "lw": 0.8},
-                )
+            _draw(ax, k, key, labels[key], pts, exact, colors[i % len(colors)], floor_m)
     tol = float(doc["tolerance_m"])
     for ax, what in zip(
         axes, ("worst final position error (m)", "largest |p - p*| (m)"), strict=True
@@ -137,3 +113,40 @@ def plot_tradeoff(doc: dict[str, Any], out: Path, floor_m: float = 1e-7) -> str 
     fig.savefig(out / name, dpi=110)
     plt.close(fig)
     return name
+
+
+def _draw(
+    ax: Any,
+    k: int,
+    key: str,
+    label: str,
+    pts: list[tuple[float, float, float]],
+    exact: list[tuple[float, float, float]],
+    color: str,
+    floor_m: float,
+) -> None:
+    """One controller's points on one panel (``k``: 1 final error, 2 tracking error)."""
+    ax.scatter(
+        [p[0] for p in pts],
+        [max(p[k], floor_m) for p in pts],
+        color=color,
+        marker="o",
+        label=f"{label}, SITL",
+    )
+    ax.scatter(
+        [p[0] for p in exact],
+        [max(p[k], floor_m) for p in exact],
+        facecolors="none",
+        edgecolors=color,
+        marker="s",
+        label=f"{label}, exact loop",
+    )
+    if key == "event" and pts:
+        ax.annotate(
+            f"the paper's setting\n(δ = {PAPER_DELTA:g}, τ̄ = {PAPER_TAU_BAR:g} s)",
+            (pts[0][0], max(pts[0][k], floor_m)),
+            textcoords="offset points",
+            xytext=(30, 25),
+            fontsize=8,
+            arrowprops={"arrowstyle": "->", "lw": 0.8},
+        )
