@@ -61,15 +61,3 @@ def test_g_decides_once_the_arc_has_ended_or_the_state_is_where_arcs_end() -> No
     periodic = _planner("periodic")
     _late_on_the_arc(periodic)
     assert periodic.plan(0, t, x, "start").q == MODE_LQR
-
-
-def test_a_held_arc_that_keeps_ending_later_is_left_a_quarter_of_its_length_late() -> None:
-    """Measured states lag the plan, and re-solved arcs can ring around the origin without
-    ending: the held arc ends at the latest ArcHold.SLIP of its length after the arc G chose."""
-    planner = _planner("periodic")
-    chosen = planner.plan(0, 0.0, START_X, "start")
-    eta = chosen.eta
-    late = planner.planners[0].plan(eta, START_X, edge=(chosen.q, chosen.p))  # ends at 2 eta
-    hold = planner._holds[0]
-    assert hold.edge(late, chosen, 1.1 * eta, START_X) == (chosen.q, chosen.p)
-    assert hold.edge(late, chosen, (1.0 + hold.SLIP) * eta + 1e-6, START_X) is None

@@ -47,18 +47,14 @@ class AxisPlanner:
         self.modes = [0, 0, 0]
         self.periodic = c.trigger == "periodic"
         self._last: list[Plan | None] = [None, None, None]
-        self._chosen: list[Plan | None] = [None, None, None]  # the newest plan G chose
 
     def plan(self, axis: int, t: float, x: np.ndarray, reason: str = "") -> Plan:
         """The plan from ``x`` at ``t`` for a report with ``reason``."""
         held = self.periodic and reason == TIMER
-        last, chosen = self._last[axis], self._chosen[axis]
-        edge = self._holds[axis].edge(last, chosen, t, x) if held else None
+        edge = self._holds[axis].edge(self._last[axis], t, x) if held else None
         plan = self.planners[axis].plan(t, x, edge=edge)
         self.modes[axis] = plan.q
         self._last[axis] = plan
-        if edge is None:
-            self._chosen[axis] = plan
         return plan
 
     def serve(self, link: PlanLink) -> list[PlannedEvent]:

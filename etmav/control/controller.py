@@ -204,20 +204,11 @@ class ArcHold:
     new bang-bang arc of a few tenths of a second at every period, and it never ends. In the
     exact closed loop a re-plan from a state on the arc is the same arc (Bellman's principle)
     and ends at its timer: ``level`` 0 there.
-
-    The re-solved arcs' own timers move: measured states lag the plan, so each re-solved arc
-    ends a little later, and a minimum-time arc re-solved from measured states can ring around
-    the origin without ending. One vertical axis was measured ringing at ±20-70 cm for 6 s at
-    50 Hz. So a held arc ends at the latest ``SLIP`` of its length after the end of the arc G
-    chose (``chosen``).
     """
 
     P: np.ndarray
     #: xᵀPx at or below this: x + δB lies in M2 (an arc's end)
     level: float
-
-    #: how much later than the arc G chose a held arc may end, as a fraction of its timer
-    SLIP = 0.25
 
     @classmethod
     def of(cls, P: np.ndarray, eps: float, trigger: Trigger) -> ArcHold:
@@ -225,17 +216,9 @@ class ArcHold:
         r = math.sqrt(eps) - trigger.delta * math.sqrt(trigger.unit_ball_P_bound(P))
         return cls(np.asarray(P, dtype=float), max(r, 0.0) ** 2)
 
-    def edge(
-        self, flown: Plan | None, chosen: Plan | None, t: float, x: np.ndarray
-    ) -> tuple[int, int] | None:
-        """The edge to re-solve from x at time t after the plan ``flown``, on the arc whose
-        first plan G chose (``chosen``); None: G decides."""
-        if flown is None or chosen is None or flown.q == flown.p:
-            return None
-        if (flown.q, flown.p) != (chosen.q, chosen.p):
-            return None
-        limit = chosen.t0 + chosen.eta * (1.0 + self.SLIP)
-        if t >= min(flown.t0 + flown.eta, limit):
+    def edge(self, flown: Plan | None, t: float, x: np.ndarray) -> tuple[int, int] | None:
+        """The edge to re-solve from x at time t after the plan ``flown``; None: G decides."""
+        if flown is None or flown.q == flown.p or t >= flown.t0 + flown.eta:
             return None
         xv = np.asarray(x, dtype=float)
         return (flown.q, flown.p) if float(xv @ self.P @ xv) > self.level else None

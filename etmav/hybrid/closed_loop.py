@@ -116,7 +116,6 @@ class ClosedLoop:
         self.trigger = trigger
         #: periodic MPC's mode logic (the event-triggered controller's); None: G at every jump
         self.arc_hold = arc_hold
-        self._chosen: Plan | None = None  # the newest plan G chose (the arc held, if any)
         self.disturbance = disturbance
         self._plans: dict[tuple[bytes, int, int], Plan] = {}
         self._segment: tuple[tuple[float, bytes], Plan, np.ndarray] | None = None
@@ -139,7 +138,6 @@ class ClosedLoop:
     def initial_state(self, x0: object, t0: float = 0.0, mode: int | None = None) -> np.ndarray:
         """ξ(0, 0) = (x0, x0, q0, p0, 0): x̂ initialised to x0 as in the paper's section V."""
         plan = self.planner.plan(t0, x0, mode=mode)
-        self._chosen = plan
         x = np.asarray(x0, dtype=float)
         xi = np.concatenate([x, x, [plan.q, plan.p, 0.0]])
         self._plans[self._key(xi)] = plan
@@ -231,11 +229,8 @@ class ClosedLoop:
 
     def _jump_map(self, t: float, xi: np.ndarray) -> np.ndarray:
         x = xi[I_X]
-        hold = self.arc_hold
-        edge = None if hold is None else hold.edge(self.plan_of(xi), self._chosen, t, x)
+        edge = None if self.arc_hold is None else self.arc_hold.edge(self.plan_of(xi), t, x)
         plan = self.planner.plan(t, x, edge=edge)
-        if edge is None:
-            self._chosen = plan
         xi_plus = np.concatenate([x, x, [plan.q, plan.p, 0.0]])
         self._plans[self._key(xi_plus)] = plan
         return xi_plus
