@@ -404,6 +404,10 @@ def test_periodic_mpc_plans_where_its_plan_will_act_and_queues_the_plans_on_thei
     assert ex.accept(link, 0.11)  # both arrive before either starts: both queued
     assert [q.t0 for q in ex.pending[0]] == [pytest.approx(0.05 + L), pytest.approx(0.1 + L)]
     a, b = ex.pending[0]
+    link.send_plan(0, b.plan)  # the same plan again (a duplicated datagram): still two queued
+    ex.accept(link, 0.11)
+    assert len(ex.pending[0]) == 2
+    a, b = ex.pending[0]
     assert ex.reference(0.05 + L + 0.01)[0] == a.at(0.05 + L + 0.01)
     assert ex.reference(0.1 + L + 0.01)[0] == b.at(0.1 + L + 0.01)
     ex.take_due(0.1 + L)

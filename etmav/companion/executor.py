@@ -236,7 +236,13 @@ class AxisExecutor:
                 self.delay.observe(t - sent)
             report = self.awaiting.pop(axis, None)
             if old is not None and (t is None or plan.t0 > t):  # (None: due at its t0)
-                queue.append(PlanEvaluator(plan))
+                if queue and queue[-1].t0 == plan.t0:
+                    queue[-1] = PlanEvaluator(plan)  # the same start again (a duplicate)
+                elif len(queue) >= IN_FLIGHT_MAX:
+                    self.stale_plans += 1  # more waiting than can ever be on their way
+                    continue
+                else:
+                    queue.append(PlanEvaluator(plan))
             else:
                 queue.clear()
                 self.evaluators[axis] = PlanEvaluator(plan)
