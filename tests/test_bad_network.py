@@ -88,6 +88,22 @@ def one_way_delay_s(v: dict[str, Any]) -> float:
     return float(d)
 
 
+def verdicts(summary: dict[str, Any]) -> list[tuple[Any, ...]]:
+    """Each vehicle's verdict in a line a failed assertion shows whole (the summary itself is
+    cut short): its name, exit code, message and failsafes, the final error and speed."""
+    return [
+        (
+            v["name"],
+            v.get("exit_code"),
+            (v.get("details") or {}).get("message"),
+            [f.get("kind") for f in v.get("failsafes", [])],
+            v.get("final_position_error_m"),
+            v.get("final_speed_m_s"),
+        )
+        for v in summary["vehicles"]
+    ]
+
+
 def assert_docked(v: dict[str, Any], tolerance_m: float, tolerance_m_s: float) -> None:
     name = v["name"]
     assert v["failsafes"] == [] and v["exit_code"] == 0, (name, v["failsafes"])
@@ -103,7 +119,7 @@ def assert_docked(v: dict[str, Any], tolerance_m: float, tolerance_m_s: float) -
 
 def test_20_ms_each_way_docks_within_3_cm(tmp_path: Path) -> None:
     code, summary = fly(tmp_path, 1, faults=both_ways(delay_s=0.02))
-    assert code == 0 and summary["ok"], summary
+    assert code == 0 and summary["ok"], verdicts(summary)
     for v in summary["vehicles"]:
         assert 0.018 <= one_way_delay_s(v) < 0.03, v["name"]  # measured: the delay was there
         assert_docked(v, 0.03, 0.03)
@@ -120,7 +136,7 @@ def test_50_ms_each_way_docks_within_5_cm_without_an_excursion(tmp_path: Path) -
         faults=both_ways(delay_s=0.05),
         scenario={"tolerance_m": 0.05, "tolerance_m_s": 0.05},
     )
-    assert code == 0 and summary["ok"], summary
+    assert code == 0 and summary["ok"], verdicts(summary)
     for v in summary["vehicles"]:
         assert 0.048 <= one_way_delay_s(v) < 0.07, v["name"]
         assert_docked(v, 0.05, 0.05)
@@ -170,7 +186,7 @@ def test_40_percent_loss_each_way_docks_within_5_cm_on_a_link_alive_throughout(
         faults=both_ways(loss=0.4),
         scenario={"tolerance_m": 0.05, "tolerance_m_s": 0.05},
     )
-    assert code == 0 and summary["ok"], summary
+    assert code == 0 and summary["ok"], verdicts(summary)
     for i, v in enumerate(summary["vehicles"]):
         assert_docked(v, 0.05, 0.05)
         lost = _lost_fraction(tlog(tmp_path / "out" / v["tlog"]), i + 1)
@@ -201,7 +217,7 @@ def test_mocap_noise_docks_within_3_cm_with_few_delta_events(tmp_path: Path) -> 
     horizon, would fail it too)."""
     seed = 1
     code, summary = fly(tmp_path / str(seed), seed, noise=MOCAP_NOISE)
-    assert code == 0 and summary["ok"], summary
+    assert code == 0 and summary["ok"], verdicts(summary)
     for v in summary["vehicles"]:
         assert_docked(v, 0.03, 0.03)
         msgs = tlog(tmp_path / str(seed) / "out" / v["tlog"])

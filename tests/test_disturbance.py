@@ -10,7 +10,12 @@ import math
 import numpy as np
 import pytest
 
-from etmav.companion.setpoint import SetpointComposer, compensated
+from etmav.companion.setpoint import (
+    COMPENSATION_FLOOR_M_S2,
+    SetpointComposer,
+    compensated,
+    shrunk,
+)
 from etmav.core.daemon_config import DaemonConfig
 from etmav.vehicle.disturbance import WARM_UP_S, Disturbance, DisturbanceObserver
 from etmav.vehicle.envelope import hold_envelope
@@ -86,7 +91,8 @@ def test_the_envelope_of_a_hold_in_wind() -> None:
 
 def test_the_feed_forward_makes_the_rotors_cancel_what_the_observer_found() -> None:
     """With the rotors making (1 + k) f, drag (c + b) v and a push d, the thrust the composer
-    asks of the transformation gives exactly the planned acceleration."""
+    asks of the transformation gives the planned acceleration (all but floor^2 / e of a
+    compensation e far above the noise floor: here under 0.2 %)."""
     c = 1.0
     dist = Disturbance((1.5, -0.7, 0.9), b=0.4, k=-0.2)
     ref = [(0.0, 0.3, 0.2, 0.1), (0.0, -0.5, -0.1, 0.0), (0.0, 0.1, 0.05, -0.2)]
@@ -94,9 +100,24 @@ def test_the_feed_forward_makes_the_rotors_cancel_what_the_observer_found() -> N
     f_cmd = np.array(acc) - np.array([0.0, 0.0, G])  # the transformation's thrust vector
     v = np.array([r[1] for r in ref])
     a_true = (1 + dist.k) * f_cmd + np.array([0.0, 0.0, G]) - (c + dist.b) * v + dist.d
-    assert a_true == pytest.approx([r[2] for r in ref])
+    assert a_true == pytest.approx([r[2] for r in ref], abs=0.005)
     # the jerk fed forward: the thrust vector's rate, scaled the same way
     assert jerk == pytest.approx(tuple((r[3] + (c + dist.b) * r[2]) / (1 + dist.k) for r in ref))
+
+
+def test_a_compensation_at_the_imus_noise_is_barely_fed_forward_a_real_one_whole() -> None:
+    """The observer's estimate carries the IMU's noise: a compensation of its size (a few
+    cm/s^2) is fed forward barely, one at the floor by half, a wind's nearly whole; signs
+    kept, and floor 0 feeds everything."""
+    floor = COMPENSATION_FLOOR_M_S2
+    nominal = (1.0, -2.0, 0.5)
+    out = shrunk((1.0 + 0.02, -2.0 - floor, 0.5 + 2.0), nominal)
+    fed = [o - n for o, n in zip(out, nominal, strict=True)]
+    assert 0.0 < fed[0] < 0.15 * 0.02  # noise: under 15 % of it
+    assert fed[1] == pytest.approx(-0.5 * floor)
+    assert fed[2] == pytest.approx(2.0, rel=1e-3)
+    assert shrunk((3.0, 2.0, 1.0), nominal, 0.0) == pytest.approx((3.0, 2.0, 1.0))
+    assert shrunk(nominal, nominal) == nominal
 
 
 def _imu(est: StateEstimator, t: float, acc_ned: np.ndarray) -> None:
@@ -136,6 +157,7 @@ def test_the_composer_leans_into_the_wind_the_observer_found() -> None:
         lambda t: hover, 0.0, 0.0, level, 0.0, disturbance=Disturbance((2.0, 0.0, 0.0))
     )
     assert calm.setpoint.thrust_norm == pytest.approx(0.5)  # type: ignore[union-attr]
-    assert windy.setpoint.thrust_norm == pytest.approx(0.5 * math.hypot(2.0, G) / G)  # type: ignore[union-attr]
+    fed = 2.0 * 4.0 / (4.0 + COMPENSATION_FLOOR_M_S2**2)  # all but 0.06 % of it
+    assert windy.setpoint.thrust_norm == pytest.approx(0.5 * math.hypot(fed, G) / G)  # type: ignore[union-attr]
     # nose up (FRD pitch > 0) tilts the thrust back, south, against the push
     assert windy.setpoint.rates_frd_rad_s[1] > 0  # type: ignore[union-attr]

@@ -245,7 +245,9 @@ def compensated(
     estimated disturbance d, and make 1 / (1 + k) of the thrust the model asks for when they
     make (1 + k) times the modelled one. The transformation adds gravity itself (its thrust
     vector is ``acc - g``), so the scaling keeps gravity out of it:
-    ``acc - g = s (a* - g + (c + b) v - d)`` with s = 1 / (1 + k)."""
+    ``acc - g = s (a* - g + (c + b) v - d)`` with s = 1 / (1 + k). Of what this adds to the
+    nominal drag's acceleration, the part above the noise floor is fed forward (:func:`shrunk`;
+    the jerk's whole: it carries no d, only b a and k j)."""
     cd = c + dist.b
     s = 1.0 / (1.0 + dist.k)
     d = dist.d
@@ -257,7 +259,32 @@ def compensated(
         s * (a2 + cd * v2 - d[2]) + g_part,
     )
     jerk = (s * (j0 + cd * a0), s * (j1 + cd * a1), s * (j2 + cd * a2))
-    return acc, jerk
+    return shrunk(acc, (a0 + c * v0, a1 + c * v1, a2 + c * v2)), jerk
+
+
+#: The observer's compensation is fed forward by e^2 / (e^2 + floor^2) of itself, per axis: by
+#: half at the floor, nearly whole well above it, barely below it. An estimate from the IMU
+#: carries the IMU's noise at every frequency the vehicle can follow (a low-pass keeps its
+#: low-frequency part whole: its gain at zero is 1), and fed forward whole it is a random
+#: acceleration of a few cm/s^2 that the plans, flown open loop, pay for in position: under
+#: motion-capture noise (accelerometer 0.05 m/s^2 a sample) the docking ended 2-4 cm off, 0.5 cm
+#: without the observer (measured, seed 1). A real disturbance is far above the floor (a 2 m/s
+#: wind on PX4 SIH's airframe is 2 m/s^2, 20 % of mass 2 m/s^2).
+COMPENSATION_FLOOR_M_S2 = 0.05
+
+
+def shrunk(
+    full: tuple[float, float, float],
+    nominal: tuple[float, float, float],
+    floor: float = COMPENSATION_FLOOR_M_S2,
+) -> tuple[float, float, float]:
+    """``nominal`` plus the part of the compensation ``full - nominal`` fed forward (see
+    :data:`COMPENSATION_FLOOR_M_S2`); ``floor`` 0 feeds it whole."""
+    out = []
+    for f, n in zip(full, nominal, strict=True):
+        e = f - n
+        out.append(n + (e * e * e / (e * e + floor * floor) if e != 0.0 else 0.0))
+    return (out[0], out[1], out[2])
 
 
 def _turned(

@@ -18,7 +18,6 @@ state is *stale* when the newest position arrived over ``stale_after_s`` ago (lo
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -30,6 +29,7 @@ from etmav.vehicle.disturbance import NONE, Disturbance, DisturbanceObserver
 from etmav.vehicle.flatness import STANDARD_GRAVITY_M_S2
 from etmav.vehicle.kalman import AxisKalman, KalmanConfig
 from etmav.vehicle.plausibility import PlausibilityCheck
+from etmav.vehicle.thrust_history import ThrustHistory
 from etmav.vehicle.time_aligner import TimeAligner
 
 AXES = ("n", "e", "d")
@@ -131,10 +131,7 @@ class StateEstimator:
         self._in_control = False
         self._grounded = False
         self._imu_t: float | None = None
-        self._thrust_norm: float | None = None  # the newest command
-        # (local send time, command, lagged thrust just before it): the thrust in force at any
-        # recent time, so that a sample is compared with the command that acted on it
-        self._thrust_hist: deque[tuple[float, float, float]] = deque(maxlen=32)
+        self.thrust = ThrustHistory(config.thrust_time_constant_s, config.hover_thrust)
         self._newest_t: float | None = None
         self._kf: list[AxisKalman] | None = None
         self._kf_pending = False  # a position sample not yet in the filter
@@ -256,9 +253,9 @@ class StateEstimator:
         self._imu_acc = (
             acc if prev is None else [p + alpha * (a - p) for p, a in zip(prev, acc, strict=True)]
         )
-        if self._thrust_norm is not None and not self._grounded:
+        if self.thrust.newest is not None and not self._grounded:
             f = self._thrust_acc(t)
-            c, v = self.config.linear_drag_1_s, self._vel
+            c, v = self.config.linear_drag_1_s, self._model_vel(t)
             y = [acc[0] - f[0] + c * v[0], acc[1] - f[1] + c * v[1], acc[2] - f[2] + c * v[2]]
             y[2] -= STANDARD_GRAVITY_M_S2
             self._residual = [r + alpha * (e - r) for r, e in zip(self._residual, y, strict=True)]
@@ -271,31 +268,12 @@ class StateEstimator:
         """The normalised thrust sent at vehicle time ``t_s`` (default: the newest sample's time):
         the thrust model's input."""
         self._version += 1
-        if not math.isfinite(thrust_norm):
-            return
         t = t_s if t_s is not None else (self._newest_t if self._newest_t is not None else 0.0)
-        if self._thrust_hist and t < self._thrust_hist[-1][0]:
-            t = self._thrust_hist[-1][0]
-        before = self.thrust_at(t) if self._thrust_hist else float(thrust_norm)
-        self._thrust_hist.append((t, float(thrust_norm), before))
-        self._thrust_norm = float(thrust_norm)
+        self.thrust.record(t, thrust_norm)
 
     def thrust_at(self, t: float) -> float:
-        """The rotors' normalised thrust at vehicle time t: the command then in force, through the
-        first-order lag ``thrust_time_constant_s`` (exact for piecewise-constant commands)."""
-        hist = self._thrust_hist
-        if not hist:
-            return self.config.hover_thrust
-        k = len(hist) - 1
-        while k > 0 and hist[k][0] > t:
-            k -= 1
-        ts, cmd, before = hist[k]
-        tau = self.config.thrust_time_constant_s
-        if t < ts:  # older than the whole history: the first command's predecessor
-            return before
-        if tau <= 0:
-            return cmd
-        return cmd + (before - cmd) * math.exp(-(t - ts) / tau)
+        """The rotors' normalised thrust at vehicle time t (:class:`ThrustHistory`)."""
+        return self.thrust.at(t)
 
     def on_timesync(self, local_sent_s: float, remote_s: float, local_rx_s: float) -> None:
         self.aligner.observe_timesync(local_sent_s, remote_s, local_rx_s)
@@ -315,12 +293,22 @@ class StateEstimator:
         gusts). Before: nothing (the complementary filter adds the IMU's residual)."""
         f = self._thrust_acc(t)
         c = self.config.linear_drag_1_s
-        v = self._vel
+        v = self._model_vel(t)
         out = [f[0] - c * v[0], f[1] - c * v[1], f[2] + STANDARD_GRAVITY_M_S2 - c * v[2]]
         if self._observing:
             u = self._dist.acceleration(v, f)
             out = [o + x for o, x in zip(out, u, strict=True)]
         return out
+
+    def _model_vel(self, t: float) -> list[float]:
+        """The velocity the thrust model's drag and the observer's drag regressor take: the
+        Kalman filter's (its newest update carried to t), else the sample's. Not the raw sample:
+        its noise would be in both the residual (through c v) and the regressor, and such a
+        regression is biased (errors in variables: b went to -0.2/s in still air under 1 cm/s
+        of velocity noise, measured); a Kalman estimate is uncorrelated with its own error."""
+        if self._kf is None:
+            return self._vel
+        return [kf.state_at(t)[1] for kf in self._kf]
 
     def set_control(self, in_control: bool, grounded: bool) -> None:
         """Whether the setpoints sent (the thrust model's input) are the ones the rotors follow,
@@ -354,7 +342,7 @@ class StateEstimator:
         src = self.config.acc_source
         if (
             src == "imu"
-            or (src == "complementary" and self._thrust_norm is None)
+            or (src == "complementary" and self.thrust.newest is None)
             or (src == "complementary" and self._grounded)
         ):
             return list(self._imu_acc) if self._imu_acc is not None else [0.0, 0.0, 0.0]
