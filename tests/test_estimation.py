@@ -184,3 +184,20 @@ def test_a_clock_that_goes_back_seconds_is_a_restarted_autopilot() -> None:
         restarted = k == RESTART_SAMPLES - 1
         assert (est.counters.clock_went_back is not None) == restarted
     assert est.counters.clock_went_back == (70.02, 0.2)
+
+
+def test_the_offset_now_is_not_a_window_behind_when_the_clocks_run_at_different_rates() -> None:
+    """A simulator 13 % behind its speed (its clock 0.87 s a local second): the window's least
+    offset is the one of a second ago, 0.13 s off the offset now; the recent one is within
+    0.03 s of it, and with equal rates both are the least latency."""
+    slow, even = TimeAligner(), TimeAligner()
+    for k in range(200):  # 4 s of 50 Hz samples, 2 ms latency
+        local = 0.02 * k
+        slow.observe_sample(0.87 * local, local + 0.002)
+        even.observe_sample(local, local + 0.002)
+    now = 0.02 * 199 + 0.002
+    offset_now = now - 0.87 * 0.02 * 199
+    assert offset_now - slow.offset_s == pytest.approx(0.13, abs=0.01)  # type: ignore[operator]
+    assert abs(offset_now - slow.recent_offset_s(now)) < 0.03  # type: ignore[operator]
+    assert even.recent_offset_s(now) == pytest.approx(0.002) == even.offset_s
+    assert TimeAligner().recent_offset_s(1.0) is None

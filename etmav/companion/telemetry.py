@@ -91,7 +91,9 @@ class VehicleTelemetry:
         est = self.estimator
         if est is None:
             return
-        same = timebase.on_reply(ts1_ns, remote_s, now, est.aligner.offset_s, vt)
+        recent = est.aligner.recent_offset_s(now)  # the offset now, not a window's ago
+        offset = recent if recent is not None else est.aligner.offset_s
+        same = timebase.on_reply(ts1_ns, remote_s, now, offset, vt)
         if same is not None:
             est.on_timesync(same[0], same[1], now)
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 from collections import deque
 
+#: Samples kept for :meth:`TimeAligner.recent_offset_s`, and its window (local s).
+RECENT_KEPT = 64
+RECENT_S = 0.2
+
 
 class TimeAligner:
     """Vehicle time (s since boot) to local time (s): ``local = vehicle + offset``.
@@ -24,9 +28,11 @@ class TimeAligner:
         self.window_s = window_s
         self._minima: deque[tuple[float, float]] = deque()  # (local_rx, candidate), ascending
         self._syncs: deque[tuple[float, float]] = deque(maxlen=syncs)  # (rtt, offset)
+        self._recent: deque[tuple[float, float]] = deque(maxlen=RECENT_KEPT)  # (local_rx, cand.)
 
     def observe_sample(self, vehicle_s: float, local_rx_s: float) -> None:
         candidate = local_rx_s - vehicle_s
+        self._recent.append((local_rx_s, candidate))
         q = self._minima
         while q and q[-1][1] >= candidate:
             q.pop()
@@ -43,6 +49,17 @@ class TimeAligner:
     @property
     def offset_s(self) -> float | None:
         return self._minima[0][1] if self._minima else None
+
+    def recent_offset_s(self, now_s: float, window_s: float = RECENT_S) -> float | None:
+        """The least ``local_rx - vehicle`` of the samples received in the last ``window_s``
+        before ``now_s`` (None if there were none): the offset now, for a comparison with a
+        TIMESYNC round trip that ended now. The window's least is the offset as it was at the
+        window's start when the two clocks run at different rates (a simulator behind its
+        speed, 13 % under load: 130 ms over a 1 s window, measured); over 0.2 s that bias is a
+        fifth, and five 50 Hz samples still find the least latency."""
+        lo = now_s - window_s
+        got = [c for t, c in self._recent if lo <= t <= now_s]
+        return min(got) if got else None
 
     @property
     def timesync_offset_s(self) -> float | None:
