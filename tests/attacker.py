@@ -291,14 +291,18 @@ class Attack:
             ):
                 frame = bytes(make(mav).pack(mav))
                 yield lambda f=frame, r=reason, k=f"{kind}/{variant}": self.to_vehicle(i, f, r, k)
+        replays = self.args.replays
         for who in ("companion", "autopilot", "autopilot_gcs"):
             pool = self.captured[i][who]
-            for _ in range(3):
+            for _ in range(replays):
                 frame = rng.choice(pool)
                 yield lambda f=frame, k=f"replay_{who}": self.to_vehicle(i, f, "replayed", k)
         for j in (j for j in range(len(self.names)) if j != i):  # another vehicle's companion
-            frame = rng.choice(self.captured[j]["companion"])
-            yield lambda f=frame: self.to_vehicle(i, f, "other_vehicle", "replay_other_companion")
+            for _ in range(replays):
+                frame = rng.choice(self.captured[j]["companion"])
+                yield lambda f=frame: self.to_vehicle(
+                    i, f, "other_vehicle", "replay_other_companion"
+                )
 
     def _daemon_attempts(self, i: int, rng: random.Random) -> Iterator[Callable[[], None]]:
         ids = (i + 1, 1)
@@ -310,11 +314,12 @@ class Attack:
             ):
                 frame = bytes(make(mav).pack(mav))
                 yield lambda f=frame, r=reason, k=f"{kind}/{variant}": self.to_daemon(i, f, r, k)
-        frame = rng.choice(self.captured[i]["autopilot"])
-        yield lambda f=frame: self.to_daemon(i, f, "replayed", "replay_autopilot")
-        if self.args.other_link:  # the vehicle's other link's stream: a new stream there
-            frame = rng.choice(self.captured[i]["autopilot_gcs"])
-            yield lambda f=frame: self.to_daemon(i, f, "other_link", "replay_autopilot_gcs")
+        for _ in range(self.args.replays):
+            frame = rng.choice(self.captured[i]["autopilot"])
+            yield lambda f=frame: self.to_daemon(i, f, "replayed", "replay_autopilot")
+            if self.args.other_link:  # the vehicle's other link's stream: a new stream there
+                frame = rng.choice(self.captured[i]["autopilot_gcs"])
+                yield lambda f=frame: self.to_daemon(i, f, "other_link", "replay_autopilot_gcs")
         junk = _garbage(rng)
         yield lambda f=junk: self.to_daemon(i, f, "junk", "garbage")
 
@@ -442,6 +447,12 @@ def main() -> int:
     p.add_argument("--names", default="left,right", help="the vehicles' names, in order")
     p.add_argument("--attempts", type=int, default=10000)
     p.add_argument("--rate", type=float, default=900.0, help="attempts a second")
+    p.add_argument(
+        "--replays",
+        type=int,
+        default=3,
+        help="--mode signed: replays of each kind of genuine frame per round (default 3)",
+    )
     p.add_argument("--report", required=True)
     p.add_argument("--spoof", action="store_true", help="also send as the simulator (root)")
     p.add_argument("--seed", type=int, default=1)

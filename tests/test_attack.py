@@ -46,11 +46,14 @@ REPO = Path(__file__).resolve().parents[1]
 DOCKING = REPO / "configs" / "docking.yaml"
 NAMES = ("left", "right")
 SPEED = 1.0  # the signed attack must fit into the flight: about 12 s of wall time at this speed
+SIGNED_DURATION_S = 16.0  # the scenario's 12 s and the replays' 1.2 s more, with a margin
 #: the unsigned attacks are a burst each (a few dozen frames, or one): a faster flight holds them
 UNSIGNED_SPEED = 2.0
-ATTEMPTS = 10_000
+ATTEMPTS = 11_000
 RATE_HZ = 900.0  # paced so that no target socket's buffer overflows (the counts must add up)
-SIGNED_ATTACK = ("--attempts", str(ATTEMPTS), "--rate", str(RATE_HZ))
+#: replays of each kind of genuine frame per round: over 90 % of the attempts are replays
+REPLAYS = 100
+SIGNED_ATTACK = ("--attempts", str(ATTEMPTS), "--rate", str(RATE_HZ), "--replays", str(REPLAYS))
 COMPANION = (245, 191)
 SET_ATTITUDE_TARGET = 82
 
@@ -88,7 +91,8 @@ def _attacked_run(
         k = str(ports.offset)
         sitl = [sys.executable, "-m", "etmav", "sitl", "--config", str(DOCKING), "--out", str(out)]
         sitl += ["--speed", str(speed), "--port-offset", k, "--seed", "3", "--no-plots"]
-        sitl += ["--gcs-link", *(["--signing"] if signed else [])]
+        sitl += ["--gcs-link"]
+        sitl += ["--signing", "--duration", str(SIGNED_DURATION_S)] if signed else []
         attacker = [sys.executable, str(REPO / "tests" / "attacker.py"), "--out", str(out)]
         attacker += ["--offset", k, "--mode", mode, "--report", str(out / "attack.json")]
         attacker += [*(["--spoof"] if spoof else []), "--names", ",".join(NAMES)]
@@ -184,6 +188,20 @@ def test_at_least_10000_attempts_were_sent_while_the_vehicles_flew(signed: Run) 
         assert stamps[0] / 1e6 < a["first_unix_s"] and a["last_unix_s"] < stamps[-1] / 1e6
     print("\nattempts by kind:", json.dumps(a["kinds"], indent=1))
     print("attempts by target and reason:", json.dumps(a["refusals"], indent=1))
+
+
+def test_ten_thousand_genuine_frames_were_replayed_and_none_taken(signed: Run) -> None:
+    """Of the attempts, at least 10,000 are replays of genuine signed frames (the other
+    vehicle's daemon's, the vehicle's own, the autopilot's); the counts below show each was
+    refused, and the docking test that both vehicles docked."""
+    kinds = signed.attack["kinds"]
+    replays = sum(n for k, n in kinds.items() if "/replay_" in k)
+    assert replays >= 10_000, kinds
+    assert {k.split("/")[1] for k in kinds if "/replay_" in k} >= {
+        "replay_companion",
+        "replay_autopilot",
+        "replay_other_companion",
+    }
 
 
 def test_the_simulator_refused_and_counted_every_attempt_by_reason(signed: Run) -> None:
