@@ -41,6 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from etmav.core.child import exit_on_stop_signals  # noqa: E402
+from etmav.core.files import write_text_atomic  # noqa: E402
 from etmav.core.ports import reserve_offset  # noqa: E402
 from etmav.core.scenario import load_scenario  # noqa: E402
 from etmav.tools.sitl_run import sim_config  # noqa: E402
@@ -209,7 +210,8 @@ def main() -> int:
     ok = all(x["exit_code"] == 0 for rs in runs.values() for x in rs)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(
+        write_text_atomic(
+            args.json,
             json.dumps(
                 {
                     "runs": runs,
@@ -221,7 +223,7 @@ def main() -> int:
                 },
                 indent=1,
             )
-            + "\n"
+            + "\n",
         )
     return 0 if ok else 1
 

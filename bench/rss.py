@@ -32,6 +32,7 @@ sys.path.insert(0, str(REPO))
 from loop_latency import _wait_bound  # noqa: E402 - the latency bench's own wait, beside this file
 
 from etmav.core.child import exit_on_stop_signals  # noqa: E402
+from etmav.core.files import write_text_atomic  # noqa: E402
 from etmav.core.ports import reserve_offset  # noqa: E402
 from etmav.core.scenario import load_scenario  # noqa: E402
 from etmav.tools.sitl_run import sim_config  # noqa: E402
@@ -138,7 +139,7 @@ def main() -> int:
         f"exit code {run['exit_code']}"
     )
     if args.json:
-        Path(args.json).write_text(json.dumps({**fig, "exit_code": run["exit_code"]}) + "\n")
+        write_text_atomic(args.json, json.dumps({**fig, "exit_code": run["exit_code"]}) + "\n")
     return 0 if run["exit_code"] == 0 and fig["growth_mb"] < LIMIT_MB else 1
 
 

@@ -21,10 +21,10 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from etmav.core.errors import ConfigError
+from etmav.core.files import FileWriteError, write_text_atomic
 from sim.config import (
     SimConfig,
     check_signing,
@@ -305,9 +305,9 @@ def write_summary(path: str, cfg: SimConfig, vehicles: list[dict[str, Any]]) -> 
         indent=1,
     )
     try:
-        Path(path).write_text(text + "\n")
-    except OSError as exc:
-        print(f"sim: cannot write the summary {path}: {exc.strerror or exc}", file=sys.stderr)
+        write_text_atomic(path, text + "\n")  # whole or not at all: never an empty summary
+    except FileWriteError as exc:
+        print(f"sim: {exc}", file=sys.stderr)
 
 
 def _serial_transports(args: argparse.Namespace, cfg: SimConfig) -> TransportFactory | None:

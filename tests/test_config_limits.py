@@ -4,6 +4,8 @@ last duplicate silently, and expands aliases into as many values as they nest to
 
 from __future__ import annotations
 
+import json
+import time
 from pathlib import Path
 
 import pytest
@@ -11,6 +13,7 @@ import pytest
 from etmav.core.config_reader import MAX_CONFIG_BYTES, MAX_CONFIG_VALUES, parse_yaml
 from etmav.core.errors import ConfigError
 from etmav.core.scenario import load_scenario
+from etmav.tools import run_dir
 from etmav.tools.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -94,9 +97,107 @@ def test_the_cli_says_it_in_one_line_with_exit_2(
     assert not (tmp_path / "out").exists()  # refused before anything was written
 
 
-def test_sitl_removes_only_its_own_results() -> None:
-    from etmav.tools.sitl import result_names
+DOCKING_TEXT = (REPO / "configs" / "docking.yaml").read_text()
 
-    names = result_names(["left", "right"])
-    assert {"summary.json", "left.json", "right.progress.json"} <= set(names)
-    assert "package.json" not in names and "notes.json" not in names
+
+def _edited(old: str, new: str) -> str:
+    assert old in DOCKING_TEXT, old
+    return DOCKING_TEXT.replace(old, new, 1)
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        (_edited("  duration_s: 12.0", "  duration_s: 12.0\n  duration_s: 1.0e4"), "given twice"),
+        (_edited("  duration_s: 12.0", "  duration_s: 1.0e12"), "duration_s"),
+        (_edited("connect_timeout_s: 30.0", "connect_timeout_s: 1.0e9"), "connect_timeout_s"),
+        (_edited("heartbeat_timeout_s: 3.0", "heartbeat_timeout_s: 3600"), "heartbeat_timeout_s"),
+        (_edited("reconnect_window_s: 10.0", "reconnect_window_s: 1.0e6"), "reconnect_window_s"),
+        (_edited("prestream_s: 1.0", "prestream_s: 1.0e5"), "prestream_s"),
+        (_edited("divergence_s: 0.5", "divergence_s: 1.0e5"), "divergence_s"),
+        (_edited("launch_s: 3.0", "launch_s: 1.0e7"), "launch_s"),
+        ("a: [" + ",".join(["1"] * 300_000) + "]\n", "a config may hold"),
+    ],
+    ids=[
+        "twice",
+        "duration",
+        "connect",
+        "heartbeat",
+        "reconnect",
+        "prestream",
+        "divergence",
+        "launch",
+        "huge_list",
+    ],
+)
+def test_every_bad_config_is_one_line_naming_it_with_exit_2(
+    text: str, says: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Duplicate keys, a huge list, and a duration beyond its bound (each bound named): one
+    line on stderr, exit 2, nothing written."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    assert main(["sitl", "--config", str(bad), "--out", str(tmp_path / "out")]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and says in lines[0], lines
+    assert "given twice" in says or "may hold" in says or "<=" in lines[0], lines
+    assert not (tmp_path / "out").exists()
+
+
+def test_sitl_out_holding_foreign_files_is_refused_and_nothing_touched(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The files of a folder etmav did not write (package.json, notes.json) are never removed:
+    ``etmav sitl --out`` refuses the folder in one line, exit 1, before anything is flown."""
+    out = tmp_path / "project"
+    out.mkdir()
+    (out / "package.json").write_text("{}")
+    (out / "notes.json").write_text('{"keep": true}')
+    assert main(["sitl", "--out", str(out), "--no-plots"]) == 1
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "holds files that no etmav run wrote there" in err[0], err
+    assert "notes.json, package.json" in err[0] and "nothing was removed" in err[0]
+    assert sorted(p.name for p in out.iterdir()) == ["notes.json", "package.json"]
+    assert (out / "notes.json").read_text() == '{"keep": true}'
+
+
+def test_a_run_directory_is_reused_only_for_an_earlier_runs_files(tmp_path: Path) -> None:
+    """An earlier run's files (its manifest complete) are removed before the next run, and only
+    they; a file added beside them since, or the files of a run that never finished, refuse the
+    folder with nothing removed."""
+    out = tmp_path / "out"
+    run_dir.claim(out, "etmav sitl", time.time() - 1.0)
+    (out / "summary.json").write_text("{}")
+    (out / "left.tlog").write_bytes(b"\xfd")
+    assert run_dir.seal(out, "etmav sitl", time.time() - 1.0) == ["left.tlog", "summary.json"]
+    run_dir.claim(out, "etmav sitl", time.time())  # the earlier run's results: removed
+    assert [p.name for p in out.iterdir()] == [run_dir.MANIFEST]
+    (out / "summary.json").write_text("{}")  # this run, killed before its end: never sealed
+    with pytest.raises(run_dir.ForeignFilesError, match="never finished.*summary.json"):
+        run_dir.claim(out, "etmav sitl", time.time())
+    run_dir.seal(out, "etmav sitl", time.time() - 1.0)
+    (out / "mine.txt").write_text("the user's")
+    with pytest.raises(run_dir.ForeignFilesError, match="no etmav run wrote there: mine.txt"):
+        run_dir.claim(out, "etmav sitl", time.time())
+    assert (out / "summary.json").exists() and (out / "mine.txt").read_text() == "the user's"
+
+
+def test_a_stop_before_any_child_started_still_leaves_a_summary_saying_so(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """SIGTERM before the simulator started: exit 4, and a summary.json that says nothing was
+    flown (never a run without one), listed in the folder's manifest."""
+    from etmav.tools import sitl
+    from etmav.tools.run_children import RunInterrupted
+
+    def stopped(*args: object) -> dict[str, object]:
+        raise RunInterrupted("SIGTERM")
+
+    monkeypatch.setattr(sitl, "fly_scenario", stopped)
+    out = tmp_path / "out"
+    assert main(["sitl", "--out", str(out), "--no-plots"]) == 4
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary == {"ok": False, "interrupted": "SIGTERM", "flown": False, "vehicles": []}
+    assert "nothing was flown" in capsys.readouterr().out
+    manifest = json.loads((out / run_dir.MANIFEST).read_text())
+    assert manifest["complete"] and manifest["files"] == ["summary.json"]

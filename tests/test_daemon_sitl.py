@@ -443,7 +443,7 @@ def test_full_vehicle_model_flies(tmp_path: Path) -> None:
     data["vehicles"] = data["vehicles"][:1]
     cfg = tmp_path / "full.yaml"
     cfg.write_text(yaml.safe_dump(data))
-    v = _fly_one(cfg, tmp_path, "--seed", "4")
+    v = _fly_one(cfg, tmp_path / "out", "--seed", "4")
     assert v["final_position_error_m"] < 0.03 and v["final_speed_m_s"] < 0.03
     by_time: dict[float, set[str]] = {}
     for e in v["events"]:
@@ -478,7 +478,7 @@ def test_an_explicit_airborne_spawn_starts_where_it_says(tmp_path: Path) -> None
     data["vehicles"] = [{"name": "solo", "spawn": spawn, "target_ned_m": [0.0, 0.0, -5.0]}]
     cfg = tmp_path / "spawn.yaml"
     cfg.write_text(yaml.safe_dump(data))
-    v = _fly_one(cfg, tmp_path, "--duration", "8")
+    v = _fly_one(cfg, tmp_path / "out", "--duration", "8")
     measured = v["details"]["initial_state_measured"]
     for row, tol in zip(
         ("position_ned_m", "velocity_ned_m_s", "acceleration_ned_m_s2"),

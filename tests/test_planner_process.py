@@ -122,7 +122,7 @@ def test_planner_killed_mid_flight_the_vehicles_hold_with_lqr(tmp_path: Path) ->
             assert os.read(r, 64) == b"ready\n"
             os.close(r)
             sitl = subprocess.Popen(
-                _sitl(tmp_path, ports.offset, "--planner", f"udpout:{url}", speed=1.0),
+                _sitl(tmp_path / "out", ports.offset, "--planner", f"udpout:{url}", speed=1.0),
                 cwd=REPO,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
@@ -145,7 +145,7 @@ def test_planner_killed_mid_flight_the_vehicles_hold_with_lqr(tmp_path: Path) ->
                 if p.poll() is None:
                     p.kill()
     assert sitl.returncode == 0, stdout
-    summary = json.loads((tmp_path / "summary.json").read_text())
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     period_s = 1.0 / 50.0  # setpoint.rate_hz of the docking scenario
     for v in summary["vehicles"]:
         assert v["failsafes"] == [], v["name"]
@@ -153,7 +153,7 @@ def test_planner_killed_mid_flight_the_vehicles_hold_with_lqr(tmp_path: Path) ->
         silent = v["details"]["planner_silent"]
         assert silent, f"{v['name']}: the outage is not in the result"
         assert {s["axis"] for s in silent} <= {"n", "e", "d"}
-        trace = tmp_path / f"{v['name']}_trace.csv"
+        trace = tmp_path / "out" / f"{v['name']}_trace.csv"
         # where the daemon took over with its own LQR hold: no setpoint missed (the trace's
         # times are the autopilot's time_boot_ms: 1 ms is their resolution)
         for hold in [h for h in silent if h["t"] is not None]:

@@ -282,7 +282,7 @@ def test_docking_with_one_percent_of_the_bytes_corrupted(tmp_path: Path) -> None
     data["setpoint"]["mode"] = "attitude"
     config = tmp_path / "attitude.yaml"
     config.write_text(yaml.safe_dump(data))
-    summary = _sitl_serial(tmp_path, "--serial-corrupt", "0.01", "--config", str(config))
+    summary = _sitl_serial(tmp_path / "out", "--serial-corrupt", "0.01", "--config", str(config))
     _docked(summary)
     for v in summary["vehicles"]:
         line, link = summary["serial"]["lines"][v["name"]], v["details"]["link"]

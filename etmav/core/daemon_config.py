@@ -41,6 +41,13 @@ DEFAULT_RATES_HZ = {
 }
 
 
+#: Upper bounds of the session's and the failsafes' durations (s): a failsafe's window or a
+#: heartbeat time-out of a minute is already no failsafe; a wait of ten minutes for an autopilot,
+#: a take-off or a reconnection is the longest any flight asks for.
+MAX_WINDOW_S = 60.0
+MAX_WAIT_S = 600.0
+
+
 @dataclass(frozen=True)
 class FailsafeConfig:
     """When the daemon ends a flight for its quality (the ``failsafes`` section), and how.
@@ -72,14 +79,14 @@ class FailsafeConfig:
         check_choice("action", self.action, END_ACTIONS)
         check_number("tilt_margin_deg", self.tilt_margin_deg, ge=0, le=60, unit="deg")
         check_number("divergence_m", self.divergence_m, gt=0, unit="m")
-        check_number("divergence_s", self.divergence_s, ge=0, unit="s")
+        check_number("divergence_s", self.divergence_s, ge=0, le=MAX_WINDOW_S, unit="s")
         check_number("max_latency_s", self.max_latency_s, gt=0, le=PX4_OFFBOARD_LOSS_S, unit="s")
         check_number("floor_m", self.floor_m, ge=0, unit="m")
         check_number("max_descent_m_s", self.max_descent_m_s, gt=0, unit="m/s")
         check_number("max_ascent_m_s", self.max_ascent_m_s, gt=0, unit="m/s")
         check_number("oscillation_growth", self.oscillation_growth, gt=1)
         check_number("oscillation_min_m_s", self.oscillation_min_m_s, gt=0, unit="m/s")
-        check_number("envelope_s", self.envelope_s, ge=0, unit="s")
+        check_number("envelope_s", self.envelope_s, ge=0, le=MAX_WINDOW_S, unit="s")
 
 
 FAILSAFE_KEYS = (
@@ -183,12 +190,14 @@ class DaemonConfig:
             check_number("telemetry_rates_hz", hz, gt=0, le=1000, unit="Hz")
         # PX4 gives up on the offboard signal after COM_OF_LOSS_T: the daemon must stop first
         check_number("stale_after_s", self.stale_after_s, le=PX4_OFFBOARD_LOSS_S, unit="s")
-        for name in ("heartbeat_timeout_s", "connect_timeout_s", "takeoff_tolerance_m"):
-            check_number(name, getattr(self, name), gt=0)
-        check_number("takeoff_timeout_s", self.takeoff_timeout_s, gt=0)
-        check_number("reconnect_window_s", self.reconnect_window_s, ge=0, unit="s")
+        hb = self.heartbeat_timeout_s
+        check_number("heartbeat_timeout_s", hb, gt=0, le=MAX_WINDOW_S, unit="s")
+        check_number("takeoff_tolerance_m", self.takeoff_tolerance_m, gt=0)
+        for name in ("connect_timeout_s", "takeoff_timeout_s"):
+            check_number(name, getattr(self, name), gt=0, le=MAX_WAIT_S, unit="s")
+        check_number("reconnect_window_s", self.reconnect_window_s, ge=0, le=MAX_WAIT_S, unit="s")
         check_number("planner_timeout_s", self.planner_timeout_s, gt=0, le=10, unit="s")
-        check_number("prestream_s", self.prestream_s, ge=1.0, unit="s (PX4's docs)")
+        check_number("prestream_s", self.prestream_s, ge=1.0, le=MAX_WINDOW_S, unit="s")  # PX4: 1 s
         if not (isinstance(self.command_tries, int) and 1 <= self.command_tries <= 100):
             raise ParameterError("command_tries", f"must be in 1..100, got {self.command_tries!r}")
         check_choice("end_action", self.end_action, END_ACTIONS)

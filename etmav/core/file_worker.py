@@ -78,7 +78,10 @@ class FileWorker:
             job = self._jobs.get()
             try:
                 job()
-            except Exception:  # noqa: BLE001 - a full disk must not end the thread
+            except OSError as exc:  # a full disk, a removed folder: one line, the thread goes on
+                self.errors += 1
+                log.error("a file write failed (%d so far): %s", self.errors, exc)  # noqa: TRY400
+            except Exception:  # noqa: BLE001 - a bug: its traceback, and the thread goes on
                 self.errors += 1
                 log.exception("a file write failed (%d so far)", self.errors)
 

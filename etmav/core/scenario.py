@@ -41,6 +41,8 @@ SPAWN_KINDS = ("airborne", "ground")
 WORLD_SECTIONS = ("airframe", "physics", "params")
 #: The longest flight a scenario may ask for (s): a multirotor's battery lasts well under it.
 MAX_DURATION_S = 3600.0
+#: A launch into the initial state longer than this is no launch (s).
+MAX_LAUNCH_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -230,7 +232,7 @@ def _check_tolerances(tolerance_m: float, tolerance_m_s: float, max_range_m: flo
 
 
 def _check_launch(launch_s: float) -> float:
-    return check_number("launch_s", launch_s, gt=0, unit="s")
+    return check_number("launch_s", launch_s, gt=0, le=MAX_LAUNCH_S, unit="s")
 
 
 def _vec3(v: tuple[float, ...]) -> tuple[float, float, float]:

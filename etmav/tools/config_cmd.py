@@ -13,7 +13,8 @@ import argparse
 from pathlib import Path
 
 from etmav.core import defaults
-from etmav.core.errors import ConfigError, EtmavError
+from etmav.core.errors import ConfigError
+from etmav.core.files import write_text_atomic
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -44,9 +45,6 @@ def run(args: argparse.Namespace) -> int:
         dest = dest / f"{args.name}.yaml"
     if dest.exists() and not args.force:
         raise ConfigError("FILE", f"{dest} exists; pass --force to overwrite it")
-    try:
-        dest.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise EtmavError(f"cannot write {dest}: {exc.strerror or exc}") from exc
+    write_text_atomic(dest, text)  # whole or not at all; FileWriteError names the path
     print(f"wrote {dest}")
     return 0

@@ -51,6 +51,7 @@ from etmav.core.clock import MonotonicClock, wall_time
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.errors import ConfigError, EtmavError, ProtocolError, options
 from etmav.core.exits import EXIT_INTERRUPTED, EXIT_OK, EXIT_PREFLIGHT
+from etmav.core.files import write_text_atomic
 from etmav.core.scenario import DaemonTarget, load_scenario
 from etmav.mav.link import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID, Link
 from etmav.mav.signing import read_key
@@ -433,10 +434,7 @@ def preflight(daemon: Daemon, path: Path) -> int:
     print(checklist.text())
     print(f"({wall_s:.1f} s from the link's opening)")
     data = {**checklist.as_json(), "exit_code": code, "wall_s": wall_s, "link": daemon.link.url}
-    try:
-        path.write_text(json.dumps(finite_json(data), indent=1) + "\n")
-    except OSError as exc:
-        raise EtmavError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    write_text_atomic(path, json.dumps(finite_json(data), indent=1) + "\n")  # FileWriteError
     if code == EXIT_INTERRUPTED:
         return code
     return EXIT_OK if code == EXIT_OK and checklist.passed else EXIT_PREFLIGHT

@@ -22,6 +22,7 @@ import numpy as np
 from etmav.control.controller import Planner, dual_mode_triple_integrator
 from etmav.core.controller_config import PaperConfig, load_paper
 from etmav.core.errors import ConfigError, options
+from etmav.core.files import write_text_atomic
 from etmav.hybrid.closed_loop import I_X, ClosedLoop, ClosedLoopResult, Sinusoid
 
 
@@ -223,6 +224,6 @@ def _write_json(path: Path, summaries: list[dict[str, Any]]) -> bool:
         )
         return False
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text + "\n")
+    write_text_atomic(path, text + "\n")
     print(f"json: {path}")
     return True

@@ -37,6 +37,7 @@ from types import ModuleType
 from typing import Any
 
 from etmav.core.errors import ConfigError, ParameterError, check_choice, check_number, options
+from etmav.core.files import write_text_atomic
 from etmav.mav.link import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID
 from etmav.tools.rates_report import (
     COMPARE_METRICS,
@@ -230,7 +231,7 @@ def _write(target: str, text: str) -> None:
         sys.stdout.write(text if text.endswith("\n") else text + "\n")
     else:
         Path(target).parent.mkdir(parents=True, exist_ok=True)
-        Path(target).write_text(text)
+        write_text_atomic(target, text)
 
 
 def run(args: argparse.Namespace) -> int:

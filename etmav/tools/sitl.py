@@ -20,9 +20,12 @@ Writes into OUT: ``summary.json`` (per vehicle: final position error and speed a
 scenario, max tilt, events, failsafes, setpoints sent), one ``NAME.tlog`` per vehicle (every
 MAVLink packet in and out), ``NAME_events.csv``, ``NAME_trace.csv``, ``NAME.json``, the
 simulator's config and log, and the figures ``trajectories_3d.png``, ``thrust.png``,
-``errors.png``. These names are the run's: an earlier run's files of the same names are
-replaced; nothing else in OUT is touched. Every JSON result is written whole or not at all
-(a full disk leaves the earlier file or none, and the error names the path).
+``errors.png``, and ``.etmav-run.json``, the list of the files the run wrote. OUT must be new,
+empty, or hold only what an earlier run listed there: those files are removed before the flight
+(an earlier run's results are never read as this run's). A folder holding anything else (a file
+no run listed, or the files of a run killed before its end) is refused in one line, exit 1,
+with nothing removed or overwritten. Every JSON result is written whole or not at all (a full
+disk leaves the earlier file or none, and the error names the path).
 
 The plan links: in each daemon's process by default; with ``--planner-process`` one
 ``etmav planner`` serves every vehicle over UDP, and with ``--channel radio`` every plan and
@@ -55,6 +58,7 @@ from etmav.core.exits import (
 )
 from etmav.core.files import write_text_atomic
 from etmav.core.scenario import Scenario, read_scenario, with_world
+from etmav.tools import run_dir
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
 from etmav.tools.run_children import RunInterrupted, stop_signals
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
@@ -216,44 +220,51 @@ def _read_options(
     return scenario, opts, line
 
 
-def _prepare_out(out: Path, vehicles: list[str]) -> None:
-    """OUT made, and an earlier run's results in it removed (never read as this run's)."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        for name in result_names(vehicles):
-            (out / name).unlink(missing_ok=True)
-    except OSError as exc:
-        raise EtmavError(f"cannot write into --out {out}: {exc.strerror or exc}") from exc
-
-
 def run(args: argparse.Namespace) -> int:
     source = resolve(args.config)
     scenario, opts, line = _read_options(args, read_scenario(source.reader()))
     out = Path(args.out)
     started = clock.wall_time()
-    _prepare_out(out, [v.name for v in scenario.vehicles])
+    run_dir.claim(out, "etmav sitl", started)  # an earlier run's files only, or refused
+    try:
+        return _run_in(args, scenario, opts, line, source.text, out, started)
+    finally:
+        run_dir.seal(out, "etmav sitl", started)
+
+
+def _run_in(
+    args: argparse.Namespace,
+    scenario: Scenario,
+    opts: SitlOptions,
+    line: SerialOptions | None,
+    text: str,
+    out: Path,
+    started: float,
+) -> int:
     wall = clock.MonotonicClock()
     try:
         with stop_signals():  # SIGINT, SIGTERM, SIGHUP: every child stopped, the summary written
             if line is None:
-                summary = fly_scenario(scenario, out, opts, source.text)
+                summary = fly_scenario(scenario, out, opts, text)
             else:
-                summary = fly_serial(scenario, out, opts, line, source.text)
-    except RunInterrupted as exc:  # before any child was started: nothing flown, nothing to say
+                summary = fly_serial(scenario, out, opts, line, text)
+    except RunInterrupted as exc:  # before any child was started: a summary that says so
         print(f"interrupted by {exc.signal_name} before the flight started: nothing was flown")
+        summary = {"ok": False, "interrupted": exc.signal_name, "flown": False, "vehicles": []}
+        write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
         return EXIT_INTERRUPTED
     summary["wall_s"] = wall.wall()
-    text = json.dumps(summary, indent=1) + "\n"
-    write_text_atomic(out / "summary.json", text)
+    doc = json.dumps(summary, indent=1) + "\n"
+    write_text_atomic(out / "summary.json", doc)
     if args.json:
         try:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise EtmavError(f"cannot write --json {args.json}: {exc.strerror or exc}") from exc
-        write_text_atomic(args.json, text)
+        write_text_atomic(args.json, doc)
     if summary.get("simulator_failed"):  # nothing was flown that this run can vouch for
         print(f"etmav sitl: error: the simulator stopped: {summary['simulator_failed']}")
-        print(f"wrote into {out}: {', '.join(written(out, started))}")
+        print(f"wrote into {out}: {', '.join(run_dir.written_since(out, started))}")
         return 1
     if not args.no_plots:
         from etmav.tools.sitl_plots import plot_run  # matplotlib only when figures are asked for
@@ -261,31 +272,12 @@ def run(args: argparse.Namespace) -> int:
         plot_run(out, summary["vehicles"])
     for v in summary["vehicles"]:
         print(_line(v, opts.duration_s))
-    print(f"wall {summary['wall_s']:.1f} s; wrote into {out}: {', '.join(written(out, started))}")
+    names = ", ".join(run_dir.written_since(out, started))
+    print(f"wall {summary['wall_s']:.1f} s; wrote into {out}: {names}")
     if summary.get("interrupted"):
         print(f"interrupted by {summary['interrupted']}: every process of the run stopped")
         return EXIT_INTERRUPTED
     return exit_code([v["exit_code"] for v in summary["vehicles"]])
-
-
-def written(out: Path, since_unix_s: float) -> list[str]:
-    """The files of OUT this run wrote (changed since it started), by name."""
-    names = []
-    for path in sorted(out.iterdir()):
-        try:
-            if path.is_file() and path.stat().st_mtime >= since_unix_s - 1e-3:
-                names.append(path.name)
-        except OSError:
-            continue
-    return names
-
-
-def result_names(vehicles: list[str]) -> list[str]:
-    """The JSON results a run writes into OUT, by name: an earlier run's are removed before
-    the flight (a daemon that died without writing its own must not be read from the last
-    run's); every other file in OUT is left alone."""
-    per_vehicle = [f"{n}{suffix}" for n in vehicles for suffix in (".json", ".progress.json")]
-    return ["summary.json", "sim_summary.json", "planner.json", *per_vehicle]
 
 
 def exit_code(codes: list[int | None]) -> int:

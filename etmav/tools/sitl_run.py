@@ -23,7 +23,8 @@ from etmav.core import clock
 from etmav.core.child import python_module
 from etmav.core.config_reader import Reader, merge_mappings
 from etmav.core.errors import ConfigError, ParameterError, check_number
-from etmav.core.scenario import WORLD_SECTIONS, Scenario, VehicleSpec
+from etmav.core.files import write_text_atomic
+from etmav.core.scenario import MAX_DURATION_S, WORLD_SECTIONS, Scenario, VehicleSpec
 from etmav.mav.signing import derive_key, read_key, write_key
 from etmav.mav.url import parse_url
 from etmav.scheduler.channel import ChannelConfig
@@ -89,7 +90,7 @@ class SitlOptions:
 
     def __post_init__(self) -> None:
         check_number("speed", self.speed, gt=0, le=MAX_SPEED)
-        check_number("duration_s", self.duration_s, gt=0, unit="s")
+        check_number("duration_s", self.duration_s, gt=0, le=MAX_DURATION_S, unit="s")
         if not 0 <= self.port_offset <= MAX_PORT_OFFSET:
             raise ParameterError(
                 "port_offset", f"must be in [0, {MAX_PORT_OFFSET}], got {self.port_offset}"
@@ -244,11 +245,11 @@ def fly_scenario(
 ) -> dict[str, Any]:
     """Fly the scenario (``config_text`` is its YAML, handed to the daemons); the summary."""
     config = out / "scenario.yaml"  # what was flown, for the record and for the daemons
-    config.write_text(config_text)
+    write_text_atomic(config, config_text)
     sim_yaml = out / "sim.yaml"
     cfg = sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates)
     world = world_record(check_sim_config(cfg, scenario))
-    sim_yaml.write_text(yaml.safe_dump(cfg))
+    write_text_atomic(sim_yaml, yaml.safe_dump(cfg))
     signed = _signing_keys(scenario, out, opts)
     children = Children(out)
     codes: dict[str, int | None] = {}

@@ -27,6 +27,7 @@ import yaml
 from etmav.core import clock
 from etmav.core.child import python_module
 from etmav.core.errors import EtmavError, ParameterError, check_number
+from etmav.core.files import write_text_atomic
 from etmav.core.scenario import Scenario
 from etmav.tools.run_children import Children, RunInterrupted
 from etmav.tools.sitl_run import (
@@ -95,11 +96,11 @@ def fly_serial(
     """Fly the scenario over serial lines; the summary of :func:`~etmav.tools.sitl_run.summarise`
     with the lines' counters added (``serial``)."""
     config = out / "scenario.yaml"
-    config.write_text(config_text)
+    write_text_atomic(config, config_text)
     sim_yaml = out / "sim.yaml"
     cfg = sim_config(scenario, speed=opts.speed, ideal_rates=opts.ideal_rates)
     world = world_record(check_sim_config(cfg, scenario))
-    sim_yaml.write_text(yaml.safe_dump(cfg))
+    write_text_atomic(sim_yaml, yaml.safe_dump(cfg))
     children = Children(out)
     codes: dict[str, int | None] = {}
     sim_log = open(out / "sim.log", "wb")  # noqa: SIM115 - closed below

@@ -45,6 +45,7 @@ from etmav.core.child import die_with_parent, python_module
 from etmav.core.config_reader import load_yaml
 from etmav.core.controller_config import ControllerConfig
 from etmav.core.errors import AssumptionError, ConfigError, EtmavError
+from etmav.core.files import write_text_atomic
 from etmav.hybrid.closed_loop import I_Q, I_X, ClosedLoop, Sinusoid
 from etmav.tools.sweep_space import SweepPoint
 
@@ -245,7 +246,7 @@ def run_sitl(point: SweepPoint, sitl: SitlSettings, slot: int) -> SweepRow:
     out.mkdir(parents=True, exist_ok=True)
     base = load_yaml(sitl.base_config)
     config = out / "scenario.yaml"
-    config.write_text(yaml.safe_dump(sitl_scenario(base, point), sort_keys=False))
+    write_text_atomic(config, yaml.safe_dump(sitl_scenario(base, point), sort_keys=False))
     summary_path = out / "summary.json"
     summary_path.unlink(missing_ok=True)
     cmd = [
@@ -255,7 +256,7 @@ def run_sitl(point: SweepPoint, sitl: SitlSettings, slot: int) -> SweepRow:
         "--seed",
         str(point.seed),
         "--out",
-        str(out),
+        str(out / "flight"),  # etmav sitl's own directory: the sweep's files stay beside it
         "--json",
         str(summary_path),
         "--no-plots",
