@@ -7,7 +7,8 @@ whose signature timestamps did not follow the wall clock (pymavlink adds one a f
 for a replayer after a minute of flight. The signing window is a wall-clock minute, so the
 flight is flown at the wall clock's pace and the simulator killed (SIGKILL) after 70 s of it.
 README's single-vehicle flight: ``etmav sim`` with its vehicle on the ground, ``etmav fly
---vehicle left``, both with one new key.
+--vehicle left``, both with one new key. ``python -m pytest -s tests/test_restart_signed.py``
+prints how soon the daemon heard the restarted autopilot.
 """
 
 from __future__ import annotations
