@@ -33,8 +33,11 @@ from etmav.control.controller import MODE_LQR, EventReport
 from etmav.core.daemon_config import DaemonConfig
 from etmav.core.file_worker import FileWorker
 from etmav.core.scenario import DaemonTarget
+from etmav.mav.link import Link
+from etmav.mav.signing import timestamp
 from etmav.scheduler.messages import GainBook, PlanLinkCodec, ReportMessage
 from etmav.scheduler.plan_link import InProcessPlanLink
+from etmav.tools.fly import STAMP_MARGIN
 from etmav.vehicle.estimation import StateSample
 from etmav.vehicle.flatness import quat_to_rot, yaw_rad
 
@@ -679,3 +682,30 @@ def test_the_outputs_wait_for_no_disk_and_lose_no_row(tmp_path: Path) -> None:
     assert len(rows) == 101 and rows[-1].startswith("1.98,")
     assert len((tmp_path / "v_latency.csv").read_text().splitlines()) == 101
     assert OutputsWriter.in_progress(tmp_path, "v") == "flying"
+
+
+@pytest.mark.sitl  # opens sockets (loopback)
+def test_a_restarted_daemon_signs_from_its_last_runs_newest_timestamp(tmp_path: Path) -> None:
+    """The progress file records the newest signature timestamp sent; a daemon started again
+    with the same --out signs from beyond it even when its clock was set back a day (else a
+    restarted autopilot, or one that kept its streams, would take its frames for replays)."""
+    key = bytes(range(32))
+    now = 1.79e9
+    first = Link("udpin:127.0.0.1:0", signing=(key, 1, now), wall_clock=lambda: now)
+    out = OutputsWriter(tmp_path, "v")
+    out.write_progress("flying", finished=False, signing_timestamp=first.signing_timestamp)
+    out.close()
+    saved = OutputsWriter.signing_timestamp(tmp_path, "v")
+    assert saved == first.signing_timestamp == timestamp(now)
+    back = now - 86_400.0  # the companion's clock a day behind at the restart
+    second = Link("udpin:127.0.0.1:0", signing=(key, 1, back), wall_clock=lambda: back)
+    second.sign_from(saved + STAMP_MARGIN)
+    assert second.signing_timestamp == saved + STAMP_MARGIN
+    second.sign_from(0)  # never back
+    assert second.signing_timestamp == saved + STAMP_MARGIN
+    unsigned = Link("udpin:127.0.0.1:0")
+    unsigned.sign_from(saved)
+    assert unsigned.signing_timestamp is None
+    for link in (first, second, unsigned):
+        link.close()
+    assert OutputsWriter.signing_timestamp(tmp_path / "none", "v") is None

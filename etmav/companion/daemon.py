@@ -197,6 +197,7 @@ class Daemon:
                 finished=False,
                 target_error_m=None if obs is None else obs.target_error_m,
                 speed_m_s=None if obs is None else obs.speed_m_s,
+                signing_timestamp=self.link.signing_timestamp,
             )
 
     def _tick(self, now: float) -> None:
@@ -341,5 +342,9 @@ class Daemon:
     def write_outputs(self) -> None:
         if self.outputs is not None:
             self.outputs.write_result(self.result())
-            self.outputs.write_progress(self.flight.phase.value, finished=True)
+            self.outputs.write_progress(
+                self.flight.phase.value,
+                finished=True,
+                signing_timestamp=self.link.signing_timestamp,
+            )
             self.outputs.close()

@@ -101,6 +101,7 @@ class OutputsWriter:
         *,
         target_error_m: float | None = None,
         speed_m_s: float | None = None,
+        signing_timestamp: int | None = None,
     ) -> None:
         """Where the flight is (``NAME.progress.json``, about once a second): a daemon started
         again reads its phase, ``etmav sitl`` shows it with the distance to the target and the
@@ -112,6 +113,7 @@ class OutputsWriter:
                 "finished": finished,
                 "target_error_m": _known(target_error_m),
                 "speed_m_s": _known(speed_m_s),
+                "signing_timestamp": signing_timestamp,
             },
         )
 
@@ -129,6 +131,17 @@ class OutputsWriter:
         if not isinstance(p, dict) or p.get("finished", True) or p.get("phase") not in IN_PROGRESS:
             return None
         return str(p["phase"])
+
+    @classmethod
+    def signing_timestamp(cls, out_dir: str | Path, name: str) -> int | None:
+        """The newest signature timestamp the last run of this daemon in ``out_dir`` recorded
+        (about once a second), None if none."""
+        try:
+            p = json.loads(cls.progress_path(Path(out_dir), name).read_text())
+        except (OSError, ValueError):
+            return None
+        stamp = p.get("signing_timestamp") if isinstance(p, dict) else None
+        return stamp if isinstance(stamp, int) and stamp >= 0 else None
 
     def _write_json(self, path: Path, obj: object) -> None:
         self._worker.submit(functools.partial(_replace, path, json.dumps(obj, indent=1) + "\n"))

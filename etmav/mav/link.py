@@ -153,6 +153,18 @@ class Link:
             self._epoll.close()
         self.transport.close()
 
+    @property
+    def signing_timestamp(self) -> int | None:
+        """The newest signature timestamp sent (10 us units since 2015; None: unsigned)."""
+        return int(self.mav.signing.timestamp) if self.counters.signing else None
+
+    def sign_from(self, stamp: int) -> None:
+        """Sign from ``stamp`` on at the least: the newest one an earlier run of this daemon
+        sent (kept in its progress file), so that a clock set back between the runs does not
+        make the autopilot take the new frames for replays. Never back."""
+        if self.counters.signing:
+            self.mav.signing.timestamp = max(int(self.mav.signing.timestamp), int(stamp))
+
     def close(self) -> None:
         self.release()
         if self.tlog is not None:

@@ -68,6 +68,11 @@ SWITCH_INTERVAL_S = 0.1
 log = logging.getLogger("etmav.fly")
 
 
+#: What a restarted daemon adds to the last signature timestamp it recorded (10 us units): the
+#: frames it sent after that record (about a second of them, the record's period).
+STAMP_MARGIN = 2 * 100_000
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     link = parser.add_argument_group("the autopilot")
     link.add_argument(
@@ -243,6 +248,9 @@ def run(args: argparse.Namespace) -> int:
     # kernel would drop what waits behind a slow start).
     executor = AxisExecutor(cfg)
     planner = AxisPlanner(cfg) if args.planner is None else None
+    # the newest signature timestamp this daemon's last run here sent: read before the outputs
+    # are opened (a new flight's progress file replaces it)
+    saved_stamp = OutputsWriter.signing_timestamp(args.out, target.name)
     outputs, tlog = _open_outputs(args, target)
     gc.collect()
     gc.freeze()  # what exists now is permanent: keep the collector's passes out of the loop
@@ -263,6 +271,8 @@ def run(args: argparse.Namespace) -> int:
             wanted_ids=WANTED_IDS,
             signing=signing,
         )
+        if saved_stamp is not None:  # kept across restarts: never behind the last run's
+            link.sign_from(saved_stamp + STAMP_MARGIN)
     except ProtocolError as exc:
         tlog.close()
         if outputs is not None:
