@@ -261,12 +261,21 @@ def test_the_equal_accuracy_saving_is_against_the_cheapest_periodic_rate_as_good
             plan_messages_per_s=6.0 / period,
             plan_bytes_per_s=400.0 / period,
             ocp_solves=int(30 / period),
+            planner_cpu_s=0.4 / period,
             max_final_position_error_m=err,
             time_to_target_s=ttt,
         )
 
     runs = [
-        _rec(PAIRS, "event", 2, True, plan_messages_per_s=10.0, plan_bytes_per_s=700.0),
+        _rec(
+            PAIRS,
+            "event",
+            2,
+            True,
+            plan_messages_per_s=10.0,
+            plan_bytes_per_s=700.0,
+            planner_cpu_s=0.5,
+        ),
         periodic(0.2, 0.02, 3.0),  # cheapest, but less accurate: not a match
         periodic(0.1, 0.01, 4.0),  # as accurate, but slower to the target: not a match
         periodic(0.05, 0.01, 3.0),  # the match
@@ -278,6 +287,9 @@ def test_the_equal_accuracy_saving_is_against_the_cheapest_periodic_rate_as_good
     assert eq["plan_messages_ratio"] == pytest.approx(120.0 / 10.0)
     assert eq["plan_bytes_ratio"] == pytest.approx(8000.0 / 700.0)
     assert eq["ocp_solves_ratio"] == pytest.approx(60.0 / 1.0)  # 600 solves / 10 s against 10
+    assert eq["planner_cpu_ratio"] == pytest.approx(8.0 / 0.5)  # the planner's own CPU seconds
+    unknown = aggregate([{**r, "planner_cpu_s": None} for r in runs])["equal_accuracy"]
+    assert unknown["planner_cpu_ratio"] is None  # a run that did not say it: no ratio
     assert eq["criterion"] and eq["verdict"] == "matched by periodic_0.05"
     bad = aggregate([{**runs[0], "all_docked": False}, *runs[1:]])["equal_accuracy"]
     assert bad["periodic"] is None and "event-triggered controller did not dock" in bad["verdict"]

@@ -70,7 +70,8 @@ def _equal(e: dict[str, Any] | None) -> list[str]:
         f"{per['plan_messages_per_s']:.1f} plan messages/s, worst final error "
         f"{100 * per['max_final_position_error_m']:.2f} cm",
         f"- plan-link messages **{_times(e['plan_messages_ratio'])}** fewer, bytes "
-        f"**{_times(e['plan_bytes_ratio'])}**, OCP solves **{_times(e['ocp_solves_ratio'])}**",
+        f"**{_times(e['plan_bytes_ratio'])}**, OCP solves **{_times(e['ocp_solves_ratio'])}**, "
+        f"planner CPU seconds **{_times(e.get('planner_cpu_ratio'))}**",
         "",
     ]
 

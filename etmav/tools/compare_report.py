@@ -61,6 +61,7 @@ def run_record(
         "max_tracking_error_m": max((t[0] for t in tracks), default=math.inf),
         "time_to_target_s": max((t[1] for t in tracks), default=math.inf),
         "ocp_solves": sum(int(p.get("plans_sent", 0)) for p in planner_sides),
+        "planner_cpu_s": summary.get("planner_cpu_s"),
         "all_docked": all(docked),
         "docked": sum(docked),
         "failsafes": sorted({f["kind"] for v in vehicles for f in v["failsafes"]}),
@@ -129,6 +130,7 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
             "max_tracking_error_m": max(r["max_tracking_error_m"] for r in rs),
             "max_time_to_target_s": max(r["time_to_target_s"] for r in rs),
             "ocp_solves_per_s": _mean(r["ocp_solves"] / r["duration_s"] for r in rs),
+            "planner_cpu_s_per_s": _per_s(rs, "planner_cpu_s"),
             "all_docked": all(r["all_docked"] for r in rs),
             "failsafes": sorted({f for r in rs for f in r["failsafes"]}),
             "period_s": rs[0].get("period_s"),
@@ -149,9 +151,20 @@ _FIGURES = (
     "plan_messages_per_s",
     "plan_bytes_per_s",
     "ocp_solves_per_s",
+    "planner_cpu_s_per_s",
     "max_final_position_error_m",
     "max_time_to_target_s",
 )
+
+
+def _per_s(rs: list[dict[str, Any]], field: str) -> float | None:
+    """The mean of ``field`` a second of flight, None if a run does not say it (an older
+    report, a planner in the daemon's process)."""
+    values = [r.get(field) for r in rs]
+    known = [float(v) for v in values if v is not None]
+    if len(known) < len(values):
+        return None
+    return _mean(v / r["duration_s"] for v, r in zip(known, rs, strict=True))
 
 
 def equal_accuracy(pairs: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
@@ -168,6 +181,7 @@ def equal_accuracy(pairs: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
         "plan_messages_ratio": None,
         "plan_bytes_ratio": None,
         "ocp_solves_ratio": None,
+        "planner_cpu_ratio": None,
     }
     if not ev["all_docked"]:
         doc["verdict"] = "the event-triggered controller did not dock every vehicle: no ratio"
@@ -190,8 +204,9 @@ def equal_accuracy(pairs: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
         ("plan_messages_ratio", "plan_messages_per_s"),
         ("plan_bytes_ratio", "plan_bytes_per_s"),
         ("ocp_solves_ratio", "ocp_solves_per_s"),
+        ("planner_cpu_ratio", "planner_cpu_s_per_s"),
     ):
-        doc[name] = p[field] / ev[field] if ev[field] > 0 else None
+        doc[name] = p[field] / ev[field] if p[field] is not None and ev[field] else None
     doc["verdict"] = f"matched by {key}"
     return doc
 

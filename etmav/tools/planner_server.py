@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import resource
 import select
 from collections import Counter
 from dataclasses import asdict, dataclass, field
@@ -203,6 +204,9 @@ class PlannerServer:
             "channel": asdict(self.channel.cfg) if self.channel is not None else "ideal",
             "vehicles": per,
             "rejected": dict(self.rejected),
+            # this process's own CPU time so far (user + system: the solves, the channel, the
+            # accounting), for the cost of a controller beside its messages
+            "cpu_s": _cpu_s(),
         }
 
     def _flush(self) -> None:
@@ -217,6 +221,12 @@ class PlannerServer:
         for f, _ in self._files.values():
             f.close()
         self.transport.close()
+
+
+def _cpu_s() -> float:
+    """User and system CPU seconds of this process (its own resource usage)."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return float(ru.ru_utime + ru.ru_stime)
 
 
 def _row(m: Message) -> list[Any]:

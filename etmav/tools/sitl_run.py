@@ -370,6 +370,7 @@ def summarise(
         "links": _run_links(vehicles),
         "max_queue_delay_s": max((e["links"]["max_queue_delay_s"] for e in vehicles), default=0.0),
         "planner_rejected": None if planner is None else planner.get("rejected", {}),
+        "planner_cpu_s": None if planner is None else planner.get("cpu_s"),
         "vehicles": vehicles,
     }
 
