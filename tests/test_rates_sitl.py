@@ -169,7 +169,9 @@ def test_pymavlink_tlogs(tmp_path: Path, port_offset: int) -> None:
 
 def test_daemon_tlogs(tmp_path: Path, port_offset: int) -> None:
     out = tmp_path / "sitl"
-    cmd = _etmav("sitl", "--out", str(out), "--no-plots", "--speed", "4")
+    # speed 2: at 4 the simulator and two daemons outrun two cores (the link's delay grew to
+    # 295 ms one way on the vehicles' clocks, a latency failsafe; measured)
+    cmd = _etmav("sitl", "--out", str(out), "--no-plots", "--speed", "2")
     proc = subprocess.run(
         [*cmd, "--port-offset", str(port_offset)], capture_output=True, text=True, timeout=300
     )

@@ -62,7 +62,7 @@ def test_the_wheel_in_a_fresh_venv_docks_from_an_empty_directory(tmp_path: Path)
     empty.mkdir()
     with reserve_offset(2) as ports:
         proc = subprocess.run(
-            [str(venv / "bin" / "etmav"), "sitl", "--speed", "4", "--no-plots"]
+            [str(venv / "bin" / "etmav"), "sitl", "--speed", "2", "--no-plots"]  # 4: see rates
             + ["--port-offset", str(ports.offset), "--out", "out"],
             cwd=empty,
             capture_output=True,

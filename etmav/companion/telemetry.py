@@ -45,6 +45,10 @@ def stream_requests(
     return out
 
 
+#: The samples compared with a TIMESYNC round trip: those received during it and this long
+#: before it (local s; about two 50 Hz periods).
+EXCHANGE_MARGIN_S = 0.05
+
 class VehicleTelemetry:
     def __init__(self, cfg: DaemonConfig, target_ned_m: tuple[float, float, float]) -> None:
         self.cfg = cfg
@@ -91,7 +95,10 @@ class VehicleTelemetry:
         est = self.estimator
         if est is None:
             return
-        recent = est.aligner.recent_offset_s(now)  # the offset now, not a window's ago
+        # the samples' offset over the round trip (and a sample period before it): the offset
+        # as it was during the exchange, not a window's ago
+        window = max(0.0, now - ts1_ns * 1e-9) + EXCHANGE_MARGIN_S
+        recent = est.aligner.recent_offset_s(now, window)
         offset = recent if recent is not None else est.aligner.offset_s
         same = timebase.on_reply(ts1_ns, remote_s, now, offset, vt)
         if same is not None:

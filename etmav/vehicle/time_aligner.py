@@ -55,8 +55,9 @@ class TimeAligner:
         before ``now_s`` (None if there were none): the offset now, for a comparison with a
         TIMESYNC round trip that ended now. The window's least is the offset as it was at the
         window's start when the two clocks run at different rates (a simulator behind its
-        speed, 13 % under load: 130 ms over a 1 s window, measured); over 0.2 s that bias is a
-        fifth, and five 50 Hz samples still find the least latency."""
+        speed: 13 % under load at speed 2, 55 % at speed 4 on this 2-core machine; 130 ms and
+        550 ms over a 1 s window, measured), so the window is kept to the round trip and a
+        sample period or two."""
         lo = now_s - window_s
         got = [c for t, c in self._recent if lo <= t <= now_s]
         return min(got) if got else None
