@@ -190,7 +190,8 @@ def test_a_stopped_sitl_sweep_leaves_no_worker_and_no_flight(tmp_path: Path) -> 
         cmd += ["--sitl-speed", "2", "--sitl-port-offset", str(ports.offset), "--workers", "1"]
         cmd += ["--out", str(table), "--no-progress"]
         code, stdout = _terminated_while_flying(
-            cmd, lambda: list(flights.glob("*/flight/left.progress.json"))  # the point's own
+            cmd,
+            lambda: list(flights.glob("*/flight/left.progress.json")),  # the point's own
         )
     assert code == 4, stdout
     rows = table.read_text().splitlines() if table.exists() else []

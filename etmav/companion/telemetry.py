@@ -49,6 +49,7 @@ def stream_requests(
 #: before it (local s; about two 50 Hz periods).
 EXCHANGE_MARGIN_S = 0.05
 
+
 class VehicleTelemetry:
     def __init__(self, cfg: DaemonConfig, target_ned_m: tuple[float, float, float]) -> None:
         self.cfg = cfg
