@@ -62,7 +62,11 @@ def written_since(out: Path, started_unix_s: float) -> list[str]:
     names = []
     for path in sorted(out.iterdir()):
         try:
-            if path.name != MANIFEST and path.stat().st_mtime >= started_unix_s - 1e-3:
+            if (
+                path.name != MANIFEST
+                and path.is_file()  # a folder is never listed: never removed by a later run
+                and path.stat().st_mtime >= started_unix_s - 1e-3
+            ):
                 names.append(path.name)
         except OSError:
             continue
