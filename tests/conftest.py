@@ -45,6 +45,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     core each (simulator, daemons): on a 2-core machine two of them at once (the two workers)
     can starve each other into a latency failsafe or a setpoint rate 15 % short, measured. A
     test that fails three times fails; one that fails on every machine still fails every time."""
+    # the longest first: a test of a minute or more that started last would run alone at the
+    # end, with the other worker idle (the two workers take tests in this order)
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)
     for item in items:
         if item.get_closest_marker("sitl") is not None:
             item.add_marker(pytest.mark.flaky(reruns=2))

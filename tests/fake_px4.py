@@ -139,6 +139,7 @@ class FakeLink:
     rx_stamp_s = None
     tlog = None
     signed = False
+    signing_timestamp = None  # unsigned: nothing to keep across restarts
 
     def __init__(self, px4: FakePx4) -> None:
         self.px4 = px4

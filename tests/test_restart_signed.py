@@ -27,7 +27,7 @@ from etmav.core.ports import reserve_offset
 from etmav.mav.signing import write_key
 from tests.conditions import wait_for
 
-pytestmark = pytest.mark.sitl
+pytestmark = [pytest.mark.sitl, pytest.mark.long]
 
 REPO = Path(__file__).resolve().parents[1]
 RESTART_AFTER_S = 70.0
