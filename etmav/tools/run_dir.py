@@ -65,7 +65,8 @@ def written_since(out: Path, started_unix_s: float) -> list[str]:
             if (
                 path.name != MANIFEST
                 and path.is_file()  # a folder is never listed: never removed by a later run
-                and path.stat().st_mtime >= started_unix_s - 1e-3
+                # 2 s: a FAT file system's time stamps (claim left no older file to mistake)
+                and path.stat().st_mtime >= started_unix_s - 2.0
             ):
                 names.append(path.name)
         except OSError:
