@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from etmav.core.errors import AssumptionError
 
@@ -84,6 +83,8 @@ class LqrGain:
             states = out.real
         else:
             acl = self.closed_loop
+            import scipy.linalg  # noqa: PLC0415 - see _solve_care
+
             states = np.stack([scipy.linalg.expm(acl * s) @ x_hat for s in taus])
         return np.asarray(states[0] if scalar else states, dtype=float)
 
@@ -113,7 +114,7 @@ def lqr(A: object, B: object, Q: object, R: object) -> LqrGain:
     if np.min(np.linalg.eigvalsh((R_ + R_.T) / 2)) <= 0:
         raise ValueError(f"R must be positive definite, got {R_.tolist()}")
     try:
-        P = np.asarray(scipy.linalg.solve_continuous_are(A_, B_, Q_, R_), dtype=float)
+        P = np.asarray(_solve_care(A_, B_, Q_, R_), dtype=float)
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ValueError(f"LQR has no stabilising solution for these A, B, Q, R: {exc}") from exc
     K = np.asarray(np.linalg.solve(R_, B_.T @ P), dtype=float)
@@ -131,3 +132,13 @@ def lqr(A: object, B: object, Q: object, R: object) -> LqrGain:
     if np.linalg.cond(vecs) < _MAX_EIGVEC_CONDITION:
         eig = (vecs, lams, np.linalg.inv(vecs))
     return LqrGain(A_, B_, Q_, R_, K, P, E, eig)
+
+
+def _solve_care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The continuous-time algebraic Riccati equation's stabilising solution (SciPy). SciPy's
+    linear algebra is imported here, on the first gain asked for, not with the module: it is
+    half a second of every start, and a config error must be told before that (measured: 1.2 s
+    to refuse a bad config with it imported first)."""
+    import scipy.linalg  # noqa: PLC0415 - deferred on purpose
+
+    return np.asarray(scipy.linalg.solve_continuous_are(A, B, Q, R))
