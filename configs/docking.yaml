@@ -43,6 +43,11 @@ limits:
   thrust_max: 0.9
 estimation:
   acc_source: complementary     # thrust model corrected by HIGHRES_IMU
+  plan_acceleration: commanded  # the acceleration the trigger compares and the plans start from:
+                                # the reference's (the setpoints hold it; p and v are measured),
+                                # not the thrust model's from the measured attitude, which lags it
+                                # by the attitude loop (modelled: in gusts that lag fired the
+                                # trigger at every round trip)
   disturbance_tau_s: 0.1        # the disturbance observer's d follows the IMU this fast (wind,
                                 # a wrong mass, a wrong drag: fed forward through (15))
   acc_filter_tau_s: 1.0         # until our setpoints fly it, the IMU corrects the model this

@@ -259,9 +259,12 @@ def test_a_launch_hands_over_to_plans_asked_for_from_its_end_state() -> None:
     ex.cancel_handover()
     assert ex.reference(13.05)[0][3] == 0.0  # the launch's, past its end
     x = np.array([[0.2, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    flown = ex.reference(15.0)  # the launch's end state, held: the setpoints' acceleration
     ex.request_plans(link, 15.0, x)
     assert not ex.launching
-    assert [r.x for _, r in link.reports_for_planner()] == [tuple(row) for row in x]
+    sampled = [(row[0], row[1], r[2]) for row, r in zip(x, flown, strict=True)]
+    np.testing.assert_allclose([r.x for _, r in link.reports_for_planner()], sampled, atol=1e-12)
+    assert flown[0][2] != 0.0  # (so that the sample's own acceleration would differ)
 
 
 @pytest.mark.parametrize("model", ["per_axis", "full"])
@@ -341,8 +344,9 @@ def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(
     """With the setpoints sent flying the plan L past the sample, the report carries t + L and
     the state there (the error carried by the triple integrator under the plan's jerk, the
     acceleration error decaying at k as the feedback removes it); the old plan stays the
-    reference, and the axis' trigger waits, until the new plan starts."""
-    cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model)
+    reference, and the axis' trigger waits, until the new plan starts. (The sample's own
+    acceleration, ``plan_acceleration: modelled``; the commanded one: the next test.)"""
+    cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model, plan_acceleration="modelled")
     link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
     ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
     planner.serve(link)
@@ -378,6 +382,42 @@ def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(
     later = np.array([r[:3] for r in ex.reference(t + L + 0.02)])
     later[1, 0] += 0.5
     assert ex.check(_sample(t + L + 0.02, later), link, committed) >= 1
+
+
+@pytest.mark.parametrize("model", ["per_axis", "full"])
+def test_the_commanded_acceleration_is_what_the_trigger_sees_and_the_report_carries(
+    model: str,
+) -> None:
+    """``plan_acceleration: commanded`` (the default): the sample's p and v, the reference's a.
+    An acceleration error alone (the attitude loop's lag) fires nothing; a velocity error fires
+    the trigger, and the report carries the plan's acceleration there, not the sample's."""
+    cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model)
+    assert cfg.plan_acceleration == "commanded"
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
+    planner.serve(link)
+    ex.accept(link)
+    old = [ev for ev in ex.evaluators if ev is not None]
+    t, L = 0.3, 0.12
+    committed = Commitment(L, (0.0, 0.0, 0.0))
+    x = np.array([r[:3] for r in ex.reference(t)])
+    x[1, 2] += 2.0  # far beyond delta at any weight, in the acceleration only
+    assert ex.check(_sample(t, x), link, committed) == 0
+    x[1, 1] += 0.08
+    assert ex.check(_sample(t, x), link, committed) >= 1
+    report = ex.awaiting[1]
+    q = old[1].at(t + L)
+    want = (q[0] + 0.08 * L, q[1] + 0.08, q[2])
+    assert report.x == pytest.approx(want, abs=1e-12)
+    # and the modelled one carries the sample's: the same sample fires on the acceleration
+    cfg_m = DaemonConfig(hover_thrust=0.5, vehicle_model=model, plan_acceleration="modelled")
+    link_m, ex_m = InProcessPlanLink(), AxisExecutor(cfg_m)
+    ex_m.request_plans(link_m, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
+    AxisPlanner(cfg_m).serve(link_m)
+    ex_m.accept(link_m)
+    y = np.array([r[:3] for r in ex_m.reference(t)])
+    y[1, 2] += 2.0
+    assert ex_m.check(_sample(t, y), link_m, committed) >= 1
 
 
 def test_periodic_mpc_plans_where_its_plan_will_act_and_queues_the_plans_on_their_way() -> None:

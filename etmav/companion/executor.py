@@ -25,6 +25,18 @@ longer than its period several plans are on their way at once: each is queued on
 and flies from its start until the next one's. Its modes and jump map are the planner's, the
 same as the event-triggered controller's.
 
+The state a sample gives the trigger and a report is its measured position and velocity and,
+by default (``estimation.plan_acceleration: commanded``), the acceleration the reference
+commands at that instant: the triple integrator's third state is the setpoints' own, held by
+the rotors and the attitude loop, as the jerk is the plans' input. The thrust model's
+acceleration from the measured attitude (``modelled``) differs from it by the attitude loop's
+lag: in gusts that lag alone was 0.2 m/s^2 rms, which at the trigger's weight fired it at every
+round trip, and every plan started from an acceleration the setpoints were about to correct
+(measured: 22 send-on-delta events a second and a docking 0.1-2 m off in a 4 m/s wind with
+1 m/s gusts, against 8 a second and 6-35 cm with the commanded one; under motion-capture noise
+the docking error fell from 2.3 to 0.8 cm). What the rotors do not make shows in the velocity
+a moment later, and the trigger sees it there.
+
 Before the scenario a leg may be flown along a launch quintic instead of plans (see
 :mod:`etmav.control.quintic`). Pure: no I/O, no clock.
 """
@@ -132,6 +144,8 @@ class AxisExecutor:
         self._launch_end: np.ndarray | None = None
         self.launch_corrections = 0
         self._delta, self._weights = cfg.controller.delta, cfg.controller.trigger_weights
+        #: the sample's acceleration is the reference's (else the thrust model's)
+        self._commanded = cfg.plan_acceleration == "commanded"
         #: the plan link's round trip, predicted over (:mod:`etmav.companion.plan_delay`)
         self.delay = PlanLinkDelay(0.5 * cfg.planner_timeout_s)
         #: plans that arrived before their start (their report's horizon), in the order of
@@ -162,6 +176,7 @@ class AxisExecutor:
         """
         self._until = until
         handover = self._handover_t is not None
+        x = self._as_sampled(x, self.reference(t))
         self._launch = self._handover_t = None
         self.divergence_m = 0.0
         if handover:
@@ -171,6 +186,22 @@ class AxisExecutor:
         for axis in range(3):
             xp = carried(x[axis], ahead, committed.acc_decay_1_s[axis]) if ahead else x[axis]
             self._send(link, axis, _report(0, t + ahead, xp, START), t)
+
+    def _as_sampled(self, x: np.ndarray, refs: Sequence[Reference]) -> np.ndarray:
+        """The state (3 axes x (p, v, a)) the trigger compares and a report carries, of the
+        sample ``x`` while ``refs`` (per axis (p, v, a, jerk)) is flown: its a the reference's
+        (``plan_acceleration: commanded``) or the sample's own."""
+        if not self._commanded:
+            return x
+        out = np.array(x, dtype=float)
+        out[:, 2] = [float(r[2]) for r in refs]
+        return out
+
+    def _axis_sampled(self, x: np.ndarray, ev: PlanEvaluator, t: float) -> np.ndarray:
+        """One axis's (p, v, a) of :meth:`_as_sampled`, along the plan ``ev`` at time ``t``."""
+        if not self._commanded:
+            return x
+        return np.array([float(x[0]), float(x[1]), ev.at(t)[2]])
 
     def _horizon_s(self, committed: Commitment) -> float:
         """How far past a sample its plan can act: the setpoints' commitment and the plan
@@ -204,13 +235,13 @@ class AxisExecutor:
         self,
         axis: int,
         ev: PlanEvaluator,
-        st: StateSample,
+        t: float,
+        x: np.ndarray,
         reason: str,
         committed: Commitment,
     ) -> EventReport:
-        """The report of the sample ``st``: at the horizon's end and the state predicted there
-        along the plan ``ev`` flown until then."""
-        t, x = st.t_s, st.x[axis]
+        """The report of the axis's state ``x`` sampled at ``t``: at the horizon's end and the
+        state predicted there along the plan ``ev`` flown until then."""
         ahead = self._horizon_s(committed)
         if ahead <= 0.0:
             return _report(ev.plan.seq, t, x, reason)
@@ -286,6 +317,8 @@ class AxisExecutor:
             return
         ref = self._launch_reference(st.t_s)
         now = np.vstack([st.pos_ned_m, st.vel_ned_m_s, st.acc_ned_m_s2])
+        if self._commanded:
+            now[2] = [float(r[2]) for r in ref]
         strayed = any(
             float(weighted_error(now[:, i], np.array(ref[i][:3]), self._weights)) >= self._delta
             for i in range(3)
@@ -394,11 +427,12 @@ class AxisExecutor:
             if (axis in self.awaiting or self.pending[axis]) and not self.periodic:
                 continue  # one report per axis in flight, its plan not yet flown
             p, v, a, _ = ev.at(st.t_s)
-            x = st.x[axis]
+            x = self._axis_sampled(st.x[axis], ev, st.t_s)
             tau = st.t_s - self._sampled_at(axis, ev) + self._slack_s
             reason = self.trigger.check(tau, ev.eta, x, np.array([p, v, a]))
             if reason is not None:
-                self._send(link, axis, self._report_ahead(axis, ev, st, reason, committed), st.t_s)
+                report = self._report_ahead(axis, ev, st.t_s, x, reason, committed)
+                self._send(link, axis, report, st.t_s)
                 sent += 1
         return sent
 
@@ -417,7 +451,7 @@ class AxisExecutor:
         silent = st.t_s - self._oldest_sent(axis, st.t_s) > self._planner_timeout_s
         if not silent or st.t_s - ev.t0 < ev.eta:
             return ev
-        x = st.x[axis]
+        x = self._axis_sampled(st.x[axis], ev, st.t_s)
         trajectory = self._hold[axis].solve(np.array([float(x[0]), float(x[1]), float(x[2])]))
         local = Plan(-(len(self.local_holds) + 1), float(st.t_s), MODE_LQR, MODE_LQR, trajectory)
         self.evaluators[axis] = hold = PlanEvaluator(local)
@@ -434,16 +468,18 @@ class AxisExecutor:
         err2 = 0.0
         w = self.trigger.weights or (1.0, 1.0, 1.0)
         evs = [ev for ev in self.evaluators if ev is not None]
+        xs = [self._axis_sampled(st.x[axis], ev, st.t_s) for axis, ev in enumerate(evs)]
         for axis, ev in enumerate(evs):
             if self.trigger.timer_function(st.t_s - ev.t0 + self._slack_s, ev.eta) >= 0:
                 reason = TIMER
             ref = ev.at(st.t_s)
-            err2 += sum(w[k] * (float(st.x[axis, k]) - ref[k]) ** 2 for k in range(3))
+            err2 += sum(w[k] * (float(xs[axis][k]) - ref[k]) ** 2 for k in range(3))
         delta = isinstance(self.trigger, Trigger) and math.sqrt(err2) >= self.trigger.delta
         if reason is None and delta:
             reason = DELTA
         if reason is None:
             return 0
         for axis, ev in enumerate(evs):
-            self._send(link, axis, self._report_ahead(axis, ev, st, reason, committed), st.t_s)
+            report = self._report_ahead(axis, ev, st.t_s, xs[axis], reason, committed)
+            self._send(link, axis, report, st.t_s)
         return 3

@@ -32,6 +32,11 @@ VEHICLE_MODELS = ("per_axis", "full")
 #: loop over the link) or ``attitude`` (quaternion + thrust: PX4 closes it onboard); see
 #: :mod:`etmav.companion.setpoint` for what each costs.
 SETPOINT_MODES = ("rates", "attitude")
+#: The acceleration a sample's state carries into the trigger and the plans
+#: (``estimation.plan_acceleration``): ``commanded``, the reference's own (what the setpoints ask
+#: the rotors for; p and v are measured), or ``modelled``, the thrust model's from the measured
+#: attitude and thrust (see :mod:`etmav.companion.executor`).
+PLAN_ACCELERATIONS = ("commanded", "modelled")
 #: Telemetry the daemon asks for, at these rates by default (Hz).
 DEFAULT_RATES_HZ = {
     "LOCAL_POSITION_NED": 50.0,
@@ -139,6 +144,7 @@ class DaemonConfig:
     linear_drag_1_s: float = 0.0
     limits: SetpointLimits = field(default_factory=SetpointLimits)
     acc_source: str = "complementary"
+    plan_acceleration: str = "commanded"
     acc_filter_tau_s: float = 0.3
     #: how fast the disturbance observer's d follows (s): etmav.vehicle.disturbance
     disturbance_tau_s: float = 0.2
@@ -170,6 +176,7 @@ class DaemonConfig:
     def __post_init__(self) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
         check_choice("setpoint_mode", self.setpoint_mode, SETPOINT_MODES)
+        check_choice("plan_acceleration", self.plan_acceleration, PLAN_ACCELERATIONS)
         for axis, jerk in enumerate(self.max_jerk_m_s3):
             check_number(f"max_jerk_m_s3[{axis}]", jerk, gt=0)
             try:  # the paper's conditions with this axis' max jerk
@@ -269,18 +276,21 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             signal_action=ses.str("signal_action", d.signal_action),
             command_tries=ses.int("command_tries", d.command_tries),
             acc_source=est.str("acc_source", d.acc_source),
+            plan_acceleration=est.str("plan_acceleration", d.plan_acceleration),
             **{f: sp.float(f, getattr(d, f)) for f in _SETPOINT_KEYS if f != "hover_thrust"},
-            **{f: est.float(f, getattr(d, f)) for f in _ESTIMATION_KEYS if f != "acc_source"},
+            **{f: est.float(f, getattr(d, f)) for f in _ESTIMATION_KEYS if f not in _CHOICES},
             **{f: ses.float(f, getattr(d, f)) for f in _SESSION_KEYS if not f.endswith("action")},
         )
 
 
 _ESTIMATION_KEYS = (
     "acc_source",
+    "plan_acceleration",
     "acc_filter_tau_s",
     "thrust_time_constant_s",
     "disturbance_tau_s",
 )
+_CHOICES = ("acc_source", "plan_acceleration")
 
 
 def _read_signing(ses: Reader) -> SigningConfig | None:
