@@ -246,8 +246,9 @@ class AxisExecutor:
         if ahead <= 0.0:
             return _report(ev.plan.seq, t, x, reason)
         k = committed.acc_decay_1_s[axis]
+        xs = [float(v) for v in x]
         return _report(
-            ev.plan.seq, t + ahead, state_ahead(x, ev.at(t), ev.at(t + ahead), ahead, k), reason
+            ev.plan.seq, t + ahead, state_ahead(xs, ev.at(t), ev.at(t + ahead), ahead, k), reason
         )
 
     def accept(self, link: PlanLink, t: float | None = None) -> list[Answered]:
