@@ -56,6 +56,22 @@ def test_it_finds_a_steady_disturbance_a_drag_error_and_a_thrust_gain_error() ->
     assert all(0 < s < 0.2 for s in est.d_std)
 
 
+def test_the_drag_compensated_never_falls_below_a_quarter_of_the_models() -> None:
+    """A residual that grows with the velocity (as a gust's does, the vehicle pushed along by
+    it) reads as less drag; b stops where c + b is a quarter of c (below zero it would be a
+    positive velocity feedback), and a drag error within that is still learned."""
+    t, v, f = _excitation(3000)
+    c = 1.0
+    for b_true, b_want in ((-2.0, -0.75 * c), (-0.5, -0.5)):
+        ob = DisturbanceObserver(0.2, drag_1_s=c)
+        y = -b_true * v
+        for i in range(len(t)):
+            ob.update(float(t[i]), list(y[i]), list(v[i]), list(f[i]))
+        assert ob.estimate().b == pytest.approx(b_want, abs=0.03), b_true
+    with pytest.raises(ValueError, match="linear_drag_1_s"):
+        DisturbanceObserver(0.2, drag_1_s=-1.0)
+
+
 def test_d_follows_a_step_at_its_time_constant_and_b_k_wait_for_the_warm_up() -> None:
     ob = DisturbanceObserver(0.1)
     v, f = [0.5, 0.0, 0.0], [0.0, 0.0, -G]

@@ -41,9 +41,16 @@ DRIFT_K = 0.005
 #: take over carry the autopilot's own thrust and the rotors' settling, which b and k (their
 #: regressors v and f large and growing together) would otherwise take for themselves.
 WARM_UP_S = 1.0
-#: |k| and |b| are kept below these (a thrust gain error of 50 %, twice the drag again).
+#: |k| is kept below this (a thrust gain error of 50 %) and b below MAX_B (1/s: the drag
+#: again three times over the model's and more).
 MAX_K = 0.5
 MAX_B = 3.0
+#: ... and the drag compensated, c + b, above this share of the model's c. A drag below zero
+#: does not exist, and compensated it is a positive feedback on the velocity; in gusts the filter
+#: drives b there (the vehicle's velocity follows the part of the gust d has not yet caught, so
+#: the regression on v takes it for drag: b = -1.2/s and beyond, measured in 4 m/s with 1 m/s
+#: gusts, where c is 1/s).
+MIN_DRAG_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -70,9 +77,12 @@ class DisturbanceObserver:
     it runs on every IMU sample, where numpy's per-call cost on 5 x 5 arrays would be most of
     the time (about 5x slower, measured)."""
 
-    def __init__(self, tau_s: float) -> None:
+    def __init__(self, tau_s: float, drag_1_s: float = 0.0) -> None:
         check_number("disturbance_tau_s", tau_s, gt=0, unit="s")
+        check_number("linear_drag_1_s", drag_1_s, ge=0, unit="1/s")
         self.tau_s = tau_s
+        #: the lowest b: the drag compensated stays MIN_DRAG_SHARE of the model's c, or more
+        self.min_b = -(1.0 - MIN_DRAG_SHARE) * drag_1_s
         self.x = [0.0] * 5
         self.P = [[(PRIOR_STD[i] ** 2 if i == j else 0.0) for j in range(5)] for i in range(5)]
         self._t: float | None = None
@@ -125,7 +135,7 @@ class DisturbanceObserver:
                 row, gm = P[m], gain[m]
                 for n in range(5):
                     row[n] -= gm * ph[n]
-        x[3] = min(max(x[3], -MAX_B), MAX_B)
+        x[3] = min(max(x[3], self.min_b), MAX_B)
         x[4] = min(max(x[4], -MAX_K), MAX_K)
         self.updates += 1
 

@@ -123,7 +123,7 @@ class StateEstimator:
         )
         self._imu_acc: list[float] | None = None  # low-passed R f + g
         self._residual = [0.0, 0.0, 0.0]  # low-passed (IMU - model), before we fly it
-        self.observer = DisturbanceObserver(config.disturbance_tau_s)
+        self.observer = DisturbanceObserver(config.disturbance_tau_s, config.linear_drag_1_s)
         self._dist = NONE  # the observer's newest estimate
         # the disturbance is estimated only while the commands the thrust model is fed are the
         # ones the rotors follow (our setpoints in control) and the vehicle is in the air (on
