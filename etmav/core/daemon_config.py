@@ -7,7 +7,7 @@ a broken rule onto its YAML path."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 
 from etmav.control.controller import ControllerConfig, dual_mode_triple_integrator
 from etmav.core.config_reader import Reader
@@ -173,18 +173,16 @@ class DaemonConfig:
     #: more than PX4's 4 (at 40 % loss each way a try is answered with p = 0.36)
     command_tries: int = PX4_COMMAND_TRIES
 
-    def __post_init__(self) -> None:
+    #: the paper's conditions checked at once (else by :meth:`check_plant`, later: they build
+    #: the LQR gains, the one slow rule, so that a config reader can tell every other error first)
+    check_plant_now: InitVar[bool] = True
+
+    def __post_init__(self, check_plant_now: bool) -> None:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
         check_choice("setpoint_mode", self.setpoint_mode, SETPOINT_MODES)
         check_choice("plan_acceleration", self.plan_acceleration, PLAN_ACCELERATIONS)
         for axis, jerk in enumerate(self.max_jerk_m_s3):
             check_number(f"max_jerk_m_s3[{axis}]", jerk, gt=0)
-            try:  # the paper's conditions with this axis' max jerk
-                dual_mode_triple_integrator(self.controller, jerk)
-            except AssumptionError as exc:
-                if exc.param != "max_jerk":
-                    raise
-                raise ParameterError(f"max_jerk_m_s3[{axis}]", str(exc)) from None
         check_number("setpoint_rate_hz", self.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
         for name in ("rate_lead_s", "thrust_lead_s", "attitude_lead_s"):
             check_number(name, getattr(self, name), ge=0, le=0.5)
@@ -209,6 +207,18 @@ class DaemonConfig:
             raise ParameterError("command_tries", f"must be in 1..100, got {self.command_tries!r}")
         check_choice("end_action", self.end_action, END_ACTIONS)
         check_choice("signal_action", self.signal_action, END_ACTIONS)
+        if check_plant_now:
+            self.check_plant()
+
+    def check_plant(self) -> None:
+        """The paper's conditions with each axis' max jerk (the LQR gains are built for it)."""
+        for axis, jerk in enumerate(self.max_jerk_m_s3):
+            try:
+                dual_mode_triple_integrator(self.controller, jerk)
+            except AssumptionError as exc:
+                if exc.param != "max_jerk":
+                    raise
+                raise ParameterError(f"max_jerk_m_s3[{axis}]", str(exc)) from None
 
     def transform_config(self, hover_thrust: float) -> TransformConfig:
         return TransformConfig(hover_thrust, self.attitude_gain_1_s, self.yaw_gain_1_s, self.limits)
@@ -231,9 +241,10 @@ class DaemonConfig:
         )
 
 
-def read_daemon_config(r: Reader) -> DaemonConfig:
+def read_daemon_config(r: Reader, *, check_plant: bool = True) -> DaemonConfig:
     """The daemon's sections of a scenario file (``controller``, ``vehicle``, ``setpoint``,
-    ``limits``, ``estimation``, ``telemetry``, ``session``); the rules are the dataclasses'."""
+    ``limits``, ``estimation``, ``telemetry``, ``session``); the rules are the dataclasses'.
+    ``check_plant`` False: all but the paper's conditions (:func:`check_daemon_plant`)."""
     d = DaemonConfig()
     ctl = r.sub("controller", optional=True)
     controller = read_controller(ctl)
@@ -259,6 +270,7 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
     with r.rules(paths):
         jerk = veh.vector("max_jerk_m_s3", 3, d.max_jerk_m_s3)
         return DaemonConfig(
+            check_plant_now=check_plant,
             controller=controller,
             vehicle_model=veh.str("model", d.vehicle_model),
             max_jerk_m_s3=(jerk[0], jerk[1], jerk[2]),
@@ -281,6 +293,14 @@ def read_daemon_config(r: Reader) -> DaemonConfig:
             **{f: est.float(f, getattr(d, f)) for f in _ESTIMATION_KEYS if f not in _CHOICES},
             **{f: ses.float(f, getattr(d, f)) for f in _SESSION_KEYS if not f.endswith("action")},
         )
+
+
+def check_daemon_plant(r: Reader, cfg: DaemonConfig) -> None:
+    """:meth:`DaemonConfig.check_plant` of the config read from ``r``, its errors named by their
+    keys there (``vehicle.max_jerk_m_s3[0]``, ``controller.delta``)."""
+    ctl, veh = r.sub("controller", optional=True), r.sub("vehicle", optional=True)
+    with r.rules({**controller_paths(ctl), "max_jerk_m_s3": (veh, "max_jerk_m_s3")}):
+        cfg.check_plant()
 
 
 _ESTIMATION_KEYS = (

@@ -32,7 +32,7 @@ import numpy as np
 
 from etmav.control.quintic import launch_start_ned_m
 from etmav.core.config_reader import Reader, merge_mappings
-from etmav.core.daemon_config import DaemonConfig, read_daemon_config
+from etmav.core.daemon_config import DaemonConfig, check_daemon_plant, read_daemon_config
 from etmav.core.defaults import resolve
 from etmav.core.errors import ConfigError, ParameterError, check_choice, check_number
 
@@ -295,7 +295,9 @@ def launched(v: VehicleSpec, launch_s: float) -> VehicleSpec:
 
 
 def read_scenario(r: Reader) -> Scenario:
-    daemon = read_daemon_config(r)
+    """The scenario of the config ``r``: every rule checked, the paper's conditions (the slow
+    one: they build the LQR gains) last, so that any other error is told at once."""
+    daemon = read_daemon_config(r, check_plant=False)
     sc = r.sub("scenario")
     with sc.rules({"launch_s": (sc, "launch_s")}):
         launch_s = _check_launch(sc.float("launch_s", 3.0))
@@ -334,6 +336,7 @@ def read_scenario(r: Reader) -> Scenario:
             world=_read_world(r),
         )
     r.done()
+    check_daemon_plant(r, daemon)
     return scenario.with_seed(scenario.seed)
 
 
