@@ -13,7 +13,10 @@ controller:                     # per axis: the paper's dual-mode MPC (its secti
                                 # error counts a fifth (the rotors' and the attitude's lag make
                                 # 0.1 m/s^2 of it at every thrust change in real air; at weight 1
                                 # it fired the trigger several times a second; the smallest
-                                # weight Assumption 2 allows here is about 0.15)
+                                # weight Assumption 2 allows here is about 0.15; with
+                                # estimation.plan_acceleration: commanded the trigger sees no
+                                # acceleration error at all, and the weight shapes only the
+                                # delta-ball of Assumption 2)
 vehicle:
   model: per_axis               # three independent triple integrators (n, e, d)
   max_jerk_m_s3: [1.0, 1.0, 1.0]

@@ -46,6 +46,8 @@ limits:
   thrust_max: 0.9
 estimation:
   acc_source: complementary     # thrust model corrected by HIGHRES_IMU
+  plan_acceleration: commanded  # the trigger and the plans take the acceleration the setpoints
+                                # command (the attitude loop holds it), p and v measured
   disturbance_tau_s: 0.1        # the disturbance observer's d follows the IMU this fast (wind,
                                 # a wrong mass, a wrong drag: fed forward through (15))
   acc_filter_tau_s: 1.0         # until our setpoints fly it, the IMU corrects the model this
