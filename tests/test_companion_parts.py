@@ -337,6 +337,15 @@ def test_the_largest_divergence_of_every_leg_is_kept() -> None:
     assert ex.divergence_m == 0.0 and ex.max_divergence_m == pytest.approx(0.05)
 
 
+def _flying(cfg: DaemonConfig) -> tuple[InProcessPlanLink, AxisExecutor, AxisPlanner]:
+    """An executor flying its first plans, from a state off the target on every axis."""
+    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
+    ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
+    planner.serve(link)
+    ex.accept(link)
+    return link, ex, planner
+
+
 @pytest.mark.parametrize(("model", "k"), [("per_axis", 0.0), ("full", 0.0), ("per_axis", 12.0)])
 def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(
     model: str, k: float
@@ -347,10 +356,7 @@ def test_a_report_starts_the_new_plan_where_the_committed_setpoints_end(
     reference, and the axis' trigger waits, until the new plan starts. (The sample's own
     acceleration, ``plan_acceleration: modelled``; the commanded one: the next test.)"""
     cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model, plan_acceleration="modelled")
-    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
-    ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
-    planner.serve(link)
-    ex.accept(link)
+    link, ex, planner = _flying(cfg)
     old = [ev for ev in ex.evaluators if ev is not None]
     t, L = 0.3, 0.12
     committed = Commitment(L, (0.0, k, 0.0))
@@ -393,10 +399,7 @@ def test_the_commanded_acceleration_is_what_the_trigger_sees_and_the_report_carr
     the trigger, and the report carries the plan's acceleration there, not the sample's."""
     cfg = DaemonConfig(hover_thrust=0.5, vehicle_model=model)
     assert cfg.plan_acceleration == "commanded"
-    link, ex, planner = InProcessPlanLink(), AxisExecutor(cfg), AxisPlanner(cfg)
-    ex.request_plans(link, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
-    planner.serve(link)
-    ex.accept(link)
+    link, ex, planner = _flying(cfg)
     old = [ev for ev in ex.evaluators if ev is not None]
     t, L = 0.3, 0.12
     committed = Commitment(L, (0.0, 0.0, 0.0))
@@ -411,10 +414,7 @@ def test_the_commanded_acceleration_is_what_the_trigger_sees_and_the_report_carr
     assert report.x == pytest.approx(want, abs=1e-12)
     # and the modelled one carries the sample's: the same sample fires on the acceleration
     cfg_m = DaemonConfig(hover_thrust=0.5, vehicle_model=model, plan_acceleration="modelled")
-    link_m, ex_m = InProcessPlanLink(), AxisExecutor(cfg_m)
-    ex_m.request_plans(link_m, 0.0, np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.2, 0.1, 0.0]]))
-    AxisPlanner(cfg_m).serve(link_m)
-    ex_m.accept(link_m)
+    link_m, ex_m, _ = _flying(cfg_m)
     y = np.array([r[:3] for r in ex_m.reference(t)])
     y[1, 2] += 2.0
     assert ex_m.check(_sample(t, y), link_m, committed) >= 1
