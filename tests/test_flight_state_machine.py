@@ -185,7 +185,6 @@ FAILSAFES = [
         "latency",
         ["Failsafe(latency)", "StopStream", "RecordFinal", "SetMode(HOLD, final)"],
     ),
-    (P.FLYING, obs(on_ground=True), "landed", ["Failsafe(landed)", "StopStream", "RecordFinal"]),
     (
         P.FLYING,
         obs(telemetry_stale=True, position_age_s=0.7),
@@ -251,6 +250,24 @@ def test_failsafes(phase: P, o: Observation, kind: str, actions: list[str]) -> N
     assert [f.kind for f in m.failsafes] == [kind] and m.failsafes[0].phase == phase.value
     assert m.message.startswith(kind)
     assert m.step(obs(now=o.now + 1.0)) == []  # nothing happens after a failsafe
+
+
+def test_landed_is_believed_once_a_position_sample_follows_the_ground_report() -> None:
+    """EXTENDED_SYS_STATE has no time stamp: "on the ground" in flight is a landing once a
+    position sample on the autopilot's clock comes after it; an autopilot that restarted in
+    flight says it before its clock is seen to have gone back (its samples are refused), and
+    that is told as the restart."""
+    m = machine_in(P.FLYING)
+    assert m.step(obs(vehicle_t=10.1, on_ground=True, positions=100)) == []
+    assert m.phase == P.FLYING
+    acts = kinds(m.step(obs(vehicle_t=10.12, on_ground=True, positions=101)))
+    assert acts == ["Failsafe(landed)", "StopStream", "RecordFinal"]
+    assert [f.kind for f in m.failsafes] == ["landed"]
+    r = machine_in(P.FLYING)
+    assert r.step(obs(vehicle_t=10.1, on_ground=True, positions=100)) == []
+    said = "its clock went back from 70.0 s to 0.1 s: the autopilot restarted"
+    r.step(obs(vehicle_t=10.12, on_ground=True, positions=100, autopilot_restarted=said))
+    assert [f.kind for f in r.failsafes] == ["autopilot_restarted"]
 
 
 NOT_FAILSAFES = [

@@ -68,6 +68,8 @@ class FailsafeMemory:
     diverging_since: float | None = None
     #: the heartbeat count at the first heartbeat that broke a heartbeat rule (None: none did)
     doubted_at: int | None = None
+    #: the position samples taken when the autopilot first said "on the ground" in the air
+    ground_doubted_at: int | None = None
     #: the take-off point's down coordinate (the ground the vehicle stood on; 0, the local
     #: frame's origin, for a vehicle first seen in the air) and whether the floor is armed
     ground_down_m: float | None = None
@@ -209,7 +211,7 @@ def _quality_rules(
     phase: Phase, obs: Observation, cfg: DaemonConfig, mem: FailsafeMemory
 ) -> FailsafeRule | None:
     fs = cfg.failsafes
-    if phase in (Phase.LAUNCH, Phase.FLYING) and obs.on_ground:
+    if _landed(phase, obs, mem):
         return FailsafeRule("landed", "the vehicle landed while the controller flew it", None)
     limit = math.degrees(cfg.limits.max_tilt_rad) + fs.tilt_margin_deg
     if obs.tilt_deg > limit:
@@ -230,6 +232,20 @@ def _quality_rules(
         )
         return FailsafeRule("divergence", detail, _quality_mode(cfg))
     return None
+
+
+def _landed(phase: Phase, obs: Observation, mem: FailsafeMemory) -> bool:
+    """The autopilot says "on the ground" in the launch or the scenario, and a position sample
+    on its clock came after it said so. (EXTENDED_SYS_STATE has no time stamp: the first frames
+    of an autopilot that restarted in flight say "on the ground", before enough of its samples
+    have come to show that its clock began again; those samples are not taken, so the restart
+    is told, not a landing. Measured: 3 of 3 in a loaded run of tests/test_restart_signed.py.)"""
+    if not (phase in (Phase.LAUNCH, Phase.FLYING) and obs.on_ground):
+        mem.ground_doubted_at = None
+        return False
+    if mem.ground_doubted_at is None:
+        mem.ground_doubted_at = obs.positions
+    return obs.positions > mem.ground_doubted_at
 
 
 def _vehicle_rules(

@@ -79,6 +79,8 @@ class Observation:
     mode: str | None = None
     armed: bool = False
     on_ground: bool = False
+    #: position samples the estimate has taken (in order, on the autopilot's clock) so far
+    positions: int = 0
     hover_thrust_known: bool = False
     estimate_ready: bool = False
     telemetry_stale: bool = False
@@ -164,6 +166,7 @@ def observe(  # noqa: PLR0913 - one argument per source of the observation
         mode=v.mode if v is not None and v.heartbeats else None,
         armed=v is not None and v.armed,
         on_ground=tel.on_ground,
+        positions=est.counters.samples.get("position", 0) if est is not None else 0,
         hover_thrust_known=est is not None,
         estimate_ready=tel.ready,
         telemetry_stale=est is not None and est.is_stale(now),
