@@ -296,7 +296,9 @@ def test_a_heartbeat_failsafe_fires_on_the_second_heartbeat(o: Observation, kind
     assert m.phase == P.FLYING and not m.failsafes
     assert m.step(dataclasses.replace(first, now=first.now + 0.5)) == []  # asked once
     second = dataclasses.replace(first, now=first.now + 0.6, heartbeats=6)
-    assert kinds(m.step(second)) == [f"Failsafe({kind})", "StopStream", "RecordFinal"]
+    assert m.step(second) == []  # no position sample on the autopilot's clock since the first
+    third = dataclasses.replace(second, now=second.now + 0.02, positions=second.positions + 1)
+    assert kinds(m.step(third)) == [f"Failsafe({kind})", "StopStream", "RecordFinal"]
     assert m.phase == P.FAILED and m.exit_code == 1 and m.message.startswith(kind)
 
 
@@ -326,7 +328,7 @@ def test_a_mode_change_before_the_first_offboard_heartbeat_is_caught() -> None:
     assert m.step(obs(now=3.3, vehicle_t=10.1, mode="HOLD", heartbeat_age_s=0.5)) == []
     heard = obs(now=3.5, vehicle_t=10.3, mode="POSCTL", heartbeat_age_s=0.1, heartbeats=2)
     assert kinds(m.step(heard)) == ["ConfirmHeartbeat"]  # heard 3.4
-    again = dataclasses.replace(heard, now=3.52, heartbeat_age_s=0.01, heartbeats=3)
+    again = dataclasses.replace(heard, now=3.52, heartbeat_age_s=0.01, heartbeats=3, positions=1)
     assert kinds(m.step(again)) == ["Failsafe(mode_changed)", "StopStream", "RecordFinal"]
 
 

@@ -68,6 +68,8 @@ class FailsafeMemory:
     diverging_since: float | None = None
     #: the heartbeat count at the first heartbeat that broke a heartbeat rule (None: none did)
     doubted_at: int | None = None
+    #: ... and the position samples taken then: a change is believed once one more is taken
+    doubted_positions: int = 0
     #: the position samples taken when the autopilot first said "on the ground" in the air
     ground_doubted_at: int | None = None
     #: the take-off point's down coordinate (the ground the vehicle stood on; 0, the local
@@ -137,8 +139,12 @@ def failsafe(
         mem.doubted_at = None
     else:
         if mem.doubted_at is None:
-            mem.doubted_at = obs.heartbeats
-        if obs.heartbeats > mem.doubted_at:
+            mem.doubted_at, mem.doubted_positions = obs.heartbeats, obs.positions
+        # a second heartbeat, and a position sample on the autopilot's clock since the first:
+        # the first heartbeats of an autopilot that restarted in flight say HOLD and disarmed
+        # before enough of its samples have come to show its clock began again (measured: the
+        # restart told as `mode_changed` in 2 of 3 runs of tests/test_restart_signed.py)
+        if obs.heartbeats > mem.doubted_at and obs.positions > mem.doubted_positions:
             return said
     rule = _link_rules(phase, obs, cfg, mem)
     if rule is None and phase.controlled:
