@@ -70,6 +70,10 @@ class FailsafeMemory:
     doubted_at: int | None = None
     #: ... and the position samples taken then: a change is believed once one more is taken
     doubted_positions: int = 0
+    #: the longest the autopilot was quiet (no frame at all) since the newest telemetry sample
+    #: (s), and that sample's age at the last step (a younger one: a new sample came)
+    quiet_s: float = 0.0
+    telemetry_age_s: float = math.inf
     #: the position samples taken when the autopilot first said "on the ground" in the air
     ground_doubted_at: int | None = None
     #: the take-off point's down coordinate (the ground the vehicle stood on; 0, the local
@@ -179,9 +183,14 @@ def _link_rules(
     # attitude, whichever went stale first: a burst's attitude comes before its position): the
     # autopilot is silent (an attitude not yet or no longer in while positions come is no
     # silence: a lossy link, or the first position in before its attitude)
-    silent = (
-        obs.telemetry_stale and obs.autopilot_age_s > obs.telemetry_age_s - 0.5 * cfg.stale_after_s
-    )
+    # ... or was silent so since then, and what it sends now is not the telemetry (a restarted
+    # autopilot's heartbeats before its streams: measured, 0.4 s after it was killed)
+    if obs.telemetry_age_s < mem.telemetry_age_s:
+        mem.quiet_s = 0.0  # a new sample: the silence, if any, is over
+    mem.telemetry_age_s = obs.telemetry_age_s
+    mem.quiet_s = max(mem.quiet_s, obs.autopilot_age_s)
+    quiet = max(obs.autopilot_age_s, mem.quiet_s)
+    silent = obs.telemetry_stale and quiet > obs.telemetry_age_s - 0.5 * cfg.stale_after_s
     if obs.autopilot and (silent or obs.autopilot_age_s > cfg.heartbeat_timeout_s):
         # nothing at all from the autopilot (not just no position): it is gone, not blind
         detail = f"no frame from the autopilot for {obs.autopilot_age_s:.1f} s"
