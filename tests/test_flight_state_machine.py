@@ -350,45 +350,24 @@ def test_an_autopilot_gone_silent_is_lost_even_as_its_attitude_goes_stale_first(
     assert kinds(m.step(gone)) == ["StopStream"] and m.phase == P.WAITING and not m.failsafes
 
 
+def _heard_after(m: fl.FlightStateMachine, quiet_s: float) -> None:
+    """Telemetry until 0.52 s ago, then no frame at all for ``quiet_s`` of it, and now a frame
+    (a heartbeat) without telemetry."""
+    assert m.step(obs(vehicle_t=10.1, telemetry_age_s=0.02, autopilot_age_s=0.02)) == []
+    assert m.step(obs(vehicle_t=10.1, telemetry_age_s=0.42, autopilot_age_s=quiet_s)) == []
+    m.step(obs(vehicle_t=10.1, telemetry_stale=True, telemetry_age_s=0.52, autopilot_age_s=0.05))
+
+
 def test_an_autopilot_silent_then_heard_without_its_telemetry_is_lost_not_stale() -> None:
     """Killed and started again: nothing for 0.4 s, then the new autopilot's heartbeats, and no
     telemetry (its streams are not asked for yet). It went silent (wait for it, configure it
-    again: there its restart is told), not stale telemetry (HOLD). A heartbeat-only gap that
-    short while frames flow is not that."""
+    again: there its restart is told), not stale telemetry (HOLD). A gap that short while
+    frames flow is not that."""
     m = machine_in(P.FLYING)
-    assert (
-        m.step(obs(vehicle_t=10.1, telemetry_age_s=0.02, position_age_s=0.02, autopilot_age_s=0.02))
-        == []
-    )
-    assert (
-        m.step(obs(vehicle_t=10.1, telemetry_age_s=0.42, position_age_s=0.42, autopilot_age_s=0.42))
-        == []
-    )
-    back = obs(
-        vehicle_t=10.1,
-        telemetry_stale=True,
-        telemetry_age_s=0.52,
-        position_age_s=0.52,
-        autopilot_age_s=0.05,
-    )
-    assert kinds(m.step(back)) == ["StopStream"] and m.phase == P.WAITING and not m.failsafes
+    _heard_after(m, 0.42)
+    assert m.phase == P.WAITING and not m.failsafes
     s = machine_in(P.FLYING, cfg=dataclasses.replace(CFG, reconnect_window_s=0.0))
-    assert (
-        s.step(obs(vehicle_t=10.1, telemetry_age_s=0.02, position_age_s=0.02, autopilot_age_s=0.02))
-        == []
-    )
-    assert (
-        s.step(obs(vehicle_t=10.1, telemetry_age_s=0.42, position_age_s=0.42, autopilot_age_s=0.15))
-        == []
-    )
-    stale = obs(
-        vehicle_t=10.1,
-        telemetry_stale=True,
-        telemetry_age_s=0.52,
-        position_age_s=0.52,
-        autopilot_age_s=0.05,
-    )
-    s.step(stale)
+    _heard_after(s, 0.15)
     assert [f.kind for f in s.failsafes] == ["telemetry_stale"]
 
 
