@@ -20,6 +20,7 @@ from etmav.mav.signing import read_key
 from etmav.mav.wire import spec
 from sim.airframe import Airframe
 from sim.environment import SensorNoise, Wind
+from sim.estimator_status import EstimatorSpec
 from sim.faults import PERFECT, FaultSpec
 from sim.geo import GeoReference
 from sim.mav.link_signing import MODE_NON_USB, MODES, SigningConfig
@@ -46,6 +47,7 @@ ONBOARD_RATES_HZ: dict[str, float] = {
     "VFR_HUD": 10.0,
     "TIMESYNC": 10.0,
     "EXTENDED_SYS_STATE": 5.0,
+    "ESTIMATOR_STATUS": 1.0,
     "SYS_STATUS": 5.0,
     "GPS_RAW_INT": 5.0,  # PX4: "unlimited", i.e. every GNSS fix; the simulated GNSS fixes at 5 Hz
     "SYSTEM_TIME": 1.0,
@@ -66,6 +68,7 @@ GCS_RATES_HZ: dict[str, float] = {
     "VFR_HUD": 4.0,
     "TIMESYNC": 10.0,
     "EXTENDED_SYS_STATE": 1.0,
+    "ESTIMATOR_STATUS": 0.5,
     "SYS_STATUS": 1.0,
     "GPS_RAW_INT": 1.0,
     "SYSTEM_TIME": 1.0,
@@ -129,6 +132,8 @@ class SimConfig:
     rate_loop_ideal: bool = False
     noise: SensorNoise | None = None
     wind: Wind | None = None
+    #: what ESTIMATOR_STATUS reports of the estimate's accuracy (``estimator:``)
+    estimator: EstimatorSpec = field(default_factory=EstimatorSpec)
     geo: GeoReference = field(default_factory=GeoReference)
     local_origin: str = "vehicle"
     host: str = "127.0.0.1"
@@ -197,6 +202,7 @@ def parse_config(r: Reader) -> SimConfig:
     rate_loop_ideal = ph.bool("rate_loop_ideal", False)
     noise = _noise(ph.sub("noise")) if ph.has("noise") else None
     wind = _wind(ph.sub("wind")) if ph.has("wind") else None
+    estimator = _estimator(r.sub("estimator", optional=True))
 
     home = r.sub("home", optional=True)
     geo = GeoReference(
@@ -229,6 +235,7 @@ def parse_config(r: Reader) -> SimConfig:
         rate_loop_ideal=rate_loop_ideal,
         noise=noise,
         wind=wind,
+        estimator=estimator,
         geo=geo,
         local_origin=local_origin,
         host=host,
@@ -265,6 +272,13 @@ def world_record(cfg: SimConfig) -> dict[str, Any]:
             "wind": {**dataclasses.asdict(wind), "mean_ned_m_s": list(wind.mean_ned_m_s)},
             "noise": dataclasses.asdict(noise),
         },
+        "estimator": dict(
+            zip(
+                ("horiz_accuracy_m", "vert_accuracy_m"),
+                cfg.estimator.accuracies_m(cfg.noise),
+                strict=True,
+            )
+        ),
         "params": params,
     }
 
@@ -298,6 +312,13 @@ def _airframe(r: Reader) -> Airframe:
 def _noise(r: Reader) -> SensorNoise:
     kw = {f.name: r.float(f.name, 0.0, ge=0.0) for f in dataclasses.fields(SensorNoise)}
     return SensorNoise(**kw)
+
+
+def _estimator(r: Reader) -> EstimatorSpec:
+    def accuracy(key: str) -> float | None:
+        return r.float(key, gt=0.0, le=1000.0) if r.has(key) else None
+
+    return EstimatorSpec(accuracy("horiz_accuracy_m"), accuracy("vert_accuracy_m"))
 
 
 def _wind(r: Reader) -> Wind:

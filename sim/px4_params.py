@@ -92,6 +92,22 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     _f("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "Return: hover before landing, s (-1: never land)"),
     _f("RTL_MIN_DIST", 10.0, 0.5, 100.0, "Return: inside this radius the cone applies, m"),
     _i("RTL_CONE_ANG", 45, 0, 90, "Return: half angle of the return cone, deg (0: no cone)"),
+    # EKF2's aiding (PX4 1.14 and later; ekf2 params): what the estimator fuses
+    _i(
+        "EKF2_EV_CTRL",
+        15,
+        0,
+        15,
+        "external vision aiding: bit 0 horizontal position, 1 vertical position, 2 velocity, 3 yaw",
+    ),
+    _i(
+        "EKF2_GPS_CTRL",
+        7,
+        0,
+        15,
+        "GNSS aiding: bit 0 lon/lat, 1 altitude, 2 3-D velocity, 3 heading",
+    ),
+    _i("EKF2_HGT_REF", 1, 0, 3, "height reference: 0 barometer, 1 GNSS, 2 range sensor, 3 vision"),
     # system identity (read by ground stations)
     _i("SYS_AUTOSTART", 10040, 0, 9999999, "airframe: 10040 sihsim_quadx"),
     _i("MAV_TYPE", 2, 0, 22, "MAVLink vehicle type: 2 quadrotor"),

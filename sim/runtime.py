@@ -110,6 +110,7 @@ class VehicleRuntime:
             mission=self.mission,
             signing=self.signing,
             uid=autopilot_uid(cfg.run_uid, self.system_id),
+            estimator_accuracy_m=cfg.estimator.accuracies_m(cfg.noise),
         )
         if spawn.airborne:
             st = self.vehicle.state

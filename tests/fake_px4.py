@@ -74,6 +74,12 @@ class FakePx4:
             if now >= self._next_state:  # in the air
                 self._next_state += STATE_PERIOD_S
                 self.outbox.append(self._frame(self.mav.extended_sys_state_encode(0, 2)))
+                flags = 1 | 2 | 4 | 8 | 16 | 32  # attitude, velocity, position valid
+                us = max(0, int((now + self.boot_offset_s) * 1e6))
+                status = self.mav.estimator_status_encode(
+                    us, flags, 0.1, 0.1, 0.1, 0.1, 0.1, 0.0, 0.002, 0.002
+                )
+                self.outbox.append(self._frame(status))
             self._next_sample += SAMPLE_PERIOD_S
             ms = int((now + self.boot_offset_s) * 1000)
             n, e, d = self.position_ned_m

@@ -24,6 +24,7 @@ from etmav.companion.preflight import (
     PREFLIGHT_WAIT_S,
     STREAM_REQUESTS,
     Checklist,
+    EstimatorReport,
     PreflightLimits,
     PreflightObservation,
     Status,
@@ -42,7 +43,12 @@ STREAMS = (
     StreamFigure("ATTITUDE_QUATERNION", 50.0, "accepted", 50.0),
     StreamFigure("HIGHRES_IMU", 50.0, "accepted", 51.0),
     StreamFigure("EXTENDED_SYS_STATE", 5.0, "accepted", 5.0),
+    StreamFigure("ESTIMATOR_STATUS", 5.0, "accepted", 5.0),
 )
+#: attitude, velocities, relative and absolute horizontal position, vertical position
+VALID = 1 | 2 | 4 | 8 | 16 | 32
+#: a motion-capture EKF2's accuracy (2 mm)
+MOCAP = EstimatorReport(VALID, 0.002, 0.002)
 GOOD = PreflightObservation(
     autopilot=(1, 1),
     autopilot_type=12,
@@ -51,6 +57,7 @@ GOOD = PreflightObservation(
     streams=STREAMS,
     params=(("MPC_THR_HOVER", 0.49), ("COM_OF_LOSS_T", 1.0), ("COM_OBL_RC_ACT", 0.0)),
     estimate_finite=True,
+    estimator=MOCAP,
     clock_disagreement_s=0.002,
     rtt_s=0.004,
     frames_in=1000,
@@ -77,9 +84,9 @@ def _line(cl: Checklist, item: str) -> tuple[Status, str]:
 
 def test_everything_right_passes_every_line() -> None:
     cl = checklist(GOOD, LIM)
-    assert cl.passed and [c.status for c in cl.lines] == [Status.PASS] * 13
+    assert cl.passed and [c.status for c in cl.lines] == [Status.PASS] * 16
     assert cl.text().startswith("preflight passed:\n  [pass] autopilot: PX4, system 1 component 1")
-    assert cl.as_json()["passed"] is True and len(cl.as_json()["lines"]) == 13
+    assert cl.as_json()["passed"] is True and len(cl.as_json()["lines"]) == 16
 
 
 @pytest.mark.parametrize(
@@ -132,6 +139,37 @@ def test_everything_right_passes_every_line() -> None:
         (_with_param("COM_OBL_RC_ACT", 3.0), "COM_OBL_RC_ACT", Status.PASS, "3 = Return"),
         (dataclasses.replace(GOOD, estimate_finite=None), "estimate", Status.WAIT, "no estimate"),
         (dataclasses.replace(GOOD, estimate_finite=False), "estimate", Status.FAIL, "not finite"),
+        (dataclasses.replace(GOOD, estimator=None), "estimator", Status.WAIT, "no ESTIMATOR"),
+        (  # dead reckoning: no horizontal position fused (EV and GNSS off)
+            dataclasses.replace(GOOD, estimator=EstimatorReport(1 | 2 | 4 | 32, 0.002, 0.002)),
+            "estimator",
+            Status.FAIL,
+            "flags 0x0027: no valid horizontal position (relative)",
+        ),
+        (
+            dataclasses.replace(GOOD, estimator=EstimatorReport(VALID | 1024, 0.002, 0.002)),
+            "estimator",
+            Status.FAIL,
+            "reports GPS glitch",
+        ),
+        (  # a GNSS fix without RTK: decimetres, against a 3 cm docking
+            dataclasses.replace(GOOD, estimator=EstimatorReport(VALID, 0.35, 0.5)),
+            "position accuracy",
+            Status.FAIL,
+            "35.00 cm horizontal, 50.00 cm vertical (1 sigma): must be at most 1.00 cm, a third",
+        ),
+        (
+            dataclasses.replace(GOOD, estimator=EstimatorReport(VALID, 0.002, 0.0101)),
+            "position accuracy",
+            Status.FAIL,
+            "1.01 cm vertical",
+        ),
+        (
+            dataclasses.replace(GOOD, estimator=EstimatorReport(VALID, 0.01, 0.01)),
+            "position accuracy",
+            Status.PASS,
+            "1.00 cm horizontal, 1.00 cm vertical (1 sigma), at most 1.00 cm",
+        ),
         (
             dataclasses.replace(GOOD, rtt_s=None),
             "clock offsets",
@@ -179,6 +217,52 @@ def test_each_line_by_its_rule(
     others = [c for c in cl.lines if c.item != item]
     assert all(c.status is Status.PASS for c in others)  # one broken thing, one line
     assert cl.passed is (status is Status.PASS)
+
+
+EKF2 = (("EKF2_EV_CTRL", 15.0), ("EKF2_GPS_CTRL", 0.0), ("EKF2_HGT_REF", 3.0))
+
+
+@pytest.mark.parametrize(
+    ("source", "ekf2", "status", "words"),
+    [
+        ("vision", {}, Status.PASS, "EKF2_EV_CTRL 15, EKF2_HGT_REF 3 (vision)"),
+        ("vision", {"EKF2_EV_CTRL": None}, Status.WAIT, "EKF2_EV_CTRL not read back yet"),
+        (
+            "vision",
+            {"EKF2_EV_CTRL": 0.0},
+            Status.FAIL,
+            "EKF2_EV_CTRL = 0 fuses no external-vision horizontal or vertical position: set bits "
+            "0 and 1 (3, or 15 with velocity and yaw)",
+        ),
+        ("vision", {"EKF2_EV_CTRL": 13.0}, Status.FAIL, "no external-vision vertical position"),
+        ("vision", {"EKF2_HGT_REF": 0.0}, Status.FAIL, "EKF2_HGT_REF = 0 (barometer): set 3"),
+        ("gps", {}, Status.FAIL, "EKF2_GPS_CTRL = 0 fuses no GNSS horizontal or vertical"),
+        ("gps", {"EKF2_GPS_CTRL": 7.0, "EKF2_HGT_REF": 1.0}, Status.PASS, "EKF2_GPS_CTRL 7"),
+    ],
+)
+def test_the_position_source_asked_for_is_the_one_ekf2_fuses(
+    source: str, ekf2: dict[str, float | None], status: Status, words: str
+) -> None:
+    params = GOOD.params + tuple((n, ekf2.get(n, v)) for n, v in EKF2)
+    lim = dataclasses.replace(LIM, position_source=source)
+    got, detail = _line(
+        checklist(dataclasses.replace(GOOD, params=params), lim), f"position source ({source})"
+    )
+    assert got is status and words in detail, detail
+
+
+def test_the_accuracy_needed_follows_the_scenario_tolerance() -> None:
+    loose = PreflightLimits.of(DaemonConfig(), tolerance_m=0.3)
+    rtk_float = dataclasses.replace(GOOD, estimator=EstimatorReport(VALID, 0.08, 0.09))
+    assert _line(checklist(rtk_float, loose), "position accuracy")[0] is Status.PASS
+    assert _line(checklist(rtk_float, LIM), "position accuracy")[0] is Status.FAIL
+
+
+def test_the_ekf2_parameters_are_read_only_for_a_named_source() -> None:
+    any_source = Preflight(DaemonConfig(), {}, signed=False)
+    vision = Preflight(DaemonConfig(position_source="vision"), {}, signed=False)
+    assert any_source.due(0.0, {})[1] == ["MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT"]
+    assert vision.due(0.0, {})[1][3:] == ["EKF2_EV_CTRL", "EKF2_GPS_CTRL", "EKF2_HGT_REF"]
 
 
 def test_a_lossy_link_lowers_the_rate_a_stream_must_reach() -> None:

@@ -2,8 +2,10 @@
 disarmed: with everything right the checklist passes in under 5 s; with one telemetry stream
 silent at the simulator (``network.onboard.silent``: its SET_MESSAGE_INTERVAL is acknowledged,
 nothing arrives, as PX4 does for a topic nobody publishes) it fails naming that stream; and a
-flight (not only a preflight) on that vehicle is refused before arming. Nothing is ever armed:
-the tlog holds every command sent and every heartbeat of the vehicle."""
+flight (not only a preflight) on that vehicle is refused before arming. The autopilot's estimator
+is checked too: an accuracy the tolerance cannot live with, or external vision off in EKF2 while
+the scenario's position source is vision, fails the preflight naming the line. Nothing is ever
+armed: the tlog holds every command sent and every heartbeat of the vehicle."""
 
 from __future__ import annotations
 
@@ -31,12 +33,13 @@ ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 class Bench:
     """The simulator with one vehicle on the ground, and ``etmav fly`` runs against it."""
 
-    def __init__(self, tmp: Path, silent: list[str]) -> None:
+    def __init__(self, tmp: Path, silent: list[str], world: dict[str, Any] | None = None) -> None:
         self.out = tmp
         self._ports = reserve_offset(1)
         self.port = 14540 + self._ports.offset
         cfg: dict[str, Any] = {"run": {"speed": 1.0}, "spawn": {"vehicles": [{}]}}
         cfg["network"] = {"onboard": {"silent": silent}}
+        cfg |= world or {}
         (tmp / "sim.yaml").write_text(yaml.safe_dump(cfg))
         self._log = open(tmp / "sim.out", "wb")  # noqa: SIM115 - closed in close()
         self.sim = subprocess.Popen(
@@ -47,12 +50,19 @@ class Bench:
             stderr=subprocess.STDOUT,
         )
 
-    def fly(self, *extra: str) -> tuple[int, str, str, float]:
-        """``etmav fly`` with ``extra``: exit code, stdout, stderr, wall seconds."""
+    def fly(self, *extra: str, source: str = "any") -> tuple[int, str, str, float]:
+        """``etmav fly`` with ``extra`` and the docking config's ``estimation.position_source``
+        set to ``source``: exit code, stdout, stderr, wall seconds."""
+        config = DOCKING
+        if source != "any":
+            doc = yaml.safe_load(DOCKING.read_text())
+            doc["estimation"]["position_source"] = source
+            config = self.out / "docking.yaml"
+            config.write_text(yaml.safe_dump(doc))
         t0 = time.monotonic()
         proc = subprocess.run(
             [sys.executable, "-m", "etmav", "fly", "--connect", f"udpin:127.0.0.1:{self.port}"]
-            + ["--config", str(DOCKING), "--vehicle", "left", "--out", str(self.out), *extra],
+            + ["--config", str(config), "--vehicle", "left", "--out", str(self.out), *extra],
             cwd=REPO,
             capture_output=True,
             text=True,
@@ -73,7 +83,9 @@ class Bench:
 
 @pytest.fixture
 def bench(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Bench]:
-    b = Bench(tmp_path, list(getattr(request, "param", [])))
+    param = getattr(request, "param", [])
+    world = param if isinstance(param, dict) else None
+    b = Bench(tmp_path, [] if world is not None else list(param), world)
     try:
         yield b
     finally:
@@ -100,6 +112,8 @@ def test_everything_right_passes_in_under_5_s(bench: Bench) -> None:
     assert out.startswith("preflight passed:\n"), out
     for item in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "EXTENDED_SYS_STATE"):
         assert f"[pass] {item}: " in out
+    assert "[pass] estimator: flags 0x037f: attitude, velocity and position valid" in out
+    assert "[pass] position accuracy: 0.20 cm horizontal, 0.20 cm vertical (1 sigma)" in out
     for item in ("MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "clock offsets", "signing"):
         assert f"[pass] {item}: " in out
     data = json.loads((bench.out / "left_preflight.json").read_text())
@@ -133,3 +147,41 @@ def test_a_flight_is_refused_before_arming_when_a_stream_is_silent(bench: Bench)
     brief = json.loads(out.strip().splitlines()[-1])
     assert brief["failsafes"] == ["preflight"]
     assert _nothing_armed(bench.out / "left.tlog") >= 1
+
+
+def _failed(out: str) -> list[str]:
+    return [x.strip() for x in out.splitlines() if "[FAIL]" in x]
+
+
+@pytest.mark.parametrize("bench", [{"estimator": {"horiz_accuracy_m": 0.05}}], indirect=True)
+def test_an_estimate_too_coarse_for_the_tolerance_fails_the_preflight(bench: Bench) -> None:
+    code, out, err, _ = bench.fly("--preflight")
+    assert code == 5, out + err
+    assert _failed(out) == [
+        "[FAIL] position accuracy: 5.00 cm horizontal, 0.20 cm vertical (1 sigma): must be at "
+        "most 1.00 cm, a third of the tolerance 3 cm"
+    ]
+    assert _nothing_armed(bench.out / "left_preflight.tlog") >= 1
+
+
+@pytest.mark.parametrize(
+    "bench", [{"params": {"EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 3}}], indirect=True
+)
+def test_external_vision_off_fails_a_vision_scenario_and_not_another(bench: Bench) -> None:
+    code, out, err, _ = bench.fly("--preflight", source="vision")
+    assert code == 5, out + err
+    assert _failed(out) == [
+        "[FAIL] position source (vision): EKF2_EV_CTRL = 0 fuses no external-vision horizontal "
+        "or vertical position: set bits 0 and 1 (3, or 15 with velocity and yaw)"
+    ]
+    assert _nothing_armed(bench.out / "left_preflight.tlog") >= 1
+    code, out, err, _ = bench.fly("--preflight")  # any source: GNSS still gives a position
+    assert code == 0, out + err
+    assert "position source" not in out
+
+
+@pytest.mark.parametrize("bench", [{"params": {"EKF2_HGT_REF": 3}}], indirect=True)
+def test_a_motion_capture_setup_passes_a_vision_scenario(bench: Bench) -> None:
+    code, out, err, _ = bench.fly("--preflight", source="vision")
+    assert code == 0, out + err
+    assert "[pass] position source (vision): EKF2_EV_CTRL 15, EKF2_HGT_REF 3 (vision)" in out

@@ -261,6 +261,10 @@ class Daemon:
         )
         if kind == "EXTENDED_SYS_STATE":
             self.telemetry.landed_state = int(m.landed_state)
+        elif kind == "ESTIMATOR_STATUS":
+            self.parts.preflight.on_estimator_status(
+                m.flags, m.pos_horiz_accuracy, m.pos_vert_accuracy
+            )
         elif kind == "TIMESYNC":
             self._on_timesync(m, now)
 

@@ -75,7 +75,13 @@ class VehicleParts:
         return cls(
             target=target,
             flight=flight,
-            preflight=Preflight(cfg, TELEMETRY, signed=signed, expected_uid=expected_uid),
+            preflight=Preflight(
+                cfg,
+                TELEMETRY,
+                signed=signed,
+                expected_uid=expected_uid,
+                tolerance_m=target.tolerance_m,
+            ),
             pacer=pacer,
             timebase=TimeBaseMonitor(),
             telemetry=tel,

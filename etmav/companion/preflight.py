@@ -28,6 +28,7 @@ waiting lines) in its prestream phase: waiting lines are waited for up to
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,6 +38,25 @@ from etmav.mav.session import AUTOPILOT_PX4
 
 #: The parameters read back, with what PX4 names them.
 PREFLIGHT_PARAMS = ("MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT")
+#: EKF2's aiding parameters (PX4 1.14 and later), read when ``estimation.position_source`` names
+#: a source: EKF2_EV_CTRL bits 0 horizontal position, 1 vertical position, 2 velocity, 3 yaw;
+#: EKF2_GPS_CTRL bits 0 latitude/longitude, 1 altitude, 2 3-D velocity, 3 heading;
+#: EKF2_HGT_REF 0 barometer, 1 GNSS, 2 range sensor, 3 vision.
+EKF2_PARAMS = ("EKF2_EV_CTRL", "EKF2_GPS_CTRL", "EKF2_HGT_REF")
+HEIGHT_REFERENCES = {0: "barometer", 1: "GNSS", 2: "range sensor", 3: "vision"}
+#: ESTIMATOR_STATUS_FLAGS the docking needs, and those that say the estimate is not to be trusted.
+ESTIMATOR_NEEDS = {
+    1: "attitude",
+    2: "horizontal velocity",
+    4: "vertical velocity",
+    8: "horizontal position (relative)",
+    32: "vertical position",
+}
+ESTIMATOR_BAD = {128: "constant position mode", 1024: "GPS glitch", 2048: "accelerometer error"}
+#: The estimate's reported 1-sigma accuracy must be at most this share of the scenario's
+#: tolerance (three sigma inside it: otherwise a docking "within 3 cm" is the estimator's word
+#: for a vehicle that may be anywhere within its own error).
+ACCURACY_SHARE = 1.0 / 3.0
 #: Arrivals are counted over this long (local s) once the request is acknowledged, and over at
 #: least this many periods of the rate asked (a 1 Hz stream: 5 s; the daemon's slowest, 5 Hz,
 #: within the one second of the prestream), so that chance misses on a lossy link do not fail
@@ -136,6 +156,20 @@ class StreamFigure:
 
 
 @dataclass(frozen=True)
+class EstimatorReport:
+    """The newest ESTIMATOR_STATUS: its flags and the position's 1-sigma accuracies (m)."""
+
+    flags: int
+    horiz_accuracy_m: float
+    vert_accuracy_m: float
+
+
+def source_params(position_source: str) -> tuple[str, ...]:
+    """The parameters the preflight reads for ``estimation.position_source``."""
+    return PREFLIGHT_PARAMS + (EKF2_PARAMS if position_source != "any" else ())
+
+
+@dataclass(frozen=True)
 class PreflightObservation:
     """What the checklist looks at; every field a value (see :meth:`Preflight.observe`)."""
 
@@ -146,6 +180,7 @@ class PreflightObservation:
     streams: tuple[StreamFigure, ...] = ()
     params: tuple[tuple[str, float | None], ...] = ()
     estimate_finite: bool | None = None  # None: no estimate yet
+    estimator: EstimatorReport | None = None  # None: no ESTIMATOR_STATUS yet
     clock_disagreement_s: float | None = None
     #: the link's round trip (TIMESYNC's median, as the latency failsafe judges it; None until
     #: the time-base monitor has its window of round trips)
@@ -170,10 +205,19 @@ class PreflightLimits:
     clock_alarm_s: float = TIMESYNC_ALARM_S
     rate_share: float = RATE_SHARE
     max_lost_share: float = MAX_LOST_SHARE
+    #: the scenario's tolerance (m), which the estimate's accuracy must support
+    tolerance_m: float = 0.03
+    position_source: str = "any"
 
     @classmethod
-    def of(cls, cfg: DaemonConfig) -> PreflightLimits:
-        return cls(cfg.stale_after_s, cfg.setpoint_rate_hz, cfg.hover_thrust)
+    def of(cls, cfg: DaemonConfig, tolerance_m: float = 0.03) -> PreflightLimits:
+        return cls(
+            cfg.stale_after_s,
+            cfg.setpoint_rate_hz,
+            cfg.hover_thrust,
+            tolerance_m=tolerance_m,
+            position_source=cfg.position_source,
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -193,6 +237,9 @@ def checklist(obs: PreflightObservation, lim: PreflightLimits) -> Checklist:
         _offboard_loss_time(params.get("COM_OF_LOSS_T"), lim),
         _offboard_loss_action(params.get("COM_OBL_RC_ACT")),
         _estimate(obs),
+        _estimator(obs.estimator),
+        *([_accuracy(obs.estimator, lim)] if obs.estimator is not None else []),
+        *([_source(params, lim.position_source)] if lim.position_source != "any" else []),
         _clock(obs, lim),
         _signing(obs),
         _link(obs, lim),
@@ -322,6 +369,69 @@ def _estimate(obs: PreflightObservation) -> CheckLine:
             item, Status.FAIL, "not finite (NaN or inf in position, velocity, attitude)"
         )
     return CheckLine(item, Status.PASS, "finite")
+
+
+def _estimator(rep: EstimatorReport | None) -> CheckLine:
+    item = "estimator"
+    if rep is None:
+        return CheckLine(item, Status.WAIT, "no ESTIMATOR_STATUS yet")
+    missing = [name for bit, name in ESTIMATOR_NEEDS.items() if not rep.flags & bit]
+    bad = [name for bit, name in ESTIMATOR_BAD.items() if rep.flags & bit]
+    if missing or bad:
+        said = [f"no valid {', '.join(missing)}"] if missing else []
+        said += [f"reports {', '.join(bad)}"] if bad else []
+        return CheckLine(item, Status.FAIL, f"flags {rep.flags:#06x}: {'; '.join(said)}")
+    return CheckLine(
+        item, Status.PASS, f"flags {rep.flags:#06x}: attitude, velocity and position valid"
+    )
+
+
+def _accuracy(rep: EstimatorReport, lim: PreflightLimits) -> CheckLine:
+    """(Once there is an ESTIMATOR_STATUS: until then the estimator line waits for it.)"""
+    item = "position accuracy"
+    need = ACCURACY_SHARE * lim.tolerance_m
+    figure = (
+        f"{rep.horiz_accuracy_m * 100:.2f} cm horizontal, {rep.vert_accuracy_m * 100:.2f} cm "
+        f"vertical (1 sigma)"
+    )
+    rule = f"at most {need * 100:.2f} cm, a third of the tolerance {lim.tolerance_m * 100:g} cm"
+    worst = max(rep.horiz_accuracy_m, rep.vert_accuracy_m)
+    if not math.isfinite(worst) or worst > need * (1.0 + 1e-9):
+        return CheckLine(item, Status.FAIL, f"{figure}: must be {rule}")
+    return CheckLine(item, Status.PASS, f"{figure}, {rule}")
+
+
+def _source(params: dict[str, float | None], source: str) -> CheckLine:
+    """EKF2's aiding for ``estimation.position_source`` (vision or gps), each missing setting
+    named with the value to set."""
+    item = f"position source ({source})"
+    values = {p: params.get(p) for p in EKF2_PARAMS}
+    if any(v is None for v in values.values()):
+        waiting = ", ".join(p for p, v in values.items() if v is None)
+        return CheckLine(item, Status.WAIT, f"{waiting} not read back yet")
+    ev, gps, hgt = (int(values[p] or 0) for p in EKF2_PARAMS)
+    hgt_name = HEIGHT_REFERENCES.get(hgt, f"unknown ({hgt})")
+    aid, bits, want_hgt = (
+        ("EKF2_EV_CTRL", ev, 3) if source == "vision" else ("EKF2_GPS_CTRL", gps, 1)
+    )
+    missing = [axis for bit, axis in ((1, "horizontal"), (2, "vertical")) if not bits & bit]
+    what = "external-vision" if source == "vision" else "GNSS"
+    full = "15 with velocity and yaw" if source == "vision" else "7 with velocity"
+    wrong = (
+        [
+            f"{aid} = {bits} fuses no {what} {' or '.join(missing)} position: set bits 0 and 1 "
+            f"(3, or {full})"
+        ]
+        if missing
+        else []
+    )
+    if hgt != want_hgt:
+        wanted = HEIGHT_REFERENCES[want_hgt]
+        wrong.append(f"EKF2_HGT_REF = {hgt} ({hgt_name}): set {want_hgt} ({wanted})")
+    said = f"{aid} {bits}, EKF2_HGT_REF {hgt} ({hgt_name})"
+    if wrong:
+        return CheckLine(item, Status.FAIL, "; ".join(wrong))
+    return CheckLine(item, Status.PASS, said)
 
 
 def _clock(obs: PreflightObservation, lim: PreflightLimits) -> CheckLine:

@@ -10,13 +10,14 @@ from collections import deque
 from etmav.companion.preflight import (
     CONFIRM_WINDOWS,
     PARAM_RETRY_S,
-    PREFLIGHT_PARAMS,
     STREAM_REQUESTS,
     Checklist,
+    EstimatorReport,
     PreflightLimits,
     PreflightObservation,
     StreamFigure,
     checklist,
+    source_params,
     window_s,
 )
 from etmav.companion.setpoint import SetpointCounters
@@ -62,8 +63,12 @@ class Preflight:
         *,
         signed: bool,
         expected_uid: int | None = None,
+        tolerance_m: float = 0.03,
     ) -> None:
-        self.limits = PreflightLimits.of(cfg)
+        """``tolerance_m``: the scenario's, which the estimate's accuracy must support."""
+        self.limits = PreflightLimits.of(cfg, tolerance_m)
+        self.params = source_params(cfg.position_source)
+        self.estimator: EstimatorReport | None = None
         self.expected_uid = expected_uid
         self.names = dict(telemetry)
         self.rates = cfg.telemetry_rates
@@ -81,6 +86,10 @@ class Preflight:
         if autopilot_type is not None:
             self.autopilot_type = autopilot_type
 
+    def on_estimator_status(self, flags: int, horiz_m: float, vert_m: float) -> None:
+        """An ESTIMATOR_STATUS of the autopilot (its flags, the position's accuracies)."""
+        self.estimator = EstimatorReport(int(flags), float(horiz_m), float(vert_m))
+
     def asked(self, msg_id: int, cmd: Command, *, again: bool = False) -> None:
         """The SET_MESSAGE_INTERVAL command of a stream the daemon needs."""
         self._asked[msg_id] = cmd
@@ -93,7 +102,7 @@ class Preflight:
             for i, cmd in self._asked.items()
             if cmd.result == "TIMEOUT" and self._requests.get(i, 0) < STREAM_REQUESTS
         ]
-        missing = [p for p in PREFLIGHT_PARAMS if p not in params]
+        missing = [p for p in self.params if p not in params]
         if not missing or now < self._param_next:
             return streams, []
         self._param_next = now + PARAM_RETRY_S
@@ -130,8 +139,9 @@ class Preflight:
             mode=v.mode if v is not None and v.heartbeats else None,
             armed=v is not None and v.armed,
             streams=tuple(self._figure(i, now) for i in self.names),
-            params=tuple((p, session.params.get(p)) for p in PREFLIGHT_PARAMS),
+            params=tuple((p, session.params.get(p)) for p in self.params),
             estimate_finite=_finite(telemetry),
+            estimator=self.estimator,
             clock_disagreement_s=timebase.disagreement_s,
             rtt_s=None if one_way is None else 2.0 * one_way,
             signing_configured=self.signed,

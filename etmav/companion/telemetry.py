@@ -19,12 +19,13 @@ from etmav.vehicle.estimation import StateEstimator
 LANDED_ON_GROUND = 1
 #: Telemetry the daemon asks for (message id: name, rates from ``telemetry.rates_hz``).
 TELEMETRY = {32: "LOCAL_POSITION_NED", 31: "ATTITUDE_QUATERNION", 105: "HIGHRES_IMU"}
-TELEMETRY |= {245: "EXTENDED_SYS_STATE"}
+TELEMETRY |= {245: "EXTENDED_SYS_STATE", 230: "ESTIMATOR_STATUS"}
 #: Streams of PX4's onboard profile the daemon does not use: turned off to spare the link.
 UNUSED_STREAMS = (30, 33, 331, 141, 74, 83, 24)  # ATTITUDE .. GPS_RAW_INT
 #: Decoded by pymavlink besides the lean samples (HEARTBEAT, PARAM_VALUE, COMMAND_ACK,
-#: TIMESYNC, EXTENDED_SYS_STATE, STATUSTEXT); everything else is logged, not parsed.
-WANTED_IDS = frozenset({0, 22, 77, 111, 148, 245, 253})
+#: TIMESYNC, AUTOPILOT_VERSION, ESTIMATOR_STATUS, EXTENDED_SYS_STATE, STATUSTEXT); everything else
+#: is logged, not parsed.
+WANTED_IDS = frozenset({0, 22, 77, 111, 148, 230, 245, 253})
 #: The samples decoded lean (:mod:`etmav.mav.wire`), their message ids and names.
 SAMPLES = (wire.LocalPositionNed, wire.AttitudeQuaternion, wire.HighresImu)
 SAMPLE_IDS = dict(zip(SAMPLES, (32, 31, 105), strict=True))

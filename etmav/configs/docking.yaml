@@ -46,6 +46,10 @@ limits:
   thrust_max: 0.9
 estimation:
   acc_source: complementary     # thrust model corrected by HIGHRES_IMU
+  position_source: any          # the autopilot's position from: any | vision | gps; vision or gps:
+                                # the preflight reads EKF2_EV_CTRL / EKF2_GPS_CTRL / EKF2_HGT_REF
+                                # and fails on a setting that does not fuse it (any reads none);
+                                # ESTIMATOR_STATUS's accuracy must be a third of tolerance_m
   plan_acceleration: commanded  # the acceleration the trigger compares and the plans start from:
                                 # the reference's (the setpoints hold it; p and v are measured),
                                 # not the thrust model's from the measured attitude, which lags it
@@ -62,7 +66,8 @@ estimation:
   acceleration_std_m_s2: 0.05
   jerk_psd_m2_s5: 0.3           # how far the real jerk strays from the plan's (per Hz)
 telemetry:
-  rates_hz: {LOCAL_POSITION_NED: 50, ATTITUDE_QUATERNION: 50, HIGHRES_IMU: 50, EXTENDED_SYS_STATE: 5}
+  rates_hz: {LOCAL_POSITION_NED: 50, ATTITUDE_QUATERNION: 50, HIGHRES_IMU: 50, EXTENDED_SYS_STATE: 5,
+             ESTIMATOR_STATUS: 5}
   stale_after_s: 0.5            # older position/attitude -> stop streaming, HOLD
 failsafes:                      # the flight's quality: each one ends it with `action`, exit 1
   action: hold                  # hold | land

@@ -37,12 +37,16 @@ SETPOINT_MODES = ("rates", "attitude")
 #: the rotors for; p and v are measured), or ``modelled``, the thrust model's from the measured
 #: attitude and thrust (see :mod:`etmav.companion.executor`).
 PLAN_ACCELERATIONS = ("commanded", "modelled")
+#: Where the autopilot's position estimate must come from (``estimation.position_source``): the
+#: preflight reads EKF2's aiding parameters for it (any: it reads none and checks the accuracy).
+POSITION_SOURCES = ("any", "vision", "gps")
 #: Telemetry the daemon asks for, at these rates by default (Hz).
 DEFAULT_RATES_HZ = {
     "LOCAL_POSITION_NED": 50.0,
     "ATTITUDE_QUATERNION": 50.0,
     "HIGHRES_IMU": 50.0,
     "EXTENDED_SYS_STATE": 5.0,
+    "ESTIMATOR_STATUS": 5.0,
 }
 
 
@@ -145,6 +149,7 @@ class DaemonConfig:
     limits: SetpointLimits = field(default_factory=SetpointLimits)
     acc_source: str = "complementary"
     plan_acceleration: str = "commanded"
+    position_source: str = "any"
     acc_filter_tau_s: float = 0.3
     #: how fast the disturbance observer's d follows (s): etmav.vehicle.disturbance
     disturbance_tau_s: float = 0.2
@@ -181,6 +186,7 @@ class DaemonConfig:
         check_choice("vehicle_model", self.vehicle_model, VEHICLE_MODELS)
         check_choice("setpoint_mode", self.setpoint_mode, SETPOINT_MODES)
         check_choice("plan_acceleration", self.plan_acceleration, PLAN_ACCELERATIONS)
+        check_choice("position_source", self.position_source, POSITION_SOURCES)
         for axis, jerk in enumerate(self.max_jerk_m_s3):
             check_number(f"max_jerk_m_s3[{axis}]", jerk, gt=0)
         check_number("setpoint_rate_hz", self.setpoint_rate_hz, ge=PX4_MIN_SETPOINT_RATE_HZ, le=500)
@@ -289,6 +295,7 @@ def read_daemon_config(r: Reader, *, check_plant: bool = True) -> DaemonConfig:
             command_tries=ses.int("command_tries", d.command_tries),
             acc_source=est.str("acc_source", d.acc_source),
             plan_acceleration=est.str("plan_acceleration", d.plan_acceleration),
+            position_source=est.str("position_source", d.position_source),
             **{f: sp.float(f, getattr(d, f)) for f in _SETPOINT_KEYS if f != "hover_thrust"},
             **{f: est.float(f, getattr(d, f)) for f in _ESTIMATION_KEYS if f not in _CHOICES},
             **{f: ses.float(f, getattr(d, f)) for f in _SESSION_KEYS if not f.endswith("action")},
@@ -306,11 +313,12 @@ def check_daemon_plant(r: Reader, cfg: DaemonConfig) -> None:
 _ESTIMATION_KEYS = (
     "acc_source",
     "plan_acceleration",
+    "position_source",
     "acc_filter_tau_s",
     "thrust_time_constant_s",
     "disturbance_tau_s",
 )
-_CHOICES = ("acc_source", "plan_acceleration")
+_CHOICES = ("acc_source", "plan_acceleration", "position_source")
 
 
 def _read_signing(ses: Reader) -> SigningConfig | None:

@@ -38,7 +38,7 @@ from etmav.core.errors import ConfigError, ParameterError, check_choice, check_n
 
 SPAWN_KINDS = ("airborne", "ground")
 #: The sections of the simulator's config that make a scenario's ``world:``.
-WORLD_SECTIONS = ("airframe", "physics", "params")
+WORLD_SECTIONS = ("airframe", "physics", "estimator", "params")
 #: The longest flight a scenario may ask for (s): a multirotor's battery lasts well under it.
 MAX_DURATION_S = 3600.0
 #: A launch into the initial state longer than this is no launch (s).

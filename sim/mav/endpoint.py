@@ -23,6 +23,7 @@ from etmav.mav.wire import Decoder, FrameError, MessageSpec, split_datagram
 from etmav.mav.wire import spec as codec
 from sim.commander import Commander
 from sim.counts import Counts
+from sim.estimator_status import ACCURACY_FLOOR_M
 from sim.geo import GeoReference
 from sim.mav.command_handlers import CommandHandler
 from sim.mav.ftp import FtpServer
@@ -76,6 +77,7 @@ class VehicleEndpoint:
         mission: MissionStore | None = None,
         signing: VehicleSigning | None = None,
         uid: int | None = None,
+        estimator_accuracy_m: tuple[float, float] = (ACCURACY_FLOOR_M, ACCURACY_FLOOR_M),
     ) -> None:
         self.vehicle = vehicle
         self.commander = commander
@@ -94,6 +96,7 @@ class VehicleEndpoint:
             home_ned_m=home_ned_m,
             boot_unix_s=boot_unix_s,
             uid=uid,
+            estimator_accuracy_m=estimator_accuracy_m,
         )
         self.origin = self.telemetry.origin
         self._decoder = Decoder()

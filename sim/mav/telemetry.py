@@ -12,6 +12,7 @@ from typing import Any
 from etmav.mav.wire import MessageSpec
 from etmav.mav.wire import spec as codec
 from sim.commander import Commander
+from sim.estimator_status import ACCURACY_FLOOR_M, status_flags
 from sim.geo import GeoReference
 from sim.mav.extra_messages import PROTOCOL_VERSION
 from sim.mission_runner import MISSION_STATE_NO_MISSION
@@ -102,6 +103,7 @@ C_BATTERY_STATUS = codec("BATTERY_STATUS")
 C_GPS_RAW_INT = codec("GPS_RAW_INT")
 C_AUTOPILOT_VERSION = codec("AUTOPILOT_VERSION")
 C_MISSION_CURRENT = codec("MISSION_CURRENT")
+C_ESTIMATOR_STATUS = codec("ESTIMATOR_STATUS")
 
 
 class Telemetry:
@@ -118,8 +120,10 @@ class Telemetry:
         home_ned_m: Sequence[float],
         boot_unix_s: float,
         uid: int | None = None,
+        estimator_accuracy_m: tuple[float, float] = (ACCURACY_FLOOR_M, ACCURACY_FLOOR_M),
     ) -> None:
         self.vehicle = vehicle
+        self.estimator_accuracy_m = estimator_accuracy_m
         #: AUTOPILOT_VERSION's uid: a run's own (``--uid``), else "SIM" and the system id
         self.uid = autopilot_uid(None, system_id) if uid is None else uid
         self.commander = commander
@@ -144,6 +148,7 @@ class Telemetry:
             C_VFR_HUD.msg_id: self._vfr_hud,
             C_TIMESYNC.msg_id: self._timesync_request,
             C_EXTENDED_SYS_STATE.msg_id: self._extended_sys_state,
+            C_ESTIMATOR_STATUS.msg_id: self._estimator_status,
             C_HOME_POSITION.msg_id: self._home_position,
             C_BATTERY_STATUS.msg_id: self._battery_status,
             C_GPS_RAW_INT.msg_id: self._gps_raw_int,
@@ -358,6 +363,12 @@ class Telemetry:
 
     def _extended_sys_state(self, st: VehicleState, t: float) -> Built:
         return C_EXTENDED_SYS_STATE, (MAV_VTOL_STATE_UNDEFINED, self.commander.landed_state(st))
+
+    def _estimator_status(self, st: VehicleState, t: float) -> Built:
+        """EKF2's innovation test ratios (all well inside their gates: 0.1) and its accuracy."""
+        h, v = self.estimator_accuracy_m
+        flags = status_flags(self.commander.params)
+        return C_ESTIMATOR_STATUS, (int(t * 1e6), 0.1, 0.1, 0.1, 0.1, 0.1, 0.0, h, v, flags)
 
     def _home_position(self, st: VehicleState, t: float) -> Built:
         lat, lon, alt = self.home_global

@@ -52,6 +52,9 @@ def test_quad_yaml_spells_out_the_defaults() -> None:
         ({"airframe": {"inertia_kg_m2": [1, 2]}}, "airframe.inertia_kg_m2"),
         ({"physics": {"rate_hz": "fast"}}, "physics.rate_hz"),
         ({"physics": {"noise": {"gyro": 1}}}, "physics.noise.gyro"),
+        ({"estimator": {"horiz_accuracy_m": 0}}, "estimator.horiz_accuracy_m"),
+        ({"estimator": {"accuracy_m": 0.1}}, "estimator.accuracy_m"),
+        ({"params": {"EKF2_EV_CTRL": 16}}, "params.EKF2_EV_CTRL"),
         (
             {"network": {"onboard": {"rates_hz": {"ATTITUD": 10}}}},
             "network.onboard.rates_hz.ATTITUD",

@@ -240,9 +240,42 @@ def test_telemetry_is_the_true_state_at_vehicle_time() -> None:  # noqa: PLR0915
         assert (home.x, home.y, home.z) == pytest.approx((3.0, -2.0, 0.0))  # ground below spawn
         gps = msgs["GPS_RAW_INT"]
         assert gps.fix_type == 3 and gps.vel == int(math.hypot(v[0], v[1]) * 100)
+        est = msgs["ESTIMATOR_STATUS"]
+        assert est.time_usec == int(t * 1e6) and est.flags == 0x37F  # position valid
+        assert (est.pos_horiz_accuracy, est.pos_vert_accuracy) == pytest.approx((0.002, 0.002))
         assert set(msgs) >= set(ONBOARD_HZ) | {"AUTOPILOT_VERSION"}
     finally:
         rt.close()
+
+
+def test_the_estimator_status_follows_the_noise_the_config_and_ekf2s_aiding() -> None:
+    """ESTIMATOR_STATUS: the accuracy is the position noise (at least 2 mm) unless the config says
+    otherwise; with neither external vision nor GNSS horizontal aiding there is no horizontal
+    position (EKF2_EV_CTRL and EKF2_GPS_CTRL bit 0)."""
+    from sim.config import SimConfig
+    from sim.environment import SensorNoise
+    from sim.estimator_status import EstimatorSpec
+    from sim.runtime import VehicleRuntime
+
+    def status(cfg: SimConfig, **params: float) -> Any:
+        rt = VehicleRuntime(cfg, 0, boot_unix_s=0.0, transport_for=lambda lc, i: MemoryTransport())
+        try:
+            for name, value in params.items():
+                rt.params.set(name, value)
+            c, args = rt.endpoint.telemetry.builders[230](rt.endpoint.state(), 0.5)
+            return mavlink2.MAVLink(None).decode(bytearray(rt.links[0].encoder.frame(c, *args)))
+        finally:
+            rt.close()
+
+    noisy = status(SimConfig(noise=SensorNoise(pos_std_m=0.005)))
+    assert (noisy.pos_horiz_accuracy, noisy.pos_vert_accuracy) == pytest.approx((0.005, 0.005))
+    rtk_float = status(SimConfig(estimator=EstimatorSpec(horiz_accuracy_m=0.3)))
+    assert (rtk_float.pos_horiz_accuracy, rtk_float.pos_vert_accuracy) == pytest.approx(
+        (0.3, 0.002)
+    )
+    assert status(SimConfig(), EKF2_EV_CTRL=0).flags == 0x37F  # GNSS still aids
+    dead_reckoning = status(SimConfig(), EKF2_EV_CTRL=0, EKF2_GPS_CTRL=0).flags
+    assert dead_reckoning == 1 | 2 | 4 | 32 | 64  # no horizontal position, relative or absolute
 
 
 def _recording_runtime() -> tuple[Any, list[bytes]]:

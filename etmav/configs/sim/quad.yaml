@@ -26,6 +26,11 @@ physics:
     gust_std_m_s: 0.0
     gust_time_constant_s: 2.0
 
+estimator:                     # what ESTIMATOR_STATUS reports (1 sigma, m); unset: the position
+                               # noise above, at least 0.002 (a motion-capture EKF2's few mm)
+  # horiz_accuracy_m: 0.002
+  # vert_accuracy_m: 0.002
+
 home:                          # the world NED origin on the ground (PX4 SITL's default home)
   lat_deg: 47.397742
   lon_deg: 8.545594
@@ -50,6 +55,7 @@ network:
       VFR_HUD: 10
       TIMESYNC: 10
       EXTENDED_SYS_STATE: 5
+      ESTIMATOR_STATUS: 1
       SYS_STATUS: 5
       GPS_RAW_INT: 5
       SYSTEM_TIME: 1
@@ -77,6 +83,7 @@ network:
       VFR_HUD: 4
       TIMESYNC: 10
       EXTENDED_SYS_STATE: 1
+      ESTIMATOR_STATUS: 0.5
       SYS_STATUS: 1
       GPS_RAW_INT: 1
       SYSTEM_TIME: 1
