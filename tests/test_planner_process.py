@@ -58,21 +58,37 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_planner_process_docks_and_both_ends_count_alike(tmp_path: Path) -> None:
-    """Signed: the plan links with the run's secret (the planner's), each autopilot link with
-    its vehicle's own key derived from it."""
+    """Signed: each autopilot link and each plan link with its vehicle's own key, derived from
+    the run's secret (which no process of the run is given); attacked meanwhile by a second
+    process holding left's plan key (tests/plan_attacker.py: reports as right, for right,
+    unsigned, of a stranger): none is accepted and both dock."""
     with reserve_offset(2) as ports:
-        proc = subprocess.run(
-            _sitl(tmp_path, ports.offset, "--planner-process", "--signing"),
-            check=False,
+        attack = [str(PLANNER_PORT + ports.offset), str(tmp_path / "left.plan.key"), "2000", "-"]
+        attacker = subprocess.Popen(
+            [sys.executable, str(Path(__file__).with_name("plan_attacker.py")), *attack, "60"],
             cwd=REPO,
-            capture_output=True,
+            stdout=subprocess.PIPE,
             text=True,
-            timeout=240,
         )
+        try:
+            proc = subprocess.run(
+                _sitl(tmp_path, ports.offset, "--planner-process", "--signing"),
+                check=False,
+                cwd=REPO,
+                capture_output=True,
+                text=True,
+                timeout=240,
+            )
+            assert attacker.wait(60) == 0
+        finally:
+            attacker.kill()
+            attacker.wait()
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["planner"] == "process" and summary["ok"]
-    assert summary["planner_rejected"] == {}
+    refused = summary["planner_rejected"]
+    assert set(refused) == {"bad_signature", "not_its_own", "unsigned", "unknown_vehicle"}, refused
+    assert min(refused.values()) > 100, refused  # the attack went on while they flew
     rows = _rows(tmp_path / "messages.csv")
     for v in summary["vehicles"]:
         assert v["final_position_error_m"] < 0.03, v["name"]
@@ -97,7 +113,9 @@ def test_planner_process_docks_and_both_ends_count_alike(tmp_path: Path) -> None
         v["name"]: read_key(tmp_path / f"{v['name']}.key", v["name"]) for v in summary["vehicles"]
     }
     assert keys == {name: derive_key(secret, name) for name in keys}
-    assert len(set(keys.values()) | {secret}) == len(keys) + 1
+    plans = {name: read_key(tmp_path / f"{name}.plan.key", name) for name in keys}
+    assert plans == {name: derive_key(secret, name, role="plan") for name in keys}
+    assert len(set(keys.values()) | set(plans.values()) | {secret}) == 2 * len(keys) + 1
     for v in summary["vehicles"]:  # every autopilot frame verified with the vehicle's own key
         link = v["details"]["link"]
         assert link["signing"] is True and link["signed_in"] > 500, link

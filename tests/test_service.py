@@ -1,6 +1,8 @@
-"""The service: deploy/etmav.service and deploy/etmav.env hold a command line that etmav's own
-parser takes (with the variables substituted as systemd does), documented exit codes that match
-etmav's, and ``--log-format json`` writes nothing but JSON lines on stderr."""
+"""The services: deploy/etmav.service and deploy/etmav.env (a vehicle's daemon), and
+deploy/etmav-planner.service and its env (the fleet's planner) hold command lines that etmav's own
+parser takes (with the variables substituted as systemd does), the daemon's documented exit codes
+match etmav's, the planner's plan keys name the docking's vehicles, and ``--log-format json``
+writes nothing but JSON lines on stderr."""
 
 from __future__ import annotations
 
@@ -22,11 +24,13 @@ from etmav.tools.logs import JsonLines
 REPO = Path(__file__).resolve().parents[1]
 UNIT = REPO / "deploy" / "etmav.service"
 ENV = REPO / "deploy" / "etmav.env"
+PLANNER_UNIT = REPO / "deploy" / "etmav-planner.service"
+PLANNER_ENV = REPO / "deploy" / "etmav-planner.env"
 
 
-def _env() -> dict[str, str]:
+def _env(path: Path = ENV) -> dict[str, str]:
     out = {}
-    for line in ENV.read_text().splitlines():
+    for line in path.read_text().splitlines():
         if line.strip() and not line.lstrip().startswith(("#", ";")):
             key, sep, value = line.partition("=")
             assert sep and re.fullmatch(r"[A-Z_][A-Z0-9_]*", key), line
@@ -35,10 +39,10 @@ def _env() -> dict[str, str]:
     return out
 
 
-def _exec_start() -> list[str]:
-    text = UNIT.read_text().replace("\\\n", " ")
+def _exec_start(unit: Path = UNIT, env_file: Path = ENV) -> list[str]:
+    text = unit.read_text().replace("\\\n", " ")
     (line,) = [x for x in text.splitlines() if x.startswith("ExecStart=")]
-    env = _env()
+    env = _env(env_file)
     words: list[str] = []
     for word in shlex.split(line.removeprefix("ExecStart=")):
         if word.startswith("${"):  # one argument
@@ -57,6 +61,23 @@ def test_the_units_command_line_is_one_etmav_fly_takes() -> None:
     assert args.connect.endswith(":921600") and args.log_format == "json"
     assert (args.system_id, args.source_system, args.source_component) == (1, 1, 191)
     assert args.out == "/var/lib/etmav" and args.verbose
+
+
+def test_the_planners_unit_serves_the_docking_with_a_key_per_vehicle() -> None:
+    from etmav.core.scenario import load_scenario
+    from etmav.tools.planner import plan_keys
+
+    words = _exec_start(PLANNER_UNIT, PLANNER_ENV)
+    assert words[0].endswith("/bin/etmav") and words[1] == "planner"
+    args = build_parser().parse_args(words[1:])
+    assert args.listen == "udpin:0.0.0.0:15000" and args.out == "/var/lib/etmav-planner"
+    names = {i + 1: v.name for i, v in enumerate(load_scenario("docking").vehicles)}
+    keys = dict(k.split("=", 1) for k in args.plan_key)
+    assert set(keys) == set(names.values())  # every vehicle of the fleet, each its own file
+    assert len(set(keys.values())) == len(keys)
+    with pytest.raises(Exception, match="cannot read the signing key file"):
+        plan_keys(args.plan_key, names)  # the names pass; the files are the machine's to hold
+    assert "--signing-key" not in words  # never the fleet's secret or an autopilot's key
 
 
 def test_the_units_exit_codes_are_etmavs() -> None:

@@ -203,12 +203,40 @@ def test_keygen_derives_a_vehicles_key_from_the_fleets_secret(tmp_path: Path) ->
     secret = tmp_path / "fleet.secret"
     write_key(secret, KEY)
     args = argparse.Namespace(
-        file=str(tmp_path / "left.key"), force=False, secret=str(secret), vehicle="left"
+        file=str(tmp_path / "left.key"), force=False, secret=str(secret), vehicle="left", plan=False
     )
     assert keygen.run(args) == 0
     assert read_key(tmp_path / "left.key", "k") == derive_key(KEY, "left")
     with pytest.raises(ConfigError, match="exists"):
         keygen.run(args)
-    lone = argparse.Namespace(file=str(tmp_path / "x.key"), force=False, secret=None, vehicle="x")
+    lone = argparse.Namespace(
+        file=str(tmp_path / "x.key"), force=False, secret=None, vehicle="x", plan=False
+    )
     with pytest.raises(ConfigError, match="--from.*must be given with --vehicle"):
         keygen.run(lone)
+    plan = argparse.Namespace(
+        file=str(tmp_path / "left.plan.key"),
+        force=False,
+        secret=str(secret),
+        vehicle="left",
+        plan=True,
+    )
+    assert keygen.run(plan) == 0
+    assert read_key(tmp_path / "left.plan.key", "k") == derive_key(KEY, "left", role="plan")
+    plan_alone = argparse.Namespace(
+        file=str(tmp_path / "y.key"), force=False, secret=None, vehicle=None, plan=True
+    )
+    with pytest.raises(ConfigError, match="--plan.*must be given with --from"):
+        keygen.run(plan_alone)
+
+
+def test_a_vehicles_plan_link_key_is_neither_its_autopilot_key_nor_another_vehicles() -> None:
+    keys = {
+        (name, role): derive_key(KEY, name, role=role)
+        for name in ("left", "right")
+        for role in ("vehicle", "plan")
+    }
+    assert len(set(keys.values()) | {KEY}) == 5
+    assert keys["left", "vehicle"] == derive_key(KEY, "left")  # the autopilot link's, as before
+    with pytest.raises(ValueError, match="role must be one of vehicle, plan"):
+        derive_key(KEY, "left", role="planner")

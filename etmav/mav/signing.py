@@ -66,21 +66,35 @@ def write_key(path: str | Path, key: bytes | None = None) -> bytes:
     return key
 
 
-#: What :func:`derive_key` mixes into a vehicle's key besides the secret and the name.
-DERIVATION_LABEL = b"etmav vehicle signing key v1\x00"
+#: What :func:`derive_key` mixes into a key besides the secret and the name, per role: the
+#: vehicle's autopilot link (its PX4 and its companion) and its plan link (its companion and the
+#: planner). Two roles, two keys: the planner holds the plan keys only, and cannot speak on any
+#: autopilot link.
+DERIVATION_LABELS = {
+    "vehicle": b"etmav vehicle signing key v1\x00",
+    "plan": b"etmav plan link signing key v1\x00",
+}
 
 
-def derive_key(secret: bytes, vehicle: str) -> bytes:
+def derive_key(secret: bytes, vehicle: str, *, role: str = "vehicle") -> bytes:
     """The signing key of one vehicle's link, derived from a shared secret and the vehicle's
-    name: HMAC-SHA256(secret, label + name). Every vehicle's autopilot and companion share their
-    own key, so that one vehicle's genuine frames fail their signature at any other (one key for
-    all would make them one stream, where one companion's frames replayed into the other
-    vehicle are accepted and lock its own companion out as a replayer)."""
+    name: HMAC-SHA256(secret, label + name), the label the ``role``'s (``vehicle``: the
+    autopilot link; ``plan``: the plan link to the planner). Every vehicle's autopilot and
+    companion share their own key, so that one vehicle's genuine frames fail their signature at
+    any other (one key for all would make them one stream, where one companion's frames replayed
+    into the other vehicle are accepted and lock its own companion out as a replayer); likewise
+    every vehicle's plan link has its own, so that one companion cannot speak for another at the
+    planner, nor a plan meant for one vehicle be taken by another."""
     if len(secret) != KEY_BYTES:
         raise ValueError(f"a signing secret has {KEY_BYTES} bytes, got {len(secret)}")
     if not vehicle:
         raise ValueError("a vehicle name to derive a key for must not be empty")
-    return hmac.new(secret, DERIVATION_LABEL + vehicle.encode(), hashlib.sha256).digest()
+    label = DERIVATION_LABELS.get(role)
+    if label is None:
+        raise ValueError(
+            f"a key's role must be one of {', '.join(DERIVATION_LABELS)}, got {role!r}"
+        )
+    return hmac.new(secret, label + vehicle.encode(), hashlib.sha256).digest()
 
 
 def read_key(path: str | Path, option: str) -> bytes:

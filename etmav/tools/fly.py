@@ -158,8 +158,8 @@ def _configure_keys(link: Any) -> None:
         "--plan-signing-key",
         metavar="FILE",
         help="sign the plan link (--planner) with this key instead of the autopilot link's: "
-        "the planner's, shared by every vehicle's daemon (their streams differ by system id) "
-        "while each autopilot link has its own",
+        "this vehicle's plan-link key (etmav keygen --plan), which the planner holds for it "
+        "(etmav planner --plan-key NAME=FILE)",
     )
 
 

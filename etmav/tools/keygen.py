@@ -5,12 +5,17 @@ key while one secret is kept.
 
     etmav keygen fleet.secret                                       # once, for the fleet
     etmav keygen left.key --from fleet.secret --vehicle left       # for left's PX4 and companion
+    etmav keygen left.plan.key --from fleet.secret --vehicle left --plan   # left's plan link
     etmav fly --signing-key left.key ...         # or session.signing.key_file in the config
     etmav sim --signing-key left.key             # the simulator signs and checks with it too
+    etmav fly --planner udpout:HOST:PORT --plan-signing-key left.plan.key ...
+    etmav planner --plan-key left=left.plan.key --plan-key right=right.plan.key ...
 
 Give each vehicle its own key (derived or random): with one key for all, one companion's genuine
-frames replayed into another vehicle are accepted there. The key itself is never printed, logged
-or written anywhere else.
+frames replayed into another vehicle are accepted there. A plan link (``--plan``) has a key of its
+own too, derived with another label: the planner holds only the plan keys, so it cannot speak on
+any autopilot link, and no companion can speak for another vehicle at the planner. The key itself
+is never printed, logged or written anywhere else.
 """
 
 from __future__ import annotations
@@ -32,6 +37,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="derive the key from this key file (a fleet's shared secret) and --vehicle",
     )
     parser.add_argument("--vehicle", metavar="NAME", help="the vehicle whose key is derived")
+    parser.add_argument(
+        "--plan",
+        action="store_true",
+        help="derive the vehicle's plan-link key (its companion and the planner), not its "
+        "autopilot link's",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,11 +58,15 @@ def run(args: argparse.Namespace) -> int:
     if args.secret is not None:
         if not args.vehicle:
             raise ConfigError("--vehicle", "must not be empty")
-        key = derive_key(read_key(args.secret, "--from"), args.vehicle)
+        role = "plan" if args.plan else "vehicle"
+        key = derive_key(read_key(args.secret, "--from"), args.vehicle, role=role)
+    elif args.plan:
+        raise ConfigError("--plan", "must be given with --from and --vehicle (it derives a key)")
     try:
         write_key(path, key)
     except OSError as exc:
         raise EtmavError(f"cannot write {path}: {exc.strerror or exc}") from exc
-    how = "a signing key" if key is None else f"{args.vehicle}'s signing key"
+    link = "plan-link " if args.plan else ""
+    how = "a signing key" if key is None else f"{args.vehicle}'s {link}signing key"
     print(f"wrote {how} to {path} (mode 0600)")
     return 0

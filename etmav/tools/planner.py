@@ -51,9 +51,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the vehicles' clocks run F times real time",
     )
     parser.add_argument(
-        "--signing-key",
-        metavar="FILE",
-        help="sign the plan link and accept only frames signed with this key",
+        "--plan-key",
+        action="append",
+        default=[],
+        metavar="NAME=FILE",
+        help="sign vehicle NAME's plan link with the key in FILE (etmav keygen --plan) and "
+        "accept its reports only so signed; given for one vehicle, needed for each (the others "
+        "are refused); none: unsigned",
     )
     configure_channel(parser.add_argument_group("the shared channel"))
     parser.add_argument(
@@ -118,6 +122,29 @@ def channel_config(args: argparse.Namespace) -> ChannelConfig | None:
     return ChannelConfig(args.capacity, args.latency, args.loss, args.policy, args.loss_seed)
 
 
+def plan_keys(
+    given: list[str], names: dict[int, str]
+) -> dict[int, tuple[bytes, int, float]] | None:
+    """``--plan-key NAME=FILE``s as the server's signing (per system id; None: none given)."""
+    if not given:
+        return None
+    ids = {name: sysid for sysid, name in names.items()}
+    out: dict[int, tuple[bytes, int, float]] = {}
+    now = wall_time()
+    for item in given:
+        name, sep, path = item.partition("=")
+        if not sep or not path:
+            raise ConfigError("--plan-key", f"must be NAME=FILE, got {item!r}")
+        if name not in ids:
+            raise ConfigError(
+                "--plan-key", f"{name!r} is no vehicle of the scenario ({', '.join(ids)})"
+            )
+        if ids[name] in out:
+            raise ConfigError("--plan-key", f"{name!r} given twice")
+        out[ids[name]] = (read_key(path, "--plan-key"), 0, now)
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr)
     scenario = load_scenario(args.config)
@@ -125,9 +152,7 @@ def run(args: argparse.Namespace) -> int:
     with options({"speed": "--speed"} | CHANNEL_OPTIONS):
         clock = MonotonicClock(args.speed)
         channel = channel_config(args)
-    signing = None
-    if args.signing_key is not None:
-        signing = (read_key(args.signing_key, "--signing-key"), 0, wall_time())
+    signing = plan_keys(args.plan_key, names)
     from etmav.tools.planner_server import PlannerServer  # the controller: only when serving
 
     server = PlannerServer(

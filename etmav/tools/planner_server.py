@@ -5,6 +5,11 @@ and into the accounting.
 A vehicle's address is learned from its first valid report and kept: a report of that vehicle
 from elsewhere is refused (counted). Reports cross the channel to the planner, plans cross it
 back; with no channel model (``ideal``) both go at once. Nothing here blocks on a vehicle.
+
+Signed, every vehicle's plan link has its own key (``etmav keygen --plan``): a frame is checked
+with the key of the system id its header names, and its report must be that vehicle's own; each
+vehicle's plans are signed with its key. A companion holding its own plan key therefore cannot
+report for another vehicle, and a plan meant for one vehicle fails its signature at another.
 """
 
 from __future__ import annotations
@@ -82,23 +87,31 @@ class PlannerServer:
         out_dir: Path,
         *,
         channel: ChannelConfig | None = None,
-        signing: tuple[bytes, int, float] | None = None,
+        signing: dict[int, tuple[bytes, int, float]] | None = None,
         names: dict[int, str] | None = None,
     ) -> None:
+        """``signing``: per vehicle system id, its plan link's key, this end's link id and the
+        signing clock's start (Unix s); a vehicle not in it is refused. None: unsigned."""
         ep = parse_url(listen, "--listen")
         if ep.kind != "udpin":
             raise ValueError(f"--listen must be udpin:HOST:PORT, got {listen!r}")
         self.cfg, self.clock, self.out = cfg, clock, out_dir
         self.transport = UdpTransport(ep)
-        key, link_id, now = signing if signing is not None else (None, 0, None)
-        self.codec = PlanLinkCodec(
-            GainBook.for_controller(cfg.controller),
-            PLANNER_SYSTEM_ID,
-            PLANNER_COMPONENT_ID,
-            key=key,
-            link_id=link_id,
-            now_unix_s=now,
-        )
+        gains = GainBook.for_controller(cfg.controller)
+        self._codecs: dict[int, PlanLinkCodec] = {}
+        self._unsigned: PlanLinkCodec | None = None
+        if signing is None:
+            self._unsigned = PlanLinkCodec(gains, PLANNER_SYSTEM_ID, PLANNER_COMPONENT_ID)
+        else:
+            for vehicle, (key, link_id, now) in signing.items():
+                self._codecs[vehicle] = PlanLinkCodec(
+                    gains,
+                    PLANNER_SYSTEM_ID,
+                    PLANNER_COMPONENT_ID,
+                    key=key,
+                    link_id=link_id,
+                    now_unix_s=now,
+                )
         self.channel = Channel(channel) if channel is not None else None
         self.ideal = Channel(ChannelConfig(capacity_bytes_s=1e12, latency_s=0.0))
         self.vehicles: dict[int, _Vehicle] = {}
@@ -137,17 +150,27 @@ class PlannerServer:
             self._next_flush = now + FLUSH_S
             self._flush()
 
+    def codec(self, vehicle: int) -> PlanLinkCodec | None:
+        """The codec of ``vehicle``'s plan link (None: a signed planner has no key for it)."""
+        return self._unsigned if self._unsigned is not None else self._codecs.get(vehicle)
+
     def _datagram(self, data: bytes, now: float) -> None:
         sender = self.transport.last_sender
+        claimed = sender_system(data)
+        codec = self._unsigned or (None if claimed is None else self._codecs.get(claimed))
+        if codec is None:
+            self._refuse("unknown_vehicle", sender, f"no plan-link key for system {claimed}")
+            return
         try:
-            msg = self.codec.unpack(data)
+            msg = codec.unpack(data)
         except PlanDecodeError as exc:
-            if not self.rejected[exc.reason]:
-                log.warning("refused a frame from %s (%s): %s", sender, exc.reason, exc)
-            self.rejected[exc.reason] += 1
+            self._refuse(exc.reason, sender, str(exc))
             return
         if not isinstance(msg, ReportMessage) or sender is None:
             self.rejected["not_a_report"] += 1
+            return
+        if msg.vehicle != claimed:  # a report for another vehicle than the sender's own
+            self.rejected["not_its_own"] += 1
             return
         v = self.vehicles.get(msg.vehicle)
         if v is None:
@@ -159,12 +182,19 @@ class PlannerServer:
         ch = self.channel or self.ideal
         ch.submit(Message(REPORT, msg.vehicle, msg.axis, len(data), msg.report, now))
 
+    def _refuse(self, reason: str, sender: tuple[str, int] | None, detail: str) -> None:
+        if not self.rejected[reason]:
+            log.warning("refused a frame from %s (%s): %s", sender, reason, detail)
+        self.rejected[reason] += 1
+
     def _delivered(self, msg: Message, now: float) -> None:
         v = self.vehicles[msg.vehicle]
         if msg.kind == REPORT:
             report = msg.payload
             plan = v.planner.plan(msg.axis, report.t, np.asarray(report.x), report.reason)
-            frame = self.codec.pack(PlanMessage(msg.vehicle, msg.axis, plan))
+            codec = self.codec(msg.vehicle)
+            assert codec is not None  # its report was accepted with it
+            frame = codec.pack(PlanMessage(msg.vehicle, msg.axis, plan))
             reply = Message(PLAN, msg.vehicle, msg.axis, len(frame), frame, now)
             (self.channel or self.ideal).submit(reply)
         elif not self.transport.write_to(msg.payload, v.address):
@@ -221,6 +251,19 @@ class PlannerServer:
         for f, _ in self._files.values():
             f.close()
         self.transport.close()
+
+
+#: MAVLink 2's start-of-frame byte, and where its header holds the sender's system id.
+MAVLINK2_MAGIC = 0xFD
+SYSTEM_ID_OFFSET = 5
+
+
+def sender_system(frame: bytes) -> int | None:
+    """The system id a MAVLink 2 frame's header names (unverified: the key it selects does the
+    verifying), None if it is no MAVLink 2 frame."""
+    if len(frame) <= SYSTEM_ID_OFFSET or frame[0] != MAVLINK2_MAGIC:
+        return None
+    return frame[SYSTEM_ID_OFFSET]
 
 
 def _cpu_s() -> float:

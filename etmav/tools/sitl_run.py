@@ -209,12 +209,20 @@ def _planner_command(config: Path, out: Path, opts: SitlOptions) -> list[str]:
 
 @dataclass(frozen=True)
 class SigningFiles:
-    """The key files of a signed run: each vehicle's own (``OUT/NAME.key``, for its simulated
-    autopilot and its daemon) and the shared secret they are derived from (the planner's, for
-    the plan link); no vehicle's key opens another vehicle's link."""
+    """The key files of a signed run: each vehicle's own autopilot-link key (``OUT/NAME.key``,
+    for its simulated autopilot and its daemon) and plan-link key (``OUT/NAME.plan.key``, for
+    its daemon and the planner), both derived from the secret (``secret``, which no process of
+    the run is given); no key opens another vehicle's link, nor another role's."""
 
     vehicles: list[str]
+    plans: list[str]
+    names: list[str]
     secret: str
+
+    def planner_args(self) -> list[str]:
+        """The planner's ``--plan-key NAME=FILE`` of every vehicle."""
+        return _key_args([f"{n}={p}" for n, p in zip(self.names, self.plans, strict=True)],
+                         "--plan-key")  # fmt: skip
 
 
 def _signing_keys(scenario: Scenario, out: Path, opts: SitlOptions) -> SigningFiles | None:
@@ -231,9 +239,12 @@ def _signing_keys(scenario: Scenario, out: Path, opts: SitlOptions) -> SigningFi
         secret_path = str(out / "signing.key")
         secret = write_key(secret_path)
     paths = [out / f"{v.name}.key" for v in scenario.vehicles]
-    for v, path in zip(scenario.vehicles, paths, strict=True):
+    plans = [out / f"{v.name}.plan.key" for v in scenario.vehicles]
+    for v, path, plan in zip(scenario.vehicles, paths, plans, strict=True):
         write_key(path, derive_key(secret, v.name))
-    return SigningFiles([str(p) for p in paths], secret_path)
+        write_key(plan, derive_key(secret, v.name, role="plan"))
+    names = [v.name for v in scenario.vehicles]
+    return SigningFiles([str(p) for p in paths], [str(p) for p in plans], names, secret_path)
 
 
 def _key_args(keys: list[str], option: str = "--signing-key") -> list[str]:
@@ -297,12 +308,13 @@ def _start_children(
     the simulator's vehicles report ``run_uid`` and the daemons fly only those."""
     config = out / "scenario.yaml"
     keys = [] if signed is None else signed.vehicles
-    secret = [] if signed is None else [signed.secret]
+    plans = [] if signed is None else signed.plans
     if opts.planner_process:  # first: the daemons' first reports find it listening
         r, w = os.pipe()
         children.start(
             "planner",
-            _planner_command(config, out, opts) + ["--ready-fd", str(w), *_key_args(secret)],
+            _planner_command(config, out, opts)
+            + ["--ready-fd", str(w), *([] if signed is None else signed.planner_args())],
             pass_fds=(w,),
         )
         os.close(w)
@@ -313,8 +325,8 @@ def _start_children(
         cmd = _daemon_command(v, i, config, out, opts, scenario.seed) + ["--ready-fd", str(w)]
         cmd += _key_args(keys[i : i + 1])
         cmd += ["--autopilot-uid", f"{autopilot_uid(run_uid, i + 1):x}"]
-        if opts.planner_process:  # the plan link: the planner's key, not the vehicle's
-            cmd += _key_args(secret, "--plan-signing-key")
+        if opts.planner_process:  # the plan link: its own key, not the autopilot link's
+            cmd += _key_args(plans[i : i + 1], "--plan-signing-key")
         children.start(v.name, cmd, pass_fds=(w,))
         os.close(w)
         ready.append(r)
