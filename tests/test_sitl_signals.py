@@ -1,6 +1,8 @@
-"""A run owns its processes: SIGINT, SIGTERM or SIGHUP to `etmav sitl` in the middle of a flight
-stops every process of the run (checked in the process table, by the run's process group),
-exits 4 as documented and writes a summary.json that says what happened."""
+"""A run owns its processes: SIGINT, SIGTERM or SIGHUP to `etmav sitl` at any moment (its directory
+just claimed, its daemons starting, a vehicle taking off, in the middle of a flight, drawing the
+figures after it) stops every process of the run (checked in the process table, by the run's
+process group), exits 4 as documented and writes a summary.json that says what happened; before
+the command has begun, exit 4 and one line."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -83,6 +86,95 @@ def test_a_stop_signal_leaves_no_process_and_a_summary(
     assert summary["interrupted"] == sig.name and summary["ok"] is False
     assert [v["exit_code"] for v in summary["vehicles"]] == [4, 4]  # each daemon's own verdict
     assert not list(out.glob(".*.tmp")) and not list(out.glob("*.tmp"))
+
+
+def _manifest(out: Path) -> bool:
+    return (out / ".etmav-run.json").exists()
+
+
+def _daemons_starting(out: Path) -> bool:
+    return (out / "left.log").exists() and _phase(out / "left.progress.json") is None
+
+
+def _before_flying(out: Path) -> bool:
+    return _phase(out / "left.progress.json") in ("prestream", "arming", "engaging", "launch")
+
+
+def _plotting(out: Path) -> bool:
+    return (out / "summary.json").exists() and not (out / "errors.png").exists()
+
+
+MOMENTS: dict[str, Callable[[Path], bool]] = {
+    "claimed": _manifest,
+    "daemons_starting": _daemons_starting,
+    "before_flying": _before_flying,
+    "plotting": _plotting,
+}
+
+
+@pytest.mark.parametrize(
+    ("moment", "sig"),
+    [
+        ("claimed", signal.SIGHUP),
+        ("daemons_starting", signal.SIGINT),
+        ("before_flying", signal.SIGTERM),
+        ("plotting", signal.SIGINT),
+    ],
+)
+def test_a_stop_signal_at_any_moment_leaves_no_process_and_says_where(
+    moment: str, sig: signal.Signals, tmp_path: Path, port_offset: int
+) -> None:
+    out = tmp_path / "out"
+    cmd = python_module("etmav", "sitl", "--out", str(out), "--speed", "2", "--seed", "3")
+    cmd += ["--port-offset", str(port_offset)]
+    run = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    reached = MOMENTS[moment]
+    try:
+        wait_for(lambda: reached(out) or run.poll() is not None, 120.0, moment, poll_s=0.002)
+        assert run.poll() is None, (moment, run.communicate())
+        run.send_signal(sig)
+        code = run.wait(30.0)
+        wait_for(lambda: not _group(run.pid), 5.0, "every process of the run gone")
+    finally:
+        if run.poll() is None or _group(run.pid):
+            os.killpg(run.pid, signal.SIGKILL)
+        stdout, stderr = run.communicate()
+    assert code == 4, (code, stdout, stderr)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] == sig.name and summary["ok"] is False, summary
+    said = stdout.decode()
+    assert f"interrupted by {sig.name}" in said, said
+    if moment == "plotting":  # flown to the end: each daemon's own verdict kept
+        assert "after the flight" in said and len(summary["vehicles"]) == 2
+    elif summary.get("flown") is False:  # before a child started
+        assert summary["vehicles"] == [] and "nothing was flown" in said
+    else:  # each daemon stopped itself (exit 4), or was stopped by the run before it flew
+        for v in summary["vehicles"]:
+            kinds = [f["kind"] for f in v["failsafes"]]
+            assert v["exit_code"] == 4 or kinds == ["not_flown"], v
+            assert not v["docked"]
+    assert not list(out.glob(".*.tmp")) and not list(out.glob("*.tmp"))
+    assert json.loads((out / ".etmav-run.json").read_text())["complete"] is True  # sealed
+
+
+def test_a_signal_before_the_command_began_exits_4_with_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from etmav.tools import cli
+
+    def parser_then_signal(argv: Any) -> Any:
+        os.kill(os.getpid(), signal.SIGTERM)  # while the command is being looked up
+        raise AssertionError("the signal was not taken")
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(cli, "build_parser", parser_then_signal)
+    assert cli.main(["sitl"]) == 4
+    assert capsys.readouterr().err == (
+        "etmav: interrupted by SIGTERM before it began: nothing started\n"
+    )
+    assert signal.getsignal(signal.SIGTERM) == before  # the process's own handler back
 
 
 def test_sys_executable_is_this_interpreter() -> None:  # the children run what the tests run

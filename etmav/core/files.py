@@ -33,7 +33,9 @@ def write_text_atomic(path: str | Path, text: str) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except OSError as exc:
+    except BaseException as exc:  # a full disk, or a signal's exception mid-write: no leftover
         with contextlib.suppress(OSError):
             tmp.unlink()
-        raise FileWriteError(path, exc) from exc
+        if isinstance(exc, OSError):
+            raise FileWriteError(path, exc) from exc
+        raise

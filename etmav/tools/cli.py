@@ -2,7 +2,10 @@
 
 ``configure(parser: argparse.ArgumentParser) -> None`` and ``run(args: argparse.Namespace) -> int``,
 
-so this file only dispatches. Exit codes: 0 success, 1 failure of the job, 2 bad usage or config.
+so this file only dispatches. Exit codes: 0 success, 1 failure of the job, 2 bad usage or config,
+4 interrupted (SIGINT, SIGTERM, SIGHUP): a command that starts processes or writes files takes the
+signals itself (and says what it stopped); before it does, from the first moment of the process,
+a signal ends it at once with exit 4 and one line, nothing started yet.
 """
 
 from __future__ import annotations
@@ -10,8 +13,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from typing import Any
 
 from etmav import __version__
 from etmav.core.errors import ConfigError, EtmavError
@@ -99,13 +105,52 @@ def _command(argv: Sequence[str] | None) -> str | None:
     return first if first in _COMMANDS else None
 
 
+#: The documented exit code of a run a stop signal ended (etmav.core.exits.EXIT_INTERRUPTED; not
+#: imported: this module stays light until the command is known).
+EXIT_INTERRUPTED = 4
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class _Interrupted(BaseException):  # noqa: N818 - a stop request before the command took over
+    def __init__(self, signum: int) -> None:
+        self.name = signal.Signals(signum).name
+        super().__init__(self.name)
+
+
+def _early(signum: int, _frame: Any) -> None:
+    raise _Interrupted(signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    if threading.current_thread() is not threading.main_thread():
+        return _main(argv, [])
+    before = {s: signal.signal(s, _early) for s in STOP_SIGNALS}
+    began: list[str] = []
+    try:
+        return _main(argv, began)
+    except _Interrupted as exc:
+        if began:  # a command that does not take the signals itself
+            print(f"etmav {began[0]}: interrupted by {exc.name}", file=sys.stderr)
+        else:
+            print(
+                f"etmav: interrupted by {exc.name} before it began: nothing started",
+                file=sys.stderr,
+            )
+        return EXIT_INTERRUPTED
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+
+
+def _main(argv: Sequence[str] | None, began: list[str]) -> int:
+    """The command ``argv`` names, run (``began`` gets its name as it starts)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
+    began.append(args.command)
     try:
         return int(args._module.run(args) or 0)
     except ConfigError as exc:

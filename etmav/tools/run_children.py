@@ -36,6 +36,11 @@ class RunInterrupted(Exception):  # noqa: N818 - a stop request, not an error
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
+#: The signals taken by the innermost :func:`stop_signals` block (its "once": one is raised, or
+#: taken while held, and every later one is ignored).
+_TAKEN: list[list[str]] = []
+
+
 @contextlib.contextmanager
 def stop_signals() -> Iterator[None]:
     """SIGINT, SIGTERM and SIGHUP become :class:`RunInterrupted`, once (a second signal while
@@ -44,19 +49,61 @@ def stop_signals() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    raised: list[int] = []
+    taken: list[str] = []
 
     def handler(signum: int, _frame: Any) -> None:
-        if not raised:
-            raised.append(signum)
-            raise RunInterrupted(signal.Signals(signum).name)
+        if not taken:
+            taken.append(signal.Signals(signum).name)
+            raise RunInterrupted(taken[0])
 
     before = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    _TAKEN.append(taken)
     try:
         yield
     finally:
+        _TAKEN.pop()
         for s, h in before.items():
             signal.signal(s, h)
+
+
+class Held:
+    """What :func:`held_signals` took: the first stop signal that arrived while held, if any."""
+
+    signal_name: str | None = None
+
+    def raise_if_taken(self) -> None:
+        """:class:`RunInterrupted` now, if a signal was taken while held."""
+        if self.signal_name is not None:
+            raise RunInterrupted(self.signal_name)
+
+
+@contextlib.contextmanager
+def held_signals() -> Iterator[Held]:
+    """The stop signals held back for the block (stopping the children, writing the summary must
+    not be cut short); one that arrived meanwhile is taken, not delivered, and named in the
+    :class:`Held` yielded, and counts as :func:`stop_signals`' one (a later one is ignored)."""
+    held = Held()
+    if threading.current_thread() is not threading.main_thread():
+        yield held
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield held
+    finally:
+        while (info := signal.sigtimedwait(STOP_SIGNALS, 0)) is not None:
+            name = signal.Signals(info.si_signo).name
+            taken = _TAKEN[-1] if _TAKEN else []
+            if not taken:  # the first of the run: it counts; any other was already answered
+                taken.append(name)
+                held.signal_name = name
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+def _child_start() -> None:
+    """In the child before its exec: it dies with the run, and takes the stop signals again
+    (the mask a fork inherits is the parent's, which holds them over the fork)."""
+    die_with_parent()
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
 
 
 class Children:
@@ -74,14 +121,18 @@ class Children:
     def start(self, name: str, cmd: list[str], pass_fds: tuple[int, ...] = ()) -> None:
         log = open(self.out / f"{name}.log", "wb")  # noqa: SIM115 - closed in stop_all
         self._logs.append(log)
-        self.procs[name] = subprocess.Popen(
-            cmd,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=self.env,
-            pass_fds=pass_fds,
-            preexec_fn=die_with_parent,  # noqa: PLW1509 - no thread holds a lock here yet
-        )
+        # the stop signals held over the fork: one that came while Python ran its at-fork
+        # callbacks was swallowed there ("Exception ignored"), and the run flew on (measured)
+        with held_signals() as held:
+            self.procs[name] = subprocess.Popen(
+                cmd,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=self.env,
+                pass_fds=pass_fds,
+                preexec_fn=_child_start,  # noqa: PLW1509 - no thread holds a lock here yet
+            )
+        held.raise_if_taken()  # now: the child is known, and is stopped with the rest
 
     def wait(self, name: str, timeout_s: float) -> int:
         """The exit code; a child still running after ``timeout_s`` is stopped (SIGTERM: a

@@ -60,7 +60,7 @@ from etmav.core.files import write_text_atomic
 from etmav.core.scenario import Scenario, read_scenario, with_world
 from etmav.tools import run_dir
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
-from etmav.tools.run_children import RunInterrupted, stop_signals
+from etmav.tools.run_children import RunInterrupted, held_signals, stop_signals
 from etmav.tools.sitl_run import SitlOptions, fly_scenario
 from etmav.tools.sitl_serial import SerialOptions, configure_serial, fly_serial, serial_options
 
@@ -221,15 +221,35 @@ def _read_options(
 
 
 def run(args: argparse.Namespace) -> int:
-    source = resolve(args.config)
-    scenario, opts, line = _read_options(args, read_scenario(source.reader()))
+    """The run, under SIGINT, SIGTERM and SIGHUP from its first moment to its last: every child
+    stopped, exit 4, and once the run has its directory a summary.json that says where the
+    signal came (:func:`_run_in`); the directory claimed and sealed whole (the signal held)."""
     out = Path(args.out)
-    started = clock.wall_time()
-    run_dir.claim(out, "etmav sitl", started)  # an earlier run's files only, or refused
-    try:
-        return _run_in(args, scenario, opts, line, source.text, out, started)
-    finally:
-        run_dir.seal(out, "etmav sitl", started)
+    claimed = False
+    with stop_signals():
+        try:
+            source = resolve(args.config)
+            scenario, opts, line = _read_options(args, read_scenario(source.reader()))
+            started = clock.wall_time()
+            with held_signals() as held:
+                run_dir.claim(out, "etmav sitl", started)  # an earlier run's files only, or refused
+                claimed = True
+            held.raise_if_taken()
+            return _run_in(args, scenario, opts, line, source.text, out, started)
+        except RunInterrupted as exc:  # before any child was started
+            if not claimed:
+                print(f"interrupted by {exc.signal_name} before the run began: nothing written")
+                return EXIT_INTERRUPTED
+            print(f"interrupted by {exc.signal_name} before the flight started: nothing was flown")
+            summary = {"ok": False, "interrupted": exc.signal_name, "flown": False, "vehicles": []}
+            write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+            return EXIT_INTERRUPTED
+        finally:
+            if claimed:
+                with (
+                    held_signals()
+                ):  # the manifest whole; the run is over, a signal changes nothing
+                    run_dir.seal(out, "etmav sitl", started)
 
 
 def _run_in(
@@ -241,21 +261,40 @@ def _run_in(
     out: Path,
     started: float,
 ) -> int:
+    """Fly, then write the summary, the figures and the report. A stop signal during the flight
+    stops it (the summary says so); one after it (the figures) ends the run there, and the
+    summary, written again, says so too."""
     wall = clock.MonotonicClock()
-    try:
-        with stop_signals():  # SIGINT, SIGTERM, SIGHUP: every child stopped, the summary written
-            if line is None:
-                summary = fly_scenario(scenario, out, opts, text)
-            else:
-                summary = fly_serial(scenario, out, opts, line, text)
-    except RunInterrupted as exc:  # before any child was started: a summary that says so
-        print(f"interrupted by {exc.signal_name} before the flight started: nothing was flown")
-        summary = {"ok": False, "interrupted": exc.signal_name, "flown": False, "vehicles": []}
-        write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
-        return EXIT_INTERRUPTED
+    if line is None:
+        summary = fly_scenario(scenario, out, opts, text)
+    else:
+        summary = fly_serial(scenario, out, opts, line, text)
     summary["wall_s"] = wall.wall()
+    try:
+        return _report(args, summary, out, started, opts)
+    except RunInterrupted as exc:  # the first signal of the run, after the flight
+        summary["interrupted"] = exc.signal_name
+        summary["ok"] = False
+        with held_signals():
+            write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+        print(
+            f"interrupted by {exc.signal_name} after the flight: every process of the run stopped"
+        )
+        return EXIT_INTERRUPTED
+
+
+def _report(
+    args: argparse.Namespace,
+    summary: dict[str, Any],
+    out: Path,
+    started: float,
+    opts: SitlOptions,
+) -> int:
+    """The summary and ``--json`` written, the figures drawn, a line per vehicle; the exit code."""
     doc = json.dumps(summary, indent=1) + "\n"
-    write_text_atomic(out / "summary.json", doc)
+    with held_signals() as held:
+        write_text_atomic(out / "summary.json", doc)
+    held.raise_if_taken()
     if args.json:
         try:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -266,7 +305,8 @@ def _run_in(
         print(f"etmav sitl: error: the simulator stopped: {summary['simulator_failed']}")
         print(f"wrote into {out}: {', '.join(run_dir.written_since(out, started))}")
         return 1
-    if not args.no_plots:
+    flown = any((out / f"{v['name']}_trace.csv").exists() for v in summary["vehicles"])
+    if not args.no_plots and flown:  # (a run stopped before any flight has nothing to draw)
         from etmav.tools.sitl_plots import plot_run  # matplotlib only when figures are asked for
 
         plot_run(out, summary["vehicles"])

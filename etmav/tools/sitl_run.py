@@ -32,6 +32,7 @@ from etmav.tools.run_children import (
     Children,
     RunInterrupted,
     check_ports_free,
+    held_signals,
     last_line,
     wait_ready,
 )
@@ -283,10 +284,13 @@ def fly_scenario(
     else:
         interrupted = None
     finally:
-        children.stop_all()  # the planner with the rest: it writes its accounting on SIGTERM
-    children.collect(codes, names)
-    summary = summarise(scenario, out, opts, codes, world)
-    summary["interrupted"] = interrupted
+        with held_signals() as held:  # a signal now: the stopping goes on, and it is told
+            children.stop_all()  # the planner with the rest: it writes its accounting on SIGTERM
+    with held_signals() as later:
+        children.collect(codes, names)
+        interrupted = interrupted or held.signal_name or later.signal_name
+        summary = summarise(scenario, out, opts, codes, world, interrupted)
+    summary["interrupted"] = interrupted or later.signal_name
     summary["run_uid"] = f"{run_uid:014x}"
     summary["simulator_failed"] = last_line(out / "sim.log") if sim_ended else None
     if sim_ended:
@@ -357,9 +361,12 @@ def summarise(
     opts: SitlOptions,
     codes: dict[str, int | None],
     world: dict[str, Any] | None = None,
+    interrupted: str | None = None,
 ) -> dict[str, Any]:
-    """``world``: the simulated world flown (:func:`sim.config.world_record`)."""
-    vehicles = [_vehicle_entry(v, out, codes.get(v.name)) for v in scenario.vehicles]
+    """``world``: the simulated world flown (:func:`sim.config.world_record`); ``interrupted``:
+    the stop signal that ended the run (a daemon without a result then did not die: the run
+    stopped it before it flew)."""
+    vehicles = [_vehicle_entry(v, out, codes.get(v.name), interrupted) for v in scenario.vehicles]
     planner = _planner_accounting(out) if opts.planner_process else None
     for e in vehicles:
         e["links"] = _vehicle_links(e, planner)
@@ -439,12 +446,16 @@ def _run_links(vehicles: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
     }
 
 
-def _vehicle_entry(v: VehicleSpec, out: Path, code: int | None) -> dict[str, Any]:
+def _vehicle_entry(
+    v: VehicleSpec, out: Path, code: int | None, interrupted: str | None = None
+) -> dict[str, Any]:
     path = out / f"{v.name}.json"
     if path.exists():
         res = json.loads(path.read_text())
     else:
         died = {"t": None, "kind": "daemon_died", "detail": f"{v.name}.log"}
+        if interrupted is not None:  # the run stopped it before it had a flight to tell
+            died = {"t": None, "kind": "not_flown", "detail": f"stopped by the run's {interrupted}"}
         res = {"name": v.name, "target_ned_m": list(v.target_ned_m), "failsafes": [died]}
         res |= {"events": [], "setpoints_sent": 0}
     # the per-vehicle result names units (target_ned_m); summary.json keeps the issue's keys

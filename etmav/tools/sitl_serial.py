@@ -29,7 +29,7 @@ from etmav.core.child import python_module
 from etmav.core.errors import EtmavError, ParameterError, check_number
 from etmav.core.files import write_text_atomic
 from etmav.core.scenario import Scenario
-from etmav.tools.run_children import Children, RunInterrupted
+from etmav.tools.run_children import Children, RunInterrupted, held_signals
 from etmav.tools.sitl_run import (
     FLIGHT_MARGIN_S,
     READY_TIMEOUT_S,
@@ -121,12 +121,15 @@ def fly_serial(
     else:
         interrupted = None
     finally:
-        children.stop_all()
-        reports = _read_reports(sim.stdout) if sim is not None else {}
-        sim_log.close()
-    children.collect(codes, [v.name for v in scenario.vehicles])
-    summary = summarise(scenario, out, opts, codes, world)
-    summary["interrupted"] = interrupted
+        with held_signals() as held:  # a signal now: the stopping goes on, and it is told
+            children.stop_all()
+            reports = _read_reports(sim.stdout) if sim is not None else {}
+            sim_log.close()
+    with held_signals() as later:
+        children.collect(codes, [v.name for v in scenario.vehicles])
+        interrupted = interrupted or held.signal_name or later.signal_name
+        summary = summarise(scenario, out, opts, codes, world, interrupted)
+    summary["interrupted"] = interrupted or later.signal_name
     summary["serial"] = {"baud": line.baud, "corrupt": line.corrupt, "lines": {}}
     for i, v in enumerate(scenario.vehicles):
         summary["serial"]["lines"][v.name] = reports.get(i + 1)
