@@ -41,3 +41,18 @@ def test_a_directory_that_is_not_there_is_named(tmp_path: Path) -> None:
     p = tmp_path / "missing" / "left.json"
     with pytest.raises(FileWriteError, match=f"cannot write {p}: No such file or directory"):
         write_text_atomic(p, "x")
+
+
+def test_a_space_reserve_holds_its_blocks_until_released(tmp_path: Path) -> None:
+    from etmav.core.files import SpaceReserve
+
+    r = SpaceReserve(tmp_path, "left", 64 * 1024)
+    assert r.take() and r.held
+    st = r.path.stat()
+    assert r.path.name == ".left.reserve" and st.st_size == 64 * 1024
+    assert st.st_blocks * 512 >= 64 * 1024  # allocated, not a sparse file
+    r.release()
+    assert not r.path.exists() and not r.held
+    r.release()  # twice: nothing
+    nowhere = SpaceReserve(tmp_path / "missing", "left", 1024)
+    assert not nowhere.take() and not nowhere.held  # no room (here: no folder): goes without

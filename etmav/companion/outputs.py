@@ -4,8 +4,10 @@
 :data:`~etmav.companion.recorder.TRACE_COLUMNS`),
 ``NAME_events.csv`` (one row per event), ``NAME_latency.csv`` (telemetry-to-setpoint seconds)
 are appended as rows come and flushed every :meth:`OutputsWriter.flush`; ``NAME.json`` (the
-:class:`~etmav.companion.recorder.FlightResult`) is written at the end. A killed daemon loses at
-most the rows since the last flush.
+:class:`~etmav.companion.recorder.FlightResult`) is written at the end, into space kept free for it
+from the start (``.NAME.reserve``, :class:`~etmav.core.files.SpaceReserve`): a disk that the tlog
+and the trace fill still takes the result. A killed daemon loses at most the rows since the last
+flush.
 
 The rows are formatted into memory on the caller's thread; the files are written on a file
 thread (:class:`~etmav.core.file_worker.FileWorker`), so that a stalling disk never holds up the
@@ -26,10 +28,13 @@ from typing import Any, TextIO
 from etmav.companion.recorder import EVENT_COLUMNS, TRACE_COLUMNS, FlightResult
 from etmav.core import file_worker
 from etmav.core.file_worker import FileWorker
-from etmav.core.files import write_text_atomic
+from etmav.core.files import SpaceReserve, write_text_atomic
 
 #: The phases in which a flight is in progress: a daemon started again joins it.
 IN_PROGRESS = ("takeoff", "launch", "flying", "waiting")
+#: The space kept free for the result (``NAME.json`` is 6 kB for a docking, a long flight's
+#: events make it larger) and the last progress file.
+RESULT_RESERVE_BYTES = 128 * 1024
 
 
 class OutputsWriter:
@@ -50,6 +55,9 @@ class OutputsWriter:
         self._worker = files if files is not None else file_worker.shared()
         #: each file, and the rows formatted for it since the last flush
         self._files: list[tuple[TextIO, io.StringIO]] = []
+        #: the space kept for the result (taken first: the files below fill the disk later)
+        self.reserve = SpaceReserve(self.dir, name, RESULT_RESERVE_BYTES)
+        self.reserve.take()
         self._trace = csv.writer(self._open("trace.csv", TRACE_COLUMNS))
         self._events = csv.writer(self._open("events.csv", EVENT_COLUMNS))
         self._latency = self._open("latency.csv", ("telemetry_to_setpoint_s",))
@@ -92,7 +100,16 @@ class OutputsWriter:
         self._worker.wait()
 
     def write_result(self, result: FlightResult) -> None:
-        self._write_json(self.dir / f"{self.name}.json", result.as_json())
+        """The flight's result (``NAME.json``), in the space kept for it (:attr:`reserve`: a
+        full disk still takes the result the flight ends with), with the number of the
+        process's file writes that failed (``file_write_errors``: its tlog, trace or log is
+        incomplete)."""
+        self.flush()
+        self._worker.wait()  # every row handed over is written, or its failure counted
+        doc = {**result.as_json(), "file_write_errors": self._worker.errors}
+        text = json.dumps(doc, indent=1) + "\n"
+        path = self.dir / f"{self.name}.json"
+        self._worker.submit(functools.partial(_release_then_replace, self.reserve, path, text))
 
     def write_progress(
         self,
@@ -147,11 +164,13 @@ class OutputsWriter:
         self._worker.submit(functools.partial(_replace, path, json.dumps(obj, indent=1) + "\n"))
 
     def close(self) -> None:
-        """The rows still in memory written, the files closed: waits for the file thread."""
+        """The rows still in memory written, the files closed, the reserve given back: waits for
+        the file thread."""
         self.flush()
         for f, _ in self._files:
             self._worker.submit(f.close)
         self._files.clear()
+        self._worker.submit(self.reserve.release)
         self._worker.wait()
 
 
@@ -162,6 +181,11 @@ def _append(f: TextIO, text: str) -> None:
 
 def _replace(path: Path, text: str) -> None:
     write_text_atomic(path, text)  # a reader never sees half a file
+
+
+def _release_then_replace(reserve: SpaceReserve, path: Path, text: str) -> None:
+    reserve.release()
+    write_text_atomic(path, text)
 
 
 def _known(x: float | None) -> float | None:

@@ -39,3 +39,40 @@ def write_text_atomic(path: str | Path, text: str) -> None:
         if isinstance(exc, OSError):
             raise FileWriteError(path, exc) from exc
         raise
+
+
+#: A reserve's file name in its directory: ``.NAME.reserve`` (a run's own, whatever it left).
+RESERVE_SUFFIX = ".reserve"
+
+
+class SpaceReserve:
+    """Space kept free on a disk for the files a run writes last (its summary, a flight's
+    result): a file of ``nbytes`` allocated at the start (``.NAME.reserve`` in ``directory``)
+    and removed just before they are written, so that a disk the run's logs and traces filled
+    still takes them. Best effort: a disk too full for the reserve at the start goes without
+    (:meth:`take` says False)."""
+
+    def __init__(self, directory: str | Path, name: str, nbytes: int) -> None:
+        self.path = Path(directory) / f".{name}{RESERVE_SUFFIX}"
+        self.nbytes = int(nbytes)
+        self.held = False
+
+    def take(self) -> bool:
+        """Allocate the reserve (its blocks, not a sparse file); False if the disk had no room."""
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            try:
+                os.posix_fallocate(fd, 0, self.nbytes)
+            finally:
+                os.close(fd)
+        except OSError:
+            self.release()
+            return False
+        self.held = True
+        return True
+
+    def release(self) -> None:
+        """Give the space back (nothing if it was never taken)."""
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+        self.held = False

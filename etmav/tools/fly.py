@@ -31,6 +31,7 @@ armed, no mode commanded).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import gc
 import json
@@ -474,5 +475,10 @@ def fly(daemon: Daemon, *, log_format: str = "text") -> int:
         tell(f"etmav fly ({daemon.link.url}): {daemon.flight.message}", log_format)
     if code == EXIT_PREFLIGHT:
         tell(daemon.checklist().text(), log_format)
-    print(json.dumps(finite_json(brief)))  # NaN (no final state) becomes null: valid JSON
+    try:
+        print(json.dumps(finite_json(brief)), flush=True)  # NaN (no final state): null
+    except OSError as exc:  # stdout on a full disk (etmav sitl's NAME.log): the verdict stands
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - not flushed again at exit (status 120)
+        with contextlib.suppress(OSError):  # stderr may be on the same disk
+            tell(f"etmav fly: the brief was not written: {exc.strerror or exc}", log_format)
     return code

@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +57,7 @@ from etmav.core.exits import (
     EXIT_OUT_OF_TOLERANCE,
     EXIT_PREFLIGHT,
 )
-from etmav.core.files import write_text_atomic
+from etmav.core.files import FileWriteError, SpaceReserve, write_text_atomic
 from etmav.core.scenario import Scenario, read_scenario, with_world
 from etmav.tools import run_dir
 from etmav.tools.planner import CHANNEL_OPTIONS, channel_config, configure_channel
@@ -226,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
     signal came (:func:`_run_in`); the directory claimed and sealed whole (the signal held)."""
     out = Path(args.out)
     claimed = False
+    reserve = SpaceReserve(out, "summary", SUMMARY_RESERVE_BYTES)
     with stop_signals():
         try:
             source = resolve(args.config)
@@ -234,8 +236,9 @@ def run(args: argparse.Namespace) -> int:
             with held_signals() as held:
                 run_dir.claim(out, "etmav sitl", started)  # an earlier run's files only, or refused
                 claimed = True
+                reserve.take()  # the summary's and the manifest's room, whatever fills the disk
             held.raise_if_taken()
-            return _run_in(args, scenario, opts, line, source.text, out, started)
+            return _run_in(args, scenario, opts, line, source.text, out, started, reserve)
         except RunInterrupted as exc:  # before any child was started
             if not claimed:
                 print(f"interrupted by {exc.signal_name} before the run began: nothing written")
@@ -245,11 +248,25 @@ def run(args: argparse.Namespace) -> int:
             write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
             return EXIT_INTERRUPTED
         finally:
+            reserve.release()
             if claimed:
-                with (
-                    held_signals()
-                ):  # the manifest whole; the run is over, a signal changes nothing
-                    run_dir.seal(out, "etmav sitl", started)
+                _seal(out, started)
+
+
+def _seal(out: Path, started: float) -> None:
+    """The run's manifest, whole (the run is over: a signal now changes nothing). Written while
+    an earlier error is on its way out (a full disk that lost the summary), its own failure is
+    told on a line of its own, not raised: the earlier one is the one to tell (the manifest
+    left says the run is unfinished, so a later run into ``out`` refuses the files rather than
+    removing them)."""
+    failing = sys.exc_info()[1] is not None
+    with held_signals():
+        try:
+            run_dir.seal(out, "etmav sitl", started)
+        except EtmavError as exc:
+            if not failing:
+                raise
+            print(f"etmav sitl: also: {exc}", file=sys.stderr)
 
 
 def _run_in(
@@ -260,6 +277,7 @@ def _run_in(
     text: str,
     out: Path,
     started: float,
+    reserve: SpaceReserve,
 ) -> int:
     """Fly, then write the summary, the figures and the report. A stop signal during the flight
     stops it (the summary says so); one after it (the figures) ends the run there, and the
@@ -271,7 +289,7 @@ def _run_in(
         summary = fly_serial(scenario, out, opts, line, text)
     summary["wall_s"] = wall.wall()
     try:
-        return _report(args, summary, out, started, opts)
+        return _report(args, summary, out, started, opts, reserve)
     except RunInterrupted as exc:  # the first signal of the run, after the flight
         summary["interrupted"] = exc.signal_name
         summary["ok"] = False
@@ -289,11 +307,18 @@ def _report(
     out: Path,
     started: float,
     opts: SitlOptions,
+    reserve: SpaceReserve,
 ) -> int:
-    """The summary and ``--json`` written, the figures drawn, a line per vehicle; the exit code."""
+    """The summary (into the room ``reserve`` kept for it) and ``--json`` written, the figures
+    drawn, a line per vehicle; the exit code."""
     doc = json.dumps(summary, indent=1) + "\n"
+    unwritten: FileWriteError | None = None  # told last: everything else is done first
     with held_signals() as held:
-        write_text_atomic(out / "summary.json", doc)
+        reserve.release()  # its room, kept till now
+        try:
+            write_text_atomic(out / "summary.json", doc)
+        except FileWriteError as exc:  # a full disk: the earlier file stays, or none
+            unwritten = exc
     held.raise_if_taken()
     if args.json:
         try:
@@ -301,23 +326,58 @@ def _report(
         except OSError as exc:
             raise EtmavError(f"cannot write --json {args.json}: {exc.strerror or exc}") from exc
         write_text_atomic(args.json, doc)
+    if unwritten is not None:
+        for v in summary["vehicles"]:  # what was flown, on the terminal at least
+            print(_line(v, opts.duration_s))
+        raise unwritten
     if summary.get("simulator_failed"):  # nothing was flown that this run can vouch for
         print(f"etmav sitl: error: the simulator stopped: {summary['simulator_failed']}")
         print(f"wrote into {out}: {', '.join(run_dir.written_since(out, started))}")
         return 1
-    flown = any((out / f"{v['name']}_trace.csv").exists() for v in summary["vehicles"])
-    if not args.no_plots and flown:  # (a run stopped before any flight has nothing to draw)
-        from etmav.tools.sitl_plots import plot_run  # matplotlib only when figures are asked for
-
-        plot_run(out, summary["vehicles"])
+    if not args.no_plots:
+        _figures(out, summary["vehicles"])
     for v in summary["vehicles"]:
         print(_line(v, opts.duration_s))
+    for text in incomplete_files(summary["vehicles"]):
+        print(text)
     names = ", ".join(run_dir.written_since(out, started))
     print(f"wall {summary['wall_s']:.1f} s; wrote into {out}: {names}")
     if summary.get("interrupted"):
         print(f"interrupted by {summary['interrupted']}: every process of the run stopped")
         return EXIT_INTERRUPTED
-    return exit_code([v["exit_code"] for v in summary["vehicles"]])
+    code = exit_code([v["exit_code"] for v in summary["vehicles"]])
+    if code == EXIT_OK and not summary["ok"]:  # a result lost: nothing this run can vouch for
+        return EXIT_FAILSAFE
+    return code
+
+
+#: The room kept for the summary and the manifest (16 kB for a pair; a fleet's grow with it).
+SUMMARY_RESERVE_BYTES = 128 * 1024
+
+
+def _figures(out: Path, vehicles: list[dict[str, Any]]) -> None:
+    """The run's figures (none for a run stopped before any flight: nothing to draw)."""
+    if not any((out / f"{v['name']}_trace.csv").exists() for v in vehicles):
+        return
+    from etmav.tools.sitl_plots import plot_run  # matplotlib only when figures are asked for
+
+    try:
+        plot_run(out, vehicles)
+    except OSError as exc:  # a full disk: the summary is written, the figures are not
+        print(f"etmav sitl: the figures were not written: {exc.strerror or exc}")
+
+
+def incomplete_files(vehicles: list[dict[str, Any]]) -> list[str]:
+    """A line for each daemon some of whose file writes failed (its result counts them)."""
+    out = []
+    for v in vehicles:
+        failed = (v.get("details") or {}).get("file_write_errors")
+        if failed:
+            out.append(
+                f"{v['name']}: {failed} file writes failed (a full disk? see {v['name']}.log): "
+                "its tlog, trace or events are incomplete"
+            )
+    return out
 
 
 def exit_code(codes: list[int | None]) -> int:

@@ -22,10 +22,20 @@ COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:
 
 
 def read_trace(path: str | Path) -> dict[str, np.ndarray]:
+    """A trace's columns; a row cut short (the disk filled up mid-row, the daemon was killed
+    mid-write) ends the trace there."""
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
-    header, data = rows[0], rows[1:]
-    arr = np.array([[float(x) for x in r] for r in data]) if data else np.zeros((0, len(header)))
+    header, data = (rows[0], rows[1:]) if rows else ([], [])
+    values: list[list[float]] = []
+    for r in data:
+        try:
+            if len(r) != len(header):
+                break
+            values.append([float(x) for x in r])
+        except ValueError:
+            break
+    arr = np.array(values) if values else np.zeros((0, len(header)))
     return {name: arr[:, i] for i, name in enumerate(header)}
 
 
@@ -47,7 +57,8 @@ def plot_run(
     out_dir: str | Path | None = None,
     module_every_s: float = 1.0,
 ) -> list[Path]:
-    """Write trajectories_3d.png, thrust.png and errors.png; return their paths."""
+    """Write trajectories_3d.png, thrust.png and errors.png; return their paths (none when no
+    vehicle's trace holds a row of the scenario)."""
     import matplotlib  # the plot extra: only when figures are asked for
 
     matplotlib.use("Agg")
@@ -63,6 +74,8 @@ def plot_run(
             full = read_trace(p)
             keep = full["t_s"] >= 0  # the scenario only (launch/take-off rows: negative times)
             traces[v["name"]] = {k: a[keep] for k, a in full.items()}
+    if not any(tr["t_s"].size for tr in traces.values()):
+        return []  # no scenario flown (stopped before, or none of its trace written)
     figures = {
         "trajectories_3d.png": _trajectories(plt, vehicles, traces, module_every_s),
         "thrust.png": _thrust(plt, vehicles, traces),
@@ -162,7 +175,7 @@ def _errors(plt: Any, vehicles: Sequence[dict[str, Any]], traces: Traces) -> Any
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for k, v in enumerate(vehicles):
         tr = traces.get(v["name"])
-        if tr is None:
+        if tr is None or not tr["t_s"].size:  # no trace, or none of the scenario written
             continue
         c = COLOURS[k % len(COLOURS)]
         for i, a in enumerate(AXES):

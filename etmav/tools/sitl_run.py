@@ -456,6 +456,9 @@ def _vehicle_entry(
         died = {"t": None, "kind": "daemon_died", "detail": f"{v.name}.log"}
         if interrupted is not None:  # the run stopped it before it had a flight to tell
             died = {"t": None, "kind": "not_flown", "detail": f"stopped by the run's {interrupted}"}
+        elif code == 0:  # it flew and ended well, and its result is lost: not docked, not vouched
+            lost = f"exit 0, but {v.name}.json was not written (a full disk? see {v.name}.log)"
+            died = {"t": None, "kind": "no_result", "detail": lost}
         res = {"name": v.name, "target_ned_m": list(v.target_ned_m), "failsafes": [died]}
         res |= {"events": [], "setpoints_sent": 0}
     # the per-vehicle result names units (target_ned_m); summary.json keeps the keys
