@@ -36,7 +36,7 @@ def one_flight(_: int) -> tuple[int, list[tuple[str, float, float]]]:
 
 
 def main() -> int:
-    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
+    exit_on_stop_signals()  # SIGINT, SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -102,7 +102,7 @@ def _child(cmd: list[str]) -> tuple[float, float, int, bytes]:
 
 
 def main() -> int:
-    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
+    exit_on_stop_signals()  # SIGINT, SIGTERM, SIGHUP: every process it started stopped, exit 4
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tlog", type=Path, help="the real tlog to repeat (default: fly one)")
     parser.add_argument("--mb", type=float, default=200.0, help="size of the big tlog (MB)")

@@ -203,8 +203,17 @@ def verdict(w: World, row: dict[str, Any]) -> str:  # noqa: PLR0911 - one return
     return ""
 
 
+def _seeds(text: str) -> tuple[int, int]:
+    """``--seeds FIRST:END`` (END not flown); a bad value ends the script with one line."""
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise SystemExit(f"--seeds: FIRST:END (END not flown), e.g. 1:6; got {text!r}") from None
+    return a, b
+
+
 def main() -> int:
-    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
+    exit_on_stop_signals()  # SIGINT, SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--set", default="all", help="the worlds: a set's name or all")
     ap.add_argument("--seeds", default="1:6", help="A:B, seeds A..B-1 (default 1:6)")
@@ -233,7 +242,7 @@ def main() -> int:
         help="the scenario flown in every world (default: configs/docking.yaml)",
     )
     args = ap.parse_args()
-    a, b = (int(x) for x in args.seeds.split(":"))
+    a, b = _seeds(args.seeds)
     if args.repeat < 1:
         raise SystemExit(f"--repeat: at least 1, got {args.repeat}")
     ws = [w for w in worlds(args.set) if args.only in w.name]

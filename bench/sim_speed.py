@@ -84,7 +84,7 @@ def measure(vehicles: int, processes: int, seconds: float, port_offset: int) -> 
 
 
 def main() -> int:
-    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
+    exit_on_stop_signals()  # SIGINT, SIGTERM, SIGHUP: every process it started stopped, exit 4
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

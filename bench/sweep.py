@@ -35,7 +35,7 @@ SERIAL_SAMPLE = 300
 
 
 def main() -> int:
-    exit_on_stop_signals()  # SIGTERM, SIGHUP: every process it started stopped, exit 4
+    exit_on_stop_signals()  # SIGINT, SIGTERM, SIGHUP: every process it started stopped, exit 4
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--points", type=int, default=10_000)
     parser.add_argument("--workers", type=int, default=2)

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -270,6 +271,19 @@ def test_a_stopped_comparison_stops_its_run_and_flies_no_other(tmp_path: Path) -
     (stopped,) = out.glob("runs/*/interrupted.json")
     assert json.loads(stopped.read_text())["interrupted"] == "SIGTERM"
     assert not list(out.glob("runs/*/summary.json"))
+
+
+def test_a_stopped_bench_script_stops_the_flight_it_waits_for(tmp_path: Path) -> None:
+    """A benchmark (bench/robustness.py, its flights waited for in a worker thread) stopped by
+    SIGTERM while a flight of it flies: the flight's processes and the script gone within 5 s,
+    exit 4 (the signal passed on to its ``etmav sitl``, which stops its own)."""
+    script = Path(__file__).resolve().parents[1] / "bench" / "robustness.py"
+    cmd = [sys.executable, str(script), "--set", "still", "--seeds", "1:2"]
+    cmd += ["--json", str(tmp_path / "rows.json")]
+    code, stdout = _terminated_while_flying(
+        cmd, lambda: list(Path(tempfile.gettempdir()).glob("etmav-robust-*/*/left.progress.json"))
+    )
+    assert code == 4, stdout
 
 
 def test_a_stopped_sitl_sweep_leaves_no_worker_and_no_flight(tmp_path: Path) -> None:

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import os
 import signal
 import sys
+from pathlib import Path
 
 #: prctl's option that asks the kernel for a signal when the parent dies (linux/prctl.h).
 PR_SET_PDEATHSIG = 1
@@ -30,13 +32,43 @@ def die_with_parent() -> None:
 
 
 def exit_on_stop_signals(code: int = 4) -> None:
-    """For a script that starts processes (the benchmarks): SIGTERM and SIGHUP end it as
-    Ctrl-C does, by an exception in its main thread, so that its ``finally`` blocks and
-    ``subprocess.run`` stop the children it started (each of which stops its own), then exit
-    ``code``."""
+    """For a script that starts processes (the benchmarks): SIGINT, SIGTERM and SIGHUP end it by
+    an exception in its main thread, so that its ``finally`` blocks run, and first pass SIGTERM
+    on to every child it started (each of which stops its own: an ``etmav sitl`` its daemons
+    and its simulator), so that a child waited for in a worker thread ends too rather than
+    flying on; then exit ``code``."""
+    stopping: list[int] = []
 
     def stop(signum: int, _frame: object) -> None:
+        if stopping:
+            return  # the children are told already; the exception is on its way
+        stopping.append(signum)
+        terminate_children()
         raise SystemExit(code)
 
-    for s in (signal.SIGTERM, signal.SIGHUP):
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(s, stop)
+
+
+def children_of(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (from /proc: Linux)."""
+    out = []
+    with contextlib.suppress(OSError):
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "
+            if fields[0] != "Z" and int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def terminate_children() -> None:
+    """SIGTERM to every child of this process (a child already gone is skipped)."""
+    for pid in children_of(os.getpid()):
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, signal.SIGTERM)
