@@ -91,6 +91,10 @@ class SpawnConfig:
     airborne: bool = False
     vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     accel_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: the vehicle's local frame (its LOCAL_POSITION_NED, its attitude) in the world: its origin
+    #: (None: ``home.local_origin``'s rule) and its north's heading (deg)
+    local_origin_ned_m: tuple[float, float, float] | None = None
+    local_yaw_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -434,7 +438,10 @@ def _spawn(r: Reader) -> SpawnConfig:
             if r.has(key):
                 raise r.error(key, "only an airborne spawn has a velocity or acceleration")
         vel = acc = (0.0, 0.0, 0.0)
-    return SpawnConfig(pos, yaw, airborne, vel, acc)  # type: ignore[arg-type]
+    frame = r.sub("local_frame", optional=True)
+    origin = frame.vector("origin_ned_m", 3) if frame.has("origin_ned_m") else None
+    local_yaw = frame.float("yaw_deg", 0.0, ge=-360.0, le=360.0)
+    return SpawnConfig(pos, yaw, airborne, vel, acc, origin, local_yaw)  # type: ignore[arg-type]
 
 
 def parse_param_override(text: str) -> tuple[str, float]:

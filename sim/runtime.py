@@ -83,6 +83,8 @@ class VehicleRuntime:
         values["MAV_SYS_ID"] = self.system_id
         self.params = ParamStore(values=values)
         origin = ground if cfg.local_origin == "vehicle" else (0.0, 0.0, 0.0)
+        if spawn.local_origin_ned_m is not None:
+            origin = spawn.local_origin_ned_m
         self.mission = MissionStore()
         self.commander = Commander(
             self.params,
@@ -111,6 +113,7 @@ class VehicleRuntime:
             signing=self.signing,
             uid=autopilot_uid(cfg.run_uid, self.system_id),
             estimator_accuracy_m=cfg.estimator.accuracies_m(cfg.noise),
+            local_yaw_deg=spawn.local_yaw_deg,
         )
         if spawn.airborne:
             st = self.vehicle.state

@@ -69,7 +69,10 @@ class VehicleParts:
         """``planner``: the in-process planner (None: ``plan_link`` is served elsewhere)."""
         link = plan_link or InProcessPlanLink()
         flight = FlightStateMachine(cfg, target, preflight_only=preflight_only)
-        pacer, tel = StreamPacer(cfg.setpoint_rate_hz), VehicleTelemetry(cfg, target.target_ned_m)
+        pacer, tel = (
+            StreamPacer(cfg.setpoint_rate_hz),
+            VehicleTelemetry(cfg, target.target_ned_m, target.frame),
+        )
         recorder, setpoints = Recorder(target, sink=outputs), SetpointCounters()
         stream = SetpointStream(tel, flight, executor, pacer, recorder, setpoints, target.name)
         return cls(

@@ -234,6 +234,8 @@ class Recorder:
         fields = {
             "name": tgt.name,
             "target_ned_m": list(tgt.target_ned_m),
+            # the autopilot's local frame in the scenario's (every position here is the latter's)
+            "local_frame": tgt.frame.as_json(),
             "final_position_error_m": self.final.get("position_error_m", math.nan),
             "final_speed_m_s": self.final.get("speed_m_s", math.nan),
             "final_t_s": self.final.get("t", math.nan),

@@ -38,6 +38,7 @@ from typing import NamedTuple
 from etmav.companion.plan_delay import Commitment
 from etmav.control.plan_eval import Reference
 from etmav.core.daemon_config import DaemonConfig
+from etmav.core.frames import IDENTITY, LocalFrame
 from etmav.mav import wire
 from etmav.vehicle.disturbance import NONE as NO_DISTURBANCE
 from etmav.vehicle.disturbance import Disturbance
@@ -105,8 +106,13 @@ class SetpointComposer:
     and the plan is taken at the time the setpoint acts; below ``MIN_DELAY_S`` nothing changes.
     """
 
-    def __init__(self, cfg: DaemonConfig, hover_thrust: float) -> None:
+    def __init__(
+        self, cfg: DaemonConfig, hover_thrust: float, frame: LocalFrame = IDENTITY
+    ) -> None:
+        """``frame``: the autopilot's local frame in the scenario's, into which an attitude
+        target is put (body rates and thrust are the body's in any frame)."""
         self.cfg = cfg
+        self.frame = frame
         self.period_s = 1.0 / cfg.setpoint_rate_hz
         self.transform = InputTransform(cfg.transform_config(hover_thrust))
         self._sent: deque[tuple[float, tuple[float, float, float]]] = deque(maxlen=RATE_HISTORY)
@@ -233,6 +239,8 @@ class SetpointComposer:
             self.transform.config,
             self.transform.clip_counts,
         )
+        if sp.quat_wxyz is not None and not self.frame.is_identity:
+            sp = sp._replace(quat_wxyz=self.frame.quat_in(sp.quat_wxyz))
         return reference(acts_t), sp
 
 

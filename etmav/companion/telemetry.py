@@ -12,6 +12,7 @@ import numpy as np
 from etmav.companion.setpoint import SetpointComposer
 from etmav.companion.timebase import TimeBaseMonitor
 from etmav.core.daemon_config import DaemonConfig
+from etmav.core.frames import IDENTITY, LocalFrame
 from etmav.mav import wire
 from etmav.vehicle.estimation import StateEstimator
 
@@ -52,8 +53,16 @@ EXCHANGE_MARGIN_S = 0.05
 
 
 class VehicleTelemetry:
-    def __init__(self, cfg: DaemonConfig, target_ned_m: tuple[float, float, float]) -> None:
+    def __init__(
+        self,
+        cfg: DaemonConfig,
+        target_ned_m: tuple[float, float, float],
+        frame: LocalFrame = IDENTITY,
+    ) -> None:
+        """``frame``: the autopilot's local frame in the scenario's (each sample is taken out
+        of it; the attitude targets sent are put back into it)."""
         self.cfg = cfg
+        self.frame = frame
         self._target = target_ned_m
         self.hover_thrust: float | None = cfg.hover_thrust
         self.estimator: StateEstimator | None = None
@@ -70,7 +79,7 @@ class VehicleTelemetry:
         self.estimator = StateEstimator(
             self.cfg.estimator_config(hover_thrust), np.asarray(self._target, dtype=float)
         )
-        self.composer = SetpointComposer(self.cfg, hover_thrust)
+        self.composer = SetpointComposer(self.cfg, hover_thrust, self.frame)
 
     def take_hover_thrust(self, params: Mapping[str, float]) -> bool:
         """MPC_THR_HOVER from the autopilot's parameters, once it is there (and no hover thrust
@@ -132,9 +141,15 @@ class VehicleTelemetry:
         est = self.estimator
         if est is None:
             return False
+        f = self.frame
         if isinstance(m, wire.LocalPositionNed):
-            return est.on_position(m.time_boot_ms * 1e-3, now, (m.x, m.y, m.z), (m.vx, m.vy, m.vz))
+            p, v = (m.x, m.y, m.z), (m.vx, m.vy, m.vz)
+            if not f.is_identity:
+                p, v = f.point_out(p), f.vector_out(v)
+            return est.on_position(m.time_boot_ms * 1e-3, now, p, v)
         if isinstance(m, wire.AttitudeQuaternion):
             q, rates = (m.q1, m.q2, m.q3, m.q4), (m.rollspeed, m.pitchspeed, m.yawspeed)
+            if not f.is_identity:
+                q = f.quat_out(q)  # body rates: the body's, in any frame
             return est.on_attitude(m.time_boot_ms * 1e-3, now, q, rates)
         return est.on_imu(m.time_usec * 1e-6, now, (m.xacc, m.yacc, m.zacc))

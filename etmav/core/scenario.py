@@ -35,6 +35,7 @@ from etmav.core.config_reader import Reader, merge_mappings
 from etmav.core.daemon_config import DaemonConfig, check_daemon_plant, read_daemon_config
 from etmav.core.defaults import resolve
 from etmav.core.errors import ConfigError, ParameterError, check_choice, check_number
+from etmav.core.frames import IDENTITY, LocalFrame
 
 SPAWN_KINDS = ("airborne", "ground")
 #: The sections of the simulator's config that make a scenario's ``world:``.
@@ -77,6 +78,8 @@ class VehicleSpec:
     target_ned_m: tuple[float, float, float]
     random_spawn: bool = False
     initial_state: tuple[tuple[float, float, float], ...] | None = None
+    #: where this vehicle's autopilot's local frame lies in the scenario's (``frame:``)
+    frame: LocalFrame = IDENTITY
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
@@ -122,6 +125,9 @@ class DaemonTarget:
     #: a vehicle on the ground without a ``start_ned_m`` first climbs this far straight up
     #: above the take-off point (m), then flies to the launch's start
     takeoff_height_m: float = 2.0
+    #: the autopilot's local frame in the scenario's: every state in is taken out of it, every
+    #: attitude out is put into it (everything else here is in the scenario's frame)
+    frame: LocalFrame = IDENTITY
 
     def __post_init__(self) -> None:
         check_number("duration_s", self.duration_s, gt=0, le=MAX_DURATION_S, unit="s")
@@ -203,6 +209,7 @@ class Scenario:
             self.max_range_m,
             launch_from_ned_m=v.spawn.position_ned_m if v.initial_state is not None else None,
             takeoff_height_m=self.takeoff_height_m,
+            frame=v.frame,
         )
 
     def with_seed(self, seed: int) -> Scenario:
@@ -312,6 +319,7 @@ def read_scenario(r: Reader) -> Scenario:
                 spawn or Spawn("airborne", center),  # drawn below
                 _vec3(vr.vector("target_ned_m", 3)),
                 random_spawn,
+                frame=_read_frame(vr.sub("frame", optional=True)),
             )
         if spawn is not None and spawn.kind == "airborne":
             spec = launched(spec, launch_s)
@@ -338,6 +346,13 @@ def read_scenario(r: Reader) -> Scenario:
     r.done()
     check_daemon_plant(r, daemon)
     return scenario.with_seed(scenario.seed)
+
+
+def _read_frame(fr: Reader) -> LocalFrame:
+    """``vehicles[i].frame``: the autopilot's local frame in the scenario's (a surveyed offset:
+    ``origin_ned_m``, its north's heading ``yaw_deg``); absent: the same frame."""
+    origin = _vec3(fr.vector("origin_ned_m", 3, [0.0, 0.0, 0.0], ge=-1e4, le=1e4))
+    return LocalFrame(origin, fr.float("yaw_deg", 0.0, ge=-360.0, le=360.0))
 
 
 def _world(r: Reader, key: str) -> Mapping[str, Any] | None:

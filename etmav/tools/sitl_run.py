@@ -121,22 +121,24 @@ class SitlOptions:
 
 
 def sim_config(scenario: Scenario, *, speed: float, ideal_rates: bool) -> dict[str, Any]:
-    """The simulator's YAML for the scenario: one spawn per vehicle, one world-fixed NED frame,
-    and the scenario's world merged key by key over it."""
+    """The simulator's YAML for the scenario: one spawn per vehicle, the world's NED frame the
+    scenario's (each vehicle's local frame in it where its ``frame`` says, else the same), and
+    the scenario's world merged key by key over it."""
     spawns: list[dict[str, Any]] = []
     for v in scenario.vehicles:
         s = v.spawn
         if s.kind == "ground":
-            spawns.append({"pos_ned_m": [s.position_ned_m[0], s.position_ned_m[1], 0.0]})
+            spawn: dict[str, Any] = {"pos_ned_m": [s.position_ned_m[0], s.position_ned_m[1], 0.0]}
         else:
-            spawns.append(
-                {
-                    "pos_ned_m": list(s.position_ned_m),
-                    "airborne": True,
-                    "vel_ned_m_s": list(s.velocity_ned_m_s),
-                    "accel_ned_m_s2": list(s.acceleration_ned_m_s2),
-                }
-            )
+            spawn = {
+                "pos_ned_m": list(s.position_ned_m),
+                "airborne": True,
+                "vel_ned_m_s": list(s.velocity_ned_m_s),
+                "accel_ned_m_s2": list(s.acceleration_ned_m_s2),
+            }
+        if not v.frame.is_identity:  # the autopilot's local frame where the scenario says it is
+            spawn["local_frame"] = v.frame.as_json()
+        spawns.append(spawn)
     out: dict[str, Any] = {
         "physics": {"rate_loop_ideal": bool(ideal_rates)},
         "home": {"local_origin": "world"},

@@ -14,6 +14,7 @@ progress (MISSION_ITEM_REACHED, MISSION_CURRENT on change) go out on every link.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Mapping, Sequence
@@ -38,6 +39,7 @@ from sim.modes import MAV_CMD_DO_SET_MODE
 from sim.params import ParamStore
 from sim.rotation import yaw_from_quat
 from sim.setpoints import (
+    MAV_FRAME_LOCAL_NED,
     PX4_TEXTS,
     Pose,
     position_target_global,
@@ -78,6 +80,7 @@ class VehicleEndpoint:
         signing: VehicleSigning | None = None,
         uid: int | None = None,
         estimator_accuracy_m: tuple[float, float] = (ACCURACY_FLOOR_M, ACCURACY_FLOOR_M),
+        local_yaw_deg: float = 0.0,
     ) -> None:
         self.vehicle = vehicle
         self.commander = commander
@@ -97,6 +100,7 @@ class VehicleEndpoint:
             boot_unix_s=boot_unix_s,
             uid=uid,
             estimator_accuracy_m=estimator_accuracy_m,
+            local_yaw_deg=local_yaw_deg,
         )
         self.origin = self.telemetry.origin
         self._decoder = Decoder()
@@ -301,6 +305,8 @@ class VehicleEndpoint:
         if isinstance(sp, str):
             self.counters.add(f"rx_setpoint_{sp}")
             return
+        if sp.quat_wxyz is not None:  # an attitude in the local frame: the commander's is world
+            sp = dataclasses.replace(sp, quat_wxyz=self.telemetry.frame.quat_out(sp.quat_wxyz))
         self.counters.add("rx_setpoints")
         self.commander.on_setpoint(sp, self.state())
 
@@ -311,13 +317,18 @@ class VehicleEndpoint:
     def _on_position_target_local(self, link: Link, msg: Any, now_s: float) -> None:
         if not self._addressed_to_us(msg.target_system, msg.target_component):
             return
-        fields = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz)
+        fields = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw]
+        frame = self.telemetry.frame
+        if msg.coordinate_frame == MAV_FRAME_LOCAL_NED and frame.yaw_deg != 0.0:
+            for k in (0, 3, 6):  # the local frame's axes turned into the world's
+                fields[k : k + 3] = frame.vector_out(fields[k : k + 3])
+            fields[9] += math.radians(frame.yaw_deg)
         o = self.origin
         sp = position_target_local(
             now_s,
             msg.coordinate_frame,
             msg.type_mask,
-            (*fields, msg.yaw, msg.yaw_rate),
+            (*fields, msg.yaw_rate),
             origin_ned_m=(o[0], o[1], o[2]),
             pose=self._pose(),
         )

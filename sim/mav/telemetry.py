@@ -9,6 +9,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from etmav.core.frames import LocalFrame
 from etmav.mav.wire import MessageSpec
 from etmav.mav.wire import spec as codec
 from sim.commander import Commander
@@ -121,6 +122,7 @@ class Telemetry:
         boot_unix_s: float,
         uid: int | None = None,
         estimator_accuracy_m: tuple[float, float] = (ACCURACY_FLOOR_M, ACCURACY_FLOOR_M),
+        local_yaw_deg: float = 0.0,
     ) -> None:
         self.vehicle = vehicle
         self.estimator_accuracy_m = estimator_accuracy_m
@@ -130,6 +132,9 @@ class Telemetry:
         self.system_id = system_id
         self.geo = geo
         self.origin = tuple(float(v) for v in local_origin_ned_m)
+        #: the local frame (LOCAL_POSITION_NED's, the attitude's) in the world: its origin and
+        #: heading (PX4's EKF origin where it started; a motion-capture frame turned by yaw)
+        self.frame = LocalFrame((self.origin[0], self.origin[1], self.origin[2]), local_yaw_deg)
         self.home_world = tuple(float(v) for v in home_ned_m)
         self.home_global = geo.to_global(self.home_world)
         self.boot_unix_s = boot_unix_s
@@ -195,12 +200,12 @@ class Telemetry:
         return C_SYSTEM_TIME, (int((self.boot_unix_s + t) * 1e6), int(t * 1000) & 0xFFFFFFFF)
 
     def _attitude(self, st: VehicleState, t: float) -> Built:
-        r, p, y = euler_from_quat(st.quat_wxyz)
+        r, p, y = euler_from_quat(self.frame.quat_in(st.quat_wxyz))
         w = st.rates_frd_rad_s
         return C_ATTITUDE, (int(t * 1000) & 0xFFFFFFFF, r, p, y, w[0], w[1], w[2])
 
     def _attitude_quaternion(self, st: VehicleState, t: float) -> Built:
-        q = st.quat_wxyz
+        q = self.frame.quat_in(st.quat_wxyz)
         w = st.rates_frd_rad_s
         return C_ATTITUDE_QUATERNION, (
             int(t * 1000) & 0xFFFFFFFF,
@@ -259,28 +264,17 @@ class Telemetry:
 
     def _local_position_ned(self, st: VehicleState, t: float) -> Built:
         p, v = self.vehicle.nav_sample()  # the estimate's noise (physics.noise) on the truth
-        o = self.origin
-        return C_LOCAL_POSITION_NED, (
-            int(t * 1000) & 0xFFFFFFFF,
-            p[0] - o[0],
-            p[1] - o[1],
-            p[2] - o[2],
-            v[0],
-            v[1],
-            v[2],
-        )
+        pl, vl = self.frame.point_in(p), self.frame.vector_in(v)
+        return C_LOCAL_POSITION_NED, (int(t * 1000) & 0xFFFFFFFF, *pl, *vl)
 
     def _odometry(self, st: VehicleState, t: float) -> Built:
-        p = st.pos_ned_m
-        o = self.origin
-        q = st.quat_wxyz
-        vb = ned_to_frd(q, st.vel_ned_m_s)
+        pl = self.frame.point_in(st.pos_ned_m)
+        vb = ned_to_frd(st.quat_wxyz, st.vel_ned_m_s)
+        q = self.frame.quat_in(st.quat_wxyz)
         w = st.rates_frd_rad_s
         return C_ODOMETRY, (
             int(t * 1e6),
-            p[0] - o[0],
-            p[1] - o[1],
-            p[2] - o[2],
+            *pl,
             q[0],
             q[1],
             q[2],
@@ -318,6 +312,7 @@ class Telemetry:
         sp = cm.setpoint
         if cm.armed and cm.mode is Mode.OFFBOARD and isinstance(sp, AttitudeTarget):
             q = sp.quat_wxyz or st.quat_wxyz
+            q = self.frame.quat_in(q)  # the target (world, as the commander took it) as sent
             r = sp.rates_frd_rad_s
             return C_ATTITUDE_TARGET, (
                 int(t * 1000) & 0xFFFFFFFF,
@@ -331,7 +326,7 @@ class Telemetry:
                 sp.thrust_norm,
                 sp.type_mask & 0xFF,
             )
-        q = st.quat_wxyz
+        q = self.frame.quat_in(st.quat_wxyz)
         return C_ATTITUDE_TARGET, (
             int(t * 1000) & 0xFFFFFFFF,
             q[0],
@@ -372,15 +367,14 @@ class Telemetry:
 
     def _home_position(self, st: VehicleState, t: float) -> Built:
         lat, lon, alt = self.home_global
-        h = self.home_world
-        o = self.origin
+        h = self.frame.point_in(self.home_world)
         return C_HOME_POSITION, (
             round(lat * 1e7),
             round(lon * 1e7),
             round(alt * 1000),
-            h[0] - o[0],
-            h[1] - o[1],
-            h[2] - o[2],
+            h[0],
+            h[1],
+            h[2],
             1.0,
             0.0,
             0.0,
