@@ -26,7 +26,7 @@ def _commands() -> list[list[str]]:
     (continued lines joined; ``sudo PATH/etmav`` taken as ``etmav``)."""
     text = GUIDE.read_text()
     lines: list[str] = []
-    for block in re.findall(r"^```(?:sh)?\n(.*?)^```", text, flags=re.DOTALL | re.MULTILINE):
+    for block in re.findall(r"^```[a-z]*\n(.*?)^```", text, flags=re.DOTALL | re.MULTILINE):
         lines += block.replace("\\\n", " ").splitlines()
     # inline: the whole commands (a key, a config copied); a daemon's mentioned in passing
     # (`etmav fly --preflight`) is not a command line
