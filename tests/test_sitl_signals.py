@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from etmav.core.child import python_module
+from etmav.core.child import live_processes, python_module
 from etmav.core.ports import reserve_offset, udp_port_holder
 from tests.conditions import wait_for
 
@@ -27,18 +27,7 @@ pytestmark = pytest.mark.sitl
 
 def _group(pgid: int) -> list[int]:
     """The live processes of process group ``pgid`` (zombies excluded)."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "
-        if fields[0] != "Z" and int(fields[2]) == pgid:
-            out.append(int(entry))
-    return out
+    return [p for p, _, group in live_processes() if group == pgid]
 
 
 def _phase(progress: Path) -> str | None:
@@ -47,6 +36,23 @@ def _phase(progress: Path) -> str | None:
         return str(json.loads(progress.read_text())["phase"])
     except FileNotFoundError:
         return None
+
+
+def _signalled(
+    run: subprocess.Popen[bytes], until: Callable[[], None], sig: signal.Signals
+) -> tuple[int, bytes, bytes]:
+    """``sig`` to ``run`` once ``until`` returns; its exit code and output once every process of
+    its group is gone (5 s at most; the group killed whatever happens)."""
+    try:
+        until()
+        run.send_signal(sig)
+        code = run.wait(30.0)
+        wait_for(lambda: not _group(run.pid), 5.0, "every process of the run gone")
+    finally:
+        if run.poll() is None or _group(run.pid):
+            os.killpg(run.pid, signal.SIGKILL)
+        stdout, stderr = run.communicate()
+    return code, stdout, stderr
 
 
 def _wait_flying(out: Path, run: subprocess.Popen[bytes]) -> None:
@@ -72,16 +78,12 @@ def test_a_stop_signal_leaves_no_process_and_a_summary(
     run = subprocess.Popen(  # its own process group: every process it starts is in it
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
-    try:
+
+    def flying() -> None:
         _wait_flying(out, run)
         assert len(_group(run.pid)) >= 4  # sitl, two daemons, the simulator (and its workers)
-        run.send_signal(sig)
-        code = run.wait(30.0)
-        wait_for(lambda: not _group(run.pid), 5.0, "every process of the run gone")
-    finally:
-        if run.poll() is None or _group(run.pid):
-            os.killpg(run.pid, signal.SIGKILL)
-        run.communicate()
+
+    code, _, _ = _signalled(run, flying, sig)
     assert code == 4, code
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] == sig.name and summary["ok"] is False
@@ -132,16 +134,12 @@ def test_a_stop_signal_at_any_moment_leaves_no_process_and_says_where(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
     reached = MOMENTS[moment]
-    try:
+
+    def at_the_moment() -> None:
         wait_for(lambda: reached(out) or run.poll() is not None, 120.0, moment, poll_s=0.002)
         assert run.poll() is None, (moment, run.communicate())
-        run.send_signal(sig)
-        code = run.wait(30.0)
-        wait_for(lambda: not _group(run.pid), 5.0, "every process of the run gone")
-    finally:
-        if run.poll() is None or _group(run.pid):
-            os.killpg(run.pid, signal.SIGKILL)
-        stdout, stderr = run.communicate()
+
+    code, stdout, stderr = _signalled(run, at_the_moment, sig)
     assert code == 4, (code, stdout, stderr)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] == sig.name and summary["ok"] is False, summary
@@ -241,20 +239,16 @@ def _terminated_while_flying(cmd: list[str], progress: Callable[[], list[Path]])
     run = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
     )
-    try:
+
+    def flying() -> None:
         wait_for(
             lambda: any(_phase(p) == "flying" for p in progress()) or run.poll() is not None,
             120.0,
             "a flight of it flying",
         )
         assert run.poll() is None, run.communicate()
-        run.send_signal(signal.SIGTERM)
-        code = run.wait(30.0)
-        wait_for(lambda: not _group(run.pid), 5.0, "every process of it gone")
-    finally:
-        if run.poll() is None or _group(run.pid):
-            os.killpg(run.pid, signal.SIGKILL)
-        stdout, _ = run.communicate()
+
+    code, stdout, _ = _signalled(run, flying, signal.SIGTERM)
     return code, stdout.decode(errors="replace")
 
 

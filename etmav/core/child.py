@@ -50,8 +50,9 @@ def exit_on_stop_signals(code: int = 4) -> None:
         signal.signal(s, stop)
 
 
-def children_of(pid: int) -> list[int]:
-    """The live processes whose parent is ``pid`` (from /proc: Linux)."""
+def live_processes() -> list[tuple[int, int, int]]:
+    """(pid, parent pid, process group) of every live process (zombies left out; from /proc:
+    Linux; a process gone while it is read is skipped)."""
     out = []
     with contextlib.suppress(OSError):
         for entry in os.listdir("/proc"):
@@ -62,9 +63,14 @@ def children_of(pid: int) -> list[int]:
             except OSError:
                 continue
             fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) "
-            if fields[0] != "Z" and int(fields[1]) == pid:
-                out.append(int(entry))
+            if fields[0] != "Z":
+                out.append((int(entry), int(fields[1]), int(fields[2])))
     return out
+
+
+def children_of(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid``."""
+    return [p for p, parent, _ in live_processes() if parent == pid]
 
 
 def terminate_children() -> None:
