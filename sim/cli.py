@@ -252,8 +252,8 @@ def run(args: argparse.Namespace) -> int:
         if server is not None:
             server.request_stop()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, on_signal)
     if processes == 1 or cfg.vehicles == 1 or args.serial is not None:
         try:
             server = SimServer(cfg, transport_for=_serial_transports(args, cfg))

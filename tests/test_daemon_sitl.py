@@ -404,7 +404,8 @@ def test_sigint_commands_the_signal_action_and_stops_the_stream(
 ) -> None:
     """The daemon itself ends the flight (the simulator would fall back to HOLD on its own once
     setpoints stop, so the tlog is the witness): a DO_SET_MODE HOLD (or LAND, with
-    ``session.signal_action: land``) after the signal, and no setpoint after it."""
+    ``session.signal_action: land``) after the signal (SIGINT; SIGHUP for LAND), and no setpoint
+    after it."""
     config = DOCKING
     if action == "land":
         data = yaml.safe_load(DOCKING.read_text())
@@ -415,10 +416,11 @@ def test_sigint_commands_the_signal_action_and_stops_the_stream(
     f.wait_mode(OFFBOARD, 30)
     f.fly_for(2)
     t_signal = time.time()
-    f.daemon.send_signal(signal.SIGINT)
+    sig = signal.SIGINT if action == "hold" else signal.SIGHUP  # a terminal gone: the same stop
+    f.daemon.send_signal(sig)
     code, res = f.result(timeout=20)
     assert code == 4  # interrupted: not a success
-    assert res["failsafes"] == [] and res["stop_reason"] == "SIGINT"
+    assert res["failsafes"] == [] and res["stop_reason"] == sig.name
     f.wait_mode(HOLD if action == "hold" else LAND, 10)
     msgs = _tlog_messages(f.out / f"{f.name}.tlog")
     sub = 3 if action == "hold" else 6

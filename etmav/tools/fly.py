@@ -421,12 +421,14 @@ def _schedule(cpus: list[int] | None, priority: int | None) -> None:
 
 
 def _run_daemon(daemon: Daemon) -> int:
-    """Run the daemon with SIGINT/SIGTERM turned into a clean stop; close the link at the end."""
+    """Run the daemon with SIGINT, SIGTERM and SIGHUP (a terminal or an SSH session that went
+    away) turned into a clean stop (``session.signal_action``); close the link at the end."""
 
     def on_signal(signum: int, frame: Any) -> None:
         daemon.request_stop(signal.Signals(signum).name)
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    old = {s: signal.signal(s, on_signal) for s in stops}
     try:
         return daemon.run()
     finally:

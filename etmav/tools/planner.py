@@ -168,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
     def stop(signum: int, frame: Any) -> None:
         server.stop = True
 
-    for s in (signal.SIGINT, signal.SIGTERM):
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(s, stop)
     if args.ready_fd is not None:
         try:
