@@ -20,9 +20,12 @@ from types import TracebackType
 from typing import IO
 
 #: Offsets handed out: multiples of OFFSET_STEP in [OFFSET_MIN, OFFSET_MAX), so that the
-#: shifted ports stay clear of the unshifted ones and below the ephemeral range.
+#: shifted ports stay clear of the unshifted ones and below Linux's ephemeral range (32768 and
+#: up: a port the kernel hands any socket bound to port 0, or sending unbound; with offsets up
+#: to 40000 a run's port was once such a socket's in a test process, and the run refused it).
+#: The highest base, 18570, plus 14000 and a fleet stays below 32768.
 OFFSET_MIN = 1000
-OFFSET_MAX = 40000
+OFFSET_MAX = 14000
 OFFSET_STEP = 20
 
 
