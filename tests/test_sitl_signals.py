@@ -296,3 +296,32 @@ def test_a_stopped_sitl_sweep_leaves_no_worker_and_no_flight(tmp_path: Path) -> 
     assert code == 4, stdout
     rows = table.read_text().splitlines() if table.exists() else []
     assert len(rows) <= 1, rows  # at most the header: no point finished
+
+
+@pytest.mark.parametrize("foreign", [False, True])
+def test_a_signal_while_the_config_is_read_still_says_so_where_it_may(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, foreign: bool
+) -> None:
+    """The first moment of `etmav sitl` itself: a summary.json that says nothing was flown, in a
+    directory the run may have (none written where another's files are: nothing touched)."""
+    from etmav.tools import sitl
+    from etmav.tools.cli import build_parser
+
+    out = tmp_path / "out"
+    if foreign:
+        out.mkdir()
+        (out / "notes.txt").write_text("mine")
+
+    def read_then_signal(reader: Any) -> Any:
+        os.kill(os.getpid(), signal.SIGHUP)
+        raise AssertionError("the signal was not taken")
+
+    monkeypatch.setattr(sitl, "read_scenario", read_then_signal)
+    args = build_parser(["sitl"]).parse_args(["sitl", "--out", str(out)])
+    assert sitl.run(args) == 4
+    if foreign:
+        assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+        return
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] == "SIGHUP" and summary["flown"] is False
+    assert json.loads((out / ".etmav-run.json").read_text())["complete"] is True

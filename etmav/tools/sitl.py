@@ -228,11 +228,11 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     claimed = False
     reserve = SpaceReserve(out, "summary", SUMMARY_RESERVE_BYTES)
+    started = clock.wall_time()
     with stop_signals():
         try:
             source = resolve(args.config)
             scenario, opts, line = _read_options(args, read_scenario(source.reader()))
-            started = clock.wall_time()
             with held_signals() as held:
                 run_dir.claim(out, "etmav sitl", started)  # an earlier run's files only, or refused
                 claimed = True
@@ -240,9 +240,11 @@ def run(args: argparse.Namespace) -> int:
             held.raise_if_taken()
             return _run_in(args, scenario, opts, line, source.text, out, started, reserve)
         except RunInterrupted as exc:  # before any child was started
-            if not claimed:
-                print(f"interrupted by {exc.signal_name} before the run began: nothing written")
-                return EXIT_INTERRUPTED
+            if not claimed:  # the config was still being read: the directory, if it may be had
+                claimed = _claim_to_say(out, started)
+                if not claimed:
+                    print(f"interrupted by {exc.signal_name} before the run began: nothing written")
+                    return EXIT_INTERRUPTED
             print(f"interrupted by {exc.signal_name} before the flight started: nothing was flown")
             summary = {"ok": False, "interrupted": exc.signal_name, "flown": False, "vehicles": []}
             write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
@@ -251,6 +253,17 @@ def run(args: argparse.Namespace) -> int:
             reserve.release()
             if claimed:
                 _seal(out, started)
+
+
+def _claim_to_say(out: Path, started: float) -> bool:
+    """``out`` claimed for a summary of a run stopped before it began; False where it may not
+    be (another's files there, not writable): then nothing is written."""
+    with held_signals():  # a second signal now changes nothing
+        try:
+            run_dir.claim(out, "etmav sitl", started)
+        except EtmavError:
+            return False
+    return True
 
 
 def _seal(out: Path, started: float) -> None:
