@@ -15,6 +15,7 @@ from etmav.control.trigger import PeriodicTrigger
 from etmav.core.config_reader import Reader
 from etmav.core.controller_config import ControllerConfig
 from etmav.core.errors import ConfigError
+from etmav.core.ports import reserve_offset
 from etmav.core.scenario import read_scenario
 from etmav.hybrid.closed_loop import ClosedLoop, Sinusoid
 from etmav.tools import cli
@@ -364,17 +365,17 @@ def test_a_sitl_point_flies_the_scenario_with_its_values(tmp_path: Path) -> None
         "12",  # the docking's own: at 6 s a module was still 7 cm out once (a failed point)
         "--sitl-speed",
         "3",
-        "--sitl-port-offset",
-        "23450",
         "--workers",
         "1",
         "--out",
         str(out),
         "--no-progress",
     ]
-    assert cli.main(args) == 0
+    with reserve_offset(2) as ports:  # ports no other run of this machine holds
+        code = cli.main([*args, "--sitl-port-offset", str(ports.offset)])
     (row,) = read_table(out)[0]
     o = row.outcome
+    assert code == 0, (o.status, o.message, o.final_position_error)
     assert o.status == "ok" and o.messages == o.delta_events + o.timer_events > 0
     assert o.messages_per_s == o.messages / 12.0 and o.final_position_error is not None
     flight = tmp_path / "sitl_sitl" / row.point.key
