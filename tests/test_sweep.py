@@ -364,7 +364,8 @@ def test_a_sitl_point_flies_the_scenario_with_its_values(tmp_path: Path) -> None
         "--horizon",
         "12",  # the docking's own: at 6 s a module was still 7 cm out once (a failed point)
         "--sitl-speed",
-        "3",
+        "2",  # as every flying test: at 3 a loaded 2-core machine's stalls of 60 ms are 180 ms
+        # of the vehicles' time, over the latency failsafe's 150 ms (measured: 2 of 3 runs here)
         "--workers",
         "1",
         "--out",
