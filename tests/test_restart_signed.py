@@ -8,7 +8,8 @@ for a replayer after a minute of flight. The signing window is a wall-clock minu
 flight is flown at the wall clock's pace and the simulator killed (SIGKILL) after 70 s of it.
 README's single-vehicle flight: ``etmav sim`` with its vehicle on the ground, ``etmav fly
 --vehicle left``, both with one new key. ``python -m pytest -s tests/test_restart_signed.py``
-prints how soon the daemon heard the restarted autopilot.
+prints how soon the daemon heard the restarted autopilot, from when it holds its port again
+(starting its Python process takes a loaded machine a second or more: not the daemon's time).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pathlib import Path
 import pytest
 
 from etmav.core.child import python_module
-from etmav.core.ports import reserve_offset
+from etmav.core.ports import reserve_offset, udp_port_holder
 from etmav.mav.signing import write_key
 from tests.conditions import wait_for
 
@@ -70,11 +71,14 @@ def test_an_autopilot_restarted_after_70_s_takes_the_signed_daemon_again(tmp_pat
                 daemon.wait(max(0.0, RESTART_AFTER_S - (time.monotonic() - started)))
             first.kill()
             first.wait()
-            restarted = time.time()
             second = subprocess.Popen(
                 python_module("etmav", *sim, "--summary", str(tmp_path / "sim2.json")),
                 stdout=subprocess.DEVNULL,
             )
+            # the autopilot began once it holds its port (a loaded machine takes a second or
+            # more to start a Python process: not the daemon's time to hear it)
+            wait_for(lambda: udp_port_holder(14580 + k) is not None, 30.0, "the new autopilot up")
+            restarted = time.time()
             code = daemon.wait(120)
             second.terminate()  # writes its summary on the way out
             second.wait(30)
