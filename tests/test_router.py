@@ -108,12 +108,19 @@ class RoutedFlight:
         (tmp / "sim.yaml").write_text(
             yaml.safe_dump(sim_config(scenario, speed=SPEED, ideal_rates=False))
         )
+        # MAVProxy forwards every frame in Python: on a loaded 2-core machine its hop alone has
+        # added 150 ms one way (the latency failsafe in the prestream, measured in a CI run);
+        # the meddling is this test's subject, so its daemon tolerates 0.3 s
+        doc = yaml.safe_load(DOCKING.read_text())
+        doc["failsafes"]["max_latency_s"] = 0.3
+        config = tmp / "docking.yaml"
+        config.write_text(yaml.safe_dump(doc))
         self.procs: list[subprocess.Popen[bytes]] = []
         self.daemon = self._start(
             "daemon.out",
             [sys.executable, "-m", "etmav", "fly", "--connect", f"udpin:127.0.0.1:{14541 + k}"]
             + ["--system-id", "1", "--source-system", str(OWN[0])]
-            + ["--source-component", str(OWN[1]), "--config", str(DOCKING)]
+            + ["--source-component", str(OWN[1]), "--config", str(config)]
             + ["--vehicle", self.name, "--out", str(tmp), "--speed", str(SPEED), "--seed", "5"]
             + ["--duration", "12", "--verbose"],
         )
